@@ -1,0 +1,277 @@
+//! The rig description: which devices feed the station, their kinematics and calibrations.
+//! `devices/sim.toml` is the default rig; a real rig names its drivers the same way.
+
+use super::{ConfigError, Validate, ensure};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A whole rig. Relative paths inside are resolved against the rig file's folder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigConfig {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub kinematics: KinematicsConfig,
+    pub calibration: CalibrationConfig,
+    pub robot: RobotConfig,
+    pub trackers: TrackersConfig,
+    pub gloves: GlovesConfig,
+    pub cameras: Vec<CameraConfig>,
+    #[serde(default)]
+    pub operator: SimOperatorConfig,
+    #[serde(default)]
+    pub policy: PolicyEndpointConfig,
+}
+
+/// Kinematic descriptions of the arms and hands.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KinematicsConfig {
+    /// URDF of one 7-DoF arm, base link to wrist flange.
+    pub arm_urdf: PathBuf,
+    /// URDF of one 20-DoF hand (right hand; the left is its mirror image).
+    pub hand_urdf: PathBuf,
+    /// Pose of each arm's base in the robot world frame.
+    pub arm_base_left: MountPose,
+    pub arm_base_right: MountPose,
+    /// Posture the arm's IK null-space pulls towards (radians, 7 values per arm).
+    pub rest_posture_left: Vec<f64>,
+    pub rest_posture_right: Vec<f64>,
+    #[serde(default)]
+    pub ik: IkConfig,
+}
+
+/// A rigid mounting transform: translation (m) and roll-pitch-yaw (rad).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct MountPose {
+    pub xyz_m: [f64; 3],
+    pub rpy_rad: [f64; 3],
+}
+
+impl MountPose {
+    pub fn isometry(&self) -> nalgebra::Isometry3<f64> {
+        let [x, y, z] = self.xyz_m;
+        let [r, p, yaw] = self.rpy_rad;
+        nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(x, y, z),
+            nalgebra::UnitQuaternion::from_euler_angles(r, p, yaw),
+        )
+    }
+}
+
+/// Damped least-squares IK tuning.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IkConfig {
+    /// Damping lambda of the pseudo-inverse; larger is steadier near singularities, less exact.
+    pub damping: f64,
+    pub max_iterations: usize,
+    /// Stop when position error (m) and rotation error (rad) are both under these.
+    pub tolerance_m: f64,
+    pub tolerance_rad: f64,
+    /// Gain of the null-space pull towards the rest posture.
+    pub null_space_gain: f64,
+    /// How much a metre of position error weighs against a radian of rotation error.
+    pub rotation_weight_m_per_rad: f64,
+}
+
+impl Default for IkConfig {
+    fn default() -> Self {
+        IkConfig {
+            damping: 0.02,
+            max_iterations: 12,
+            tolerance_m: 2e-4,
+            tolerance_rad: 2e-3,
+            null_space_gain: 0.1,
+            rotation_weight_m_per_rad: 0.15,
+        }
+    }
+}
+
+/// Where glove calibrations live.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationConfig {
+    /// Per-joint glove maps for both hands, written by the calibration flow.
+    pub gloves: PathBuf,
+}
+
+/// The robot driver.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum RobotConfig {
+    Sim(SimRobotConfig),
+}
+
+/// The simulated robot: first-order tracking with lag, measurement noise and hard limits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimRobotConfig {
+    /// Time constant of the position servo (s).
+    pub lag_s: f64,
+    /// Standard deviation of measurement noise (rad).
+    pub noise_rad: f64,
+    /// Rate at which the robot reports its state (Hz).
+    pub state_rate_hz: f64,
+}
+
+/// Wrist trackers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum TrackersConfig {
+    Sim { rate_hz: f64 },
+}
+
+/// Data gloves.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum GlovesConfig {
+    Sim { rate_hz: f64 },
+}
+
+/// One camera.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Stream name; also the suffix of the policy observation key.
+    pub name: String,
+    pub source: CameraSource,
+    pub width: u32,
+    pub height: u32,
+    pub rate_hz: f64,
+}
+
+/// Where a camera's frames come from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum CameraSource {
+    /// Rendered from the simulated scene, looking from `view`.
+    Sim { view: SimCameraView },
+}
+
+/// Viewpoint of a simulated camera.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SimCameraView {
+    Head,
+    WristLeft,
+    WristRight,
+}
+
+/// The simulated operator: seeded, human-like motion.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimOperatorConfig {
+    /// Amplitude of physiological tremor on finger joints (rad) and wrist position (m).
+    pub tremor_rad: f64,
+    pub tremor_m: f64,
+    /// Tremor frequency (Hz); physiological tremor sits around 8-12 Hz.
+    pub tremor_hz: f64,
+    /// Mean number of spontaneous tracker dropouts per minute (0 disables them).
+    pub dropouts_per_min: f64,
+    /// Mean length of a spontaneous dropout (s).
+    pub dropout_mean_s: f64,
+    /// Peak speed at which the operator moves the wrist (m/s).
+    pub wrist_speed_m_per_s: f64,
+    /// Hidden per-sensor glove gain and offset spread that calibration must recover.
+    pub glove_gain_spread: f64,
+    pub glove_offset_spread_rad: f64,
+    /// Glove sensor noise (rad).
+    pub glove_noise_rad: f64,
+}
+
+impl Default for SimOperatorConfig {
+    fn default() -> Self {
+        SimOperatorConfig {
+            tremor_rad: 0.004,
+            tremor_m: 0.0005,
+            tremor_hz: 9.0,
+            dropouts_per_min: 0.0,
+            dropout_mean_s: 0.4,
+            wrist_speed_m_per_s: 0.15,
+            glove_gain_spread: 0.15,
+            glove_offset_spread_rad: 0.1,
+            glove_noise_rad: 0.002,
+        }
+    }
+}
+
+/// The policy server the station talks to, and how observations are keyed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyEndpointConfig {
+    pub url: String,
+    /// Sent as `Authorization: Api-Key <key>` when set.
+    pub api_key: Option<String>,
+    /// Observation key of each camera, by camera name.
+    pub image_keys: Vec<(String, String)>,
+    pub state_key: String,
+    pub prompt_key: String,
+}
+
+impl Default for PolicyEndpointConfig {
+    fn default() -> Self {
+        PolicyEndpointConfig {
+            url: "ws://127.0.0.1:8000/".into(),
+            api_key: None,
+            image_keys: vec![
+                ("head".into(), "observation/images/head".into()),
+                ("wrist_left".into(), "observation/images/wrist_left".into()),
+                ("wrist_right".into(), "observation/images/wrist_right".into()),
+            ],
+            state_key: "observation/state".into(),
+            prompt_key: "prompt".into(),
+        }
+    }
+}
+
+impl RigConfig {
+    /// Load a rig file; relative paths inside it are made relative to its folder.
+    pub fn load(file: &Path) -> Result<(RigConfig, PathBuf), ConfigError> {
+        let rig: RigConfig = super::load_toml(file)?;
+        let dir = file.parent().map(Path::to_path_buf).unwrap_or_default();
+        Ok((rig, dir))
+    }
+}
+
+fn positive(v: f64) -> bool {
+    v.is_finite() && v > 0.0
+}
+
+impl Validate for RigConfig {
+    fn validate(&self, file: &Path) -> Result<(), ConfigError> {
+        ensure(!self.name.trim().is_empty(), file, "name", "must not be empty")?;
+        let k = &self.kinematics;
+        ensure(k.rest_posture_left.len() == 7, file, "kinematics.rest_posture_left", "needs 7 values")?;
+        ensure(k.rest_posture_right.len() == 7, file, "kinematics.rest_posture_right", "needs 7 values")?;
+        ensure(positive(k.ik.damping), file, "kinematics.ik.damping", "must be > 0")?;
+        ensure(k.ik.max_iterations > 0, file, "kinematics.ik.max_iterations", "must be > 0")?;
+        let RobotConfig::Sim(r) = &self.robot;
+        ensure(positive(r.lag_s), file, "robot.lag_s", "must be > 0")?;
+        ensure(r.noise_rad >= 0.0, file, "robot.noise_rad", "must be >= 0")?;
+        ensure(positive(r.state_rate_hz), file, "robot.state_rate_hz", "must be > 0")?;
+        let TrackersConfig::Sim { rate_hz } = &self.trackers;
+        ensure(positive(*rate_hz), file, "trackers.rate_hz", "must be > 0")?;
+        let GlovesConfig::Sim { rate_hz } = &self.gloves;
+        ensure(positive(*rate_hz), file, "gloves.rate_hz", "must be > 0")?;
+        let mut names = std::collections::BTreeSet::new();
+        for (i, c) in self.cameras.iter().enumerate() {
+            let field = format!("cameras[{i}]");
+            ensure(names.insert(c.name.clone()), file, &format!("{field}.name"), "duplicate camera name")?;
+            ensure(c.width > 0 && c.height > 0, file, &format!("{field}.width"), "size must be > 0")?;
+            ensure(positive(c.rate_hz), file, &format!("{field}.rate_hz"), "must be > 0")?;
+        }
+        let o = &self.operator;
+        ensure(o.dropouts_per_min >= 0.0, file, "operator.dropouts_per_min", "must be >= 0")?;
+        ensure(positive(o.tremor_hz), file, "operator.tremor_hz", "must be > 0")?;
+        ensure(
+            self.policy.url.starts_with("ws://") || self.policy.url.starts_with("wss://"),
+            file,
+            "policy.url",
+            "must start with ws:// or wss://",
+        )?;
+        Ok(())
+    }
+}

@@ -1,0 +1,1 @@
+//! The deterministic 30 Hz control core.

@@ -1,0 +1,1 @@
+//! Retargeting: glove angles to hand joints, tracker poses to arm joints.

@@ -1,0 +1,1 @@
+//! The simulated rig: operator, robot, cameras and tasks.
