@@ -60,7 +60,12 @@ pub enum Block {
 }
 
 impl Block {
-    pub const ALL: [Block; 4] = [Block::ArmLeft, Block::HandLeft, Block::ArmRight, Block::HandRight];
+    pub const ALL: [Block; 4] = [
+        Block::ArmLeft,
+        Block::HandLeft,
+        Block::ArmRight,
+        Block::HandRight,
+    ];
 
     pub fn arm(side: Side) -> Block {
         match side {
@@ -115,7 +120,11 @@ impl Block {
             Block::ArmRight => ARM_DOF + HAND_LATENT_DIM,
             Block::HandRight => 2 * ARM_DOF + HAND_LATENT_DIM,
         };
-        let len = if self.is_hand() { HAND_LATENT_DIM } else { ARM_DOF };
+        let len = if self.is_hand() {
+            HAND_LATENT_DIM
+        } else {
+            ARM_DOF
+        };
         start..start + len
     }
 
@@ -215,7 +224,11 @@ impl JointVector {
 
     /// Largest absolute per-joint difference to `other`.
     pub fn max_abs_diff(&self, other: &JointVector) -> f64 {
-        self.0.iter().zip(other.0.iter()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)
+        self.0
+            .iter()
+            .zip(other.0.iter())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max)
     }
 
     /// Largest absolute per-joint difference to `other` within one block.
@@ -294,13 +307,21 @@ impl JointLimits {
 /// Published Wuji hand joint limits (radians), per finger joint, thumb first.
 /// Fingers 2-5 share one set; the thumb has its own.
 pub fn wuji_hand_limits() -> [(f64, f64); HAND_DOF] {
-    const THUMB: [(f64, f64); 4] =
-        [(0.0475, 1.6033), (-0.1387, 0.9324), (-0.4642, 1.5623), (-0.4699, 1.5568)];
+    const THUMB: [(f64, f64); 4] = [
+        (0.0475, 1.6033),
+        (-0.1387, 0.9324),
+        (-0.4642, 1.5623),
+        (-0.4699, 1.5568),
+    ];
     const FINGER: [(f64, f64); 4] = [(-0.16, 1.56), (-0.37, 0.37), (-0.48, 1.55), (-0.47, 1.57)];
     let mut out = [(0.0, 0.0); HAND_DOF];
     for (j, slot) in out.iter_mut().enumerate() {
         let k = j % JOINTS_PER_FINGER;
-        *slot = if finger_of(j) == 0 { THUMB[k] } else { FINGER[k] };
+        *slot = if finger_of(j) == 0 {
+            THUMB[k]
+        } else {
+            FINGER[k]
+        };
     }
     out
 }

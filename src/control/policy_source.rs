@@ -1,0 +1,93 @@
+//! The seam between the control core and whatever produces action chunks: a scripted local policy,
+//! the openpi websocket client, or the residual-RL serving loop. The core never calls a source
+//! directly; the engine forwards the core's [`ChunkRequest`]s and feeds back [`ChunkReply`]s, so the
+//! core stays pure and a slow source can only make the robot hold.
+
+use crate::devices::Image;
+use crate::layout::JointVector;
+use std::sync::Arc;
+
+/// What the core asks for at the start of a chunk.
+#[derive(Clone, Debug)]
+pub struct ChunkRequest {
+    /// Increasing id; a reply carries it back so late answers to old requests are recognised.
+    pub id: u64,
+    /// Measured state at the chunk start; executable commands are `q0 + a_t`.
+    pub q0: JointVector,
+    pub issued_ns: u64,
+    /// Camera frames for the observation, by camera name (filled in by the engine).
+    pub images: Vec<(String, Arc<Image>)>,
+    pub prompt: String,
+}
+
+/// An executable chunk: `horizon` absolute joint commands for the frames after `q0`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicyChunk {
+    pub request_id: u64,
+    pub frames: Vec<JointVector>,
+    /// Latent chunk the commands were decoded from, when the policy acts in latent space (H x 32).
+    pub latent: Option<Vec<Vec<f32>>>,
+    /// RL token that came with the chunk, if the server sends one.
+    pub rl_token: Option<Arc<Vec<f32>>>,
+    /// Server-side inference time, if reported.
+    pub server_infer_ms: Option<f64>,
+}
+
+/// Why a source could not deliver a chunk.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum PolicyFault {
+    #[error("policy server unreachable: {0}")]
+    Unreachable(String),
+    #[error("policy server error: {0}")]
+    ServerError(String),
+    #[error("malformed reply: {0}")]
+    Malformed(String),
+    #[error("chunk has {got} frames, expected {expected}")]
+    WrongLength { got: usize, expected: usize },
+    #[error("chunk frame {frame} has a non-finite value")]
+    NonFinite { frame: usize },
+    #[error("no chunk within {timeout_ms} ms")]
+    Timeout { timeout_ms: u64 },
+}
+
+/// A reply to one request.
+#[derive(Clone, Debug)]
+pub enum ChunkReply {
+    Chunk(PolicyChunk),
+    Fault { request_id: u64, fault: PolicyFault },
+}
+
+impl ChunkReply {
+    pub fn request_id(&self) -> u64 {
+        match self {
+            ChunkReply::Chunk(c) => c.request_id,
+            ChunkReply::Fault { request_id, .. } => *request_id,
+        }
+    }
+}
+
+/// Produces chunks on request. Both calls must return at once.
+pub trait PolicySource: Send {
+    /// Start working on a request; a previous unanswered request may be abandoned.
+    fn request(&mut self, request: ChunkRequest);
+    /// A finished reply, if any, at time `now_ns`.
+    fn poll(&mut self, now_ns: u64) -> Option<ChunkReply>;
+    /// A short identifier for recordings (model name, server URL).
+    fn describe(&self) -> String;
+
+    /// Wait up to `timeout` of real time for a reply. Only the virtual-clock runner calls this: it
+    /// freezes simulated time while a remote policy thinks, so headless runs stay deterministic.
+    /// The real-time control loop never does.
+    fn wait_reply(&mut self, now_ns: u64, timeout: std::time::Duration) -> Option<ChunkReply> {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            if let Some(reply) = self.poll(now_ns) {
+                return Some(reply);
+            }
+            if std::time::Instant::now() >= deadline {
+                return None;
+            }
+            std::thread::sleep(std::time::Duration::from_micros(200));
+        }
+    }
+}
