@@ -1,10 +1,12 @@
 //! dexloop: the operator station for post-training a VLA policy on a bimanual dexterous robot.
 //! See ARCHITECTURE.md for the map of modules and what each may import.
 
+pub mod cli;
 pub mod clock;
 pub mod config;
 pub mod control;
 pub mod devices;
 pub mod layout;
 pub mod retarget;
+pub mod session;
 pub mod sim;

@@ -299,7 +299,7 @@ impl ControlCore {
         now_ns: u64,
         events: &mut Vec<ControlEvent>,
     ) {
-        if self.alarms.get(&source).map(String::as_str) != Some(message) {
+        if !self.alarms.contains_key(&source) {
             self.alarms.insert(source, message.to_string());
             events.push(self.event(
                 now_ns,

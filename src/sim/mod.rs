@@ -1,1 +1,8 @@
-//! The simulated rig: operator, robot, cameras and tasks.
+//! The simulated rig: a seeded operator, a lagging robot, rendered cameras and a scripted policy.
+//! Simulation is a first-class mode of the same graph: these types implement the device traits.
+
+pub mod camera;
+pub mod noise;
+pub mod operator;
+pub mod robot;
+pub mod scripted_policy;

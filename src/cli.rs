@@ -1,0 +1,190 @@
+//! The command line. `main.rs` only parses and dispatches here, so every command is a library call.
+
+use crate::clock::secs_to_ns;
+use crate::session::headless::{HeadlessOptions, load_session, run_headless};
+use crate::session::jitter::{JitterObserver, jitter_report};
+use crate::session::scenario::Scenario;
+use crate::session::station::{ClockKind, LoadedRig, Station, StationOptions};
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use std::path::{Path, PathBuf};
+
+/// dexloop: teleoperation, DAgger and residual-RL post-training at the robot.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Command>,
+    /// Rig description (default: the simulated rig).
+    #[arg(long, global = true)]
+    pub rig: Option<PathBuf>,
+    /// Session settings (default: built-in paper constants).
+    #[arg(long, global = true)]
+    pub session: Option<PathBuf>,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run a scripted scenario without a GUI and print a JSON summary.
+    Headless {
+        #[arg(long)]
+        scenario: PathBuf,
+        #[arg(long, value_enum, default_value = "virtual")]
+        clock: ClockKind,
+        /// Write the executed commands (54 little-endian f64 per frame) to this file.
+        #[arg(long)]
+        command_log: Option<PathBuf>,
+    },
+    /// Measure things that need a running loop.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+    /// Print the effective rig and session configuration as TOML.
+    Config,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Period jitter of the real-clock control loop during teleop.
+    Jitter {
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        /// Keep the other core busy with a spinning thread while measuring.
+        #[arg(long)]
+        load: bool,
+    },
+}
+
+/// The crate root, for finding the default rig and scenarios when run through cargo.
+pub fn project_root() -> PathBuf {
+    let here = PathBuf::from(".");
+    if here.join("devices/sim.toml").exists() {
+        here
+    } else {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    }
+}
+
+fn rig_path(cli: &Cli) -> PathBuf {
+    cli.rig
+        .clone()
+        .unwrap_or_else(|| project_root().join("devices/sim.toml"))
+}
+
+/// Run the parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    let rig = rig_path(&cli);
+    match &cli.command {
+        None => run_default(&rig, cli.session.as_deref()),
+        Some(Command::Headless {
+            scenario,
+            clock,
+            command_log,
+        }) => {
+            let options = HeadlessOptions {
+                rig,
+                session: cli.session.clone(),
+                scenario: scenario.clone(),
+                clock: *clock,
+                command_log: command_log.clone(),
+            };
+            let summary = run_headless(&options)?;
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+            Ok(())
+        }
+        Some(Command::Bench {
+            what: BenchCommand::Jitter { seconds, load },
+        }) => bench_jitter(&rig, cli.session.as_deref(), *seconds, *load),
+        Some(Command::Config) => {
+            let loaded = LoadedRig::load(&rig)?;
+            let session = load_session(cli.session.as_deref())?;
+            println!(
+                "# rig: {}\n{}",
+                rig.display(),
+                crate::config::to_toml(&loaded.config)?
+            );
+            println!("# session\n{}", crate::config::to_toml(&session)?);
+            Ok(())
+        }
+    }
+}
+
+/// With no command: the operator console where there is a display, else the demo scenario.
+fn run_default(rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
+    let scenario = project_root().join("tests/scenarios/demo.toml");
+    eprintln!(
+        "dexloop: no display console in this build; running the demo scenario {}",
+        scenario.display()
+    );
+    let options = HeadlessOptions {
+        rig: rig.to_path_buf(),
+        session: session.map(Path::to_path_buf),
+        scenario,
+        clock: ClockKind::Virtual,
+        command_log: None,
+    };
+    let summary = run_headless(&options)?;
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    Ok(())
+}
+
+fn bench_jitter(
+    rig: &Path,
+    session: Option<&Path>,
+    seconds: f64,
+    load: bool,
+) -> anyhow::Result<()> {
+    let loaded = LoadedRig::load(rig)?;
+    let options = StationOptions {
+        session: load_session(session)?,
+        seed: 1,
+        clock: ClockKind::Real,
+        prompt: String::new(),
+        scripted_latency_s: 0.0,
+    };
+    let period_ns = options.session.control.period_ns();
+    let mut station = Station::build(&loaded, options, None)?;
+    let (observer, starts) = JitterObserver::new();
+    station.control_loop.add_observer(Box::new(observer));
+    station
+        .control_loop
+        .schedule(secs_to_ns(0.2), Scenario::engage_teleop_command());
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let spinner = if load {
+        let stop = stop.clone();
+        Some(
+            std::thread::Builder::new()
+                .name("load".into())
+                .spawn(move || {
+                    let mut x = 0u64;
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                        std::hint::black_box(x);
+                    }
+                })?,
+        )
+    } else {
+        None
+    };
+    let start_ns = station.control_loop.start_ns();
+    let handle = station.control_loop.spawn(Some(secs_to_ns(seconds)))?;
+    handle
+        .join()
+        .map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    if let Some(s) = spinner {
+        s.join()
+            .map_err(|_| anyhow::anyhow!("the load thread panicked"))?;
+    }
+    let starts = starts
+        .lock()
+        .map_err(|_| anyhow::anyhow!("jitter log poisoned"))?
+        .clone();
+    let report = jitter_report(&starts, start_ns, period_ns);
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&report).context("encoding the report")?
+    );
+    Ok(())
+}

@@ -1,0 +1,320 @@
+//! The control loop: once per period it reads the latest device samples, steps the control core,
+//! drives the robot and hands the tick to its observers (recorder, summary, UI). It runs on its own
+//! named thread and never waits on I/O: devices are latest-value reads, the policy source answers at
+//! once, observers only enqueue.
+
+use super::cameras::CameraHub;
+use super::rig::DeviceSet;
+use crate::clock::Clock;
+use crate::control::PolicySource;
+use crate::control::{ChunkReply, ControlCore, ControlInputs, ControlRequest, StepOutput};
+use crate::devices::{GloveSample, Image, Stamped, TrackerPose};
+use crate::layout::Side;
+use crate::sim::camera::SceneState;
+use crate::sim::operator::{Dropout, SimDevice};
+use crate::sim::scripted_policy::ScriptedFault;
+use crossbeam_channel::Receiver;
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// A fault a scenario injects into the simulated rig.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum SimAction {
+    TrackerDropout {
+        side: Side,
+        duration_s: f64,
+    },
+    GloveDropout {
+        side: Side,
+        duration_s: f64,
+    },
+    /// The robot stops reporting state.
+    RobotSilence {
+        duration_s: f64,
+    },
+    /// Press or release the robot's own e-stop.
+    RobotEStop {
+        pressed: bool,
+    },
+}
+
+/// Something for the loop to do at a tick.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LoopCommand {
+    Control(ControlRequest),
+    Sim(SimAction),
+    /// Make the local scripted policy misbehave (ignored for other sources).
+    PolicyFault(ScriptedFault),
+    Stop,
+}
+
+/// What observers see of one tick.
+pub struct TickReport<'a> {
+    pub now_ns: u64,
+    pub output: &'a StepOutput,
+    /// Samples that are new since the previous tick.
+    pub new_trackers: Vec<(Side, Stamped<TrackerPose>)>,
+    pub new_gloves: Vec<(Side, Stamped<GloveSample>)>,
+    pub new_images: Vec<(String, Stamped<Image>)>,
+    /// The policy reply handed to the core this tick.
+    pub policy_reply: Option<&'a ChunkReply>,
+}
+
+/// Receives every tick. Must return quickly: it runs on the control thread.
+pub trait TickObserver: Send {
+    fn observe(&mut self, report: &TickReport);
+}
+
+/// How long the virtual-clock runner waits in real time for a remote policy before it counts as
+/// silent; the core's own timeout then applies in virtual time.
+const VIRTUAL_POLICY_WAIT: Duration = Duration::from_secs(10);
+
+/// The loop and everything it owns.
+pub struct ControlLoop {
+    pub core: ControlCore,
+    devices: DeviceSet,
+    cameras: CameraHub,
+    policy: Option<Box<dyn PolicySource>>,
+    policy_outstanding: bool,
+    clock: Arc<dyn Clock>,
+    schedule: VecDeque<(u64, LoopCommand)>,
+    inbox: Option<Receiver<LoopCommand>>,
+    observers: Vec<Box<dyn TickObserver>>,
+    period_ns: u64,
+    start_ns: u64,
+    ticks: u64,
+    prompt: String,
+    last_tracker_ns: [Option<u64>; 2],
+    last_glove_ns: [Option<u64>; 2],
+    stopped: bool,
+    scripted_fault_hook: Option<Box<dyn FnMut(ScriptedFault) + Send>>,
+}
+
+impl ControlLoop {
+    pub fn new(core: ControlCore, mut devices: DeviceSet, clock: Arc<dyn Clock>) -> Self {
+        let period_ns = core.config().control.period_ns();
+        let cameras = CameraHub::new(std::mem::take(&mut devices.cameras), clock.clone());
+        let start_ns = clock.now_ns();
+        ControlLoop {
+            core,
+            devices,
+            cameras,
+            policy: None,
+            policy_outstanding: false,
+            clock,
+            schedule: VecDeque::new(),
+            inbox: None,
+            observers: Vec::new(),
+            period_ns,
+            start_ns,
+            ticks: 0,
+            prompt: String::new(),
+            last_tracker_ns: [None; 2],
+            last_glove_ns: [None; 2],
+            stopped: false,
+            scripted_fault_hook: None,
+        }
+    }
+
+    pub fn with_policy(mut self, policy: Box<dyn PolicySource>) -> Self {
+        self.policy = Some(policy);
+        self
+    }
+
+    /// Called when a scenario asks the scripted policy to misbehave.
+    pub fn with_scripted_fault_hook(mut self, hook: Box<dyn FnMut(ScriptedFault) + Send>) -> Self {
+        self.scripted_fault_hook = Some(hook);
+        self
+    }
+
+    pub fn with_prompt(mut self, prompt: &str) -> Self {
+        self.prompt = prompt.to_string();
+        self
+    }
+
+    pub fn with_inbox(mut self, inbox: Receiver<LoopCommand>) -> Self {
+        self.inbox = Some(inbox);
+        self
+    }
+
+    pub fn add_observer(&mut self, observer: Box<dyn TickObserver>) {
+        self.observers.push(observer);
+    }
+
+    /// Queue a command for the first tick at or after `at_ns` (time since the loop started).
+    pub fn schedule(&mut self, after_start_ns: u64, command: LoopCommand) {
+        let at = self.start_ns + after_start_ns;
+        let pos = self
+            .schedule
+            .iter()
+            .position(|(t, _)| *t > at)
+            .unwrap_or(self.schedule.len());
+        self.schedule.insert(pos, (at, command));
+    }
+
+    pub fn start_ns(&self) -> u64 {
+        self.start_ns
+    }
+
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+
+    pub fn is_stopped(&self) -> bool {
+        self.stopped
+    }
+
+    fn apply(&mut self, command: LoopCommand, now_ns: u64, requests: &mut Vec<ControlRequest>) {
+        match command {
+            LoopCommand::Control(r) => requests.push(r),
+            LoopCommand::Stop => self.stopped = true,
+            LoopCommand::PolicyFault(f) => {
+                if let Some(hook) = self.scripted_fault_hook.as_mut() {
+                    hook(f);
+                }
+            }
+            LoopCommand::Sim(action) => {
+                let Some(sim) = &self.devices.sim else { return };
+                let window = |device, duration_s: f64| Dropout {
+                    device,
+                    start_ns: now_ns,
+                    end_ns: now_ns + crate::clock::secs_to_ns(duration_s),
+                };
+                match action {
+                    SimAction::TrackerDropout { side, duration_s } => sim
+                        .operator
+                        .with(|op| op.add_dropout(window(SimDevice::Tracker(side), duration_s))),
+                    SimAction::GloveDropout { side, duration_s } => sim
+                        .operator
+                        .with(|op| op.add_dropout(window(SimDevice::Glove(side), duration_s))),
+                    SimAction::RobotSilence { duration_s } => sim.robot.with(|r| {
+                        r.faults_mut().silent_until_ns =
+                            now_ns + crate::clock::secs_to_ns(duration_s)
+                    }),
+                    SimAction::RobotEStop { pressed } => {
+                        sim.robot.with(|r| r.faults_mut().estop = pressed)
+                    }
+                }
+            }
+        }
+    }
+
+    /// Run one tick at the clock's current time.
+    pub fn tick(&mut self) {
+        let now_ns = self.clock.now_ns();
+        let mut requests = Vec::new();
+        while let Some((at, _)) = self.schedule.front() {
+            if *at > now_ns {
+                break;
+            }
+            if let Some((_, cmd)) = self.schedule.pop_front() {
+                self.apply(cmd, now_ns, &mut requests);
+            }
+        }
+        let inbox: Vec<LoopCommand> = self
+            .inbox
+            .as_ref()
+            .map(|rx| rx.try_iter().collect())
+            .unwrap_or_default();
+        for cmd in inbox {
+            self.apply(cmd, now_ns, &mut requests);
+        }
+
+        let mut inputs = ControlInputs {
+            requests,
+            ..Default::default()
+        };
+        inputs.robot = self.devices.robot.state(now_ns);
+        let mut new_trackers = Vec::new();
+        let mut new_gloves = Vec::new();
+        for side in Side::BOTH {
+            let i = side.index();
+            inputs.trackers[i] = self.devices.trackers.latest(side, now_ns);
+            inputs.gloves[i] = self.devices.gloves.latest(side, now_ns);
+            if let Some(t) = &inputs.trackers[i]
+                && self.last_tracker_ns[i] != Some(t.capture_ns)
+            {
+                self.last_tracker_ns[i] = Some(t.capture_ns);
+                new_trackers.push((side, t.clone()));
+            }
+            if let Some(g) = &inputs.gloves[i]
+                && self.last_glove_ns[i] != Some(g.capture_ns)
+            {
+                self.last_glove_ns[i] = Some(g.capture_ns);
+                new_gloves.push((side, g.clone()));
+            }
+        }
+        if let Some(policy) = self.policy.as_mut() {
+            inputs.policy_reply = if self.clock.is_virtual() && self.policy_outstanding {
+                policy.wait_reply(now_ns, VIRTUAL_POLICY_WAIT)
+            } else {
+                policy.poll(now_ns)
+            };
+            if inputs.policy_reply.is_some() {
+                self.policy_outstanding = false;
+            }
+        }
+
+        let output = self.core.step(&inputs, now_ns);
+        if let Some(cmd) = &output.command {
+            self.devices.robot.send_command(cmd, now_ns);
+        }
+        if let (Some(sim), Some(state)) = (&self.devices.sim, &inputs.robot) {
+            let mut scene = sim.scene.get().unwrap_or_default();
+            scene.robot_q = state.value.q;
+            sim.scene.put(SceneState { ..scene });
+        }
+        let new_images = self.cameras.poll(now_ns);
+        if let Some(mut request) = output.policy_request.clone() {
+            request.images = self.cameras.latest_images();
+            request.prompt = self.prompt.clone();
+            if let Some(policy) = self.policy.as_mut() {
+                policy.request(request);
+                self.policy_outstanding = true;
+            }
+        }
+
+        let report = TickReport {
+            now_ns,
+            output: &output,
+            new_trackers,
+            new_gloves,
+            new_images,
+            policy_reply: inputs.policy_reply.as_ref(),
+        };
+        for observer in &mut self.observers {
+            observer.observe(&report);
+        }
+        self.ticks += 1;
+    }
+
+    /// Tick at the loop rate until `duration_ns` has passed (or forever), or a Stop command.
+    pub fn run_for(&mut self, duration_ns: Option<u64>) {
+        while !self.stopped {
+            let deadline = self.start_ns + self.ticks * self.period_ns;
+            if let Some(d) = duration_ns
+                && deadline >= self.start_ns + d
+            {
+                break;
+            }
+            self.clock.sleep_until_ns(deadline);
+            self.tick();
+        }
+        self.cameras.stop();
+    }
+
+    /// Run on a named thread; the loop is handed back when it ends.
+    pub fn spawn(
+        mut self,
+        duration_ns: Option<u64>,
+    ) -> std::io::Result<std::thread::JoinHandle<ControlLoop>> {
+        std::thread::Builder::new()
+            .name("control".into())
+            .spawn(move || {
+                self.run_for(duration_ns);
+                self
+            })
+    }
+}

@@ -1,0 +1,66 @@
+//! `dexloop headless`: run a scenario on the simulated rig and report a JSON summary.
+
+use super::scenario::Scenario;
+use super::station::{ClockKind, LoadedRig, Station, StationOptions};
+use super::summary::{RunSummary, SummaryObserver};
+use crate::clock::secs_to_ns;
+use crate::config::SessionConfig;
+use anyhow::Context;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+/// Options of one headless run.
+pub struct HeadlessOptions {
+    pub rig: PathBuf,
+    pub session: Option<PathBuf>,
+    pub scenario: PathBuf,
+    pub clock: ClockKind,
+    /// Write every executed command (54 little-endian f64 per frame) here.
+    pub command_log: Option<PathBuf>,
+}
+
+/// Load the session settings, or the defaults when no file is given.
+pub fn load_session(path: Option<&std::path::Path>) -> anyhow::Result<SessionConfig> {
+    Ok(match path {
+        Some(p) => crate::config::load_toml(p)?,
+        None => SessionConfig::default(),
+    })
+}
+
+/// Run a scenario to the end and return its summary.
+pub fn run_headless(options: &HeadlessOptions) -> anyhow::Result<RunSummary> {
+    let rig = LoadedRig::load(&options.rig)?;
+    let session = load_session(options.session.as_deref())?;
+    let scenario = Scenario::load(&options.scenario)?;
+    let station_options = StationOptions {
+        session,
+        seed: scenario.seed,
+        clock: options.clock,
+        prompt: scenario.prompt.clone(),
+        scripted_latency_s: scenario.policy_latency_s,
+    };
+    let mut station = Station::build(&rig, station_options, None)?;
+    let (summary, shared) = SummaryObserver::new(station.control_loop.start_ns());
+    let log = Arc::new(Mutex::new(Vec::new()));
+    station
+        .control_loop
+        .add_observer(Box::new(summary.with_command_log(log.clone())));
+    for event in &scenario.events {
+        station
+            .control_loop
+            .schedule(secs_to_ns(event.at_s), event.action.to_loop_command());
+    }
+    let handle = station
+        .control_loop
+        .spawn(Some(secs_to_ns(scenario.duration_s)))?;
+    handle
+        .join()
+        .map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
+    if let Some(path) = &options.command_log {
+        let bytes = log.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        std::fs::write(path, bytes)
+            .with_context(|| format!("writing command log {}", path.display()))?;
+    }
+    let summary = shared.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    Ok(summary)
+}

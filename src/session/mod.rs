@@ -1,0 +1,11 @@
+//! The session engine: builds a station from a rig, runs the control loop on its thread, and feeds
+//! its ticks to observers. The GUI and headless mode both drive it.
+
+pub mod cameras;
+pub mod control_loop;
+pub mod headless;
+pub mod jitter;
+pub mod rig;
+pub mod scenario;
+pub mod station;
+pub mod summary;

@@ -1,0 +1,152 @@
+//! Headless scenarios: a seed, a duration and scripted operator events, in TOML
+//! (`tests/scenarios/*.toml`). The same engine runs them as the GUI drives interactively.
+
+use super::control_loop::{LoopCommand, SimAction};
+use crate::config::{ConfigError, Validate, ensure};
+use crate::control::ControlRequest;
+use crate::sim::scripted_policy::ScriptedFault;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// A scripted run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub seed: u64,
+    pub duration_s: f64,
+    #[serde(default)]
+    pub prompt: String,
+    /// Simulated inference latency of the local scripted policy (s).
+    #[serde(default)]
+    pub policy_latency_s: f64,
+    #[serde(default)]
+    pub events: Vec<ScenarioEvent>,
+}
+
+/// One scripted event.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioEvent {
+    /// Seconds after the start.
+    pub at_s: f64,
+    pub action: ScenarioAction,
+}
+
+/// What happens at an event.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ScenarioAction {
+    EngageTeleop,
+    StartPolicy,
+    Hold,
+    #[serde(rename = "estop")]
+    EStop,
+    #[serde(rename = "release_estop")]
+    ReleaseEStop,
+    TrackerDropout {
+        side: crate::layout::Side,
+        duration_s: f64,
+    },
+    GloveDropout {
+        side: crate::layout::Side,
+        duration_s: f64,
+    },
+    RobotSilence {
+        duration_s: f64,
+    },
+    RobotEstop {
+        pressed: bool,
+    },
+    /// Make the local scripted policy misbehave from now on.
+    PolicyFault {
+        fault: PolicyFaultKind,
+    },
+}
+
+/// Scripted policy faults, by name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PolicyFaultKind {
+    None,
+    NonFinite,
+    WrongLength,
+    Silent,
+}
+
+impl ScenarioAction {
+    pub fn to_loop_command(&self) -> LoopCommand {
+        match self {
+            ScenarioAction::EngageTeleop => LoopCommand::Control(ControlRequest::EngageTeleop),
+            ScenarioAction::StartPolicy => LoopCommand::Control(ControlRequest::StartPolicy),
+            ScenarioAction::Hold => LoopCommand::Control(ControlRequest::Hold),
+            ScenarioAction::EStop => LoopCommand::Control(ControlRequest::EStop),
+            ScenarioAction::ReleaseEStop => LoopCommand::Control(ControlRequest::ReleaseEStop),
+            ScenarioAction::TrackerDropout { side, duration_s } => {
+                LoopCommand::Sim(SimAction::TrackerDropout {
+                    side: *side,
+                    duration_s: *duration_s,
+                })
+            }
+            ScenarioAction::GloveDropout { side, duration_s } => {
+                LoopCommand::Sim(SimAction::GloveDropout {
+                    side: *side,
+                    duration_s: *duration_s,
+                })
+            }
+            ScenarioAction::RobotSilence { duration_s } => {
+                LoopCommand::Sim(SimAction::RobotSilence {
+                    duration_s: *duration_s,
+                })
+            }
+            ScenarioAction::RobotEstop { pressed } => {
+                LoopCommand::Sim(SimAction::RobotEStop { pressed: *pressed })
+            }
+            ScenarioAction::PolicyFault { fault } => LoopCommand::PolicyFault(match fault {
+                PolicyFaultKind::None => ScriptedFault::None,
+                PolicyFaultKind::NonFinite => ScriptedFault::NonFinite,
+                PolicyFaultKind::WrongLength => ScriptedFault::WrongLength,
+                PolicyFaultKind::Silent => ScriptedFault::Silent,
+            }),
+        }
+    }
+}
+
+impl Scenario {
+    /// The loop command that hands the robot to the operator.
+    pub fn engage_teleop_command() -> LoopCommand {
+        ScenarioAction::EngageTeleop.to_loop_command()
+    }
+
+    pub fn load(file: &Path) -> Result<Scenario, ConfigError> {
+        crate::config::load_toml(file)
+    }
+}
+
+impl Validate for Scenario {
+    fn validate(&self, file: &Path) -> Result<(), ConfigError> {
+        ensure(
+            self.duration_s.is_finite() && self.duration_s > 0.0,
+            file,
+            "duration_s",
+            "must be > 0",
+        )?;
+        ensure(
+            self.policy_latency_s >= 0.0,
+            file,
+            "policy_latency_s",
+            "must be >= 0",
+        )?;
+        for (i, e) in self.events.iter().enumerate() {
+            ensure(
+                e.at_s.is_finite() && e.at_s >= 0.0 && e.at_s <= self.duration_s,
+                file,
+                &format!("events[{i}].at_s"),
+                "must be between 0 and duration_s",
+            )?;
+        }
+        Ok(())
+    }
+}

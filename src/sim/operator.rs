@@ -1,0 +1,446 @@
+//! The simulated operator: seeded, human-like wrist and finger motion seen through a simulated
+//! glove and wrist trackers.
+//!
+//! Fingers move through three postural synergies (closure, spread, thumb opposition) plus
+//! physiological tremor, so joints move together the way a human hand's do. The glove reports
+//! each joint through a hidden per-sensor gain and offset that calibration has to recover.
+//! Trackers lose tracking now and then (spontaneous dropouts) and on scripted dropouts.
+//! Every sample is a pure function of (seed, sample time), so reads never disturb determinism.
+
+use super::noise;
+use crate::clock::{NS_PER_S, ns_to_secs, secs_to_ns};
+use crate::config::SimOperatorConfig;
+use crate::devices::{GloveSample, Gloves, Stamped, TrackerPose, WristTrackers};
+use crate::layout::{FINGERS, HAND_DOF, JOINTS_PER_FINGER, Side, wuji_hand_limits};
+use nalgebra::{UnitQuaternion, Vector3};
+use std::f64::consts::TAU;
+use std::sync::{Arc, Mutex};
+
+/// Which simulated device a dropout hits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SimDevice {
+    Tracker(Side),
+    Glove(Side),
+}
+
+/// A window in which a device delivers nothing usable.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Dropout {
+    pub device: SimDevice,
+    pub start_ns: u64,
+    pub end_ns: u64,
+}
+
+/// What the operator's hand is doing.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum HandIntent {
+    /// Free scripted motion through the synergies.
+    Free,
+    /// Moving towards a target posture at a human speed (rad/s), e.g. to match the robot's hand.
+    Match {
+        target: [f64; HAND_DOF],
+        from: [f64; HAND_DOF],
+        start_ns: u64,
+        speed_rad_per_s: f64,
+    },
+}
+
+/// Hidden glove sensor model: `sensor = (joint - offset) / gain + noise`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GloveSensorModel {
+    pub gain: [f64; HAND_DOF],
+    pub offset_rad: [f64; HAND_DOF],
+}
+
+/// A calibration posture the operator can be asked to hold.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HeldPose {
+    Flat,
+    Fist,
+    Spread,
+}
+
+const STREAM_GLOVE_NOISE: u64 = 11;
+const STREAM_TRACKER_NOISE: u64 = 13;
+const STREAM_PARAMS: u64 = 17;
+const STREAM_DROPOUTS: u64 = 19;
+
+/// The simulated operator. Shared between the tracker and glove views with [`SharedOperator`].
+pub struct SimOperator {
+    config: SimOperatorConfig,
+    seed: u64,
+    tracker_period_ns: u64,
+    glove_period_ns: u64,
+    sensors: [GloveSensorModel; 2],
+    dropouts: Vec<Dropout>,
+    intents: [HandIntent; 2],
+    held_pose: Option<HeldPose>,
+}
+
+impl SimOperator {
+    pub fn new(
+        config: SimOperatorConfig,
+        seed: u64,
+        tracker_rate_hz: f64,
+        glove_rate_hz: f64,
+    ) -> Self {
+        let sensors = [Side::Left, Side::Right].map(|side| {
+            let mut model = GloveSensorModel {
+                gain: [1.0; HAND_DOF],
+                offset_rad: [0.0; HAND_DOF],
+            };
+            for j in 0..HAND_DOF {
+                let k = (side.index() * HAND_DOF + j) as u64;
+                model.gain[j] = 1.0
+                    + config.glove_gain_spread
+                        * (2.0 * noise::uniform(seed, STREAM_PARAMS, 2 * k) - 1.0);
+                model.offset_rad[j] = config.glove_offset_spread_rad
+                    * (2.0 * noise::uniform(seed, STREAM_PARAMS, 2 * k + 1) - 1.0);
+            }
+            model
+        });
+        let mut op = SimOperator {
+            tracker_period_ns: (NS_PER_S as f64 / tracker_rate_hz).round() as u64,
+            glove_period_ns: (NS_PER_S as f64 / glove_rate_hz).round() as u64,
+            config,
+            seed,
+            sensors,
+            dropouts: Vec::new(),
+            intents: [HandIntent::Free; 2],
+            held_pose: None,
+        };
+        op.schedule_spontaneous_dropouts(3600.0);
+        op
+    }
+
+    /// The hidden sensor model of one glove (what a perfect calibration would recover).
+    pub fn sensor_model(&self, side: Side) -> &GloveSensorModel {
+        &self.sensors[side.index()]
+    }
+
+    /// Add a dropout window (scripted fault injection).
+    pub fn add_dropout(&mut self, dropout: Dropout) {
+        self.dropouts.push(dropout);
+    }
+
+    /// Set what one hand is doing from now on.
+    pub fn set_intent(&mut self, side: Side, intent: HandIntent) {
+        self.intents[side.index()] = intent;
+    }
+
+    /// Ask the operator to hold a calibration posture (None: move freely again).
+    pub fn hold_pose(&mut self, pose: Option<HeldPose>) {
+        self.held_pose = pose;
+    }
+
+    fn schedule_spontaneous_dropouts(&mut self, horizon_s: f64) {
+        let rate_per_s = self.config.dropouts_per_min / 60.0;
+        if rate_per_s <= 0.0 {
+            return;
+        }
+        let mut t = 0.0;
+        let mut i = 0u64;
+        while t < horizon_s {
+            // Exponential gaps make a Poisson process of dropouts.
+            t += -noise::uniform(self.seed, STREAM_DROPOUTS, 3 * i)
+                .max(1e-12)
+                .ln()
+                / rate_per_s;
+            let len = self.config.dropout_mean_s
+                * (0.5 + noise::uniform(self.seed, STREAM_DROPOUTS, 3 * i + 1));
+            let side = if noise::uniform(self.seed, STREAM_DROPOUTS, 3 * i + 2) < 0.5 {
+                Side::Left
+            } else {
+                Side::Right
+            };
+            self.dropouts.push(Dropout {
+                device: SimDevice::Tracker(side),
+                start_ns: secs_to_ns(t),
+                end_ns: secs_to_ns(t + len),
+            });
+            i += 1;
+        }
+    }
+
+    fn in_dropout(&self, device: SimDevice, t_ns: u64) -> Option<&Dropout> {
+        self.dropouts
+            .iter()
+            .find(|d| d.device == device && t_ns >= d.start_ns && t_ns < d.end_ns)
+    }
+
+    fn param(&self, stream: u64, k: u64) -> f64 {
+        noise::uniform(self.seed, STREAM_PARAMS + 1000 + stream, k)
+    }
+
+    /// The operator's true hand posture (joint angles) at time `t_ns`.
+    pub fn hand_joints(&self, side: Side, t_ns: u64) -> [f64; HAND_DOF] {
+        let limits = wuji_hand_limits();
+        let t = ns_to_secs(t_ns);
+        let mut q = match self.held_pose {
+            Some(pose) => held_posture(pose),
+            None => self.free_posture(side, t),
+        };
+        if let HandIntent::Match {
+            target,
+            from,
+            start_ns,
+            speed_rad_per_s,
+        } = self.intents[side.index()]
+        {
+            // Each joint moves towards the target at a bounded speed, all arriving together.
+            let elapsed = ns_to_secs(t_ns.saturating_sub(start_ns));
+            let dist = (0..HAND_DOF)
+                .map(|j| (target[j] - from[j]).abs())
+                .fold(0.0, f64::max);
+            let frac = if dist <= 0.0 {
+                1.0
+            } else {
+                (elapsed * speed_rad_per_s / dist).min(1.0)
+            };
+            let s = frac * frac * (3.0 - 2.0 * frac);
+            for j in 0..HAND_DOF {
+                q[j] = from[j] + s * (target[j] - from[j]);
+            }
+        }
+        let side_phase = side.index() as u64 * 97;
+        for (j, qj) in q.iter_mut().enumerate() {
+            let phase = TAU * self.param(40 + side_phase, j as u64);
+            *qj += self.config.tremor_rad * (TAU * self.config.tremor_hz * t + phase).sin();
+            *qj = qj.clamp(limits[j].0, limits[j].1);
+        }
+        q
+    }
+
+    fn free_posture(&self, side: Side, t: f64) -> [f64; HAND_DOF] {
+        let s = side.index() as u64 * 10;
+        let wave = |k: u64, lo_hz: f64, hi_hz: f64| {
+            let f = lo_hz + (hi_hz - lo_hz) * self.param(s + k, 0);
+            let phase = TAU * self.param(s + k, 1);
+            (TAU * f * t + phase).sin()
+        };
+        let closure = 0.5 + 0.45 * wave(1, 0.08, 0.25);
+        let spread = 0.8 * wave(2, 0.05, 0.2);
+        let opposition = 0.5 + 0.4 * wave(3, 0.06, 0.2);
+        synergy_posture(closure, spread, opposition)
+    }
+
+    /// The operator's true wrist pose in tracking space at time `t_ns`.
+    pub fn wrist_pose(&self, side: Side, t_ns: u64) -> (Vector3<f64>, UnitQuaternion<f64>) {
+        let t = ns_to_secs(t_ns);
+        let s = 200 + side.index() as u64 * 50;
+        let lateral = match side {
+            Side::Left => 0.25,
+            Side::Right => -0.25,
+        };
+        let mut p = Vector3::new(0.35, lateral, 1.0);
+        let mut rpy = [0.0; 3];
+        let amplitude_m = 0.04;
+        for axis in 0..3 {
+            for k in 0..2u64 {
+                let key = s + axis as u64 * 4 + k;
+                // Frequencies bounded so the peak speed stays near the configured human speed.
+                let max_hz = self.config.wrist_speed_m_per_s / (TAU * amplitude_m * 2.0);
+                let f = max_hz * (0.3 + 0.7 * self.param(key, 0));
+                let phase = TAU * self.param(key, 1);
+                p[axis] += 0.5 * amplitude_m * (TAU * f * t + phase).sin();
+                rpy[axis] += 0.08 * (TAU * 0.5 * f * t + phase).sin();
+            }
+            let tremor_phase = TAU * self.param(s + 30 + axis as u64, 0);
+            p[axis] +=
+                self.config.tremor_m * (TAU * self.config.tremor_hz * t + tremor_phase).sin();
+        }
+        (p, UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]))
+    }
+
+    /// The glove sample that would be produced at sample time `t_ns` (no dropout logic).
+    fn glove_at(&self, side: Side, t_ns: u64) -> GloveSample {
+        let joints = self.hand_joints(side, t_ns);
+        let model = &self.sensors[side.index()];
+        let index = t_ns / self.glove_period_ns.max(1);
+        let mut angles = [0.0; HAND_DOF];
+        for j in 0..HAND_DOF {
+            let n = noise::normal(
+                self.seed,
+                STREAM_GLOVE_NOISE + side.index() as u64 * 100 + j as u64,
+                index,
+            );
+            angles[j] =
+                (joints[j] - model.offset_rad[j]) / model.gain[j] + self.config.glove_noise_rad * n;
+        }
+        GloveSample {
+            angles_rad: angles,
+            confidence: [0.95; HAND_DOF],
+        }
+    }
+
+    /// Latest glove sample at `now_ns`: during a dropout, the last one before it (so it goes stale).
+    pub fn latest_glove(&self, side: Side, now_ns: u64) -> Option<Stamped<GloveSample>> {
+        let period = self.glove_period_ns.max(1);
+        let mut t = now_ns / period * period;
+        if let Some(d) = self.in_dropout(SimDevice::Glove(side), t) {
+            if d.start_ns < period {
+                return None;
+            }
+            t = (d.start_ns - 1) / period * period;
+        }
+        Some(Stamped::new(t, self.glove_at(side, t)))
+    }
+
+    /// Latest tracker sample at `now_ns`: during a dropout it keeps arriving but is not valid.
+    pub fn latest_tracker(&self, side: Side, now_ns: u64) -> Option<Stamped<TrackerPose>> {
+        let period = self.tracker_period_ns.max(1);
+        let t = now_ns / period * period;
+        let (mut p, q) = self.wrist_pose(side, t);
+        let index = t / period;
+        for axis in 0..3 {
+            let stream = STREAM_TRACKER_NOISE + side.index() as u64 * 10 + axis as u64;
+            p[axis] += 0.0002 * noise::normal(self.seed, stream, index);
+        }
+        let valid = self.in_dropout(SimDevice::Tracker(side), t).is_none();
+        Some(Stamped::new(
+            t,
+            TrackerPose {
+                position_m: p,
+                orientation: q,
+                valid,
+            },
+        ))
+    }
+}
+
+/// Combine the three synergies into a hand posture (before tremor and limits).
+pub fn synergy_posture(closure: f64, spread: f64, opposition: f64) -> [f64; HAND_DOF] {
+    let mut q = [0.0; HAND_DOF];
+    for finger in 0..FINGERS {
+        let base = finger * JOINTS_PER_FINGER;
+        if finger == 0 {
+            q[base] = 0.25 + 0.9 * opposition + 0.3 * closure;
+            q[base + 1] = 0.1 + 0.5 * opposition + 0.15 * spread;
+            q[base + 2] = 0.1 + 0.8 * closure;
+            q[base + 3] = 0.1 + 0.7 * closure;
+        } else {
+            // Ring and little fingers curl a little further and spread the other way from the index.
+            let curl = 1.0 + 0.1 * (finger as f64 - 1.0);
+            let spread_dir = [0.0, -0.25, 0.0, 0.2, 0.32][finger];
+            q[base] = 0.1 + 1.2 * closure * curl;
+            q[base + 1] = spread_dir * spread;
+            q[base + 2] = 0.1 + 1.25 * closure * curl;
+            q[base + 3] = 0.05 + 0.9 * closure * curl;
+        }
+    }
+    q
+}
+
+/// The posture each calibration pose stands for.
+pub fn held_posture(pose: HeldPose) -> [f64; HAND_DOF] {
+    match pose {
+        HeldPose::Flat => synergy_posture(0.0, 0.0, 0.0),
+        HeldPose::Fist => synergy_posture(1.0, 0.0, 0.6),
+        HeldPose::Spread => synergy_posture(0.0, 1.0, 0.0),
+    }
+}
+
+/// A handle to one operator shared by its tracker and glove views and by the scenario runner.
+#[derive(Clone)]
+pub struct SharedOperator(pub Arc<Mutex<SimOperator>>);
+
+impl SharedOperator {
+    pub fn new(op: SimOperator) -> Self {
+        SharedOperator(Arc::new(Mutex::new(op)))
+    }
+
+    pub fn with<R>(&self, f: impl FnOnce(&mut SimOperator) -> R) -> R {
+        let mut guard = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        f(&mut guard)
+    }
+}
+
+impl WristTrackers for SharedOperator {
+    fn latest(&mut self, side: Side, now_ns: u64) -> Option<Stamped<TrackerPose>> {
+        self.with(|op| op.latest_tracker(side, now_ns))
+    }
+}
+
+impl Gloves for SharedOperator {
+    fn latest(&mut self, side: Side, now_ns: u64) -> Option<Stamped<GloveSample>> {
+        self.with(|op| op.latest_glove(side, now_ns))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn op() -> SimOperator {
+        SimOperator::new(SimOperatorConfig::default(), 5, 90.0, 120.0)
+    }
+
+    #[test]
+    fn samples_are_repeatable_and_stamped_at_device_rate() {
+        let a = op();
+        let b = op();
+        let s1 = a.latest_glove(Side::Left, 1_234_567_890).unwrap();
+        let s2 = b.latest_glove(Side::Left, 1_234_567_890).unwrap();
+        assert_eq!(s1, s2);
+        assert_eq!(s1.capture_ns % a.glove_period_ns, 0);
+        assert!(s1.capture_ns <= 1_234_567_890);
+    }
+
+    #[test]
+    fn fingers_move_together() {
+        // Synergies: MCP flexion of index and middle are strongly correlated over time.
+        let a = op();
+        let xs: Vec<[f64; HAND_DOF]> = (0..600)
+            .map(|k| a.hand_joints(Side::Right, k * 50_000_000))
+            .collect();
+        let corr = correlation(
+            &xs.iter().map(|q| q[4]).collect::<Vec<_>>(),
+            &xs.iter().map(|q| q[8]).collect::<Vec<_>>(),
+        );
+        assert!(corr > 0.9, "index/middle MCP correlation {corr}");
+    }
+
+    #[test]
+    fn dropouts_make_gloves_stale_and_trackers_invalid() {
+        let mut a = op();
+        a.add_dropout(Dropout {
+            device: SimDevice::Glove(Side::Left),
+            start_ns: secs_to_ns(1.0),
+            end_ns: secs_to_ns(2.0),
+        });
+        a.add_dropout(Dropout {
+            device: SimDevice::Tracker(Side::Right),
+            start_ns: secs_to_ns(1.0),
+            end_ns: secs_to_ns(2.0),
+        });
+        let g = a.latest_glove(Side::Left, secs_to_ns(1.5)).unwrap();
+        assert!(g.capture_ns < secs_to_ns(1.0));
+        assert!(
+            !a.latest_tracker(Side::Right, secs_to_ns(1.5))
+                .unwrap()
+                .value
+                .valid
+        );
+        assert!(
+            a.latest_tracker(Side::Right, secs_to_ns(2.1))
+                .unwrap()
+                .value
+                .valid
+        );
+        assert!(
+            a.latest_glove(Side::Left, secs_to_ns(2.1))
+                .unwrap()
+                .capture_ns
+                >= secs_to_ns(2.0)
+        );
+    }
+
+    fn correlation(a: &[f64], b: &[f64]) -> f64 {
+        let n = a.len() as f64;
+        let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+        let cov: f64 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+        let va: f64 = a.iter().map(|x| (x - ma).powi(2)).sum();
+        let vb: f64 = b.iter().map(|y| (y - mb).powi(2)).sum();
+        cov / (va * vb).sqrt()
+    }
+}
