@@ -1,5 +1,6 @@
 //! `dexloop headless`: run a scenario on the simulated rig and report a JSON summary.
 
+use super::control_loop::TickObserver;
 use super::scenario::Scenario;
 use super::station::{ClockKind, LoadedRig, Station, StationOptions};
 use super::summary::{RunSummary, SummaryObserver};
@@ -29,6 +30,11 @@ pub fn load_session(path: Option<&std::path::Path>) -> anyhow::Result<SessionCon
 
 /// Run a scenario to the end and return its summary.
 pub fn run_headless(options: &HeadlessOptions) -> anyhow::Result<RunSummary> {
+    run_headless_with(options, Vec::new())
+}
+
+/// Run a scenario with extra observers (collectors, recorders) attached to the loop.
+pub fn run_headless_with(options: &HeadlessOptions, observers: Vec<Box<dyn TickObserver>>) -> anyhow::Result<RunSummary> {
     let rig = LoadedRig::load(&options.rig)?;
     let session = load_session(options.session.as_deref())?;
     let scenario = Scenario::load(&options.scenario)?;
@@ -45,6 +51,9 @@ pub fn run_headless(options: &HeadlessOptions) -> anyhow::Result<RunSummary> {
     station
         .control_loop
         .add_observer(Box::new(summary.with_command_log(log.clone())));
+    for observer in observers {
+        station.control_loop.add_observer(observer);
+    }
     for event in &scenario.events {
         station
             .control_loop

@@ -2,6 +2,7 @@
 //! its ticks to observers. The GUI and headless mode both drive it.
 
 pub mod cameras;
+pub mod collector;
 pub mod control_loop;
 pub mod headless;
 pub mod jitter;
