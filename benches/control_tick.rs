@@ -26,7 +26,10 @@ fn setup() -> (ControlCore, Vec<(ControlInputs, u64)>) {
     let mut stream = Vec::new();
     for k in 0..2000u64 {
         let now = k * period;
-        let mut inputs = ControlInputs { robot: devices.robot.state(now), ..Default::default() };
+        let mut inputs = ControlInputs {
+            robot: devices.robot.state(now),
+            ..Default::default()
+        };
         for side in Side::BOTH {
             inputs.trackers[side.index()] = devices.trackers.latest(side, now);
             inputs.gloves[side.index()] = devices.gloves.latest(side, now);
@@ -69,7 +72,13 @@ fn bench_tick(c: &mut Criterion) {
     }
     samples.sort_by(f64::total_cmp);
     let q = |p: f64| samples[((samples.len() - 1) as f64 * p) as usize];
-    println!("control_tick_teleop: median {:.1} us, p99 {:.1} us, max {:.1} us over {} ticks", q(0.5), q(0.99), q(1.0), samples.len());
+    println!(
+        "control_tick_teleop: median {:.1} us, p99 {:.1} us, max {:.1} us over {} ticks",
+        q(0.5),
+        q(0.99),
+        q(1.0),
+        samples.len()
+    );
 }
 
 criterion_group!(benches, bench_tick);

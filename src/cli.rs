@@ -42,6 +42,12 @@ pub enum Command {
     },
     /// Print the effective rig and session configuration as TOML.
     Config,
+    /// Fit the glove calibration (flat, fist, spread) on the simulated operator and save it.
+    Calibrate {
+        /// Where to write the calibration (default: the rig's calibration file).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -96,6 +102,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Bench {
             what: BenchCommand::Jitter { seconds, load },
         }) => bench_jitter(&rig, cli.session.as_deref(), *seconds, *load),
+        Some(Command::Calibrate { out }) => calibrate(&rig, out.as_deref()),
         Some(Command::Config) => {
             let loaded = LoadedRig::load(&rig)?;
             let session = load_session(cli.session.as_deref())?;
@@ -186,5 +193,40 @@ fn bench_jitter(
         "{}",
         serde_json::to_string_pretty(&report).context("encoding the report")?
     );
+    Ok(())
+}
+
+fn calibrate(rig: &Path, out: Option<&Path>) -> anyhow::Result<()> {
+    use crate::config::{GlovesConfig, TrackersConfig};
+    use crate::session::calibration::{CalibrationTiming, calibrate_gloves};
+    use crate::sim::operator::{SharedOperator, SimOperator};
+    let loaded = LoadedRig::load(rig)?;
+    let GlovesConfig::Sim { rate_hz: glove_hz } = loaded.config.gloves;
+    let TrackersConfig::Sim {
+        rate_hz: tracker_hz,
+    } = loaded.config.trackers;
+    let operator = SharedOperator::new(SimOperator::new(
+        loaded.config.operator.clone(),
+        0,
+        tracker_hz,
+        glove_hz,
+    ));
+    let mut gloves = operator.clone();
+    let calibration = calibrate_gloves(
+        &mut gloves,
+        &format!("sim-glove-{}", loaded.config.operator.glove_serial),
+        0,
+        CalibrationTiming::default(),
+        |pose| {
+            eprintln!("calibration: hold a {} hand", pose.name());
+            operator.with(|o| o.hold_pose(Some(pose)));
+        },
+        |_| {},
+    )?;
+    let path = out
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| loaded.dir.join(&loaded.config.calibration.gloves));
+    calibration.save(&path)?;
+    eprintln!("calibration: saved {}", path.display());
     Ok(())
 }

@@ -180,6 +180,8 @@ pub struct SimOperatorConfig {
     pub glove_offset_spread_rad: f64,
     /// Glove sensor noise (rad).
     pub glove_noise_rad: f64,
+    /// Serial number of the simulated glove pair; seeds its hidden sensor model.
+    pub glove_serial: u64,
 }
 
 impl Default for SimOperatorConfig {
@@ -194,6 +196,7 @@ impl Default for SimOperatorConfig {
             glove_gain_spread: 0.15,
             glove_offset_spread_rad: 0.1,
             glove_noise_rad: 0.002,
+            glove_serial: 1,
         }
     }
 }

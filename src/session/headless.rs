@@ -34,7 +34,10 @@ pub fn run_headless(options: &HeadlessOptions) -> anyhow::Result<RunSummary> {
 }
 
 /// Run a scenario with extra observers (collectors, recorders) attached to the loop.
-pub fn run_headless_with(options: &HeadlessOptions, observers: Vec<Box<dyn TickObserver>>) -> anyhow::Result<RunSummary> {
+pub fn run_headless_with(
+    options: &HeadlessOptions,
+    observers: Vec<Box<dyn TickObserver>>,
+) -> anyhow::Result<RunSummary> {
     let rig = LoadedRig::load(&options.rig)?;
     let session = load_session(options.session.as_deref())?;
     let scenario = Scenario::load(&options.scenario)?;

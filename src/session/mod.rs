@@ -1,6 +1,7 @@
 //! The session engine: builds a station from a rig, runs the control loop on its thread, and feeds
 //! its ticks to observers. The GUI and headless mode both drive it.
 
+pub mod calibration;
 pub mod cameras;
 pub mod collector;
 pub mod control_loop;

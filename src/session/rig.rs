@@ -36,7 +36,8 @@ pub fn start_posture(rig: &RigConfig, limits: &JointLimits) -> JointVector {
             Side::Right => &rig.kinematics.rest_posture_right,
         };
         q.set_block(Block::arm(side), rest);
-        let flat = crate::sim::operator::held_posture(crate::sim::operator::HeldPose::Flat);
+        let flat =
+            crate::retarget::glove::pose_targets(crate::retarget::glove::CalibrationPose::Flat);
         q.set_block(Block::hand(side), &flat);
     }
     limits.clamp(&mut q);

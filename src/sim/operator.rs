@@ -12,6 +12,7 @@ use crate::clock::{NS_PER_S, ns_to_secs, secs_to_ns};
 use crate::config::SimOperatorConfig;
 use crate::devices::{GloveSample, Gloves, Stamped, TrackerPose, WristTrackers};
 use crate::layout::{FINGERS, HAND_DOF, JOINTS_PER_FINGER, Side, wuji_hand_limits};
+use crate::retarget::glove::{CalibrationPose, pose_targets};
 use nalgebra::{UnitQuaternion, Vector3};
 use std::f64::consts::TAU;
 use std::sync::{Arc, Mutex};
@@ -52,14 +53,6 @@ pub struct GloveSensorModel {
     pub offset_rad: [f64; HAND_DOF],
 }
 
-/// A calibration posture the operator can be asked to hold.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum HeldPose {
-    Flat,
-    Fist,
-    Spread,
-}
-
 const STREAM_GLOVE_NOISE: u64 = 11;
 const STREAM_TRACKER_NOISE: u64 = 13;
 const STREAM_PARAMS: u64 = 17;
@@ -74,7 +67,7 @@ pub struct SimOperator {
     sensors: [GloveSensorModel; 2],
     dropouts: Vec<Dropout>,
     intents: [HandIntent; 2],
-    held_pose: Option<HeldPose>,
+    held_pose: Option<CalibrationPose>,
 }
 
 impl SimOperator {
@@ -129,7 +122,7 @@ impl SimOperator {
     }
 
     /// Ask the operator to hold a calibration posture (None: move freely again).
-    pub fn hold_pose(&mut self, pose: Option<HeldPose>) {
+    pub fn hold_pose(&mut self, pose: Option<CalibrationPose>) {
         self.held_pose = pose;
     }
 
@@ -177,7 +170,7 @@ impl SimOperator {
         let limits = wuji_hand_limits();
         let t = ns_to_secs(t_ns);
         let mut q = match self.held_pose {
-            Some(pose) => held_posture(pose),
+            Some(pose) => pose_targets(pose),
             None => self.free_posture(side, t),
         };
         if let HandIntent::Match {
@@ -329,15 +322,6 @@ pub fn synergy_posture(closure: f64, spread: f64, opposition: f64) -> [f64; HAND
         }
     }
     q
-}
-
-/// The posture each calibration pose stands for.
-pub fn held_posture(pose: HeldPose) -> [f64; HAND_DOF] {
-    match pose {
-        HeldPose::Flat => synergy_posture(0.0, 0.0, 0.0),
-        HeldPose::Fist => synergy_posture(1.0, 0.0, 0.6),
-        HeldPose::Spread => synergy_posture(0.0, 1.0, 0.0),
-    }
 }
 
 /// A handle to one operator shared by its tracker and glove views and by the scenario runner.
