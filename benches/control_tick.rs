@@ -2,10 +2,9 @@
 //! the safety stage. Criterion gives the distribution; a second pass prints median and p99 directly.
 //! Run: `cargo bench --bench control_tick`.
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use dexloop::config::{RigConfig, SessionConfig};
 use dexloop::control::{ControlCore, ControlInputs, ControlRequest};
-use dexloop::devices::{Gloves, Robot, WristTrackers};
 use dexloop::layout::Side;
 use dexloop::retarget::Retargeter;
 use dexloop::session::rig::build_devices;
@@ -47,28 +46,54 @@ fn setup() -> (ControlCore, Vec<(ControlInputs, u64)>) {
     (core, stream)
 }
 
-fn bench_tick(c: &mut Criterion) {
-    let (mut core, stream) = setup();
+/// Input `k` of an endless stream: the recorded stream replayed with all stamps moved forward, so
+/// samples stay fresh and the core keeps doing the full teleop work.
+fn input_at(stream: &[(ControlInputs, u64)], k: u64) -> (ControlInputs, u64) {
     let n = stream.len() as u64;
     let period = stream[1].1 - stream[0].1;
-    let mut k = 0u64;
+    let shift = (k / n) * n * period;
+    let (inputs, now) = &stream[(k % n) as usize];
+    let mut inputs = inputs.clone();
+    if let Some(r) = inputs.robot.as_mut() {
+        r.capture_ns += shift;
+    }
+    for i in 0..2 {
+        if let Some(t) = inputs.trackers[i].as_mut() {
+            t.capture_ns += shift;
+        }
+        if let Some(g) = inputs.gloves[i].as_mut() {
+            g.capture_ns += shift;
+        }
+    }
+    (inputs, now + shift)
+}
+
+fn bench_tick(c: &mut Criterion) {
+    let (mut core, stream) = setup();
+    let mut k = stream.len() as u64;
     c.bench_function("control_tick_teleop", |b| {
-        b.iter(|| {
-            let (inputs, now) = &stream[(k % n) as usize];
-            // Keep time moving forward so stale checks behave as in a live loop.
-            let t = now + (k / n) * n * period;
-            k += 1;
-            black_box(core.step(black_box(inputs), t))
-        })
+        b.iter_batched(
+            || {
+                k += 1;
+                input_at(&stream, k)
+            },
+            |(inputs, t)| black_box(core.step(black_box(&inputs), t)),
+            BatchSize::SmallInput,
+        )
     });
 
     let mut samples = Vec::with_capacity(20_000);
-    for i in 0..20_000u64 {
-        let (inputs, now) = &stream[(i % n) as usize];
-        let t = now + (k / n + 1 + i / n) * n * period;
+    for _ in 0..20_000u64 {
+        k += 1;
+        let (inputs, t) = input_at(&stream, k);
         let start = Instant::now();
-        black_box(core.step(inputs, t));
+        let out = black_box(core.step(&inputs, t));
         samples.push(start.elapsed().as_nanos() as f64 / 1e3);
+        assert_eq!(
+            out.frame.map(|f| f.operator_live),
+            Some([true; 4]),
+            "bench left teleop"
+        );
     }
     samples.sort_by(f64::total_cmp);
     let q = |p: f64| samples[((samples.len() - 1) as f64 * p) as usize];

@@ -1,0 +1,96 @@
+//! Every TOML file shipped in devices/ parses, validates and round-trips; bad fields are reported
+//! with the file, the field and the reason.
+
+use dexloop::config::{ConfigError, RigConfig, SessionConfig, parse_toml, to_toml};
+use dexloop::retarget::glove::GloveCalibration;
+use std::path::{Path, PathBuf};
+
+fn devices() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("devices")
+}
+
+fn toml_files(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let p = entry.unwrap().path();
+        if p.is_dir() {
+            out.extend(toml_files(&p));
+        } else if p.extension().is_some_and(|e| e == "toml") {
+            out.push(p);
+        }
+    }
+    out.sort();
+    out
+}
+
+fn round_trip<T>(path: &Path)
+where
+    T: serde::Serialize
+        + serde::de::DeserializeOwned
+        + dexloop::config::Validate
+        + PartialEq
+        + std::fmt::Debug,
+{
+    let text = std::fs::read_to_string(path).unwrap();
+    let first: T = parse_toml(&text, path).unwrap_or_else(|e| panic!("{e}"));
+    let again: T = parse_toml(&to_toml(&first).unwrap(), path).unwrap();
+    assert_eq!(first, again, "{} does not round-trip", path.display());
+}
+
+#[test]
+fn every_shipped_toml_parses_and_round_trips() {
+    let files = toml_files(&devices());
+    assert!(files.len() >= 3, "{files:?}");
+    for path in &files {
+        let name = path.file_name().unwrap().to_string_lossy().to_string();
+        if path.parent().unwrap().ends_with("calibration") {
+            let cal = GloveCalibration::load(path).unwrap();
+            let text = toml::to_string(&cal).unwrap();
+            let back: GloveCalibration = toml::from_str(&text).unwrap();
+            assert_eq!(cal, back);
+        } else if name.starts_with("session") {
+            round_trip::<SessionConfig>(path);
+        } else {
+            round_trip::<RigConfig>(path);
+        }
+    }
+}
+
+fn rig_error(edit: impl Fn(&str) -> String) -> String {
+    let path = devices().join("sim.toml");
+    let text = edit(&std::fs::read_to_string(&path).unwrap());
+    let err: ConfigError = parse_toml::<RigConfig>(&text, &path).unwrap_err();
+    err.to_string()
+}
+
+#[test]
+fn errors_name_file_field_and_reason() {
+    let unknown = rig_error(|t| t.replace("lag_s = 0.05", "lag_s = 0.05\nlag_ms = 50"));
+    assert!(
+        unknown.contains("sim.toml") && unknown.contains("robot") && unknown.contains("lag_ms"),
+        "{unknown}"
+    );
+    let wrong_type = rig_error(|t| t.replace("rate_hz = 90.0", "rate_hz = \"fast\""));
+    assert!(
+        wrong_type.contains("trackers") && wrong_type.contains("expected f64"),
+        "{wrong_type}"
+    );
+    let semantic = rig_error(|t| t.replace("lag_s = 0.05", "lag_s = -1.0"));
+    assert!(
+        semantic.contains("robot.lag_s") && semantic.contains("must be > 0"),
+        "{semantic}"
+    );
+
+    let session_path = Path::new("session.toml");
+    let err = parse_toml::<SessionConfig>("[chunk]\nhorizon = 32\nexecuted = 40\n", session_path)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("session.toml") && err.contains("chunk.executed"),
+        "{err}"
+    );
+    let err = parse_toml::<SessionConfig>("[dagger]\nblend = 2.0\n", session_path)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("dagger") && err.contains("blend"), "{err}");
+}
