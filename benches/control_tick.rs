@@ -25,10 +25,7 @@ fn setup() -> (ControlCore, Vec<(ControlInputs, u64)>) {
     let mut stream = Vec::new();
     for k in 0..2000u64 {
         let now = k * period;
-        let mut inputs = ControlInputs {
-            robot: devices.robot.state(now),
-            ..Default::default()
-        };
+        let mut inputs = ControlInputs { robot: devices.robot.state(now), ..Default::default() };
         for side in Side::BOTH {
             inputs.trackers[side.index()] = devices.trackers.latest(side, now);
             inputs.gloves[side.index()] = devices.gloves.latest(side, now);
@@ -89,11 +86,7 @@ fn bench_tick(c: &mut Criterion) {
         let start = Instant::now();
         let out = black_box(core.step(&inputs, t));
         samples.push(start.elapsed().as_nanos() as f64 / 1e3);
-        assert_eq!(
-            out.frame.map(|f| f.operator_live),
-            Some([true; 4]),
-            "bench left teleop"
-        );
+        assert_eq!(out.frame.map(|f| f.operator_live), Some([true; 4]), "bench left teleop");
     }
     samples.sort_by(f64::total_cmp);
     let q = |p: f64| samples[((samples.len() - 1) as f64 * p) as usize];

@@ -65,17 +65,11 @@ pub enum BenchCommand {
 /// The crate root, for finding the default rig and scenarios when run through cargo.
 pub fn project_root() -> PathBuf {
     let here = PathBuf::from(".");
-    if here.join("devices/sim.toml").exists() {
-        here
-    } else {
-        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-    }
+    if here.join("devices/sim.toml").exists() { here } else { PathBuf::from(env!("CARGO_MANIFEST_DIR")) }
 }
 
 fn rig_path(cli: &Cli) -> PathBuf {
-    cli.rig
-        .clone()
-        .unwrap_or_else(|| project_root().join("devices/sim.toml"))
+    cli.rig.clone().unwrap_or_else(|| project_root().join("devices/sim.toml"))
 }
 
 /// Run the parsed command line.
@@ -83,11 +77,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     let rig = rig_path(&cli);
     match &cli.command {
         None => run_default(&rig, cli.session.as_deref()),
-        Some(Command::Headless {
-            scenario,
-            clock,
-            command_log,
-        }) => {
+        Some(Command::Headless { scenario, clock, command_log }) => {
             let options = HeadlessOptions {
                 rig,
                 session: cli.session.clone(),
@@ -99,18 +89,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             println!("{}", serde_json::to_string_pretty(&summary)?);
             Ok(())
         }
-        Some(Command::Bench {
-            what: BenchCommand::Jitter { seconds, load },
-        }) => bench_jitter(&rig, cli.session.as_deref(), *seconds, *load),
+        Some(Command::Bench { what: BenchCommand::Jitter { seconds, load } }) => {
+            bench_jitter(&rig, cli.session.as_deref(), *seconds, *load)
+        }
         Some(Command::Calibrate { out }) => calibrate(&rig, out.as_deref()),
         Some(Command::Config) => {
             let loaded = LoadedRig::load(&rig)?;
             let session = load_session(cli.session.as_deref())?;
-            println!(
-                "# rig: {}\n{}",
-                rig.display(),
-                crate::config::to_toml(&loaded.config)?
-            );
+            println!("# rig: {}\n{}", rig.display(), crate::config::to_toml(&loaded.config)?);
             println!("# session\n{}", crate::config::to_toml(&session)?);
             Ok(())
         }
@@ -120,10 +106,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 /// With no command: the operator console where there is a display, else the demo scenario.
 fn run_default(rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
     let scenario = project_root().join("tests/scenarios/demo.toml");
-    eprintln!(
-        "dexloop: no display console in this build; running the demo scenario {}",
-        scenario.display()
-    );
+    eprintln!("dexloop: no display console in this build; running the demo scenario {}", scenario.display());
     let options = HeadlessOptions {
         rig: rig.to_path_buf(),
         session: session.map(Path::to_path_buf),
@@ -136,12 +119,7 @@ fn run_default(rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn bench_jitter(
-    rig: &Path,
-    session: Option<&Path>,
-    seconds: f64,
-    load: bool,
-) -> anyhow::Result<()> {
+fn bench_jitter(rig: &Path, session: Option<&Path>, seconds: f64, load: bool) -> anyhow::Result<()> {
     let loaded = LoadedRig::load(rig)?;
     let options = StationOptions {
         session: load_session(session)?,
@@ -154,45 +132,30 @@ fn bench_jitter(
     let mut station = Station::build(&loaded, options, None)?;
     let (observer, starts) = JitterObserver::new();
     station.control_loop.add_observer(Box::new(observer));
-    station
-        .control_loop
-        .schedule(secs_to_ns(0.2), Scenario::engage_teleop_command());
+    station.control_loop.schedule(secs_to_ns(0.2), Scenario::engage_teleop_command());
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let spinner = if load {
         let stop = stop.clone();
-        Some(
-            std::thread::Builder::new()
-                .name("load".into())
-                .spawn(move || {
-                    let mut x = 0u64;
-                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                        x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
-                        std::hint::black_box(x);
-                    }
-                })?,
-        )
+        Some(std::thread::Builder::new().name("load".into()).spawn(move || {
+            let mut x = 0u64;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                std::hint::black_box(x);
+            }
+        })?)
     } else {
         None
     };
     let start_ns = station.control_loop.start_ns();
     let handle = station.control_loop.spawn(Some(secs_to_ns(seconds)))?;
-    handle
-        .join()
-        .map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
+    handle.join().map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     if let Some(s) = spinner {
-        s.join()
-            .map_err(|_| anyhow::anyhow!("the load thread panicked"))?;
+        s.join().map_err(|_| anyhow::anyhow!("the load thread panicked"))?;
     }
-    let starts = starts
-        .lock()
-        .map_err(|_| anyhow::anyhow!("jitter log poisoned"))?
-        .clone();
+    let starts = starts.lock().map_err(|_| anyhow::anyhow!("jitter log poisoned"))?.clone();
     let report = jitter_report(&starts, start_ns, period_ns);
-    println!(
-        "{}",
-        serde_json::to_string_pretty(&report).context("encoding the report")?
-    );
+    println!("{}", serde_json::to_string_pretty(&report).context("encoding the report")?);
     Ok(())
 }
 
@@ -202,15 +165,8 @@ fn calibrate(rig: &Path, out: Option<&Path>) -> anyhow::Result<()> {
     use crate::sim::operator::{SharedOperator, SimOperator};
     let loaded = LoadedRig::load(rig)?;
     let GlovesConfig::Sim { rate_hz: glove_hz } = loaded.config.gloves;
-    let TrackersConfig::Sim {
-        rate_hz: tracker_hz,
-    } = loaded.config.trackers;
-    let operator = SharedOperator::new(SimOperator::new(
-        loaded.config.operator.clone(),
-        0,
-        tracker_hz,
-        glove_hz,
-    ));
+    let TrackersConfig::Sim { rate_hz: tracker_hz } = loaded.config.trackers;
+    let operator = SharedOperator::new(SimOperator::new(loaded.config.operator.clone(), 0, tracker_hz, glove_hz));
     let mut gloves = operator.clone();
     let calibration = calibrate_gloves(
         &mut gloves,
@@ -223,9 +179,7 @@ fn calibrate(rig: &Path, out: Option<&Path>) -> anyhow::Result<()> {
         },
         |_| {},
     )?;
-    let path = out
-        .map(Path::to_path_buf)
-        .unwrap_or_else(|| loaded.dir.join(&loaded.config.calibration.gloves));
+    let path = out.map(Path::to_path_buf).unwrap_or_else(|| loaded.dir.join(&loaded.config.calibration.gloves));
     calibration.save(&path)?;
     eprintln!("calibration: saved {}", path.display());
     Ok(())

@@ -32,14 +32,8 @@ pub struct RealClock {
 
 impl Default for RealClock {
     fn default() -> Self {
-        let origin_unix_ns = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map(|d| d.as_nanos() as u64)
-            .unwrap_or(0);
-        RealClock {
-            origin: Instant::now(),
-            origin_unix_ns,
-        }
+        let origin_unix_ns = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
+        RealClock { origin: Instant::now(), origin_unix_ns }
     }
 }
 
@@ -79,9 +73,7 @@ pub struct VirtualClock {
 
 impl VirtualClock {
     pub fn starting_at(origin_ns: u64) -> Self {
-        VirtualClock {
-            now_ns: Arc::new(AtomicU64::new(origin_ns)),
-        }
+        VirtualClock { now_ns: Arc::new(AtomicU64::new(origin_ns)) }
     }
 
     pub fn advance_ns(&self, delta_ns: u64) {

@@ -60,12 +60,7 @@ pub enum Block {
 }
 
 impl Block {
-    pub const ALL: [Block; 4] = [
-        Block::ArmLeft,
-        Block::HandLeft,
-        Block::ArmRight,
-        Block::HandRight,
-    ];
+    pub const ALL: [Block; 4] = [Block::ArmLeft, Block::HandLeft, Block::ArmRight, Block::HandRight];
 
     pub fn arm(side: Side) -> Block {
         match side {
@@ -120,11 +115,7 @@ impl Block {
             Block::ArmRight => ARM_DOF + HAND_LATENT_DIM,
             Block::HandRight => 2 * ARM_DOF + HAND_LATENT_DIM,
         };
-        let len = if self.is_hand() {
-            HAND_LATENT_DIM
-        } else {
-            ARM_DOF
-        };
+        let len = if self.is_hand() { HAND_LATENT_DIM } else { ARM_DOF };
         start..start + len
     }
 
@@ -135,12 +126,7 @@ impl Block {
 
 /// Name of hand joint `j` (0-based) of `side`, in the Wuji naming `{side}_finger{1..5}_joint{1..4}`.
 pub fn hand_joint_name(side: Side, j: usize) -> String {
-    format!(
-        "{}_finger{}_joint{}",
-        side.name(),
-        j / JOINTS_PER_FINGER + 1,
-        j % JOINTS_PER_FINGER + 1
-    )
+    format!("{}_finger{}_joint{}", side.name(), j / JOINTS_PER_FINGER + 1, j % JOINTS_PER_FINGER + 1)
 }
 
 /// Name of arm joint `j` (0-based) of `side`.
@@ -224,20 +210,12 @@ impl JointVector {
 
     /// Largest absolute per-joint difference to `other`.
     pub fn max_abs_diff(&self, other: &JointVector) -> f64 {
-        self.0
-            .iter()
-            .zip(other.0.iter())
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max)
+        self.0.iter().zip(other.0.iter()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)
     }
 
     /// Largest absolute per-joint difference to `other` within one block.
     pub fn block_max_abs_diff(&self, other: &JointVector, block: Block) -> f64 {
-        self.block(block)
-            .iter()
-            .zip(other.block(block))
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max)
+        self.block(block).iter().zip(other.block(block)).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)
     }
 
     /// Little-endian bytes, for byte-exact determinism checks and binary logs.
@@ -269,9 +247,8 @@ impl<'de> Deserialize<'de> for JointVector {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         let v: Vec<f64> = Vec::deserialize(d)?;
         let len = v.len();
-        JointVector::from_slice(&v).ok_or_else(|| {
-            serde::de::Error::custom(format!("expected {JOINT_DIM} joint values, got {len}"))
-        })
+        JointVector::from_slice(&v)
+            .ok_or_else(|| serde::de::Error::custom(format!("expected {JOINT_DIM} joint values, got {len}")))
     }
 }
 
@@ -307,21 +284,12 @@ impl JointLimits {
 /// Published Wuji hand joint limits (radians), per finger joint, thumb first.
 /// Fingers 2-5 share one set; the thumb has its own.
 pub fn wuji_hand_limits() -> [(f64, f64); HAND_DOF] {
-    const THUMB: [(f64, f64); 4] = [
-        (0.0475, 1.6033),
-        (-0.1387, 0.9324),
-        (-0.4642, 1.5623),
-        (-0.4699, 1.5568),
-    ];
+    const THUMB: [(f64, f64); 4] = [(0.0475, 1.6033), (-0.1387, 0.9324), (-0.4642, 1.5623), (-0.4699, 1.5568)];
     const FINGER: [(f64, f64); 4] = [(-0.16, 1.56), (-0.37, 0.37), (-0.48, 1.55), (-0.47, 1.57)];
     let mut out = [(0.0, 0.0); HAND_DOF];
     for (j, slot) in out.iter_mut().enumerate() {
         let k = j % JOINTS_PER_FINGER;
-        *slot = if finger_of(j) == 0 {
-            THUMB[k]
-        } else {
-            FINGER[k]
-        };
+        *slot = if finger_of(j) == 0 { THUMB[k] } else { FINGER[k] };
     }
     out
 }

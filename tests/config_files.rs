@@ -25,11 +25,7 @@ fn toml_files(dir: &Path) -> Vec<PathBuf> {
 
 fn round_trip<T>(path: &Path)
 where
-    T: serde::Serialize
-        + serde::de::DeserializeOwned
-        + dexloop::config::Validate
-        + PartialEq
-        + std::fmt::Debug,
+    T: serde::Serialize + serde::de::DeserializeOwned + dexloop::config::Validate + PartialEq + std::fmt::Debug,
 {
     let text = std::fs::read_to_string(path).unwrap();
     let first: T = parse_toml(&text, path).unwrap_or_else(|e| panic!("{e}"));
@@ -66,31 +62,16 @@ fn rig_error(edit: impl Fn(&str) -> String) -> String {
 #[test]
 fn errors_name_file_field_and_reason() {
     let unknown = rig_error(|t| t.replace("lag_s = 0.05", "lag_s = 0.05\nlag_ms = 50"));
-    assert!(
-        unknown.contains("sim.toml") && unknown.contains("robot") && unknown.contains("lag_ms"),
-        "{unknown}"
-    );
+    assert!(unknown.contains("sim.toml") && unknown.contains("robot") && unknown.contains("lag_ms"), "{unknown}");
     let wrong_type = rig_error(|t| t.replace("rate_hz = 90.0", "rate_hz = \"fast\""));
-    assert!(
-        wrong_type.contains("trackers") && wrong_type.contains("expected f64"),
-        "{wrong_type}"
-    );
+    assert!(wrong_type.contains("trackers") && wrong_type.contains("expected f64"), "{wrong_type}");
     let semantic = rig_error(|t| t.replace("lag_s = 0.05", "lag_s = -1.0"));
-    assert!(
-        semantic.contains("robot.lag_s") && semantic.contains("must be > 0"),
-        "{semantic}"
-    );
+    assert!(semantic.contains("robot.lag_s") && semantic.contains("must be > 0"), "{semantic}");
 
     let session_path = Path::new("session.toml");
-    let err = parse_toml::<SessionConfig>("[chunk]\nhorizon = 32\nexecuted = 40\n", session_path)
-        .unwrap_err()
-        .to_string();
-    assert!(
-        err.contains("session.toml") && err.contains("chunk.executed"),
-        "{err}"
-    );
-    let err = parse_toml::<SessionConfig>("[dagger]\nblend = 2.0\n", session_path)
-        .unwrap_err()
-        .to_string();
+    let err =
+        parse_toml::<SessionConfig>("[chunk]\nhorizon = 32\nexecuted = 40\n", session_path).unwrap_err().to_string();
+    assert!(err.contains("session.toml") && err.contains("chunk.executed"), "{err}");
+    let err = parse_toml::<SessionConfig>("[dagger]\nblend = 2.0\n", session_path).unwrap_err().to_string();
     assert!(err.contains("dagger") && err.contains("blend"), "{err}");
 }

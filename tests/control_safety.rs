@@ -14,10 +14,7 @@ use std::path::Path;
 fn core() -> ControlCore {
     let rig_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/sim.toml");
     let (rig, dir) = RigConfig::load(&rig_path).unwrap();
-    ControlCore::new(
-        SessionConfig::default(),
-        Retargeter::from_rig(&rig, &dir).unwrap(),
-    )
+    ControlCore::new(SessionConfig::default(), Retargeter::from_rig(&rig, &dir).unwrap())
 }
 
 /// A float that is usually ordinary and sometimes NaN or infinite.
@@ -40,54 +37,27 @@ struct TickInput {
 }
 
 fn tick_input() -> impl Strategy<Value = TickInput> {
-    let robot = proptest::option::weighted(
-        0.9,
-        (
-            prop::collection::vec(wild(-3.0..3.0), JOINT_DIM),
-            0u64..300_000_000,
-        ),
-    );
+    let robot = proptest::option::weighted(0.9, (prop::collection::vec(wild(-3.0..3.0), JOINT_DIM), 0u64..300_000_000));
     let glove = || {
         proptest::option::weighted(
             0.85,
-            (
-                prop::collection::vec(wild(-2.0..3.0), HAND_DOF),
-                0.0..1.0f64,
-                0u64..200_000_000,
-            ),
+            (prop::collection::vec(wild(-2.0..3.0), HAND_DOF), 0.0..1.0f64, 0u64..200_000_000),
         )
     };
     let tracker = || {
-        proptest::option::weighted(
-            0.85,
-            (
-                prop::collection::vec(wild(-2.0..2.0), 6),
-                any::<bool>(),
-                0u64..200_000_000,
-            ),
-        )
+        proptest::option::weighted(0.85, (prop::collection::vec(wild(-2.0..2.0), 6), any::<bool>(), 0u64..200_000_000))
     };
     let request = proptest::option::weighted(0.08, 0u8..5);
-    let reply = proptest::option::weighted(
-        0.1,
-        (prop::collection::vec(wild(-4.0..4.0), 4), 30usize..34),
-    );
-    (
-        robot,
-        glove(),
-        glove(),
-        tracker(),
-        tracker(),
-        request,
-        reply,
-    )
-        .prop_map(|(robot, gl, gr, tl, tr, request, reply)| TickInput {
+    let reply = proptest::option::weighted(0.1, (prop::collection::vec(wild(-4.0..4.0), 4), 30usize..34));
+    (robot, glove(), glove(), tracker(), tracker(), request, reply).prop_map(
+        |(robot, gl, gr, tl, tr, request, reply)| TickInput {
             robot,
             gloves: [gl, gr],
             trackers: [tl, tr],
             request,
             reply,
-        })
+        },
+    )
 }
 
 fn tracker_pose(v: &[f64], valid: bool) -> TrackerPose {
@@ -160,29 +130,13 @@ proptest! {
 fn estop_freezes_the_command_until_released() {
     let mut core = core();
     let period = core.config().control.period_ns();
-    let state = |now: u64| {
-        Stamped::new(
-            now,
-            RobotState {
-                q: JointVector::zeros(),
-                estop: false,
-                fault: None,
-            },
-        )
-    };
-    let mut inputs = ControlInputs {
-        robot: Some(state(0)),
-        ..Default::default()
-    };
+    let state = |now: u64| Stamped::new(now, RobotState { q: JointVector::zeros(), estop: false, fault: None });
+    let mut inputs = ControlInputs { robot: Some(state(0)), ..Default::default() };
     inputs.requests.push(ControlRequest::StartPolicy);
     core.step(&inputs, 0);
     let frozen = core
         .step(
-            &ControlInputs {
-                robot: Some(state(period)),
-                requests: vec![ControlRequest::EStop],
-                ..Default::default()
-            },
+            &ControlInputs { robot: Some(state(period)), requests: vec![ControlRequest::EStop], ..Default::default() },
             period,
         )
         .command

@@ -22,20 +22,12 @@ pub enum ConfigError {
         source: std::io::Error,
     },
     #[error("{file}: field `{field}`: {reason}")]
-    Invalid {
-        file: PathBuf,
-        field: String,
-        reason: String,
-    },
+    Invalid { file: PathBuf, field: String, reason: String },
 }
 
 impl ConfigError {
     pub fn invalid(file: &Path, field: &str, reason: impl Into<String>) -> Self {
-        ConfigError::Invalid {
-            file: file.to_path_buf(),
-            field: field.to_string(),
-            reason: reason.into(),
-        }
+        ConfigError::Invalid { file: file.to_path_buf(), field: field.to_string(), reason: reason.into() }
     }
 }
 
@@ -46,19 +38,11 @@ pub trait Validate {
 }
 
 /// Parse TOML text into `T`, reporting the dotted path of the offending field.
-pub fn parse_toml<T: DeserializeOwned + Validate>(
-    text: &str,
-    file: &Path,
-) -> Result<T, ConfigError> {
-    let de = toml::Deserializer::parse(text)
-        .map_err(|e| ConfigError::invalid(file, "(document)", e.message()))?;
+pub fn parse_toml<T: DeserializeOwned + Validate>(text: &str, file: &Path) -> Result<T, ConfigError> {
+    let de = toml::Deserializer::parse(text).map_err(|e| ConfigError::invalid(file, "(document)", e.message()))?;
     let value: T = serde_path_to_error::deserialize(de).map_err(|e| {
         let path = e.path().to_string();
-        let field = if path.is_empty() || path == "." {
-            "(document)".to_string()
-        } else {
-            path
-        };
+        let field = if path.is_empty() || path == "." { "(document)".to_string() } else { path };
         ConfigError::invalid(file, &field, e.into_inner().message().to_string())
     })?;
     value.validate(file)?;
@@ -67,10 +51,8 @@ pub fn parse_toml<T: DeserializeOwned + Validate>(
 
 /// Read and parse a TOML file.
 pub fn load_toml<T: DeserializeOwned + Validate>(file: &Path) -> Result<T, ConfigError> {
-    let text = std::fs::read_to_string(file).map_err(|source| ConfigError::Read {
-        file: file.to_path_buf(),
-        source,
-    })?;
+    let text =
+        std::fs::read_to_string(file).map_err(|source| ConfigError::Read { file: file.to_path_buf(), source })?;
     parse_toml(&text, file)
 }
 
@@ -81,9 +63,5 @@ pub fn to_toml<T: Serialize>(value: &T) -> Result<String, toml::ser::Error> {
 
 /// Fail with a named field unless `ok`.
 pub(crate) fn ensure(ok: bool, file: &Path, field: &str, reason: &str) -> Result<(), ConfigError> {
-    if ok {
-        Ok(())
-    } else {
-        Err(ConfigError::invalid(file, field, reason))
-    }
+    if ok { Ok(()) } else { Err(ConfigError::invalid(file, field, reason)) }
 }

@@ -222,10 +222,7 @@ impl Default for PolicyEndpointConfig {
             image_keys: vec![
                 ("head".into(), "observation/images/head".into()),
                 ("wrist_left".into(), "observation/images/wrist_left".into()),
-                (
-                    "wrist_right".into(),
-                    "observation/images/wrist_right".into(),
-                ),
+                ("wrist_right".into(), "observation/images/wrist_right".into()),
             ],
             state_key: "observation/state".into(),
             prompt_key: "prompt".into(),
@@ -248,46 +245,16 @@ fn positive(v: f64) -> bool {
 
 impl Validate for RigConfig {
     fn validate(&self, file: &Path) -> Result<(), ConfigError> {
-        ensure(
-            !self.name.trim().is_empty(),
-            file,
-            "name",
-            "must not be empty",
-        )?;
+        ensure(!self.name.trim().is_empty(), file, "name", "must not be empty")?;
         let k = &self.kinematics;
-        ensure(
-            k.rest_posture_left.len() == 7,
-            file,
-            "kinematics.rest_posture_left",
-            "needs 7 values",
-        )?;
-        ensure(
-            k.rest_posture_right.len() == 7,
-            file,
-            "kinematics.rest_posture_right",
-            "needs 7 values",
-        )?;
-        ensure(
-            positive(k.ik.damping),
-            file,
-            "kinematics.ik.damping",
-            "must be > 0",
-        )?;
-        ensure(
-            k.ik.max_iterations > 0,
-            file,
-            "kinematics.ik.max_iterations",
-            "must be > 0",
-        )?;
+        ensure(k.rest_posture_left.len() == 7, file, "kinematics.rest_posture_left", "needs 7 values")?;
+        ensure(k.rest_posture_right.len() == 7, file, "kinematics.rest_posture_right", "needs 7 values")?;
+        ensure(positive(k.ik.damping), file, "kinematics.ik.damping", "must be > 0")?;
+        ensure(k.ik.max_iterations > 0, file, "kinematics.ik.max_iterations", "must be > 0")?;
         let RobotConfig::Sim(r) = &self.robot;
         ensure(positive(r.lag_s), file, "robot.lag_s", "must be > 0")?;
         ensure(r.noise_rad >= 0.0, file, "robot.noise_rad", "must be >= 0")?;
-        ensure(
-            positive(r.state_rate_hz),
-            file,
-            "robot.state_rate_hz",
-            "must be > 0",
-        )?;
+        ensure(positive(r.state_rate_hz), file, "robot.state_rate_hz", "must be > 0")?;
         let TrackersConfig::Sim { rate_hz } = &self.trackers;
         ensure(positive(*rate_hz), file, "trackers.rate_hz", "must be > 0")?;
         let GlovesConfig::Sim { rate_hz } = &self.gloves;
@@ -295,38 +262,13 @@ impl Validate for RigConfig {
         let mut names = std::collections::BTreeSet::new();
         for (i, c) in self.cameras.iter().enumerate() {
             let field = format!("cameras[{i}]");
-            ensure(
-                names.insert(c.name.clone()),
-                file,
-                &format!("{field}.name"),
-                "duplicate camera name",
-            )?;
-            ensure(
-                c.width > 0 && c.height > 0,
-                file,
-                &format!("{field}.width"),
-                "size must be > 0",
-            )?;
-            ensure(
-                positive(c.rate_hz),
-                file,
-                &format!("{field}.rate_hz"),
-                "must be > 0",
-            )?;
+            ensure(names.insert(c.name.clone()), file, &format!("{field}.name"), "duplicate camera name")?;
+            ensure(c.width > 0 && c.height > 0, file, &format!("{field}.width"), "size must be > 0")?;
+            ensure(positive(c.rate_hz), file, &format!("{field}.rate_hz"), "must be > 0")?;
         }
         let o = &self.operator;
-        ensure(
-            o.dropouts_per_min >= 0.0,
-            file,
-            "operator.dropouts_per_min",
-            "must be >= 0",
-        )?;
-        ensure(
-            positive(o.tremor_hz),
-            file,
-            "operator.tremor_hz",
-            "must be > 0",
-        )?;
+        ensure(o.dropouts_per_min >= 0.0, file, "operator.dropouts_per_min", "must be >= 0")?;
+        ensure(positive(o.tremor_hz), file, "operator.tremor_hz", "must be > 0")?;
         ensure(
             self.policy.url.starts_with("ws://") || self.policy.url.starts_with("wss://"),
             file,

@@ -64,10 +64,7 @@ pub struct ChunkConfig {
 
 impl Default for ChunkConfig {
     fn default() -> Self {
-        ChunkConfig {
-            horizon: 32,
-            executed: 25,
-        }
+        ChunkConfig { horizon: 32, executed: 25 }
     }
 }
 
@@ -81,9 +78,7 @@ pub struct SafetyConfig {
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        SafetyConfig {
-            max_step_rad: std::f64::consts::PI / 18.0,
-        }
+        SafetyConfig { max_step_rad: std::f64::consts::PI / 18.0 }
     }
 }
 
@@ -97,9 +92,7 @@ pub struct PolicyTimingConfig {
 
 impl Default for PolicyTimingConfig {
     fn default() -> Self {
-        PolicyTimingConfig {
-            chunk_timeout_s: 2.0,
-        }
+        PolicyTimingConfig { chunk_timeout_s: 2.0 }
     }
 }
 
@@ -147,42 +140,17 @@ fn positive(v: f64) -> bool {
 impl Validate for SessionConfig {
     fn validate(&self, file: &Path) -> Result<(), ConfigError> {
         let c = &self.control;
-        ensure(
-            positive(c.rate_hz) && c.rate_hz <= 1000.0,
-            file,
-            "control.rate_hz",
-            "must be in (0, 1000]",
-        )?;
-        ensure(
-            positive(c.tracker_stale_s),
-            file,
-            "control.tracker_stale_s",
-            "must be > 0",
-        )?;
-        ensure(
-            positive(c.glove_stale_s),
-            file,
-            "control.glove_stale_s",
-            "must be > 0",
-        )?;
-        ensure(
-            positive(c.robot_stale_s),
-            file,
-            "control.robot_stale_s",
-            "must be > 0",
-        )?;
+        ensure(positive(c.rate_hz) && c.rate_hz <= 1000.0, file, "control.rate_hz", "must be in (0, 1000]")?;
+        ensure(positive(c.tracker_stale_s), file, "control.tracker_stale_s", "must be > 0")?;
+        ensure(positive(c.glove_stale_s), file, "control.glove_stale_s", "must be > 0")?;
+        ensure(positive(c.robot_stale_s), file, "control.robot_stale_s", "must be > 0")?;
         ensure(
             (0.0..=1.0).contains(&c.glove_min_confidence),
             file,
             "control.glove_min_confidence",
             "must be in [0, 1]",
         )?;
-        ensure(
-            c.resume_blend_s >= 0.0,
-            file,
-            "control.resume_blend_s",
-            "must be >= 0",
-        )?;
+        ensure(c.resume_blend_s >= 0.0, file, "control.resume_blend_s", "must be >= 0")?;
         let k = &self.chunk;
         ensure(k.horizon >= 3, file, "chunk.horizon", "must be >= 3")?;
         ensure(
@@ -191,38 +159,13 @@ impl Validate for SessionConfig {
             "chunk.executed",
             "must be between 1 and chunk.horizon",
         )?;
-        ensure(
-            positive(self.safety.max_step_rad),
-            file,
-            "safety.max_step_rad",
-            "must be > 0",
-        )?;
-        ensure(
-            positive(self.policy.chunk_timeout_s),
-            file,
-            "policy.chunk_timeout_s",
-            "must be > 0",
-        )?;
+        ensure(positive(self.safety.max_step_rad), file, "safety.max_step_rad", "must be > 0")?;
+        ensure(positive(self.policy.chunk_timeout_s), file, "policy.chunk_timeout_s", "must be > 0")?;
         let d = &self.dagger;
-        ensure(
-            positive(d.rollback_window_s),
-            file,
-            "dagger.rollback_window_s",
-            "must be > 0",
-        )?;
+        ensure(positive(d.rollback_window_s), file, "dagger.rollback_window_s", "must be > 0")?;
         ensure(positive(d.blend_s), file, "dagger.blend_s", "must be > 0")?;
-        ensure(
-            positive(d.align_threshold_rad),
-            file,
-            "dagger.align_threshold_rad",
-            "must be > 0",
-        )?;
-        ensure(
-            (0.0..=1.0).contains(&d.alpha_new),
-            file,
-            "dagger.alpha_new",
-            "must be in [0, 1]",
-        )?;
+        ensure(positive(d.align_threshold_rad), file, "dagger.align_threshold_rad", "must be > 0")?;
+        ensure((0.0..=1.0).contains(&d.alpha_new), file, "dagger.alpha_new", "must be in [0, 1]")?;
         Ok(())
     }
 }

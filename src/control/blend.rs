@@ -14,11 +14,7 @@ pub struct HandBlend {
 
 impl HandBlend {
     pub fn new(from: [f64; HAND_DOF], start_ns: u64, duration_ns: u64) -> Self {
-        HandBlend {
-            from,
-            start_ns,
-            duration_ns,
-        }
+        HandBlend { from, start_ns, duration_ns }
     }
 
     /// Blend fraction at `now_ns`: 0 at the start, 1 from `duration` on.

@@ -15,6 +15,10 @@ pub enum Mode {
     Policy,
     /// Latched emergency stop: hold until released.
     EStop,
+    /// Returning to a point in the rollback window.
+    Rollback,
+    /// DAgger takeover: hands blend from the held command to the operator's live command.
+    Blend,
 }
 
 impl Mode {
@@ -24,7 +28,14 @@ impl Mode {
             Mode::Teleop => "teleop",
             Mode::Policy => "policy",
             Mode::EStop => "estop",
+            Mode::Rollback => "rollback",
+            Mode::Blend => "blend",
         }
+    }
+
+    /// The operator, not the policy, drives the robot.
+    pub fn operator_in_control(self) -> bool {
+        matches!(self, Mode::Teleop | Mode::Blend)
     }
 }
 
@@ -89,6 +100,24 @@ pub enum EventKind {
         request: String,
         reason: String,
     },
+    /// The robot starts back to the point `offset_s` before now (captured at `point_ns`).
+    RollbackStarted {
+        offset_s: f64,
+        point_ns: u64,
+        frames: usize,
+    },
+    /// The robot is at the rollback point and holds there.
+    RollbackReached {
+        point_ns: u64,
+    },
+    /// The operator took over; the correction starts from `rollback_point_ns` when there was a rollback.
+    Takeover {
+        aligned: bool,
+        max_error_rad: f64,
+        rollback_point_ns: Option<u64>,
+    },
+    /// The takeover blend reached alpha = 1.
+    BlendComplete,
 }
 
 /// An event with the tick time it happened at.

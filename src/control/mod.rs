@@ -1,12 +1,19 @@
-//! The deterministic 30 Hz control core and its parts: modes, the safety stage, hand blends and the
-//! policy-source seam. Depends on no I/O module.
+//! The deterministic 30 Hz control core and its parts: modes, teleop input, chunked policy execution,
+//! the DAgger rollback buffer, alignment and takeover blend, alarms, and the safety stage.
+//! Depends on no I/O module.
 
+pub mod alarms;
+pub mod alignment;
 pub mod blend;
+pub mod chunks;
 pub mod core;
 pub mod events;
 pub mod policy_source;
+pub mod rollback;
 pub mod safety;
+pub mod teleop;
 
 pub use self::core::{ControlCore, ControlInputs, ControlRequest, Frame, StepOutput};
+pub use alignment::Alignment;
 pub use events::{AlarmSource, ControlEvent, EventKind, Mode};
 pub use policy_source::{ChunkReply, ChunkRequest, PolicyChunk, PolicyFault, PolicySource};

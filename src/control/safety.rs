@@ -24,11 +24,7 @@ pub struct SafetyStage {
 
 impl SafetyStage {
     pub fn new(limits: JointLimits, max_step_rad: f64) -> Self {
-        SafetyStage {
-            limits,
-            max_step_rad,
-            last: None,
-        }
+        SafetyStage { limits, max_step_rad, last: None }
     }
 
     /// The last executed command, if any.
@@ -95,10 +91,7 @@ mod tests {
     use super::*;
 
     fn limits() -> JointLimits {
-        JointLimits {
-            lower: JointVector([-1.0; JOINT_DIM]),
-            upper: JointVector([1.0; JOINT_DIM]),
-        }
+        JointLimits { lower: JointVector([-1.0; JOINT_DIM]), upper: JointVector([1.0; JOINT_DIM]) }
     }
 
     #[test]

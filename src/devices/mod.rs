@@ -72,11 +72,7 @@ pub struct Image {
 
 impl Image {
     pub fn black(width: u32, height: u32) -> Self {
-        Image {
-            width,
-            height,
-            rgb: Arc::new(vec![0; (width * height * 3) as usize]),
-        }
+        Image { width, height, rgb: Arc::new(vec![0; (width * height * 3) as usize]) }
     }
 }
 

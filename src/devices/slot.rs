@@ -10,17 +10,13 @@ pub struct LatestSlot<T> {
 
 impl<T> Clone for LatestSlot<T> {
     fn clone(&self) -> Self {
-        LatestSlot {
-            inner: Arc::clone(&self.inner),
-        }
+        LatestSlot { inner: Arc::clone(&self.inner) }
     }
 }
 
 impl<T: Clone> Default for LatestSlot<T> {
     fn default() -> Self {
-        LatestSlot {
-            inner: Arc::new(Mutex::new((0, None))),
-        }
+        LatestSlot { inner: Arc::new(Mutex::new((0, None))) }
     }
 }
 
@@ -32,11 +28,7 @@ impl<T: Clone> LatestSlot<T> {
     }
 
     pub fn get(&self) -> Option<T> {
-        self.inner
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .1
-            .clone()
+        self.inner.lock().unwrap_or_else(|p| p.into_inner()).1.clone()
     }
 
     /// The newest value and how many values have been written so far.

@@ -33,10 +33,7 @@ pub(crate) struct SerialChain<const N: usize> {
 impl<const N: usize> SerialChain<N> {
     /// Build from the joints of a root-to-tip chain (as [`super::urdf::UrdfModel::chain`] gives them).
     pub fn from_joints(joints: &[&UrdfJoint], file: &Path, what: &str) -> Result<Self, UrdfError> {
-        let found = joints
-            .iter()
-            .filter(|j| j.kind == JointKind::Revolute)
-            .count();
+        let found = joints.iter().filter(|j| j.kind == JointKind::Revolute).count();
         if found != N {
             return Err(UrdfError::WrongJointCount {
                 file: file.to_path_buf(),
@@ -46,10 +43,7 @@ impl<const N: usize> SerialChain<N> {
             });
         }
         let mut root_from_first_parent = Isometry3::identity();
-        let mut steps = [RevoluteStep {
-            prev_from_joint: Isometry3::identity(),
-            axis: Vector3::x_axis(),
-        }; N];
+        let mut steps = [RevoluteStep { prev_from_joint: Isometry3::identity(), axis: Vector3::x_axis() }; N];
         let mut limits_rad = [(0.0, 0.0); N];
         // Fixed transforms seen since the last revolute joint, folded into the next one.
         let mut pending = Isometry3::identity();
@@ -64,10 +58,7 @@ impl<const N: usize> SerialChain<N> {
                     }
                 }
                 (JointKind::Revolute, limits) => {
-                    steps[k] = RevoluteStep {
-                        prev_from_joint: pending * joint.parent_from_joint(),
-                        axis: joint.axis,
-                    };
+                    steps[k] = RevoluteStep { prev_from_joint: pending * joint.parent_from_joint(), axis: joint.axis };
                     // The parser guarantees revolute joints have limits; keep a zero range otherwise.
                     limits_rad[k] = limits.unwrap_or((0.0, 0.0));
                     pending = Isometry3::identity();
@@ -75,12 +66,7 @@ impl<const N: usize> SerialChain<N> {
                 }
             }
         }
-        Ok(SerialChain {
-            root_from_first_parent,
-            steps,
-            last_from_tip: pending,
-            limits_rad,
-        })
+        Ok(SerialChain { root_from_first_parent, steps, last_from_tip: pending, limits_rad })
     }
 
     /// `root_from_tip` at joint positions `q_rad`.

@@ -26,24 +26,14 @@ pub struct ArmClutch {
 impl ArmClutch {
     /// A released clutch; `world_from_space` turns tracker motion into robot-world motion.
     pub fn new(world_from_space: UnitQuaternion<f64>) -> ArmClutch {
-        ArmClutch {
-            world_from_space,
-            anchor: None,
-        }
+        ArmClutch { world_from_space, anchor: None }
     }
 
     /// Anchor the mapping: the tracker at `space_from_tracker` now means the end effector at
     /// `world_from_ee`. Returns false (and stays released) if either pose is not finite.
-    pub fn engage(
-        &mut self,
-        space_from_tracker: &Isometry3<f64>,
-        world_from_ee: &Isometry3<f64>,
-    ) -> bool {
+    pub fn engage(&mut self, space_from_tracker: &Isometry3<f64>, world_from_ee: &Isometry3<f64>) -> bool {
         let ok = is_finite(space_from_tracker) && is_finite(world_from_ee);
-        self.anchor = ok.then_some(Anchor {
-            space_from_tracker: *space_from_tracker,
-            world_from_ee: *world_from_ee,
-        });
+        self.anchor = ok.then_some(Anchor { space_from_tracker: *space_from_tracker, world_from_ee: *world_from_ee });
         ok
     }
 
@@ -66,30 +56,19 @@ impl ArmClutch {
             return None;
         }
         let r_ws = self.world_from_space;
-        let moved_space_m =
-            space_from_tracker.translation.vector - anchor.space_from_tracker.translation.vector;
+        let moved_space_m = space_from_tracker.translation.vector - anchor.space_from_tracker.translation.vector;
         let position_m = anchor.world_from_ee.translation.vector + r_ws * moved_space_m;
         // R_ws R R0^-1 R_ws^-1 is the tracker's rotation since engaging with its axis turned into the
         // world frame; building it from the rotated axis keeps "no rotation" exactly the identity.
-        let turned_space =
-            space_from_tracker.rotation * anchor.space_from_tracker.rotation.inverse();
-        let turned_world = UnitQuaternion::from_scaled_axis_eps(
-            r_ws * turned_space.scaled_axis(),
-            NEGLIGIBLE_ROTATION_RAD,
-        );
-        Some(Isometry3::from_parts(
-            Translation3::from(position_m),
-            turned_world * anchor.world_from_ee.rotation,
-        ))
+        let turned_space = space_from_tracker.rotation * anchor.space_from_tracker.rotation.inverse();
+        let turned_world =
+            UnitQuaternion::from_scaled_axis_eps(r_ws * turned_space.scaled_axis(), NEGLIGIBLE_ROTATION_RAD);
+        Some(Isometry3::from_parts(Translation3::from(position_m), turned_world * anchor.world_from_ee.rotation))
     }
 }
 
 fn is_finite(pose: &Isometry3<f64>) -> bool {
-    pose.translation
-        .vector
-        .iter()
-        .chain(pose.rotation.coords.iter())
-        .all(|v| v.is_finite())
+    pose.translation.vector.iter().chain(pose.rotation.coords.iter()).all(|v| v.is_finite())
 }
 
 #[cfg(test)]
@@ -106,8 +85,7 @@ mod tests {
     }
 
     fn close(a: &Isometry3<f64>, b: &Isometry3<f64>) -> bool {
-        (a.translation.vector - b.translation.vector).norm() < 1e-12
-            && a.rotation.angle_to(&b.rotation) < 1e-9
+        (a.translation.vector - b.translation.vector).norm() < 1e-12 && a.rotation.angle_to(&b.rotation) < 1e-9
     }
 
     #[test]
@@ -143,16 +121,12 @@ mod tests {
         let moved = Isometry3::from_parts(Translation3::new(1.1, 2.0, 0.5), tracker0.rotation);
         let target = clutch.target(&moved).unwrap();
         assert!((target.translation.vector - Vector3::new(0.4, -0.1, 0.1)).norm() < 1e-12);
-        assert!(
-            target.rotation.angle_to(&ee0.rotation) < 1e-12,
-            "no rotation, no turn"
-        );
+        assert!(target.rotation.angle_to(&ee0.rotation) < 1e-12, "no rotation, no turn");
     }
 
     #[test]
     fn rotation_delta_is_applied_about_the_world_axis() {
-        let r_ws =
-            UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, std::f64::consts::FRAC_PI_2));
+        let r_ws = UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, std::f64::consts::FRAC_PI_2));
         let mut clutch = ArmClutch::new(r_ws);
         let tracker0 = pose([0.0; 3], [0.2, -0.4, 0.1]);
         let ee0 = pose([0.3, 0.0, 0.0], [0.0, 0.5, 0.0]);
@@ -174,20 +148,13 @@ mod tests {
         clutch.release();
         // The operator brings their hand back, then engages again: the arm must not move.
         clutch.engage(&pose([0.0; 3], [0.0; 3]), &ee_after);
-        assert!(close(
-            &clutch.target(&pose([0.0; 3], [0.0; 3])).unwrap(),
-            &ee_after
-        ));
+        assert!(close(&clutch.target(&pose([0.0; 3], [0.0; 3])).unwrap(), &ee_after));
         let further = clutch.target(&pose([0.1, 0.0, 0.0], [0.0; 3])).unwrap();
         assert!((further.translation.vector - Vector3::new(0.7, 0.0, 0.0)).norm() < 1e-12);
     }
 
     fn any_pose() -> impl Strategy<Value = Isometry3<f64>> {
-        (
-            prop::array::uniform3(-2.0..2.0f64),
-            prop::array::uniform3(-3.0..3.0f64),
-        )
-            .prop_map(|(p, r)| pose(p, r))
+        (prop::array::uniform3(-2.0..2.0f64), prop::array::uniform3(-3.0..3.0f64)).prop_map(|(p, r)| pose(p, r))
     }
 
     proptest! {

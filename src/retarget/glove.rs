@@ -3,9 +3,7 @@
 
 use crate::config::{ConfigError, Validate, ensure};
 use crate::devices::GloveSample;
-use crate::layout::{
-    FINGERS, HAND_DOF, JOINTS_PER_FINGER, Side, hand_joint_name, wuji_hand_limits,
-};
+use crate::layout::{FINGERS, HAND_DOF, JOINTS_PER_FINGER, Side, hand_joint_name, wuji_hand_limits};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -22,14 +20,9 @@ pub enum CalibrationError {
     NoSamples { pose: CalibrationPose },
     /// A sample held a NaN or infinite reading.
     #[error("{joint}: non-finite glove reading in the {pose} pose")]
-    NonFinite {
-        pose: CalibrationPose,
-        joint: String,
-    },
+    NonFinite { pose: CalibrationPose, joint: String },
     /// A sensor did not follow the joint between the poses.
-    #[error(
-        "{joint}: glove sensor moved only {range_rad:.4} rad across the calibration poses; check the glove fit"
-    )]
+    #[error("{joint}: glove sensor moved only {range_rad:.4} rad across the calibration poses; check the glove fit")]
     SensorDidNotMove { joint: String, range_rad: f64 },
     /// The calibration file could not be read, parsed or validated.
     #[error(transparent)]
@@ -63,10 +56,7 @@ pub struct HandMap {
 impl HandMap {
     /// Sensor angles taken as joint angles unchanged.
     pub fn identity() -> HandMap {
-        HandMap {
-            gain: [1.0; HAND_DOF],
-            offset_rad: [0.0; HAND_DOF],
-        }
+        HandMap { gain: [1.0; HAND_DOF], offset_rad: [0.0; HAND_DOF] }
     }
 
     /// Joint angles (rad) for a glove sample, clamped into `limits`. A non-finite reading gives the
@@ -87,24 +77,9 @@ impl HandMap {
             let joint = hand_joint_name(side, j);
             let field = |name: &str| format!("{}.{name}[{j}]", side.name());
             let gain = self.gain[j];
-            ensure(
-                gain.is_finite(),
-                file,
-                &field("gain"),
-                &format!("{joint}: must be finite"),
-            )?;
-            ensure(
-                gain != 0.0,
-                file,
-                &field("gain"),
-                &format!("{joint}: must not be zero"),
-            )?;
-            ensure(
-                self.offset_rad[j].is_finite(),
-                file,
-                &field("offset_rad"),
-                &format!("{joint}: must be finite"),
-            )?;
+            ensure(gain.is_finite(), file, &field("gain"), &format!("{joint}: must be finite"))?;
+            ensure(gain != 0.0, file, &field("gain"), &format!("{joint}: must not be zero"))?;
+            ensure(self.offset_rad[j].is_finite(), file, &field("offset_rad"), &format!("{joint}: must be finite"))?;
         }
         Ok(())
     }
@@ -125,11 +100,7 @@ pub enum CalibrationPose {
 
 impl CalibrationPose {
     /// All poses, in the order the operator is asked for them.
-    pub const ALL: [CalibrationPose; 3] = [
-        CalibrationPose::Flat,
-        CalibrationPose::Fist,
-        CalibrationPose::Spread,
-    ];
+    pub const ALL: [CalibrationPose; 3] = [CalibrationPose::Flat, CalibrationPose::Fist, CalibrationPose::Spread];
 
     /// Lower-case name for prompts and logs.
     pub fn name(self) -> &'static str {
@@ -175,9 +146,7 @@ pub fn pose_targets(pose: CalibrationPose) -> [f64; HAND_DOF] {
     for (j, slot) in out.iter_mut().enumerate() {
         let (lo, hi) = limits[j];
         // Where 0 is outside the range (thumb CMC) the flat pose means the nearest limit.
-        *slot = per_finger[j / JOINTS_PER_FINGER][j % JOINTS_PER_FINGER]
-            .max(lo)
-            .min(hi);
+        *slot = per_finger[j / JOINTS_PER_FINGER][j % JOINTS_PER_FINGER].max(lo).min(hi);
     }
     out
 }
@@ -195,10 +164,7 @@ fn mean_angles(
     for sample in samples {
         for (j, (acc, &v)) in sum.iter_mut().zip(&sample.angles_rad).enumerate() {
             if !v.is_finite() {
-                return Err(CalibrationError::NonFinite {
-                    pose,
-                    joint: hand_joint_name(side, j),
-                });
+                return Err(CalibrationError::NonFinite { pose, joint: hand_joint_name(side, j) });
             }
             *acc += v;
         }
@@ -224,29 +190,19 @@ pub fn fit_hand_map(
     for j in 0..HAND_DOF {
         let s = sensors.map(|p| p[j]);
         let t = targets.map(|p| p[j]);
-        let range_rad = s.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b))
-            - s.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+        let range_rad =
+            s.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b)) - s.iter().fold(f64::INFINITY, |a, &b| a.min(b));
         if range_rad < MIN_SENSOR_RANGE_RAD {
-            return Err(CalibrationError::SensorDidNotMove {
-                joint: hand_joint_name(side, j),
-                range_rad,
-            });
+            return Err(CalibrationError::SensorDidNotMove { joint: hand_joint_name(side, j), range_rad });
         }
         let s_mean = s.iter().sum::<f64>() / 3.0;
         let t_mean = t.iter().sum::<f64>() / 3.0;
-        let covariance: f64 = s
-            .iter()
-            .zip(&t)
-            .map(|(si, ti)| (si - s_mean) * (ti - t_mean))
-            .sum();
+        let covariance: f64 = s.iter().zip(&t).map(|(si, ti)| (si - s_mean) * (ti - t_mean)).sum();
         let variance: f64 = s.iter().map(|si| (si - s_mean).powi(2)).sum();
         let gain = covariance / variance;
         // A sensor that moved, but not with the joint, fits a flat line: as useless as a dead one.
         if !gain.is_finite() || gain.abs() < 1e-6 {
-            return Err(CalibrationError::SensorDidNotMove {
-                joint: hand_joint_name(side, j),
-                range_rad,
-            });
+            return Err(CalibrationError::SensorDidNotMove { joint: hand_joint_name(side, j), range_rad });
         }
         map.gain[j] = gain;
         map.offset_rad[j] = t_mean - gain * s_mean;
@@ -296,17 +252,10 @@ impl GloveCalibration {
     /// Validate and write to `file`, replacing it.
     pub fn save(&self, file: &Path) -> Result<(), CalibrationError> {
         self.validate(file)?;
-        let body = crate::config::to_toml(self).map_err(|source| CalibrationError::Serialize {
-            file: file.to_path_buf(),
-            source,
-        })?;
-        let text = format!(
-            "# Glove calibration written by dexloop: joint = offset_rad + gain * sensor.\n\n{body}"
-        );
-        std::fs::write(file, text).map_err(|source| CalibrationError::Write {
-            file: file.to_path_buf(),
-            source,
-        })
+        let body = crate::config::to_toml(self)
+            .map_err(|source| CalibrationError::Serialize { file: file.to_path_buf(), source })?;
+        let text = format!("# Glove calibration written by dexloop: joint = offset_rad + gain * sensor.\n\n{body}");
+        std::fs::write(file, text).map_err(|source| CalibrationError::Write { file: file.to_path_buf(), source })
     }
 }
 
@@ -316,18 +265,9 @@ impl Validate for GloveCalibration {
             self.version == GloveCalibration::VERSION,
             file,
             "version",
-            &format!(
-                "must be {}, found {}",
-                GloveCalibration::VERSION,
-                self.version
-            ),
+            &format!("must be {}, found {}", GloveCalibration::VERSION, self.version),
         )?;
-        ensure(
-            !self.glove.trim().is_empty(),
-            file,
-            "glove",
-            "must not be empty",
-        )?;
+        ensure(!self.glove.trim().is_empty(), file, "glove", "must not be empty")?;
         self.left.validate(file, Side::Left)?;
         self.right.validate(file, Side::Right)
     }
@@ -345,9 +285,7 @@ mod hand_array {
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; HAND_DOF], D::Error> {
         let values = Vec::<f64>::deserialize(d)?;
         let len = values.len();
-        values
-            .try_into()
-            .map_err(|_| D::Error::custom(format!("expected {HAND_DOF} values, got {len}")))
+        values.try_into().map_err(|_| D::Error::custom(format!("expected {HAND_DOF} values, got {len}")))
     }
 }
 
@@ -376,17 +314,14 @@ mod tests {
         fn sample(&self, rng: &mut ChaCha8Rng, joints: &[f64; HAND_DOF]) -> GloveSample {
             GloveSample {
                 angles_rad: std::array::from_fn(|j| {
-                    (joints[j] - self.offset_rad[j]) / self.gain[j]
-                        + rng.random_range(-self.noise_rad..self.noise_rad)
+                    (joints[j] - self.offset_rad[j]) / self.gain[j] + rng.random_range(-self.noise_rad..self.noise_rad)
                 }),
                 confidence: [1.0; HAND_DOF],
             }
         }
 
         fn hold(&self, rng: &mut ChaCha8Rng, pose: CalibrationPose, n: usize) -> Vec<GloveSample> {
-            (0..n)
-                .map(|_| self.sample(rng, &pose_targets(pose)))
-                .collect()
+            (0..n).map(|_| self.sample(rng, &pose_targets(pose))).collect()
         }
     }
 
@@ -399,14 +334,11 @@ mod tests {
                 assert!(limits[j].0 <= p[j] && p[j] <= limits[j].1, "joint {j}");
             }
             let values = poses.map(|p| p[j]);
-            let range = values.iter().cloned().fold(f64::MIN, f64::max)
-                - values.iter().cloned().fold(f64::MAX, f64::min);
+            let range =
+                values.iter().cloned().fold(f64::MIN, f64::max) - values.iter().cloned().fold(f64::MAX, f64::min);
             assert!(range >= 0.1, "joint {j} barely differs between poses");
         }
-        assert_eq!(
-            poses[0][0], limits[0].0,
-            "flat thumb CMC sits on its lower limit"
-        );
+        assert_eq!(poses[0][0], limits[0].0, "flat thumb CMC sits on its lower limit");
         assert_eq!(poses[0][4], 0.0);
     }
 
@@ -426,12 +358,7 @@ mod tests {
             let q: [f64; HAND_DOF] = limits.map(|(lo, hi)| rng.random_range(lo..=hi));
             let got = map.apply(&glove.sample(&mut rng, &q), &limits);
             for j in 0..HAND_DOF {
-                assert!(
-                    (got[j] - q[j]).abs() < 0.02,
-                    "joint {j}: {} vs {}",
-                    got[j],
-                    q[j]
-                );
+                assert!((got[j] - q[j]).abs() < 0.02, "joint {j}: {} vs {}", got[j], q[j]);
             }
         }
     }
@@ -458,32 +385,18 @@ mod tests {
         let flat = glove.hold(&mut rng, CalibrationPose::Flat, 5);
         let fist = glove.hold(&mut rng, CalibrationPose::Fist, 5);
         let err = fit_hand_map(Side::Right, &flat, &fist, &[]).unwrap_err();
-        assert!(
-            matches!(
-                err,
-                CalibrationError::NoSamples {
-                    pose: CalibrationPose::Spread
-                }
-            ),
-            "{err}"
-        );
+        assert!(matches!(err, CalibrationError::NoSamples { pose: CalibrationPose::Spread }), "{err}");
         let mut bad = fist.clone();
         bad[2].angles_rad[0] = f64::NAN;
         let err = fit_hand_map(Side::Right, &flat, &bad, &flat).unwrap_err();
-        assert!(
-            err.to_string().contains("right_finger1_joint1") && err.to_string().contains("fist"),
-            "{err}"
-        );
+        assert!(err.to_string().contains("right_finger1_joint1") && err.to_string().contains("fist"), "{err}");
     }
 
     #[test]
     fn apply_clamps_and_never_returns_nan() {
         let limits = wuji_hand_limits();
         let map = HandMap::identity();
-        let mut sample = GloveSample {
-            angles_rad: [5.0; HAND_DOF],
-            confidence: [1.0; HAND_DOF],
-        };
+        let mut sample = GloveSample { angles_rad: [5.0; HAND_DOF], confidence: [1.0; HAND_DOF] };
         sample.angles_rad[1] = -5.0;
         sample.angles_rad[2] = f64::NAN;
         sample.angles_rad[0] = f64::INFINITY;
@@ -519,30 +432,17 @@ mod tests {
         let good = crate::config::to_toml(&calibration()).unwrap();
         assert!(parse(&good).is_ok());
 
-        let err = parse(&good.replace("version = 1", "version = 2"))
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("`version`") && err.contains("must be 1"),
-            "{err}"
-        );
+        let err = parse(&good.replace("version = 1", "version = 2")).unwrap_err().to_string();
+        assert!(err.contains("`version`") && err.contains("must be 1"), "{err}");
 
         let mut zero = calibration();
         zero.right.gain[5] = 0.0;
-        let err = parse(&crate::config::to_toml(&zero).unwrap())
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("right.gain[5]") && err.contains("right_finger2_joint2"),
-            "{err}"
-        );
+        let err = parse(&crate::config::to_toml(&zero).unwrap()).unwrap_err().to_string();
+        assert!(err.contains("right.gain[5]") && err.contains("right_finger2_joint2"), "{err}");
 
         let short = "version = 1\nglove = \"g\"\n[left]\ngain = [1.0]\noffset_rad = [0.0]\n";
         let err = parse(short).unwrap_err().to_string();
-        assert!(
-            err.contains("left.gain") && err.contains("expected 20 values, got 1"),
-            "{err}"
-        );
+        assert!(err.contains("left.gain") && err.contains("expected 20 values, got 1"), "{err}");
 
         let unknown = format!("{good}\nextra = 3\n");
         assert!(parse(&unknown).unwrap_err().to_string().contains("extra"));
@@ -560,8 +460,7 @@ mod tests {
 
     #[test]
     fn shipped_sim_calibration_loads() {
-        let file =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/calibration/sim_gloves.toml");
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/calibration/sim_gloves.toml");
         let cal = GloveCalibration::load(&file).unwrap();
         assert_eq!(cal.version, GloveCalibration::VERSION);
     }

@@ -56,19 +56,9 @@ impl DlsIk {
         let limits = chain.limits();
         let mut rest = rest_posture;
         for (v, &(lo, hi)) in rest.iter_mut().zip(&limits) {
-            *v = if v.is_finite() {
-                v.max(lo).min(hi)
-            } else {
-                0.5 * (lo + hi)
-            };
+            *v = if v.is_finite() { v.max(lo).min(hi) } else { 0.5 * (lo + hi) };
         }
-        DlsIk {
-            chain,
-            config,
-            rest_posture: rest,
-            limits,
-            max_step_rad: DEFAULT_MAX_STEP_RAD,
-        }
+        DlsIk { chain, config, rest_posture: rest, limits, max_step_rad: DEFAULT_MAX_STEP_RAD }
     }
 
     /// Replace the per-iteration step limit (rad); a value that is not finite and positive is ignored.
@@ -98,11 +88,7 @@ impl DlsIk {
     pub fn clamp(&self, q: &[f64; ARM_DOF]) -> [f64; ARM_DOF] {
         let mut out = *q;
         for ((v, &(lo, hi)), &rest) in out.iter_mut().zip(&self.limits).zip(&self.rest_posture) {
-            *v = if v.is_finite() {
-                v.max(lo).min(hi)
-            } else {
-                rest
-            };
+            *v = if v.is_finite() { v.max(lo).min(hi) } else { rest };
         }
         out
     }
@@ -128,15 +114,8 @@ impl DlsIk {
             let error_m = target_m - flange.translation.vector;
             let error_rad = (target_rotation * flange.rotation.inverse()).scaled_axis();
             let (position_error_m, rotation_error_rad) = (error_m.norm(), error_rad.norm());
-            let converged =
-                position_error_m <= c.tolerance_m && rotation_error_rad <= c.tolerance_rad;
-            let done = IkSolution {
-                q,
-                position_error_m,
-                rotation_error_rad,
-                iterations,
-                converged,
-            };
+            let converged = position_error_m <= c.tolerance_m && rotation_error_rad <= c.tolerance_rad;
+            let done = IkSolution { q, position_error_m, rotation_error_rad, iterations, converged };
             if converged || iterations >= c.max_iterations {
                 return done;
             }
@@ -170,9 +149,8 @@ impl DlsIk {
         e.fixed_rows_mut::<3>(3).copy_from(&weighted_error_rot_m);
         let mut jw = *jacobian;
         jw.fixed_rows_mut::<3>(3).scale_mut(weight);
-        let mut pull = SVector::<f64, ARM_DOF>::from_fn(|i, _| {
-            self.config.null_space_gain * (self.rest_posture[i] - q[i])
-        });
+        let mut pull =
+            SVector::<f64, ARM_DOF>::from_fn(|i, _| self.config.null_space_gain * (self.rest_posture[i] - q[i]));
 
         // A joint resting on a limit that the step pushes further out is locked (its column and
         // pull removed) and the step solved again: clamping it afterwards would break both the
@@ -213,8 +191,7 @@ impl DlsIk {
         // The null-space projector uses its own, much lighter damping: with the task damping, the
         // pull would leak into the task wherever a singular value is below lambda, and IK would
         // settle short of the target. `I - J^T (J J^T + eps² I)^-1 J` is a contraction for any eps.
-        let projector =
-            Cholesky::new(jjt + Matrix6::identity() * (NULL_SPACE_DAMPING * NULL_SPACE_DAMPING))?;
+        let projector = Cholesky::new(jjt + Matrix6::identity() * (NULL_SPACE_DAMPING * NULL_SPACE_DAMPING))?;
         let mut pull_in_null_space = pull - jw.transpose() * projector.solve(&(jw * pull));
         // The projection is only first-order: a large null-space move drags the flange off the
         // target by its second-order terms faster than the task step brings it back.
@@ -232,12 +209,8 @@ fn valid_target(target: &Isometry3<f64>) -> Option<(Vector3<f64>, UnitQuaternion
     let t = target.translation.vector;
     let quaternion = *target.rotation.quaternion();
     let norm = quaternion.norm();
-    let finite = t
-        .iter()
-        .chain(quaternion.coords.iter())
-        .all(|v| v.is_finite());
-    (finite && norm.is_finite() && norm > 1e-6)
-        .then(|| (t, UnitQuaternion::new_unchecked(quaternion / norm)))
+    let finite = t.iter().chain(quaternion.coords.iter()).all(|v| v.is_finite());
+    (finite && norm.is_finite() && norm > 1e-6).then(|| (t, UnitQuaternion::new_unchecked(quaternion / norm)))
 }
 
 #[cfg(test)]
@@ -253,17 +226,11 @@ mod tests {
 
     fn ik() -> DlsIk {
         let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/kinematics/arm7.urdf");
-        DlsIk::new(
-            ArmChain::from_urdf_file(&file).unwrap(),
-            IkConfig::default(),
-            REST,
-        )
+        DlsIk::new(ArmChain::from_urdf_file(&file).unwrap(), IkConfig::default(), REST)
     }
 
     fn within_limits(ik: &DlsIk, q: &[f64; 7]) -> bool {
-        q.iter()
-            .zip(&ik.chain().limits())
-            .all(|(v, (lo, hi))| v.is_finite() && lo <= v && v <= hi)
+        q.iter().zip(&ik.chain().limits()).all(|(v, (lo, hi))| v.is_finite() && lo <= v && v <= hi)
     }
 
     /// Pose errors (m, rad) of the flange at `q` against `target`.
@@ -276,10 +243,7 @@ mod tests {
     /// A random posture in the limits, away from the elbow (straight arm) and wrist singularities
     /// where DLS is deliberately inexact.
     fn random_regular_q(rng: &mut ChaCha8Rng, ik: &DlsIk) -> [f64; 7] {
-        let mut q = ik
-            .chain()
-            .limits()
-            .map(|(lo, hi)| rng.random_range(lo..=hi));
+        let mut q = ik.chain().limits().map(|(lo, hi)| rng.random_range(lo..=hi));
         q[3] = rng.random_range(0.3..2.3);
         q[5] = rng.random_range(-1.1..1.1);
         q
@@ -299,15 +263,8 @@ mod tests {
             let seed = perturbed(&mut rng, &ik, &q_true, 0.1);
             let sol = ik.solve(&target, &seed);
             let (dp, dr) = errors(&ik, &sol.q, &target);
-            assert!(
-                dp < 1e-3 && dr < 0.01,
-                "case {case}: {dp} m, {dr} rad after {} iterations",
-                sol.iterations
-            );
-            assert!(
-                (dp - sol.position_error_m).abs() < 1e-12
-                    && (dr - sol.rotation_error_rad).abs() < 1e-9
-            );
+            assert!(dp < 1e-3 && dr < 0.01, "case {case}: {dp} m, {dr} rad after {} iterations", sol.iterations);
+            assert!((dp - sol.position_error_m).abs() < 1e-12 && (dr - sol.rotation_error_rad).abs() < 1e-9);
             assert!(within_limits(&ik, &sol.q));
         }
     }
@@ -321,11 +278,7 @@ mod tests {
             let target = ik.chain().fk(&q_true);
             let sol = ik.solve(&target, &REST);
             let (dp, dr) = errors(&ik, &sol.q, &target);
-            assert!(
-                dp < 1e-3 && dr < 0.01,
-                "case {case}: {dp} m, {dr} rad after {} iterations",
-                sol.iterations
-            );
+            assert!(dp < 1e-3 && dr < 0.01, "case {case}: {dp} m, {dr} rad after {} iterations", sol.iterations);
             assert!(within_limits(&ik, &sol.q));
         }
     }
@@ -352,11 +305,8 @@ mod tests {
         let ik = ik();
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for _ in 0..100 {
-            let far = Vector3::new(
-                rng.random_range(-3.0..3.0),
-                rng.random_range(-3.0..3.0),
-                rng.random_range(-3.0..3.0),
-            );
+            let far =
+                Vector3::new(rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0));
             let rotation = UnitQuaternion::from_scaled_axis(Vector3::new(
                 rng.random_range(-3.0..3.0),
                 rng.random_range(-3.0..3.0),
@@ -403,12 +353,9 @@ mod tests {
             let t = f64::from(tick) / rate_hz;
             let phase = std::f64::consts::PI * t;
             let offset = Vector3::new(0.0, 0.08 * phase.sin(), 0.08 * (1.0 - phase.cos()));
-            let wobble =
-                UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.2 * (2.0 * phase).sin()));
-            let target = Isometry3::from_parts(
-                Translation3::from(start.translation.vector + offset),
-                wobble * start.rotation,
-            );
+            let wobble = UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.2 * (2.0 * phase).sin()));
+            let target =
+                Isometry3::from_parts(Translation3::from(start.translation.vector + offset), wobble * start.rotation);
             let sol = ik.solve(&target, &q);
             let (dp, dr) = errors(&ik, &sol.q, &target);
             assert!(dp < 1e-3 && dr < 0.01, "tick {tick}: {dp} m, {dr} rad");
@@ -416,28 +363,15 @@ mod tests {
             max_step_rad = dq.iter().fold(max_step_rad, |m, d| m.max(d.abs()));
             // The path starts at full speed, so the first step comes from standstill.
             if tick >= 2 {
-                max_jerk_rad = dq
-                    .iter()
-                    .zip(&last_dq)
-                    .fold(max_jerk_rad, |m, (d, l)| m.max((d - l).abs()));
+                max_jerk_rad = dq.iter().zip(&last_dq).fold(max_jerk_rad, |m, (d, l)| m.max((d - l).abs()));
             }
             (q, last_dq) = (sol.q, dq);
         }
         // No jumps: joint steps stay small and change gradually from tick to tick.
-        assert!(
-            max_step_rad < 0.15,
-            "largest per-tick joint change {max_step_rad} rad"
-        );
-        assert!(
-            max_jerk_rad < 0.05,
-            "largest change of a per-tick step {max_jerk_rad} rad"
-        );
+        assert!(max_step_rad < 0.15, "largest per-tick joint change {max_step_rad} rad");
+        assert!(max_jerk_rad < 0.05, "largest change of a per-tick step {max_jerk_rad} rad");
         // After two laps the arm is back where it started: the mapping has no hysteresis.
-        let drift = q
-            .iter()
-            .zip(&REST)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max);
+        let drift = q.iter().zip(&REST).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
         assert!(drift < 0.01, "posture drift {drift} rad");
     }
 

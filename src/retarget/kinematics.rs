@@ -43,11 +43,7 @@ impl ArmChain {
         let joints = model.chain(ARM_BASE_LINK, ARM_FLANGE_LINK)?;
         let what = format!("chain {ARM_BASE_LINK} -> {ARM_FLANGE_LINK}");
         let chain = SerialChain::from_joints(&joints, &model.file, &what)?;
-        let joint_names = joints
-            .iter()
-            .filter(|j| j.kind == JointKind::Revolute)
-            .map(|j| j.name.clone())
-            .collect();
+        let joint_names = joints.iter().filter(|j| j.kind == JointKind::Revolute).map(|j| j.name.clone()).collect();
         Ok(ArmChain { chain, joint_names })
     }
 
@@ -110,11 +106,7 @@ impl HandModel {
     /// Build from a parsed URDF with 20 revolute joints named `finger{n}_joint{k}`, and chains from
     /// `palm` to `finger{n}_tip`.
     pub fn from_model(model: &UrdfModel) -> Result<HandModel, UrdfError> {
-        let revolute = model
-            .joints
-            .iter()
-            .filter(|j| j.kind == JointKind::Revolute)
-            .count();
+        let revolute = model.joints.iter().filter(|j| j.kind == JointKind::Revolute).count();
         if revolute != HAND_DOF {
             return Err(UrdfError::WrongJointCount {
                 file: model.file.clone(),
@@ -132,24 +124,15 @@ impl HandModel {
             let what = format!("chain {HAND_ROOT_LINK} -> {tip}");
             let chain = SerialChain::<JOINTS_PER_FINGER>::from_joints(&joints, &model.file, &what)?;
             let mut hand_index = [0; JOINTS_PER_FINGER];
-            for (k, joint) in joints
-                .iter()
-                .filter(|j| j.kind == JointKind::Revolute)
-                .enumerate()
-            {
+            for (k, joint) in joints.iter().filter(|j| j.kind == JointKind::Revolute).enumerate() {
                 let invalid = |reason: String| UrdfError::Invalid {
                     file: model.file.clone(),
                     element: format!("joint `{}`", joint.name),
                     reason,
                 };
-                let index = hand_index_of(&joint.name)
-                    .filter(|i| i / JOINTS_PER_FINGER == f)
-                    .ok_or_else(|| {
-                        invalid(format!(
-                            "in the chain to `{tip}`, expected a name finger{}_joint{{1..4}}",
-                            f + 1
-                        ))
-                    })?;
+                let index = hand_index_of(&joint.name).filter(|i| i / JOINTS_PER_FINGER == f).ok_or_else(|| {
+                    invalid(format!("in the chain to `{tip}`, expected a name finger{}_joint{{1..4}}", f + 1))
+                })?;
                 if std::mem::replace(&mut seen[index], true) {
                     return Err(invalid("joint name used twice".to_string()));
                 }
@@ -159,29 +142,17 @@ impl HandModel {
             let knuckle_joint = knuckles(&chain).ok_or_else(|| UrdfError::Invalid {
                 file: model.file.clone(),
                 element: format!("chain {HAND_ROOT_LINK} -> {tip}"),
-                reason: "expected 3 knuckles (two joints share the first, the others are apart)"
-                    .to_string(),
+                reason: "expected 3 knuckles (two joints share the first, the others are apart)".to_string(),
             })?;
-            fingers.push(Finger {
-                chain,
-                hand_index,
-                knuckle_joint,
-            });
+            fingers.push(Finger { chain, hand_index, knuckle_joint });
         }
-        let fingers: [Finger; FINGERS] =
-            fingers
-                .try_into()
-                .map_err(|v: Vec<Finger>| UrdfError::WrongJointCount {
-                    file: model.file.clone(),
-                    what: "hand fingers".to_string(),
-                    expected: FINGERS,
-                    found: v.len(),
-                })?;
-        Ok(HandModel {
-            fingers,
-            limits_rad,
-            mirrored: false,
-        })
+        let fingers: [Finger; FINGERS] = fingers.try_into().map_err(|v: Vec<Finger>| UrdfError::WrongJointCount {
+            file: model.file.clone(),
+            what: "hand fingers".to_string(),
+            expected: FINGERS,
+            found: v.len(),
+        })?;
+        Ok(HandModel { fingers, limits_rad, mirrored: false })
     }
 
     /// `(lower, upper)` per joint (rad), in the layout index order.
@@ -197,10 +168,7 @@ impl HandModel {
     /// This hand as seen on `side`: the left hand is the right one mirrored across its x-z plane.
     /// Joint angles and limits mean the same on both sides.
     pub fn for_side(&self, side: Side) -> HandModel {
-        HandModel {
-            mirrored: side == Side::Left,
-            ..self.clone()
-        }
+        HandModel { mirrored: side == Side::Left, ..self.clone() }
     }
 
     /// Skeleton points of every finger in the hand frame, thumb first: the finger's base at the
@@ -210,12 +178,7 @@ impl HandModel {
         for (points, finger) in out.iter_mut().zip(&self.fingers) {
             let q_tree = finger.hand_index.map(|i| q_rad[i]);
             let frames = finger.chain.joint_frames(&q_tree);
-            points[0] = finger
-                .chain
-                .root_from_first_parent
-                .translation
-                .vector
-                .into();
+            points[0] = finger.chain.root_from_first_parent.translation.vector.into();
             for (point, &k) in points[1..4].iter_mut().zip(&finger.knuckle_joint) {
                 *point = frames[k].translation.vector.into();
             }
@@ -235,8 +198,7 @@ fn hand_index_of(name: &str) -> Option<usize> {
     let (finger, joint) = name.strip_prefix("finger")?.split_once("_joint")?;
     let n: usize = finger.parse().ok()?;
     let k: usize = joint.parse().ok()?;
-    ((1..=FINGERS).contains(&n) && (1..=JOINTS_PER_FINGER).contains(&k))
-        .then(|| (n - 1) * JOINTS_PER_FINGER + k - 1)
+    ((1..=FINGERS).contains(&n) && (1..=JOINTS_PER_FINGER).contains(&k)).then(|| (n - 1) * JOINTS_PER_FINGER + k - 1)
 }
 
 /// Group joints into knuckles: a joint whose origin coincides with the previous joint's (no
@@ -312,9 +274,7 @@ mod tests {
                 let moved = arm.fk(&qh);
                 let linear = (moved.translation.vector - base.translation.vector) / h;
                 let angular = (moved.rotation * base.rotation.inverse()).scaled_axis() / h;
-                let numeric = Vector6::new(
-                    linear.x, linear.y, linear.z, angular.x, angular.y, angular.z,
-                );
+                let numeric = Vector6::new(linear.x, linear.y, linear.z, angular.x, angular.y, angular.z);
                 let err = (jac.column(i) - numeric).norm();
                 assert!(err < 1e-5, "column {i}: {err}");
             }
@@ -324,26 +284,10 @@ mod tests {
     #[test]
     fn arm_chain_requires_seven_joints() {
         let text = std::fs::read_to_string(kinematics_dir().join("arm7.urdf")).unwrap();
-        let six = text.replace(
-            r#"name="wrist_roll" type="revolute""#,
-            r#"name="wrist_roll" type="fixed""#,
-        );
+        let six = text.replace(r#"name="wrist_roll" type="revolute""#, r#"name="wrist_roll" type="fixed""#);
         let err = ArmChain::from_urdf_str(&six).unwrap_err();
-        assert!(
-            matches!(
-                err,
-                UrdfError::WrongJointCount {
-                    expected: 7,
-                    found: 6,
-                    ..
-                }
-            ),
-            "{err}"
-        );
-        let no_flange = text.replace(
-            r#"<child link="flange"/>"#,
-            r#"<child link="wrist_roll_link"/>"#,
-        );
+        assert!(matches!(err, UrdfError::WrongJointCount { expected: 7, found: 6, .. }), "{err}");
+        let no_flange = text.replace(r#"<child link="flange"/>"#, r#"<child link="wrist_roll_link"/>"#);
         assert!(ArmChain::from_urdf_str(&no_flange).is_err());
     }
 
@@ -352,12 +296,7 @@ mod tests {
         let published = wuji_hand_limits();
         let limits = hand().limits();
         for (j, (got, want)) in limits.iter().zip(published.iter()).enumerate() {
-            assert_eq!(
-                got,
-                want,
-                "joint {}",
-                crate::layout::hand_joint_name(Side::Right, j)
-            );
+            assert_eq!(got, want, "joint {}", crate::layout::hand_joint_name(Side::Right, j));
         }
     }
 
@@ -373,10 +312,7 @@ mod tests {
         }
         // Flat fingers 2-5 point along +z with the middle finger the longest.
         let tip_z: Vec<f64> = points.iter().map(|f| f[4].z).collect();
-        assert!(
-            tip_z[2] > tip_z[1] && tip_z[2] > tip_z[3] && tip_z[3] > tip_z[4],
-            "{tip_z:?}"
-        );
+        assert!(tip_z[2] > tip_z[1] && tip_z[2] > tip_z[3] && tip_z[3] > tip_z[4], "{tip_z:?}");
         assert!((0.17..0.22).contains(&tip_z[2]));
         // The thumb lies on the +y side of the right hand.
         assert!(points[0][4].y > points[1][4].y);
@@ -389,10 +325,7 @@ mod tests {
         let mut q = [0.0; HAND_DOF];
         q[4] = 1.0; // index MCP flexion
         let bent = hand.finger_points(&q);
-        assert!(
-            bent[1][4].x > flat[1][4].x + 0.03,
-            "index tip moves out of the palm side"
-        );
+        assert!(bent[1][4].x > flat[1][4].x + 0.03, "index tip moves out of the palm side");
         assert_eq!(bent[1][1], flat[1][1], "the knuckle itself does not move");
         let mut q = [0.0; HAND_DOF];
         q[5] = 0.3; // index MCP abduction
@@ -421,17 +354,10 @@ mod tests {
         let renamed = text.replace(r#"name="finger3_joint2""#, r#"name="finger2_joint2""#);
         let err = HandModel::from_urdf_str(&renamed).unwrap_err();
         assert!(err.to_string().contains("finger2_joint2"), "{err}");
-        let fewer = text.replace(
-            r#"name="finger5_joint4" type="revolute""#,
-            r#"name="finger5_joint4" type="fixed""#,
-        );
+        let fewer = text.replace(r#"name="finger5_joint4" type="revolute""#, r#"name="finger5_joint4" type="fixed""#);
         assert!(matches!(
             HandModel::from_urdf_str(&fewer),
-            Err(UrdfError::WrongJointCount {
-                expected: 20,
-                found: 19,
-                ..
-            })
+            Err(UrdfError::WrongJointCount { expected: 20, found: 19, .. })
         ));
     }
 

@@ -13,9 +13,7 @@ pub mod kinematics;
 pub mod urdf;
 
 pub use clutch::ArmClutch;
-pub use glove::{
-    CalibrationError, CalibrationPose, GloveCalibration, HandMap, fit_hand_map, pose_targets,
-};
+pub use glove::{CalibrationError, CalibrationPose, GloveCalibration, HandMap, fit_hand_map, pose_targets};
 pub use ik::{DlsIk, IkSolution};
 pub use kinematics::{ArmChain, HandModel, Matrix6x7};
 pub use urdf::{UrdfError, UrdfModel};
@@ -52,11 +50,7 @@ pub enum RetargetError {
     },
     /// A rig value does not fit the kinematics (e.g. a rest posture outside the joint limits).
     #[error("rig `{rig}`: field `{field}`: {reason}")]
-    Rig {
-        rig: String,
-        field: String,
-        reason: String,
-    },
+    Rig { rig: String, field: String, reason: String },
 }
 
 /// One arm: its solver, where it is mounted, and its clutch.
@@ -83,24 +77,14 @@ impl Retargeter {
     pub fn from_rig(rig: &RigConfig, rig_dir: &Path) -> Result<Retargeter, RetargetError> {
         let k = &rig.kinematics;
         let arm_file = rig_dir.join(&k.arm_urdf);
-        let chain =
-            ArmChain::from_urdf_file(&arm_file).map_err(|source| RetargetError::ArmUrdf {
-                file: arm_file.clone(),
-                source,
-            })?;
+        let chain = ArmChain::from_urdf_file(&arm_file)
+            .map_err(|source| RetargetError::ArmUrdf { file: arm_file.clone(), source })?;
         let hand_file = rig_dir.join(&k.hand_urdf);
-        let hand =
-            HandModel::from_urdf_file(&hand_file).map_err(|source| RetargetError::HandUrdf {
-                file: hand_file.clone(),
-                source,
-            })?;
+        let hand = HandModel::from_urdf_file(&hand_file)
+            .map_err(|source| RetargetError::HandUrdf { file: hand_file.clone(), source })?;
         let calibration_file = rig_dir.join(&rig.calibration.gloves);
-        let calibration = GloveCalibration::load(&calibration_file).map_err(|source| {
-            RetargetError::Calibration {
-                file: calibration_file.clone(),
-                source,
-            }
-        })?;
+        let calibration = GloveCalibration::load(&calibration_file)
+            .map_err(|source| RetargetError::Calibration { file: calibration_file.clone(), source })?;
 
         let rig_error = |field: &str, reason: String| RetargetError::Rig {
             rig: rig.name.clone(),
@@ -110,12 +94,9 @@ impl Retargeter {
         let world_from_space = UnitQuaternion::identity();
         let arm = |side: Side| -> Result<ArmRetarget, RetargetError> {
             let (rest, mount, rest_field, mount_field) = match side {
-                Side::Left => (
-                    &k.rest_posture_left,
-                    &k.arm_base_left,
-                    "kinematics.rest_posture_left",
-                    "kinematics.arm_base_left",
-                ),
+                Side::Left => {
+                    (&k.rest_posture_left, &k.arm_base_left, "kinematics.rest_posture_left", "kinematics.arm_base_left")
+                }
                 Side::Right => (
                     &k.rest_posture_right,
                     &k.arm_base_right,
@@ -123,26 +104,17 @@ impl Retargeter {
                     "kinematics.arm_base_right",
                 ),
             };
-            let rest: [f64; ARM_DOF] = rest.as_slice().try_into().map_err(|_| {
-                rig_error(
-                    rest_field,
-                    format!("needs {ARM_DOF} values, found {}", rest.len()),
-                )
-            })?;
+            let rest: [f64; ARM_DOF] = rest
+                .as_slice()
+                .try_into()
+                .map_err(|_| rig_error(rest_field, format!("needs {ARM_DOF} values, found {}", rest.len())))?;
             for (j, (&q, &(lo, hi))) in rest.iter().zip(&chain.limits()).enumerate() {
                 if !(lo..=hi).contains(&q) {
                     let name = chain.joint_names().get(j).map_or("?", String::as_str);
-                    return Err(rig_error(
-                        rest_field,
-                        format!("{name} = {q} is outside its limits [{lo}, {hi}]"),
-                    ));
+                    return Err(rig_error(rest_field, format!("{name} = {q} is outside its limits [{lo}, {hi}]")));
                 }
             }
-            let finite = mount
-                .xyz_m
-                .iter()
-                .chain(&mount.rpy_rad)
-                .all(|v| v.is_finite());
+            let finite = mount.xyz_m.iter().chain(&mount.rpy_rad).all(|v| v.is_finite());
             if !finite {
                 return Err(rig_error(mount_field, "must be finite".to_string()));
             }
@@ -154,12 +126,7 @@ impl Retargeter {
         };
         let arms = [arm(Side::Left)?, arm(Side::Right)?];
         let hand_limits = hand.limits();
-        Ok(Retargeter {
-            arms,
-            hand,
-            hand_limits,
-            calibration,
-        })
+        Ok(Retargeter { arms, hand, hand_limits, calibration })
     }
 
     fn arm(&self, side: Side) -> &ArmRetarget {
@@ -172,10 +139,7 @@ impl Retargeter {
         let mut upper = JointVector::zeros();
         for side in Side::BOTH {
             let arm_limits = self.arm(side).ik.chain().limits();
-            let blocks = [
-                (Block::arm(side), &arm_limits[..]),
-                (Block::hand(side), &self.hand_limits[..]),
-            ];
+            let blocks = [(Block::arm(side), &arm_limits[..]), (Block::hand(side), &self.hand_limits[..])];
             for (block, limits) in blocks {
                 for (i, &(lo, hi)) in block.joint_range().zip(limits) {
                     lower[i] = lo;
@@ -199,9 +163,7 @@ impl Retargeter {
         let arm = &mut self.arms[side.index()];
         let engaged = tracker.valid
             && arm_q.iter().all(|v| v.is_finite())
-            && arm
-                .clutch
-                .engage(&tracker.space_from_tracker(), &world_from_ee);
+            && arm.clutch.engage(&tracker.space_from_tracker(), &world_from_ee);
         if !engaged {
             arm.clutch.release();
         }
@@ -219,22 +181,12 @@ impl Retargeter {
 
     /// Arm joint command for the tracker pose, IK warm-started from `seed_q` (normally the last
     /// command). `None` while released or while the tracker is invalid: the caller holds the arm.
-    pub fn arm_command(
-        &self,
-        side: Side,
-        tracker: &TrackerPose,
-        seed_q: &[f64; ARM_DOF],
-    ) -> Option<[f64; ARM_DOF]> {
+    pub fn arm_command(&self, side: Side, tracker: &TrackerPose, seed_q: &[f64; ARM_DOF]) -> Option<[f64; ARM_DOF]> {
         self.arm_solution(side, tracker, seed_q).map(|s| s.q)
     }
 
     /// Like [`Retargeter::arm_command`], with the IK residuals for diagnostics.
-    pub fn arm_solution(
-        &self,
-        side: Side,
-        tracker: &TrackerPose,
-        seed_q: &[f64; ARM_DOF],
-    ) -> Option<IkSolution> {
+    pub fn arm_solution(&self, side: Side, tracker: &TrackerPose, seed_q: &[f64; ARM_DOF]) -> Option<IkSolution> {
         if !tracker.valid {
             return None;
         }
@@ -293,11 +245,7 @@ mod tests {
     }
 
     fn tracker(x: f64, y: f64, z: f64) -> TrackerPose {
-        TrackerPose {
-            position_m: Vector3::new(x, y, z),
-            orientation: UnitQuaternion::identity(),
-            valid: true,
-        }
+        TrackerPose { position_m: Vector3::new(x, y, z), orientation: UnitQuaternion::identity(), valid: true }
     }
 
     fn rest(r: &Retargeter, side: Side) -> [f64; 7] {
@@ -318,27 +266,10 @@ mod tests {
                 assert_eq!((limits.lower[i], limits.upper[i]), wuji_hand_limits()[k]);
             }
         }
-        assert_eq!(
-            &rest(&r, Side::Right)[..],
-            &rig.kinematics.rest_posture_right[..]
-        );
+        assert_eq!(&rest(&r, Side::Right)[..], &rig.kinematics.rest_posture_right[..]);
         // The arms are mounted 0.25 m either side of the world origin.
-        assert!(
-            (r.world_from_ee(Side::Left, &rest(&r, Side::Left))
-                .translation
-                .y
-                - 0.25)
-                .abs()
-                < 1e-9
-        );
-        assert!(
-            (r.world_from_ee(Side::Right, &rest(&r, Side::Right))
-                .translation
-                .y
-                + 0.25)
-                .abs()
-                < 1e-9
-        );
+        assert!((r.world_from_ee(Side::Left, &rest(&r, Side::Left)).translation.y - 0.25).abs() < 1e-9);
+        assert!((r.world_from_ee(Side::Right, &rest(&r, Side::Right)).translation.y + 0.25).abs() < 1e-9);
     }
 
     #[test]
@@ -346,11 +277,7 @@ mod tests {
         let mut r = retargeter();
         let side = Side::Left;
         let q0 = rest(&r, side);
-        assert_eq!(
-            r.arm_command(side, &tracker(0.0, 0.0, 1.0), &q0),
-            None,
-            "released"
-        );
+        assert_eq!(r.arm_command(side, &tracker(0.0, 0.0, 1.0), &q0), None, "released");
         r.engage_arm(side, &tracker(0.3, -0.1, 1.2), &q0);
         assert!(r.is_engaged(side) && !r.is_engaged(Side::Right));
         // No motion since engaging: the arm stays exactly where it is.
@@ -359,16 +286,10 @@ mod tests {
         let q1 = r.arm_command(side, &tracker(0.35, -0.1, 1.2), &q0).unwrap();
         let (ee0, ee1) = (r.world_from_ee(side, &q0), r.world_from_ee(side, &q1));
         let moved = ee1.translation.vector - ee0.translation.vector;
-        assert!(
-            (moved - Vector3::new(0.05, 0.0, 0.0)).norm() < 1e-3,
-            "{moved}"
-        );
+        assert!((moved - Vector3::new(0.05, 0.0, 0.0)).norm() < 1e-3, "{moved}");
         assert!(ee1.rotation.angle_to(&ee0.rotation) < 0.01);
         // A lost tracker gives no command; releasing stops following.
-        let lost = TrackerPose {
-            valid: false,
-            ..tracker(0.35, -0.1, 1.2)
-        };
+        let lost = TrackerPose { valid: false, ..tracker(0.35, -0.1, 1.2) };
         assert_eq!(r.arm_command(side, &lost, &q1), None);
         r.release_arm(side);
         assert!(!r.is_engaged(side));
@@ -379,14 +300,7 @@ mod tests {
     fn engaging_needs_a_valid_tracker_and_posture() {
         let mut r = retargeter();
         let q0 = rest(&r, Side::Right);
-        r.engage_arm(
-            Side::Right,
-            &TrackerPose {
-                valid: false,
-                ..tracker(0.0, 0.0, 0.0)
-            },
-            &q0,
-        );
+        r.engage_arm(Side::Right, &TrackerPose { valid: false, ..tracker(0.0, 0.0, 0.0) }, &q0);
         assert!(!r.is_engaged(Side::Right));
         let mut bad = q0;
         bad[1] = f64::NAN;
@@ -400,25 +314,12 @@ mod tests {
         let mut cal = GloveCalibration::identity("test");
         cal.left.gain = [2.0; HAND_DOF];
         r.set_calibration(cal);
-        let sample = GloveSample {
-            angles_rad: [0.1; HAND_DOF],
-            confidence: [1.0; HAND_DOF],
-        };
-        let (left, right) = (
-            r.hand_command(Side::Left, &sample),
-            r.hand_command(Side::Right, &sample),
-        );
+        let sample = GloveSample { angles_rad: [0.1; HAND_DOF], confidence: [1.0; HAND_DOF] };
+        let (left, right) = (r.hand_command(Side::Left, &sample), r.hand_command(Side::Right, &sample));
         assert!((left[4] - 0.2).abs() < 1e-12 && (right[4] - 0.1).abs() < 1e-12);
-        let wide = GloveSample {
-            angles_rad: [3.0; HAND_DOF],
-            confidence: [1.0; HAND_DOF],
-        };
+        let wide = GloveSample { angles_rad: [3.0; HAND_DOF], confidence: [1.0; HAND_DOF] };
         let q = r.hand_command(Side::Right, &wide);
-        assert!(
-            q.iter()
-                .zip(wuji_hand_limits())
-                .all(|(v, (_, hi))| *v == hi)
-        );
+        assert!(q.iter().zip(wuji_hand_limits()).all(|(v, (_, hi))| *v == hi));
     }
 
     #[test]
@@ -438,27 +339,16 @@ mod tests {
         let mut no_cal = rig.clone();
         no_cal.calibration.gloves = "calibration/none.toml".into();
         let err = Retargeter::from_rig(&no_cal, &dir).unwrap_err();
-        assert!(
-            matches!(err, RetargetError::Calibration { .. })
-                && err.to_string().contains("none.toml")
-        );
+        assert!(matches!(err, RetargetError::Calibration { .. }) && err.to_string().contains("none.toml"));
 
         let mut short = rig.clone();
         short.kinematics.rest_posture_left.pop();
         let err = Retargeter::from_rig(&short, &dir).unwrap_err().to_string();
-        assert!(
-            err.contains("kinematics.rest_posture_left") && err.contains("needs 7"),
-            "{err}"
-        );
+        assert!(err.contains("kinematics.rest_posture_left") && err.contains("needs 7"), "{err}");
 
         let mut outside = rig.clone();
         outside.kinematics.rest_posture_right[3] = -1.0;
-        let err = Retargeter::from_rig(&outside, &dir)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("elbow_pitch") && err.contains("outside"),
-            "{err}"
-        );
+        let err = Retargeter::from_rig(&outside, &dir).unwrap_err().to_string();
+        assert!(err.contains("elbow_pitch") && err.contains("outside"), "{err}");
     }
 }

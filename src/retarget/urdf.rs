@@ -20,49 +20,22 @@ pub enum UrdfError {
     Xml { file: PathBuf, reason: String },
     /// A required attribute is absent.
     #[error("{file}: {element}: missing attribute `{attribute}`")]
-    MissingAttribute {
-        file: PathBuf,
-        element: String,
-        attribute: &'static str,
-    },
+    MissingAttribute { file: PathBuf, element: String, attribute: &'static str },
     /// A required child element is absent.
     #[error("{file}: {element}: missing element <{child}>")]
-    MissingElement {
-        file: PathBuf,
-        element: String,
-        child: &'static str,
-    },
+    MissingElement { file: PathBuf, element: String, child: &'static str },
     /// An attribute that should hold numbers does not.
     #[error("{file}: {element}: attribute `{attribute}`: bad number(s) `{value}`")]
-    BadNumber {
-        file: PathBuf,
-        element: String,
-        attribute: &'static str,
-        value: String,
-    },
+    BadNumber { file: PathBuf, element: String, attribute: &'static str, value: String },
     /// A value parsed but makes no sense (unsupported joint type, zero axis, lower > upper, ...).
     #[error("{file}: {element}: {reason}")]
-    Invalid {
-        file: PathBuf,
-        element: String,
-        reason: String,
-    },
+    Invalid { file: PathBuf, element: String, reason: String },
     /// There is no chain of joints from `root` to `tip`.
     #[error("{file}: no joint chain from link `{root}` to link `{tip}`: {reason}")]
-    ChainBroken {
-        file: PathBuf,
-        root: String,
-        tip: String,
-        reason: String,
-    },
+    ChainBroken { file: PathBuf, root: String, tip: String, reason: String },
     /// A chain or model has the wrong number of movable joints.
     #[error("{file}: {what}: expected {expected} revolute joints, found {found}")]
-    WrongJointCount {
-        file: PathBuf,
-        what: String,
-        expected: usize,
-        found: usize,
-    },
+    WrongJointCount { file: PathBuf, what: String, expected: usize, found: usize },
 }
 
 /// What a joint does; only the kinds serial chains here need.
@@ -97,10 +70,7 @@ impl UrdfJoint {
         let [x, y, z] = self.origin_xyz_m;
         let [roll, pitch, yaw] = self.origin_rpy_rad;
         // URDF rpy is extrinsic x-y-z, which is what nalgebra's euler constructor builds.
-        Isometry3::from_parts(
-            Translation3::new(x, y, z),
-            UnitQuaternion::from_euler_angles(roll, pitch, yaw),
-        )
+        Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(roll, pitch, yaw))
     }
 }
 
@@ -116,19 +86,15 @@ pub struct UrdfModel {
 impl UrdfModel {
     /// Read and parse a URDF file.
     pub fn load(file: &Path) -> Result<UrdfModel, UrdfError> {
-        let text = std::fs::read_to_string(file).map_err(|source| UrdfError::Read {
-            file: file.to_path_buf(),
-            source,
-        })?;
+        let text =
+            std::fs::read_to_string(file).map_err(|source| UrdfError::Read { file: file.to_path_buf(), source })?;
         UrdfModel::parse(&text, file)
     }
 
     /// Parse URDF text; `file` only labels errors.
     pub fn parse(text: &str, file: &Path) -> Result<UrdfModel, UrdfError> {
-        let doc = roxmltree::Document::parse(text).map_err(|e| UrdfError::Xml {
-            file: file.to_path_buf(),
-            reason: e.to_string(),
-        })?;
+        let doc = roxmltree::Document::parse(text)
+            .map_err(|e| UrdfError::Xml { file: file.to_path_buf(), reason: e.to_string() })?;
         let cx = Context { doc: &doc, file };
         let robot = doc.root_element();
         if !robot.has_tag_name("robot") {
@@ -155,12 +121,7 @@ impl UrdfModel {
                 }
             }
         }
-        Ok(UrdfModel {
-            name,
-            file: file.to_path_buf(),
-            links,
-            joints,
-        })
+        Ok(UrdfModel { name, file: file.to_path_buf(), links, joints })
     }
 
     /// The joint called `name`, if any.
@@ -186,13 +147,9 @@ impl UrdfModel {
         // Walking up from the tip visits each joint at most once unless the file has a cycle.
         while link != root {
             let mut parents = self.joints.iter().filter(|j| j.child == link);
-            let joint = parents
-                .next()
-                .ok_or_else(|| broken(format!("link `{link}` has no parent joint")))?;
+            let joint = parents.next().ok_or_else(|| broken(format!("link `{link}` has no parent joint")))?;
             if parents.next().is_some() {
-                return Err(broken(format!(
-                    "link `{link}` has more than one parent joint"
-                )));
+                return Err(broken(format!("link `{link}` has more than one parent joint")));
             }
             if chain.len() >= self.joints.len() {
                 return Err(broken("the joints form a cycle".to_string()));
@@ -216,10 +173,7 @@ impl Context<'_, '_> {
     fn describe(&self, node: roxmltree::Node) -> String {
         let line = self.doc.text_pos_at(node.range().start).row;
         let tag = node.tag_name().name();
-        let named = |n: roxmltree::Node| {
-            n.attribute("name")
-                .map(|name| format!("{} `{name}`", n.tag_name().name()))
-        };
+        let named = |n: roxmltree::Node| n.attribute("name").map(|name| format!("{} `{name}`", n.tag_name().name()));
         match (named(node), node.parent_element().and_then(named)) {
             (Some(own), _) => format!("{own} (line {line})"),
             (None, Some(parent)) => format!("<{tag}> of {parent} (line {line})"),
@@ -228,31 +182,18 @@ impl Context<'_, '_> {
     }
 
     fn invalid(&self, node: roxmltree::Node, reason: impl Into<String>) -> UrdfError {
-        UrdfError::Invalid {
+        UrdfError::Invalid { file: self.file.to_path_buf(), element: self.describe(node), reason: reason.into() }
+    }
+
+    fn attr<'a>(&self, node: roxmltree::Node<'a, '_>, attribute: &'static str) -> Result<&'a str, UrdfError> {
+        node.attribute(attribute).ok_or_else(|| UrdfError::MissingAttribute {
             file: self.file.to_path_buf(),
             element: self.describe(node),
-            reason: reason.into(),
-        }
+            attribute,
+        })
     }
 
-    fn attr<'a>(
-        &self,
-        node: roxmltree::Node<'a, '_>,
-        attribute: &'static str,
-    ) -> Result<&'a str, UrdfError> {
-        node.attribute(attribute)
-            .ok_or_else(|| UrdfError::MissingAttribute {
-                file: self.file.to_path_buf(),
-                element: self.describe(node),
-                attribute,
-            })
-    }
-
-    fn child<'a, 'i>(
-        &self,
-        node: roxmltree::Node<'a, 'i>,
-        tag: &str,
-    ) -> Option<roxmltree::Node<'a, 'i>> {
+    fn child<'a, 'i>(&self, node: roxmltree::Node<'a, 'i>, tag: &str) -> Option<roxmltree::Node<'a, 'i>> {
         node.children().find(|n| n.has_tag_name(tag))
     }
 
@@ -261,12 +202,11 @@ impl Context<'_, '_> {
         node: roxmltree::Node<'a, 'i>,
         child: &'static str,
     ) -> Result<roxmltree::Node<'a, 'i>, UrdfError> {
-        self.child(node, child)
-            .ok_or_else(|| UrdfError::MissingElement {
-                file: self.file.to_path_buf(),
-                element: self.describe(node),
-                child,
-            })
+        self.child(node, child).ok_or_else(|| UrdfError::MissingElement {
+            file: self.file.to_path_buf(),
+            element: self.describe(node),
+            child,
+        })
     }
 
     fn bad_number(&self, node: roxmltree::Node, attribute: &'static str, value: &str) -> UrdfError {
@@ -317,23 +257,13 @@ impl Context<'_, '_> {
             "revolute" => JointKind::Revolute,
             "fixed" => JointKind::Fixed,
             other => {
-                return Err(self.invalid(
-                    node,
-                    format!("unsupported joint type `{other}` (use revolute or fixed)"),
-                ));
+                return Err(self.invalid(node, format!("unsupported joint type `{other}` (use revolute or fixed)")));
             }
         };
-        let parent = self
-            .attr(self.required_child(node, "parent")?, "link")?
-            .to_string();
-        let child = self
-            .attr(self.required_child(node, "child")?, "link")?
-            .to_string();
+        let parent = self.attr(self.required_child(node, "parent")?, "link")?.to_string();
+        let child = self.attr(self.required_child(node, "child")?, "link")?.to_string();
         let (origin_xyz_m, origin_rpy_rad) = match self.child(node, "origin") {
-            Some(origin) => (
-                self.vector3(origin, "xyz", [0.0; 3])?,
-                self.vector3(origin, "rpy", [0.0; 3])?,
-            ),
+            Some(origin) => (self.vector3(origin, "xyz", [0.0; 3])?, self.vector3(origin, "rpy", [0.0; 3])?),
             None => ([0.0; 3], [0.0; 3]),
         };
         let axis = match self.child(node, "axis") {
@@ -351,23 +281,12 @@ impl Context<'_, '_> {
                 let lower = self.number(limit, "lower")?;
                 let upper = self.number(limit, "upper")?;
                 if lower > upper {
-                    return Err(
-                        self.invalid(limit, format!("lower {lower} is above upper {upper}"))
-                    );
+                    return Err(self.invalid(limit, format!("lower {lower} is above upper {upper}")));
                 }
                 Some((lower, upper))
             }
         };
-        Ok(UrdfJoint {
-            name,
-            kind,
-            parent,
-            child,
-            origin_xyz_m,
-            origin_rpy_rad,
-            axis,
-            limits_rad,
-        })
+        Ok(UrdfJoint { name, kind, parent, child, origin_xyz_m, origin_rpy_rad, axis, limits_rad })
     }
 }
 
@@ -407,10 +326,7 @@ mod tests {
         assert_eq!(shoulder.limits_rad, Some((-1.0, 1.0)));
         assert!((shoulder.axis.z - 1.0).abs() < 1e-12, "axis is normalised");
         let p = shoulder.parent_from_joint() * nalgebra::Point3::new(1.0, 0.0, 0.0);
-        assert!(
-            (p - nalgebra::Point3::new(0.0, 1.0, 0.1)).norm() < 1e-12,
-            "yaw rotates x onto y"
-        );
+        assert!((p - nalgebra::Point3::new(0.0, 1.0, 0.1)).norm() < 1e-12, "yaw rotates x onto y");
         let chain = model.chain("base", "tip").unwrap();
         let names: Vec<&str> = chain.iter().map(|j| j.name.as_str()).collect();
         assert_eq!(names, ["shoulder", "tip_joint"]);
@@ -422,14 +338,8 @@ mod tests {
         let model = parse(TWO_LINK).unwrap();
         let err = model.chain("base", "spare").unwrap_err();
         assert!(matches!(err, UrdfError::ChainBroken { .. }));
-        assert!(
-            err.to_string().contains("`spare` has no parent joint"),
-            "{err}"
-        );
-        assert!(matches!(
-            model.chain("base", "nowhere"),
-            Err(UrdfError::ChainBroken { .. })
-        ));
+        assert!(err.to_string().contains("`spare` has no parent joint"), "{err}");
+        assert!(matches!(model.chain("base", "nowhere"), Err(UrdfError::ChainBroken { .. })));
     }
 
     #[test]
@@ -437,49 +347,19 @@ mod tests {
         let missing = TWO_LINK.replace(r#"lower="-1" "#, "");
         let err = parse(&missing).unwrap_err();
         let text = err.to_string();
-        assert!(
-            matches!(
-                err,
-                UrdfError::MissingAttribute {
-                    attribute: "lower",
-                    ..
-                }
-            ),
-            "{text}"
-        );
-        assert!(
-            text.contains("test.urdf") && text.contains("joint `shoulder`"),
-            "{text}"
-        );
+        assert!(matches!(err, UrdfError::MissingAttribute { attribute: "lower", .. }), "{text}");
+        assert!(text.contains("test.urdf") && text.contains("joint `shoulder`"), "{text}");
 
         let bad = TWO_LINK.replace(r#"xyz="0.3 0 0""#, r#"xyz="0.3 zero 0""#);
         let err = parse(&bad).unwrap_err();
-        assert!(
-            matches!(
-                err,
-                UrdfError::BadNumber {
-                    attribute: "xyz",
-                    ..
-                }
-            ),
-            "{err}"
-        );
-        assert!(
-            err.to_string().contains("<origin> of joint `tip_joint`"),
-            "{err}"
-        );
+        assert!(matches!(err, UrdfError::BadNumber { attribute: "xyz", .. }), "{err}");
+        assert!(err.to_string().contains("<origin> of joint `tip_joint`"), "{err}");
 
         let prismatic = TWO_LINK.replace(r#"type="fixed""#, r#"type="prismatic""#);
         assert!(matches!(parse(&prismatic), Err(UrdfError::Invalid { .. })));
 
-        let no_limit = TWO_LINK.replace(
-            r#"<limit lower="-1" upper="1" effort="10" velocity="2"/>"#,
-            "",
-        );
-        assert!(matches!(
-            parse(&no_limit),
-            Err(UrdfError::MissingElement { child: "limit", .. })
-        ));
+        let no_limit = TWO_LINK.replace(r#"<limit lower="-1" upper="1" effort="10" velocity="2"/>"#, "");
+        assert!(matches!(parse(&no_limit), Err(UrdfError::MissingElement { child: "limit", .. })));
 
         let zero_axis = TWO_LINK.replace(r#"<axis xyz="0 0 2"/>"#, r#"<axis xyz="0 0 0"/>"#);
         assert!(matches!(parse(&zero_axis), Err(UrdfError::Invalid { .. })));

@@ -17,11 +17,7 @@ pub struct CalibrationTiming {
 
 impl Default for CalibrationTiming {
     fn default() -> Self {
-        CalibrationTiming {
-            settle_s: 0.5,
-            hold_s: 1.0,
-            sample_rate_hz: 60.0,
-        }
+        CalibrationTiming { settle_s: 0.5, hold_s: 1.0, sample_rate_hz: 60.0 }
     }
 }
 
@@ -76,12 +72,7 @@ mod tests {
 
     #[test]
     fn recovers_the_simulated_gloves_hidden_model() {
-        let op = SharedOperator::new(SimOperator::new(
-            SimOperatorConfig::default(),
-            9,
-            90.0,
-            120.0,
-        ));
+        let op = SharedOperator::new(SimOperator::new(SimOperatorConfig::default(), 9, 90.0, 120.0));
         let mut gloves = op.clone();
         let cal = calibrate_gloves(
             &mut gloves,

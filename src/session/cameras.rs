@@ -11,11 +11,7 @@ use std::thread::JoinHandle;
 
 enum Mode {
     Inline(Vec<Box<dyn Camera>>),
-    Threaded {
-        slots: Vec<(String, LatestSlot<Stamped<Image>>)>,
-        stop: Arc<AtomicBool>,
-        threads: Vec<JoinHandle<()>>,
-    },
+    Threaded { slots: Vec<(String, LatestSlot<Stamped<Image>>)>, stop: Arc<AtomicBool>, threads: Vec<JoinHandle<()>> },
 }
 
 /// All cameras of the rig, as the loop sees them.
@@ -30,10 +26,7 @@ const CAMERA_POLL: std::time::Duration = std::time::Duration::from_millis(2);
 impl CameraHub {
     pub fn new(cameras: Vec<Box<dyn Camera>>, clock: Arc<dyn Clock>) -> Self {
         if clock.is_virtual() {
-            return CameraHub {
-                mode: Mode::Inline(cameras),
-                latest: Vec::new(),
-            };
+            return CameraHub { mode: Mode::Inline(cameras), latest: Vec::new() };
         }
         let stop = Arc::new(AtomicBool::new(false));
         let mut slots = Vec::new();
@@ -43,51 +36,35 @@ impl CameraHub {
             let slot = LatestSlot::default();
             slots.push((name.clone(), slot.clone()));
             let (stop, clock) = (stop.clone(), clock.clone());
-            let spawned = std::thread::Builder::new()
-                .name(format!("camera-{name}"))
-                .spawn(move || {
-                    while !stop.load(Ordering::Relaxed) {
-                        if let Some(frame) = camera.latest(clock.now_ns()) {
-                            slot.put(frame);
-                        }
-                        std::thread::sleep(CAMERA_POLL);
+            let spawned = std::thread::Builder::new().name(format!("camera-{name}")).spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    if let Some(frame) = camera.latest(clock.now_ns()) {
+                        slot.put(frame);
                     }
-                });
+                    std::thread::sleep(CAMERA_POLL);
+                }
+            });
             match spawned {
                 Ok(t) => threads.push(t),
                 Err(e) => tracing::error!("camera {name}: cannot start capture thread: {e}"),
             }
         }
-        CameraHub {
-            mode: Mode::Threaded {
-                slots,
-                stop,
-                threads,
-            },
-            latest: Vec::new(),
-        }
+        CameraHub { mode: Mode::Threaded { slots, stop, threads }, latest: Vec::new() }
     }
 
     /// Frames that are new since the last poll.
     pub fn poll(&mut self, now_ns: u64) -> Vec<(String, Stamped<Image>)> {
         let current: Vec<(String, Stamped<Image>)> = match &mut self.mode {
-            Mode::Inline(cameras) => cameras
-                .iter_mut()
-                .filter_map(|c| c.latest(now_ns).map(|f| (c.name().to_string(), f)))
-                .collect(),
-            Mode::Threaded { slots, .. } => slots
-                .iter()
-                .filter_map(|(name, slot)| slot.get().map(|f| (name.clone(), f)))
-                .collect(),
+            Mode::Inline(cameras) => {
+                cameras.iter_mut().filter_map(|c| c.latest(now_ns).map(|f| (c.name().to_string(), f))).collect()
+            }
+            Mode::Threaded { slots, .. } => {
+                slots.iter().filter_map(|(name, slot)| slot.get().map(|f| (name.clone(), f))).collect()
+            }
         };
         let fresh = current
             .iter()
-            .filter(|(name, f)| {
-                !self
-                    .latest
-                    .iter()
-                    .any(|(n, old)| n == name && old.capture_ns == f.capture_ns)
-            })
+            .filter(|(name, f)| !self.latest.iter().any(|(n, old)| n == name && old.capture_ns == f.capture_ns))
             .cloned()
             .collect();
         self.latest = current;
@@ -96,10 +73,7 @@ impl CameraHub {
 
     /// The newest frame of every camera, for a policy observation.
     pub fn latest_images(&self) -> Vec<(String, Arc<Image>)> {
-        self.latest
-            .iter()
-            .map(|(n, f)| (n.clone(), Arc::new(f.value.clone())))
-            .collect()
+        self.latest.iter().map(|(n, f)| (n.clone(), Arc::new(f.value.clone()))).collect()
     }
 
     pub fn stop(&mut self) {

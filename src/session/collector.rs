@@ -19,12 +19,7 @@ pub struct FrameCollector {
 impl FrameCollector {
     pub fn new() -> (Self, Arc<Mutex<Collected>>) {
         let shared = Arc::new(Mutex::new(Collected::default()));
-        (
-            FrameCollector {
-                shared: shared.clone(),
-            },
-            shared,
-        )
+        (FrameCollector { shared: shared.clone() }, shared)
     }
 }
 

@@ -7,11 +7,13 @@ use super::cameras::CameraHub;
 use super::rig::DeviceSet;
 use crate::clock::Clock;
 use crate::control::PolicySource;
+use crate::control::teleop::block_array;
 use crate::control::{ChunkReply, ControlCore, ControlInputs, ControlRequest, StepOutput};
 use crate::devices::{GloveSample, Image, Stamped, TrackerPose};
 use crate::layout::Side;
+use crate::layout::{Block, HAND_DOF};
 use crate::sim::camera::SceneState;
-use crate::sim::operator::{Dropout, SimDevice};
+use crate::sim::operator::{Dropout, HandIntent, SimDevice};
 use crate::sim::scripted_policy::ScriptedFault;
 use crossbeam_channel::Receiver;
 use std::collections::VecDeque;
@@ -38,6 +40,12 @@ pub enum SimAction {
     RobotEStop {
         pressed: bool,
     },
+    /// The operator moves their hands to match the robot's held hands, at a human speed.
+    OperatorAlign {
+        speed_rad_per_s: f64,
+    },
+    /// The operator moves freely again.
+    OperatorFree,
 }
 
 /// Something for the loop to do at a tick.
@@ -146,11 +154,7 @@ impl ControlLoop {
     /// Queue a command for the first tick at or after `at_ns` (time since the loop started).
     pub fn schedule(&mut self, after_start_ns: u64, command: LoopCommand) {
         let at = self.start_ns + after_start_ns;
-        let pos = self
-            .schedule
-            .iter()
-            .position(|(t, _)| *t > at)
-            .unwrap_or(self.schedule.len());
+        let pos = self.schedule.iter().position(|(t, _)| *t > at).unwrap_or(self.schedule.len());
         self.schedule.insert(pos, (at, command));
     }
 
@@ -183,19 +187,32 @@ impl ControlLoop {
                     end_ns: now_ns + crate::clock::secs_to_ns(duration_s),
                 };
                 match action {
-                    SimAction::TrackerDropout { side, duration_s } => sim
-                        .operator
-                        .with(|op| op.add_dropout(window(SimDevice::Tracker(side), duration_s))),
-                    SimAction::GloveDropout { side, duration_s } => sim
-                        .operator
-                        .with(|op| op.add_dropout(window(SimDevice::Glove(side), duration_s))),
-                    SimAction::RobotSilence { duration_s } => sim.robot.with(|r| {
-                        r.faults_mut().silent_until_ns =
-                            now_ns + crate::clock::secs_to_ns(duration_s)
-                    }),
-                    SimAction::RobotEStop { pressed } => {
-                        sim.robot.with(|r| r.faults_mut().estop = pressed)
+                    SimAction::TrackerDropout { side, duration_s } => {
+                        sim.operator.with(|op| op.add_dropout(window(SimDevice::Tracker(side), duration_s)))
                     }
+                    SimAction::GloveDropout { side, duration_s } => {
+                        sim.operator.with(|op| op.add_dropout(window(SimDevice::Glove(side), duration_s)))
+                    }
+                    SimAction::RobotSilence { duration_s } => sim
+                        .robot
+                        .with(|r| r.faults_mut().silent_until_ns = now_ns + crate::clock::secs_to_ns(duration_s)),
+                    SimAction::RobotEStop { pressed } => sim.robot.with(|r| r.faults_mut().estop = pressed),
+                    SimAction::OperatorAlign { speed_rad_per_s } => {
+                        let robot_q = self.core.last_command().unwrap_or_default();
+                        sim.operator.with(|op| {
+                            for side in Side::BOTH {
+                                let target = block_array::<HAND_DOF>(&robot_q, Block::hand(side));
+                                let from = op.hand_joints(side, now_ns);
+                                let intent = HandIntent::Match { target, from, start_ns: now_ns, speed_rad_per_s };
+                                op.set_intent(side, intent);
+                            }
+                        })
+                    }
+                    SimAction::OperatorFree => sim.operator.with(|op| {
+                        for side in Side::BOTH {
+                            op.release_to_free(side, now_ns);
+                        }
+                    }),
                 }
             }
         }
@@ -213,19 +230,12 @@ impl ControlLoop {
                 self.apply(cmd, now_ns, &mut requests);
             }
         }
-        let inbox: Vec<LoopCommand> = self
-            .inbox
-            .as_ref()
-            .map(|rx| rx.try_iter().collect())
-            .unwrap_or_default();
+        let inbox: Vec<LoopCommand> = self.inbox.as_ref().map(|rx| rx.try_iter().collect()).unwrap_or_default();
         for cmd in inbox {
             self.apply(cmd, now_ns, &mut requests);
         }
 
-        let mut inputs = ControlInputs {
-            requests,
-            ..Default::default()
-        };
+        let mut inputs = ControlInputs { requests, ..Default::default() };
         inputs.robot = self.devices.robot.state(now_ns);
         let mut new_trackers = Vec::new();
         let mut new_gloves = Vec::new();
@@ -306,15 +316,13 @@ impl ControlLoop {
     }
 
     /// Run on a named thread; the loop is handed back when it ends.
-    pub fn spawn(
-        mut self,
-        duration_ns: Option<u64>,
-    ) -> std::io::Result<std::thread::JoinHandle<ControlLoop>> {
-        std::thread::Builder::new()
-            .name("control".into())
-            .spawn(move || {
-                self.run_for(duration_ns);
-                self
-            })
+    pub fn spawn(mut self, duration_ns: Option<u64>) -> std::io::Result<std::thread::JoinHandle<ControlLoop>> {
+        std::thread::Builder::new().name("control".into()).spawn(move || {
+            if !self.clock.is_virtual() {
+                super::realtime::raise_current_thread();
+            }
+            self.run_for(duration_ns);
+            self
+        })
     }
 }

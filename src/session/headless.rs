@@ -51,27 +51,18 @@ pub fn run_headless_with(
     let mut station = Station::build(&rig, station_options, None)?;
     let (summary, shared) = SummaryObserver::new(station.control_loop.start_ns());
     let log = Arc::new(Mutex::new(Vec::new()));
-    station
-        .control_loop
-        .add_observer(Box::new(summary.with_command_log(log.clone())));
+    station.control_loop.add_observer(Box::new(summary.with_command_log(log.clone())));
     for observer in observers {
         station.control_loop.add_observer(observer);
     }
     for event in &scenario.events {
-        station
-            .control_loop
-            .schedule(secs_to_ns(event.at_s), event.action.to_loop_command());
+        station.control_loop.schedule(secs_to_ns(event.at_s), event.action.to_loop_command());
     }
-    let handle = station
-        .control_loop
-        .spawn(Some(secs_to_ns(scenario.duration_s)))?;
-    handle
-        .join()
-        .map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
+    let handle = station.control_loop.spawn(Some(secs_to_ns(scenario.duration_s)))?;
+    handle.join().map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
     if let Some(path) = &options.command_log {
         let bytes = log.lock().unwrap_or_else(|p| p.into_inner()).clone();
-        std::fs::write(path, bytes)
-            .with_context(|| format!("writing command log {}", path.display()))?;
+        std::fs::write(path, bytes).with_context(|| format!("writing command log {}", path.display()))?;
     }
     let summary = shared.lock().unwrap_or_else(|p| p.into_inner()).clone();
     Ok(summary)

@@ -13,21 +13,13 @@ pub struct JitterObserver {
 impl JitterObserver {
     pub fn new() -> (Self, Arc<Mutex<Vec<u64>>>) {
         let starts = Arc::new(Mutex::new(Vec::with_capacity(4096)));
-        (
-            JitterObserver {
-                starts_ns: starts.clone(),
-            },
-            starts,
-        )
+        (JitterObserver { starts_ns: starts.clone() }, starts)
     }
 }
 
 impl TickObserver for JitterObserver {
     fn observe(&mut self, report: &TickReport) {
-        self.starts_ns
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .push(report.now_ns);
+        self.starts_ns.lock().unwrap_or_else(|p| p.into_inner()).push(report.now_ns);
     }
 }
 
@@ -57,10 +49,8 @@ pub fn quantile(sorted: &[f64], q: f64) -> f64 {
 
 /// Summarise tick start times of a loop that started at `start_ns` with period `period_ns`.
 pub fn jitter_report(starts_ns: &[u64], start_ns: u64, period_ns: u64) -> JitterReport {
-    let mut periods: Vec<f64> = starts_ns
-        .windows(2)
-        .map(|w| ((w[1] as f64 - w[0] as f64) - period_ns as f64).abs() / 1e3)
-        .collect();
+    let mut periods: Vec<f64> =
+        starts_ns.windows(2).map(|w| ((w[1] as f64 - w[0] as f64) - period_ns as f64).abs() / 1e3).collect();
     let mut late: Vec<f64> = starts_ns
         .iter()
         .enumerate()

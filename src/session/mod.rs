@@ -7,6 +7,7 @@ pub mod collector;
 pub mod control_loop;
 pub mod headless;
 pub mod jitter;
+pub mod realtime;
 pub mod rig;
 pub mod scenario;
 pub mod station;

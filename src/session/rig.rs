@@ -36,8 +36,7 @@ pub fn start_posture(rig: &RigConfig, limits: &JointLimits) -> JointVector {
             Side::Right => &rig.kinematics.rest_posture_right,
         };
         q.set_block(Block::arm(side), rest);
-        let flat =
-            crate::retarget::glove::pose_targets(crate::retarget::glove::CalibrationPose::Flat);
+        let flat = crate::retarget::glove::pose_targets(crate::retarget::glove::CalibrationPose::Flat);
         q.set_block(Block::hand(side), &flat);
     }
     limits.clamp(&mut q);
@@ -46,43 +45,20 @@ pub fn start_posture(rig: &RigConfig, limits: &JointLimits) -> JointVector {
 
 /// Build the devices of `rig`, seeding every simulated one from `seed`.
 pub fn build_devices(rig: &RigConfig, limits: &JointLimits, seed: u64, start_ns: u64) -> DeviceSet {
-    let TrackersConfig::Sim {
-        rate_hz: tracker_hz,
-    } = rig.trackers;
+    let TrackersConfig::Sim { rate_hz: tracker_hz } = rig.trackers;
     let GlovesConfig::Sim { rate_hz: glove_hz } = rig.gloves;
-    let operator = SharedOperator::new(SimOperator::new(
-        rig.operator.clone(),
-        seed,
-        tracker_hz,
-        glove_hz,
-    ));
+    let operator = SharedOperator::new(SimOperator::new(rig.operator.clone(), seed, tracker_hz, glove_hz));
     let RobotConfig::Sim(robot_cfg) = &rig.robot;
     let start = start_posture(rig, limits);
-    let robot = SharedRobot::new(SimRobot::new(
-        robot_cfg.clone(),
-        seed ^ 0x5EED,
-        limits.clone(),
-        start,
-        start_ns,
-    ));
+    let robot = SharedRobot::new(SimRobot::new(robot_cfg.clone(), seed ^ 0x5EED, limits.clone(), start, start_ns));
     let scene = LatestSlot::default();
-    scene.put(SceneState {
-        robot_q: start,
-        ..Default::default()
-    });
+    scene.put(SceneState { robot_q: start, ..Default::default() });
     let cameras = rig
         .cameras
         .iter()
         .map(|c| {
             let CameraSource::Sim { view } = c.source;
-            Box::new(SimCamera::new(
-                &c.name,
-                view,
-                c.width,
-                c.height,
-                c.rate_hz,
-                scene.clone(),
-            )) as Box<dyn Camera>
+            Box::new(SimCamera::new(&c.name, view, c.width, c.height, c.rate_hz, scene.clone())) as Box<dyn Camera>
         })
         .collect();
     DeviceSet {
@@ -90,10 +66,6 @@ pub fn build_devices(rig: &RigConfig, limits: &JointLimits, seed: u64, start_ns:
         gloves: Box::new(operator.clone()),
         robot: Box::new(robot.clone()),
         cameras,
-        sim: Some(SimHandles {
-            operator,
-            robot,
-            scene,
-        }),
+        sim: Some(SimHandles { operator, robot, scene }),
     }
 }

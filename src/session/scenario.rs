@@ -64,6 +64,18 @@ pub enum ScenarioAction {
     PolicyFault {
         fault: PolicyFaultKind,
     },
+    /// Return the robot to the point `offset_s` ago (DAgger).
+    Rollback {
+        offset_s: f64,
+    },
+    /// DAgger takeover with the hand blend.
+    Takeover,
+    /// The simulated operator matches the robot's held hands at `speed_rad_per_s`.
+    OperatorAlign {
+        speed_rad_per_s: f64,
+    },
+    /// The simulated operator moves freely again.
+    OperatorFree,
 }
 
 /// Scripted policy faults, by name.
@@ -85,25 +97,23 @@ impl ScenarioAction {
             ScenarioAction::EStop => LoopCommand::Control(ControlRequest::EStop),
             ScenarioAction::ReleaseEStop => LoopCommand::Control(ControlRequest::ReleaseEStop),
             ScenarioAction::TrackerDropout { side, duration_s } => {
-                LoopCommand::Sim(SimAction::TrackerDropout {
-                    side: *side,
-                    duration_s: *duration_s,
-                })
+                LoopCommand::Sim(SimAction::TrackerDropout { side: *side, duration_s: *duration_s })
             }
             ScenarioAction::GloveDropout { side, duration_s } => {
-                LoopCommand::Sim(SimAction::GloveDropout {
-                    side: *side,
-                    duration_s: *duration_s,
-                })
+                LoopCommand::Sim(SimAction::GloveDropout { side: *side, duration_s: *duration_s })
             }
             ScenarioAction::RobotSilence { duration_s } => {
-                LoopCommand::Sim(SimAction::RobotSilence {
-                    duration_s: *duration_s,
-                })
+                LoopCommand::Sim(SimAction::RobotSilence { duration_s: *duration_s })
             }
-            ScenarioAction::RobotEstop { pressed } => {
-                LoopCommand::Sim(SimAction::RobotEStop { pressed: *pressed })
+            ScenarioAction::RobotEstop { pressed } => LoopCommand::Sim(SimAction::RobotEStop { pressed: *pressed }),
+            ScenarioAction::Rollback { offset_s } => {
+                LoopCommand::Control(ControlRequest::Rollback { offset_s: *offset_s })
             }
+            ScenarioAction::Takeover => LoopCommand::Control(ControlRequest::Takeover),
+            ScenarioAction::OperatorAlign { speed_rad_per_s } => {
+                LoopCommand::Sim(SimAction::OperatorAlign { speed_rad_per_s: *speed_rad_per_s })
+            }
+            ScenarioAction::OperatorFree => LoopCommand::Sim(SimAction::OperatorFree),
             ScenarioAction::PolicyFault { fault } => LoopCommand::PolicyFault(match fault {
                 PolicyFaultKind::None => ScriptedFault::None,
                 PolicyFaultKind::NonFinite => ScriptedFault::NonFinite,
@@ -127,18 +137,8 @@ impl Scenario {
 
 impl Validate for Scenario {
     fn validate(&self, file: &Path) -> Result<(), ConfigError> {
-        ensure(
-            self.duration_s.is_finite() && self.duration_s > 0.0,
-            file,
-            "duration_s",
-            "must be > 0",
-        )?;
-        ensure(
-            self.policy_latency_s >= 0.0,
-            file,
-            "policy_latency_s",
-            "must be >= 0",
-        )?;
+        ensure(self.duration_s.is_finite() && self.duration_s > 0.0, file, "duration_s", "must be > 0")?;
+        ensure(self.policy_latency_s >= 0.0, file, "policy_latency_s", "must be >= 0")?;
         for (i, e) in self.events.iter().enumerate() {
             ensure(
                 e.at_s.is_finite() && e.at_s >= 0.0 && e.at_s <= self.duration_s,

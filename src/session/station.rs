@@ -35,11 +35,7 @@ pub struct LoadedRig {
 impl LoadedRig {
     pub fn load(path: &Path) -> anyhow::Result<LoadedRig> {
         let (config, dir) = RigConfig::load(path)?;
-        Ok(LoadedRig {
-            config,
-            dir,
-            path: path.to_path_buf(),
-        })
+        Ok(LoadedRig { config, dir, path: path.to_path_buf() })
     }
 }
 
@@ -91,12 +87,8 @@ impl Station {
         options: StationOptions,
         policy: Option<Box<dyn PolicySource>>,
     ) -> anyhow::Result<Station> {
-        let retarget = Retargeter::from_rig(&rig.config, &rig.dir).with_context(|| {
-            format!(
-                "loading kinematics and calibration of rig {}",
-                rig.path.display()
-            )
-        })?;
+        let retarget = Retargeter::from_rig(&rig.config, &rig.dir)
+            .with_context(|| format!("loading kinematics and calibration of rig {}", rig.path.display()))?;
         let limits = retarget.joint_limits();
         let clock: Arc<dyn Clock> = match options.clock {
             ClockKind::Virtual => Arc::new(VirtualClock::starting_at(VIRTUAL_EPOCH_NS)),
@@ -105,8 +97,7 @@ impl Station {
         let devices = build_devices(&rig.config, &limits, options.seed, clock.now_ns());
         let sim = devices.sim.clone();
         let core = ControlCore::new(options.session.clone(), retarget);
-        let mut control_loop =
-            ControlLoop::new(core, devices, clock.clone()).with_prompt(&options.prompt);
+        let mut control_loop = ControlLoop::new(core, devices, clock.clone()).with_prompt(&options.prompt);
         control_loop = match policy {
             Some(p) => control_loop.with_policy(p),
             None => {
@@ -118,15 +109,9 @@ impl Station {
                 let hook_handle = scripted.clone();
                 control_loop
                     .with_policy(Box::new(scripted))
-                    .with_scripted_fault_hook(Box::new(move |f: ScriptedFault| {
-                        hook_handle.with(|p| p.set_fault(f))
-                    }))
+                    .with_scripted_fault_hook(Box::new(move |f: ScriptedFault| hook_handle.with(|p| p.set_fault(f))))
             }
         };
-        Ok(Station {
-            control_loop,
-            sim,
-            clock,
-        })
+        Ok(Station { control_loop, sim, clock })
     }
 }

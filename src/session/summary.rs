@@ -25,6 +25,14 @@ pub struct AlarmRecord {
     pub message: String,
 }
 
+/// One DAgger takeover, for the summary.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct TakeoverRecord {
+    pub t_s: f64,
+    pub aligned: bool,
+    pub max_error_rad: f64,
+}
+
 /// Everything a headless run reports.
 #[derive(Clone, Debug, Serialize, Default, PartialEq)]
 pub struct RunSummary {
@@ -45,6 +53,8 @@ pub struct RunSummary {
     pub policy_frames: u64,
     pub policy_chunks: u64,
     pub policy_faults: u64,
+    pub rollbacks: u64,
+    pub takeovers: Vec<TakeoverRecord>,
     /// FNV-1a 64 of the executed commands' little-endian bytes, in order.
     pub command_fingerprint: String,
 }
@@ -90,30 +100,25 @@ impl TickObserver for SummaryObserver {
         let mut s = self.shared.lock().unwrap_or_else(|p| p.into_inner());
         for e in &report.output.events {
             match &e.kind {
-                EventKind::ModeChanged { from, to, reason } => s.mode_changes.push(ModeChange {
-                    t_s,
-                    from: *from,
-                    to: *to,
-                    reason: reason.clone(),
-                }),
-                EventKind::Alarm { source, message } => s.alarms.push(AlarmRecord {
-                    t_s,
-                    source: source.name().into(),
-                    message: message.clone(),
-                }),
-                EventKind::AlarmCleared { source } => s.alarms_cleared.push(AlarmRecord {
-                    t_s,
-                    source: source.name().into(),
-                    message: String::new(),
-                }),
-                EventKind::Refused { request, reason } => s.refused.push(AlarmRecord {
-                    t_s,
-                    source: request.clone(),
-                    message: reason.clone(),
-                }),
+                EventKind::ModeChanged { from, to, reason } => {
+                    s.mode_changes.push(ModeChange { t_s, from: *from, to: *to, reason: reason.clone() })
+                }
+                EventKind::Alarm { source, message } => {
+                    s.alarms.push(AlarmRecord { t_s, source: source.name().into(), message: message.clone() })
+                }
+                EventKind::AlarmCleared { source } => {
+                    s.alarms_cleared.push(AlarmRecord { t_s, source: source.name().into(), message: String::new() })
+                }
+                EventKind::Refused { request, reason } => {
+                    s.refused.push(AlarmRecord { t_s, source: request.clone(), message: reason.clone() })
+                }
                 EventKind::PolicyChunkStarted { .. } => s.policy_chunks += 1,
                 EventKind::PolicyFault { .. } => s.policy_faults += 1,
-                EventKind::PolicyRequested { .. } => {}
+                EventKind::RollbackStarted { .. } => s.rollbacks += 1,
+                EventKind::Takeover { aligned, max_error_rad, .. } => {
+                    s.takeovers.push(TakeoverRecord { t_s, aligned: *aligned, max_error_rad: *max_error_rad })
+                }
+                EventKind::PolicyRequested { .. } | EventKind::RollbackReached { .. } | EventKind::BlendComplete => {}
             }
         }
         let Some(frame) = &report.output.frame else {
@@ -134,16 +139,12 @@ impl TickObserver for SummaryObserver {
             s.non_finite_rejections += 1;
         }
         if let Some(prev) = &self.last_executed {
-            s.max_command_step_rad = s
-                .max_command_step_rad
-                .max(frame.executed.max_abs_diff(prev));
+            s.max_command_step_rad = s.max_command_step_rad.max(frame.executed.max_abs_diff(prev));
         }
         if let Some(prev) = &self.last_requested
             && frame.requested.is_finite()
         {
-            s.max_requested_step_rad = s
-                .max_requested_step_rad
-                .max(frame.requested.max_abs_diff(prev));
+            s.max_requested_step_rad = s.max_requested_step_rad.max(frame.requested.max_abs_diff(prev));
         }
         self.last_executed = Some(frame.executed);
         if frame.requested.is_finite() {
@@ -155,9 +156,7 @@ impl TickObserver for SummaryObserver {
         }
         s.command_fingerprint = format!("{:016x}", self.fnv);
         if let Some(log) = &self.log {
-            log.lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .extend_from_slice(&bytes);
+            log.lock().unwrap_or_else(|p| p.into_inner()).extend_from_slice(&bytes);
         }
     }
 }

@@ -80,11 +80,7 @@ struct Canvas {
 
 impl Canvas {
     fn new(w: u32, h: u32) -> Self {
-        Canvas {
-            w: w as i64,
-            h: h as i64,
-            rgb: vec![0; (w * h * 3) as usize],
-        }
+        Canvas { w: w as i64, h: h as i64, rgb: vec![0; (w * h * 3) as usize] }
     }
 
     fn put(&mut self, x: i64, y: i64, c: [u8; 3]) {
@@ -145,10 +141,7 @@ fn draw_hand(canvas: &mut Canvas, q: &JointVector, side: Side, wrist: (f64, f64)
         let base = if finger == 0 {
             (wrist.0 - 0.45 * scale * mirror, wrist.1 - 0.35 * scale)
         } else {
-            (
-                palm_tip.0 + (finger as f64 - 2.5) * 0.22 * scale * mirror,
-                palm_tip.1,
-            )
+            (palm_tip.0 + (finger as f64 - 2.5) * 0.22 * scale * mirror, palm_tip.1)
         };
         let lengths = [0.45, 0.3, 0.22];
         let flex = [hand[j], hand[j + 2], hand[j + 3]];
@@ -159,16 +152,7 @@ fn draw_hand(canvas: &mut Canvas, q: &JointVector, side: Side, wrist: (f64, f64)
             angle += 0.25 * flex[k] * mirror;
             let next = (p.0 + visible * angle.cos(), p.1 + visible * angle.sin());
             let shade = (200.0 - 60.0 * flex[k].clamp(0.0, 1.6)) as u8;
-            canvas.capsule(
-                p,
-                next,
-                0.09 * scale,
-                [
-                    shade,
-                    (shade as f64 * 0.8) as u8,
-                    (shade as f64 * 0.65) as u8,
-                ],
-            );
+            canvas.capsule(p, next, 0.09 * scale, [shade, (shade as f64 * 0.8) as u8, (shade as f64 * 0.65) as u8]);
             p = next;
         }
     }
@@ -200,11 +184,7 @@ pub fn render(view: SimCameraView, width: u32, height: u32, scene: &SceneState) 
             }
         }
         SimCameraView::WristLeft | SimCameraView::WristRight => {
-            let side = if view == SimCameraView::WristLeft {
-                Side::Left
-            } else {
-                Side::Right
-            };
+            let side = if view == SimCameraView::WristLeft { Side::Left } else { Side::Right };
             canvas.background(0.15);
             // The wrist roll turns the whole view.
             let roll = q.block(Block::arm(side))[6];
@@ -212,11 +192,7 @@ pub fn render(view: SimCameraView, width: u32, height: u32, scene: &SceneState) 
             draw_hand(&mut canvas, q, side, wrist, 0.45 * w);
         }
     }
-    Image {
-        width,
-        height,
-        rgb: Arc::new(canvas.rgb),
-    }
+    Image { width, height, rgb: Arc::new(canvas.rgb) }
 }
 
 #[cfg(test)]
@@ -229,12 +205,7 @@ mod tests {
         let a = render(SimCameraView::WristRight, 224, 224, &scene);
         scene.robot_q[Block::HandRight.joint_range().start + 4] = 1.2;
         let b = render(SimCameraView::WristRight, 224, 224, &scene);
-        let changed = a
-            .rgb
-            .iter()
-            .zip(b.rgb.iter())
-            .filter(|(x, y)| x != y)
-            .count();
+        let changed = a.rgb.iter().zip(b.rgb.iter()).filter(|(x, y)| x != y).count();
         assert!(changed > 100, "only {changed} bytes changed");
         assert_eq!(a.rgb.len(), 224 * 224 * 3);
     }

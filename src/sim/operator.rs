@@ -38,12 +38,15 @@ pub enum HandIntent {
     /// Free scripted motion through the synergies.
     Free,
     /// Moving towards a target posture at a human speed (rad/s), e.g. to match the robot's hand.
-    Match {
-        target: [f64; HAND_DOF],
-        from: [f64; HAND_DOF],
-        start_ns: u64,
-        speed_rad_per_s: f64,
-    },
+    Match { target: [f64; HAND_DOF], from: [f64; HAND_DOF], start_ns: u64, speed_rad_per_s: f64 },
+    /// Easing from a held posture back into free motion over `duration_s`; people do not teleport.
+    Return { from: [f64; HAND_DOF], start_ns: u64, duration_s: f64 },
+}
+
+/// Smooth 0..1 ramp with zero slope at both ends.
+fn smoothstep(x: f64) -> f64 {
+    let x = x.clamp(0.0, 1.0);
+    x * x * (3.0 - 2.0 * x)
 }
 
 /// Hidden glove sensor model: `sensor = (joint - offset) / gain + noise`.
@@ -71,24 +74,17 @@ pub struct SimOperator {
 }
 
 impl SimOperator {
-    pub fn new(
-        config: SimOperatorConfig,
-        seed: u64,
-        tracker_rate_hz: f64,
-        glove_rate_hz: f64,
-    ) -> Self {
+    pub fn new(config: SimOperatorConfig, seed: u64, tracker_rate_hz: f64, glove_rate_hz: f64) -> Self {
         let sensors = [Side::Left, Side::Right].map(|side| {
-            let mut model = GloveSensorModel {
-                gain: [1.0; HAND_DOF],
-                offset_rad: [0.0; HAND_DOF],
-            };
+            let mut model = GloveSensorModel { gain: [1.0; HAND_DOF], offset_rad: [0.0; HAND_DOF] };
             for j in 0..HAND_DOF {
                 let k = (side.index() * HAND_DOF + j) as u64;
-                model.gain[j] = 1.0
-                    + config.glove_gain_spread
-                        * (2.0 * noise::uniform(seed, STREAM_PARAMS, 2 * k) - 1.0);
-                model.offset_rad[j] = config.glove_offset_spread_rad
-                    * (2.0 * noise::uniform(seed, STREAM_PARAMS, 2 * k + 1) - 1.0);
+                // The sensor model belongs to the glove, not the run: it is seeded by the glove serial.
+                let serial = config.glove_serial;
+                model.gain[j] =
+                    1.0 + config.glove_gain_spread * (2.0 * noise::uniform(serial, STREAM_PARAMS, 2 * k) - 1.0);
+                model.offset_rad[j] =
+                    config.glove_offset_spread_rad * (2.0 * noise::uniform(serial, STREAM_PARAMS, 2 * k + 1) - 1.0);
             }
             model
         });
@@ -121,6 +117,12 @@ impl SimOperator {
         self.intents[side.index()] = intent;
     }
 
+    /// Let one hand go back to free motion, easing out of wherever it is at `now_ns`.
+    pub fn release_to_free(&mut self, side: Side, now_ns: u64) {
+        let from = self.hand_joints(side, now_ns);
+        self.intents[side.index()] = HandIntent::Return { from, start_ns: now_ns, duration_s: 1.0 };
+    }
+
     /// Ask the operator to hold a calibration posture (None: move freely again).
     pub fn hold_pose(&mut self, pose: Option<CalibrationPose>) {
         self.held_pose = pose;
@@ -135,17 +137,10 @@ impl SimOperator {
         let mut i = 0u64;
         while t < horizon_s {
             // Exponential gaps make a Poisson process of dropouts.
-            t += -noise::uniform(self.seed, STREAM_DROPOUTS, 3 * i)
-                .max(1e-12)
-                .ln()
-                / rate_per_s;
-            let len = self.config.dropout_mean_s
-                * (0.5 + noise::uniform(self.seed, STREAM_DROPOUTS, 3 * i + 1));
-            let side = if noise::uniform(self.seed, STREAM_DROPOUTS, 3 * i + 2) < 0.5 {
-                Side::Left
-            } else {
-                Side::Right
-            };
+            t += -noise::uniform(self.seed, STREAM_DROPOUTS, 3 * i).max(1e-12).ln() / rate_per_s;
+            let len = self.config.dropout_mean_s * (0.5 + noise::uniform(self.seed, STREAM_DROPOUTS, 3 * i + 1));
+            let side =
+                if noise::uniform(self.seed, STREAM_DROPOUTS, 3 * i + 2) < 0.5 { Side::Left } else { Side::Right };
             self.dropouts.push(Dropout {
                 device: SimDevice::Tracker(side),
                 start_ns: secs_to_ns(t),
@@ -156,9 +151,7 @@ impl SimOperator {
     }
 
     fn in_dropout(&self, device: SimDevice, t_ns: u64) -> Option<&Dropout> {
-        self.dropouts
-            .iter()
-            .find(|d| d.device == device && t_ns >= d.start_ns && t_ns < d.end_ns)
+        self.dropouts.iter().find(|d| d.device == device && t_ns >= d.start_ns && t_ns < d.end_ns)
     }
 
     fn param(&self, stream: u64, k: u64) -> f64 {
@@ -173,26 +166,22 @@ impl SimOperator {
             Some(pose) => pose_targets(pose),
             None => self.free_posture(side, t),
         };
-        if let HandIntent::Match {
-            target,
-            from,
-            start_ns,
-            speed_rad_per_s,
-        } = self.intents[side.index()]
-        {
-            // Each joint moves towards the target at a bounded speed, all arriving together.
-            let elapsed = ns_to_secs(t_ns.saturating_sub(start_ns));
-            let dist = (0..HAND_DOF)
-                .map(|j| (target[j] - from[j]).abs())
-                .fold(0.0, f64::max);
-            let frac = if dist <= 0.0 {
-                1.0
-            } else {
-                (elapsed * speed_rad_per_s / dist).min(1.0)
-            };
-            let s = frac * frac * (3.0 - 2.0 * frac);
-            for j in 0..HAND_DOF {
-                q[j] = from[j] + s * (target[j] - from[j]);
+        match self.intents[side.index()] {
+            HandIntent::Free => {}
+            HandIntent::Match { target, from, start_ns, speed_rad_per_s } => {
+                // Each joint moves towards the target at a bounded speed, all arriving together.
+                let elapsed = ns_to_secs(t_ns.saturating_sub(start_ns));
+                let dist = (0..HAND_DOF).map(|j| (target[j] - from[j]).abs()).fold(0.0, f64::max);
+                let s = if dist <= 0.0 { 1.0 } else { smoothstep(elapsed * speed_rad_per_s / dist) };
+                for j in 0..HAND_DOF {
+                    q[j] = from[j] + s * (target[j] - from[j]);
+                }
+            }
+            HandIntent::Return { from, start_ns, duration_s } => {
+                let s = smoothstep(ns_to_secs(t_ns.saturating_sub(start_ns)) / duration_s.max(1e-3));
+                for j in 0..HAND_DOF {
+                    q[j] = from[j] + s * (q[j] - from[j]);
+                }
             }
         }
         let side_phase = side.index() as u64 * 97;
@@ -239,8 +228,7 @@ impl SimOperator {
                 rpy[axis] += 0.08 * (TAU * 0.5 * f * t + phase).sin();
             }
             let tremor_phase = TAU * self.param(s + 30 + axis as u64, 0);
-            p[axis] +=
-                self.config.tremor_m * (TAU * self.config.tremor_hz * t + tremor_phase).sin();
+            p[axis] += self.config.tremor_m * (TAU * self.config.tremor_hz * t + tremor_phase).sin();
         }
         (p, UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]))
     }
@@ -252,18 +240,10 @@ impl SimOperator {
         let index = t_ns / self.glove_period_ns.max(1);
         let mut angles = [0.0; HAND_DOF];
         for j in 0..HAND_DOF {
-            let n = noise::normal(
-                self.seed,
-                STREAM_GLOVE_NOISE + side.index() as u64 * 100 + j as u64,
-                index,
-            );
-            angles[j] =
-                (joints[j] - model.offset_rad[j]) / model.gain[j] + self.config.glove_noise_rad * n;
+            let n = noise::normal(self.seed, STREAM_GLOVE_NOISE + side.index() as u64 * 100 + j as u64, index);
+            angles[j] = (joints[j] - model.offset_rad[j]) / model.gain[j] + self.config.glove_noise_rad * n;
         }
-        GloveSample {
-            angles_rad: angles,
-            confidence: [0.95; HAND_DOF],
-        }
+        GloveSample { angles_rad: angles, confidence: [0.95; HAND_DOF] }
     }
 
     /// Latest glove sample at `now_ns`: during a dropout, the last one before it (so it goes stale).
@@ -290,14 +270,7 @@ impl SimOperator {
             p[axis] += 0.0002 * noise::normal(self.seed, stream, index);
         }
         let valid = self.in_dropout(SimDevice::Tracker(side), t).is_none();
-        Some(Stamped::new(
-            t,
-            TrackerPose {
-                position_m: p,
-                orientation: q,
-                valid,
-            },
-        ))
+        Some(Stamped::new(t, TrackerPose { position_m: p, orientation: q, valid }))
     }
 }
 
@@ -374,13 +347,9 @@ mod tests {
     fn fingers_move_together() {
         // Synergies: MCP flexion of index and middle are strongly correlated over time.
         let a = op();
-        let xs: Vec<[f64; HAND_DOF]> = (0..600)
-            .map(|k| a.hand_joints(Side::Right, k * 50_000_000))
-            .collect();
-        let corr = correlation(
-            &xs.iter().map(|q| q[4]).collect::<Vec<_>>(),
-            &xs.iter().map(|q| q[8]).collect::<Vec<_>>(),
-        );
+        let xs: Vec<[f64; HAND_DOF]> = (0..600).map(|k| a.hand_joints(Side::Right, k * 50_000_000)).collect();
+        let corr =
+            correlation(&xs.iter().map(|q| q[4]).collect::<Vec<_>>(), &xs.iter().map(|q| q[8]).collect::<Vec<_>>());
         assert!(corr > 0.9, "index/middle MCP correlation {corr}");
     }
 
@@ -399,24 +368,9 @@ mod tests {
         });
         let g = a.latest_glove(Side::Left, secs_to_ns(1.5)).unwrap();
         assert!(g.capture_ns < secs_to_ns(1.0));
-        assert!(
-            !a.latest_tracker(Side::Right, secs_to_ns(1.5))
-                .unwrap()
-                .value
-                .valid
-        );
-        assert!(
-            a.latest_tracker(Side::Right, secs_to_ns(2.1))
-                .unwrap()
-                .value
-                .valid
-        );
-        assert!(
-            a.latest_glove(Side::Left, secs_to_ns(2.1))
-                .unwrap()
-                .capture_ns
-                >= secs_to_ns(2.0)
-        );
+        assert!(!a.latest_tracker(Side::Right, secs_to_ns(1.5)).unwrap().value.valid);
+        assert!(a.latest_tracker(Side::Right, secs_to_ns(2.1)).unwrap().value.valid);
+        assert!(a.latest_glove(Side::Left, secs_to_ns(2.1)).unwrap().capture_ns >= secs_to_ns(2.0));
     }
 
     fn correlation(a: &[f64], b: &[f64]) -> f64 {

@@ -35,13 +35,7 @@ pub struct SimRobot {
 }
 
 impl SimRobot {
-    pub fn new(
-        config: SimRobotConfig,
-        seed: u64,
-        limits: JointLimits,
-        start: JointVector,
-        now_ns: u64,
-    ) -> Self {
+    pub fn new(config: SimRobotConfig, seed: u64, limits: JointLimits, start: JointVector, now_ns: u64) -> Self {
         let mut q = start;
         limits.clamp(&mut q);
         SimRobot {
@@ -92,17 +86,9 @@ impl Robot for SimRobot {
         let index = sample_ns / self.period_ns.max(1);
         let mut measured = self.q;
         for i in 0..JOINT_DIM {
-            measured[i] += self.config.noise_rad
-                * noise::normal(self.seed, STREAM_STATE_NOISE + i as u64, index);
+            measured[i] += self.config.noise_rad * noise::normal(self.seed, STREAM_STATE_NOISE + i as u64, index);
         }
-        let report = Stamped::new(
-            sample_ns,
-            RobotState {
-                q: measured,
-                estop: self.faults.estop,
-                fault: None,
-            },
-        );
+        let report = Stamped::new(sample_ns, RobotState { q: measured, estop: self.faults.estop, fault: None });
         self.last_report = Some(report.clone());
         Some(report)
     }
@@ -147,15 +133,8 @@ mod tests {
     use super::*;
 
     fn robot() -> SimRobot {
-        let limits = JointLimits {
-            lower: JointVector([-1.0; JOINT_DIM]),
-            upper: JointVector([1.0; JOINT_DIM]),
-        };
-        let cfg = SimRobotConfig {
-            lag_s: 0.05,
-            noise_rad: 0.0,
-            state_rate_hz: 100.0,
-        };
+        let limits = JointLimits { lower: JointVector([-1.0; JOINT_DIM]), upper: JointVector([1.0; JOINT_DIM]) };
+        let cfg = SimRobotConfig { lag_s: 0.05, noise_rad: 0.0, state_rate_hz: 100.0 };
         SimRobot::new(cfg, 1, limits, JointVector::zeros(), 0)
     }
 

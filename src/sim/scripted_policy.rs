@@ -81,17 +81,8 @@ impl PolicySource for ScriptedPolicy {
             }
             ScriptedFault::Silent => return,
         }
-        let chunk = PolicyChunk {
-            request_id: request.id,
-            frames,
-            latent: None,
-            rl_token: None,
-            server_infer_ms: None,
-        };
-        self.pending.push_back((
-            request.issued_ns + self.latency_ns,
-            ChunkReply::Chunk(chunk),
-        ));
+        let chunk = PolicyChunk { request_id: request.id, frames, latent: None, rl_token: None, server_infer_ms: None };
+        self.pending.push_back((request.issued_ns + self.latency_ns, ChunkReply::Chunk(chunk)));
     }
 
     fn poll(&mut self, now_ns: u64) -> Option<ChunkReply> {
