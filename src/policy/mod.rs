@@ -1,0 +1,53 @@
+//! The policy server link: an openpi-compatible websocket client ([`OpenpiClient`], a
+//! [`crate::control::PolicySource`]) and a simulated reference server ([`serve`]) on the same
+//! protocol. The wire format is documented in devices/PROTOCOLS.md, "Policy server (openpi
+//! websocket)".
+//!
+//! Files: `msgpack_numpy` (the numpy-in-msgpack encoding), `protocol` (metadata, observation,
+//! result), `actions` (results to executable commands, the latent decoder seam), `client` and
+//! `connection` (the client), `server`, `fault_plan`, `sim_policy` and `scripted_policy` (the sim
+//! server).
+
+pub mod actions;
+pub mod client;
+mod connection;
+pub mod fault_plan;
+pub mod msgpack_numpy;
+pub mod protocol;
+pub mod scripted_policy;
+pub mod server;
+pub mod sim_policy;
+
+pub use actions::{ArmsOnlyDecoder, LatentDecoder, chunk_from_result};
+pub use client::{
+    ChunkTiming, ClientError, ClientMonitor, ClientOptions, ClientStats, OpenpiClient,
+};
+pub use fault_plan::{FaultPlan, InjectedFault};
+pub use msgpack_numpy::{DType, NdArray, NdArrayError};
+pub use protocol::{
+    ActionFrame, ActionSpace, Observation, ProtocolError, ServerMetadata, StateDtype,
+};
+pub use scripted_policy::ScriptedSimPolicy;
+pub use server::{ServeError, ServeOptions, ServerHandle, serve};
+pub use sim_policy::{HoldSimPolicy, InferOutput, SimPolicy};
+
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+
+/// `dexloop serve-policy`: serve the [`ScriptedSimPolicy`] for `task` on `127.0.0.1:port` with the
+/// default rig's observation keys, blocking until the process is interrupted (Ctrl-C).
+pub fn run_serve_policy(port: u16, task: &str, seed: u64) -> Result<(), ServeError> {
+    run_serve_policy_at(
+        SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALHOST), port),
+        task,
+        seed,
+    )
+}
+
+/// Like [`run_serve_policy`] on any address (e.g. `0.0.0.0:8000` to serve another machine).
+pub fn run_serve_policy_at(addr: SocketAddr, task: &str, seed: u64) -> Result<(), ServeError> {
+    let policy = ScriptedSimPolicy::new(task, seed);
+    let handle = serve(addr, Box::new(policy), ServeOptions::default())?;
+    tracing::info!(url = %handle.url(), task, seed, "serving the scripted sim policy until interrupted");
+    handle.wait();
+    Ok(())
+}
