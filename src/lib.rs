@@ -7,6 +7,7 @@ pub mod config;
 pub mod control;
 pub mod devices;
 pub mod layout;
+pub mod policy;
 pub mod retarget;
 pub mod session;
 pub mod sim;
