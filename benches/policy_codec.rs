@@ -9,12 +9,11 @@ use dexloop::control::{ChunkRequest, PolicySource};
 use dexloop::devices::Image;
 use dexloop::layout::{JOINT_DIM, JointVector};
 use dexloop::policy::protocol::{
-    ResultExpectation, ResultTiming, decode_observation, decode_result, encode_observation,
-    encode_result,
+    ResultExpectation, ResultTiming, decode_observation, decode_result, encode_observation, encode_result,
 };
 use dexloop::policy::{
-    ActionFrame, ActionSpace, ArmsOnlyDecoder, ClientOptions, HoldSimPolicy, OpenpiClient,
-    ServeOptions, StateDtype, chunk_from_result, serve,
+    ActionFrame, ActionSpace, ArmsOnlyDecoder, ClientOptions, HoldSimPolicy, OpenpiClient, ServeOptions, StateDtype,
+    chunk_from_result, serve,
 };
 use std::hint::black_box;
 use std::sync::Arc;
@@ -25,17 +24,8 @@ fn images() -> Vec<(String, Arc<Image>)> {
         .iter()
         .enumerate()
         .map(|(c, name)| {
-            let rgb = (0..224 * 224 * 3)
-                .map(|i| ((i * 7 + c * 31) % 251) as u8)
-                .collect();
-            (
-                name.to_string(),
-                Arc::new(Image {
-                    width: 224,
-                    height: 224,
-                    rgb: Arc::new(rgb),
-                }),
-            )
+            let rgb = (0..224 * 224 * 3).map(|i| ((i * 7 + c * 31) % 251) as u8).collect();
+            (name.to_string(), Arc::new(Image { width: 224, height: 224, rgb: Arc::new(rgb) }))
         })
         .collect()
 }
@@ -49,15 +39,9 @@ fn q0() -> JointVector {
 }
 
 fn result_bytes() -> Vec<u8> {
-    let actions: Vec<Vec<f32>> = (0..32)
-        .map(|t| (0..JOINT_DIM).map(|j| 1e-3 * (t * j) as f32).collect())
-        .collect();
+    let actions: Vec<Vec<f32>> = (0..32).map(|t| (0..JOINT_DIM).map(|j| 1e-3 * (t * j) as f32).collect()).collect();
     let token: Vec<f32> = (0..2048).map(|i| (i as f32 * 0.01).sin()).collect();
-    let timing = ResultTiming {
-        policy_infer_ms: Some(12.5),
-        server_infer_ms: Some(13.0),
-        prev_total_ms: Some(20.0),
-    };
+    let timing = ResultTiming { policy_infer_ms: Some(12.5), server_infer_ms: Some(13.0), prev_total_ms: Some(20.0) };
     encode_result(&actions, Some(&token), &timing).unwrap_or_default()
 }
 
@@ -67,39 +51,17 @@ fn codec(c: &mut Criterion) {
     let q0 = q0();
     let prompt = "pick up the red cube and place it in the bowl";
     let result = result_bytes();
-    let expect = ResultExpectation {
-        horizon: 32,
-        action_space: Some(ActionSpace::Raw),
-        rl_token_dim: 2048,
-    };
+    let expect = ResultExpectation { horizon: 32, action_space: Some(ActionSpace::Raw), rl_token_dim: 2048 };
 
     c.bench_function("encode_observation_3x224x224_state54_prompt", |b| {
-        b.iter(|| {
-            encode_observation(
-                &keys,
-                StateDtype::F32,
-                black_box(&q0),
-                black_box(&images),
-                prompt,
-            )
-        })
+        b.iter(|| encode_observation(&keys, StateDtype::F32, black_box(&q0), black_box(&images), prompt))
     });
-    c.bench_function("decode_result_32x54_rl_token2048", |b| {
-        b.iter(|| decode_result(black_box(&result), &expect))
-    });
+    c.bench_function("decode_result_32x54_rl_token2048", |b| b.iter(|| decode_result(black_box(&result), &expect)));
     c.bench_function("per_request_encode_obs_plus_decode_result_to_chunk", |b| {
         b.iter(|| {
-            let obs = encode_observation(
-                &keys,
-                StateDtype::F32,
-                black_box(&q0),
-                black_box(&images),
-                prompt,
-            );
+            let obs = encode_observation(&keys, StateDtype::F32, black_box(&q0), black_box(&images), prompt);
             let decoded = decode_result(black_box(&result), &expect).map_err(|e| e.into_fault());
-            let chunk = decoded.and_then(|r| {
-                chunk_from_result(1, &q0, r, ActionFrame::RelativeToQ0, &ArmsOnlyDecoder)
-            });
+            let chunk = decoded.and_then(|r| chunk_from_result(1, &q0, r, ActionFrame::RelativeToQ0, &ArmsOnlyDecoder));
             (obs.map(|o| o.len()), chunk.map(|c| c.frames.len()))
         })
     });
@@ -123,10 +85,7 @@ fn loopback(c: &mut Criterion) {
             return;
         }
     };
-    let endpoint = PolicyEndpointConfig {
-        url: server.url(),
-        ..PolicyEndpointConfig::default()
-    };
+    let endpoint = PolicyEndpointConfig { url: server.url(), ..PolicyEndpointConfig::default() };
     let options = ClientOptions::new(endpoint, &chunk, &PolicyTimingConfig::default());
     let Ok(mut client) = OpenpiClient::start(options, Box::new(ArmsOnlyDecoder)) else {
         eprintln!("loopback bench skipped: client did not start");
@@ -138,21 +97,14 @@ fn loopback(c: &mut Criterion) {
     c.bench_function("loopback_round_trip_hold_policy_3x224x224", |b| {
         b.iter(|| {
             id += 1;
-            client.request(ChunkRequest {
-                id,
-                q0,
-                issued_ns: 0,
-                images: images.clone(),
-                prompt: "pick".into(),
-            });
+            client.request(ChunkRequest { id, q0, issued_ns: 0, images: images.clone(), prompt: "pick".into() });
             client.wait_reply(0, Duration::from_secs(5))
         })
     });
     let timings = client.monitor().recent_timings();
     if !timings.is_empty() {
         let n = timings.len() as f64;
-        let mean =
-            |f: fn(&dexloop::policy::ChunkTiming) -> f64| timings.iter().map(f).sum::<f64>() / n;
+        let mean = |f: fn(&dexloop::policy::ChunkTiming) -> f64| timings.iter().map(f).sum::<f64>() / n;
         eprintln!(
             "client-side breakdown over the last {} round trips: encode {:.1} us, wire+server {:.3} ms, decode {:.1} us, server infer {:.3} ms",
             timings.len(),

@@ -11,8 +11,7 @@ use dexloop::control::{ChunkReply, ChunkRequest, PolicyFault, PolicySource};
 use dexloop::devices::Image;
 use dexloop::layout::JointVector;
 use dexloop::policy::{
-    ActionSpace, ArmsOnlyDecoder, ClientOptions, OpenpiClient, ScriptedSimPolicy, ServeOptions,
-    serve,
+    ActionSpace, ArmsOnlyDecoder, ClientOptions, OpenpiClient, ScriptedSimPolicy, ServeOptions, serve,
 };
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::PathBuf;
@@ -33,9 +32,7 @@ fn python() -> String {
 }
 
 fn script(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/conformance")
-        .join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/conformance").join(name)
 }
 
 /// Kills the subprocess when the test ends, however it ends.
@@ -63,10 +60,7 @@ fn wait_bounded(child: &mut Reaper, bound: Duration) -> (std::process::ExitStatu
             }
             return (status, out, err);
         }
-        assert!(
-            Instant::now() < deadline,
-            "subprocess still running after {bound:?}"
-        );
+        assert!(Instant::now() < deadline, "subprocess still running after {bound:?}");
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -92,10 +86,7 @@ fn openpi_client_runs_an_episode_against_our_server() {
     let mut child = Reaper(child);
     let (status, out, err) = wait_bounded(&mut child, Duration::from_secs(90));
     println!("{out}");
-    assert!(
-        status.success(),
-        "python client failed: {status}\n{out}\n{err}"
-    );
+    assert!(status.success(), "python client failed: {status}\n{out}\n{err}");
     assert!(out.contains("10 infer calls ok"), "{out}");
     // 10 observations plus the deliberately bad one.
     assert_eq!(server.requests(), 11);
@@ -120,9 +111,7 @@ fn start_python_server(extra: &[&str]) -> (Reaper, u16) {
         let _ = BufReader::new(stdout).read_line(&mut line);
         let _ = tx.send(line);
     });
-    let line = rx
-        .recv_timeout(Duration::from_secs(60))
-        .expect("python server did not print its port");
+    let line = rx.recv_timeout(Duration::from_secs(60)).expect("python server did not print its port");
     let port = line
         .trim()
         .strip_prefix("PORT ")
@@ -132,15 +121,8 @@ fn start_python_server(extra: &[&str]) -> (Reaper, u16) {
 }
 
 fn client(port: u16) -> OpenpiClient {
-    let endpoint = PolicyEndpointConfig {
-        url: format!("ws://127.0.0.1:{port}"),
-        ..PolicyEndpointConfig::default()
-    };
-    let mut o = ClientOptions::new(
-        endpoint,
-        &ChunkConfig::default(),
-        &PolicyTimingConfig::default(),
-    );
+    let endpoint = PolicyEndpointConfig { url: format!("ws://127.0.0.1:{port}"), ..PolicyEndpointConfig::default() };
+    let mut o = ClientOptions::new(endpoint, &ChunkConfig::default(), &PolicyTimingConfig::default());
     o.connect_timeout = Duration::from_secs(5);
     o.request_timeout = Duration::from_secs(5);
     o.backoff_initial = Duration::from_millis(50);
@@ -153,16 +135,8 @@ fn ask(client: &mut OpenpiClient, id: u64, q0: &JointVector, prompt: &str) -> Ch
         .iter()
         .map(|n| (n.to_string(), Arc::new(Image::black(224, 224))))
         .collect();
-    client.request(ChunkRequest {
-        id,
-        q0: *q0,
-        issued_ns: 0,
-        images,
-        prompt: prompt.into(),
-    });
-    let reply = client
-        .wait_reply(0, Duration::from_secs(15))
-        .expect("no reply within the bound");
+    client.request(ChunkRequest { id, q0: *q0, issued_ns: 0, images, prompt: prompt.into() });
+    let reply = client.wait_reply(0, Duration::from_secs(15)).expect("no reply within the bound");
     assert_eq!(reply.request_id(), id);
     reply
 }
@@ -172,8 +146,7 @@ fn run_episode_against_python_server(extra: &[&str]) {
     // healthz from the python side, as our client's peers will see it.
     let mut tcp = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
     tcp.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-    tcp.write_all(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\n\r\n")
-        .unwrap();
+    tcp.write_all(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\n\r\n").unwrap();
     let mut status = String::new();
     BufReader::new(tcp).read_line(&mut status).unwrap();
     assert!(status.starts_with("HTTP/1.1 200"), "{status}");
@@ -206,22 +179,15 @@ fn run_episode_against_python_server(extra: &[&str]) {
 
     // A raised exception arrives as a traceback text frame, then the server closes with 1011.
     match ask(&mut client, 11, &q0, "raise") {
-        ChunkReply::Fault {
-            fault: PolicyFault::ServerError(m),
-            ..
-        } => assert!(
-            m.starts_with("ValueError: requested failure | Traceback"),
-            "{m}"
-        ),
+        ChunkReply::Fault { fault: PolicyFault::ServerError(m), .. } => {
+            assert!(m.starts_with("ValueError: requested failure | Traceback"), "{m}")
+        }
         other => panic!("expected a server error, got {other:?}"),
     }
     // The client reconnects and the episode goes on.
     let deadline = Instant::now() + Duration::from_secs(10);
     let mut id = 12;
-    while !matches!(
-        ask(&mut client, id, &q0, "pick up the cube"),
-        ChunkReply::Chunk(_)
-    ) {
+    while !matches!(ask(&mut client, id, &q0, "pick up the cube"), ChunkReply::Chunk(_)) {
         assert!(Instant::now() < deadline, "no chunk after the server error");
         std::thread::sleep(Duration::from_millis(50));
         id += 1;

@@ -9,9 +9,8 @@ use dexloop::control::{ChunkReply, ChunkRequest, PolicyFault, PolicySource};
 use dexloop::devices::Image;
 use dexloop::layout::{JOINT_DIM, JointVector, LATENT_DIM};
 use dexloop::policy::{
-    ActionFrame, ActionSpace, ArmsOnlyDecoder, ClientOptions, FaultPlan, InferOutput,
-    InjectedFault, Observation, OpenpiClient, ScriptedSimPolicy, ServeOptions, ServerHandle,
-    ServerMetadata, SimPolicy, serve,
+    ActionFrame, ActionSpace, ArmsOnlyDecoder, ClientOptions, FaultPlan, InferOutput, InjectedFault, Observation,
+    OpenpiClient, ScriptedSimPolicy, ServeOptions, ServerHandle, ServerMetadata, SimPolicy, serve,
 };
 use std::io::{Read, Write};
 use std::net::SocketAddr;
@@ -26,28 +25,13 @@ fn loopback(port: u16) -> SocketAddr {
 }
 
 fn start_server(port: u16, faults: FaultPlan) -> ServerHandle {
-    let options = ServeOptions {
-        faults,
-        ..ServeOptions::default()
-    };
-    serve(
-        loopback(port),
-        Box::new(ScriptedSimPolicy::new("pick_cube", 7)),
-        options,
-    )
-    .unwrap()
+    let options = ServeOptions { faults, ..ServeOptions::default() };
+    serve(loopback(port), Box::new(ScriptedSimPolicy::new("pick_cube", 7)), options).unwrap()
 }
 
 fn options_for(url: String) -> ClientOptions {
-    let endpoint = PolicyEndpointConfig {
-        url,
-        ..PolicyEndpointConfig::default()
-    };
-    let mut o = ClientOptions::new(
-        endpoint,
-        &ChunkConfig::default(),
-        &PolicyTimingConfig::default(),
-    );
+    let endpoint = PolicyEndpointConfig { url, ..PolicyEndpointConfig::default() };
+    let mut o = ClientOptions::new(endpoint, &ChunkConfig::default(), &PolicyTimingConfig::default());
     o.connect_timeout = Duration::from_secs(1);
     o.request_timeout = Duration::from_millis(REQUEST_TIMEOUT_MS);
     o.backoff_initial = Duration::from_millis(50);
@@ -64,17 +48,8 @@ fn images() -> Vec<(String, Arc<Image>)> {
         .iter()
         .enumerate()
         .map(|(i, name)| {
-            let rgb: Vec<u8> = (0..224 * 224 * 3)
-                .map(|p| ((p / 3 + i * 40) % 256) as u8)
-                .collect();
-            (
-                name.to_string(),
-                Arc::new(Image {
-                    width: 224,
-                    height: 224,
-                    rgb: Arc::new(rgb),
-                }),
-            )
+            let rgb: Vec<u8> = (0..224 * 224 * 3).map(|p| ((p / 3 + i * 40) % 256) as u8).collect();
+            (name.to_string(), Arc::new(Image { width: 224, height: 224, rgb: Arc::new(rgb) }))
         })
         .collect()
 }
@@ -88,16 +63,8 @@ fn q0() -> JointVector {
 }
 
 fn ask(client: &mut OpenpiClient, id: u64) -> ChunkReply {
-    client.request(ChunkRequest {
-        id,
-        q0: q0(),
-        issued_ns: 0,
-        images: images(),
-        prompt: "pick up the cube".into(),
-    });
-    let reply = client
-        .wait_reply(0, REPLY_WAIT)
-        .expect("no reply within the bound");
+    client.request(ChunkRequest { id, q0: q0(), issued_ns: 0, images: images(), prompt: "pick up the cube".into() });
+    let reply = client.wait_reply(0, REPLY_WAIT).expect("no reply within the bound");
     assert_eq!(reply.request_id(), id);
     reply
 }
@@ -164,11 +131,7 @@ fn full_run_of_chunks() {
     let timing = monitor.timing(10).unwrap();
     assert!(timing.ok && timing.round_trip_ms > 0.0 && timing.encode_us > 0.0);
     assert_eq!(monitor.recent_timings().len(), 10);
-    assert!(
-        client.describe().contains("raw actions"),
-        "{}",
-        client.describe()
-    );
+    assert!(client.describe().contains("raw actions"), "{}", client.describe());
     assert_eq!(server.requests(), 10);
 }
 
@@ -199,19 +162,11 @@ fn server_killed_mid_episode_then_restarted_on_the_same_port() {
 
 #[test]
 fn hang_past_the_timeout_is_a_timeout_then_recovers() {
-    let server = start_server(
-        0,
-        FaultPlan::none().at(2, InjectedFault::Hang(Duration::from_secs(3))),
-    );
+    let server = start_server(0, FaultPlan::none().at(2, InjectedFault::Hang(Duration::from_secs(3))));
     let mut client = client_for(&server);
     assert_chunk(ask(&mut client, 1));
     let started = Instant::now();
-    assert_eq!(
-        fault_of(ask(&mut client, 2)),
-        PolicyFault::Timeout {
-            timeout_ms: REQUEST_TIMEOUT_MS
-        }
-    );
+    assert_eq!(fault_of(ask(&mut client, 2)), PolicyFault::Timeout { timeout_ms: REQUEST_TIMEOUT_MS });
     assert!(started.elapsed() < Duration::from_millis(REQUEST_TIMEOUT_MS + 1000));
     // The hung connection is abandoned; a fresh one serves the next request.
     ask_until_chunk(&mut client, 3);
@@ -222,10 +177,7 @@ fn garbage_is_malformed_and_lock_step_survives() {
     let server = start_server(0, FaultPlan::none().at(1, InjectedFault::Garbage));
     let mut client = client_for(&server);
     let fault = fault_of(ask(&mut client, 1));
-    assert!(
-        matches!(&fault, PolicyFault::Malformed(m) if m.contains("msgpack")),
-        "{fault}"
-    );
+    assert!(matches!(&fault, PolicyFault::Malformed(m) if m.contains("msgpack")), "{fault}");
     assert_chunk(ask(&mut client, 2));
     assert_eq!(server.connections(), 1);
 }
@@ -234,36 +186,22 @@ fn garbage_is_malformed_and_lock_step_survives() {
 fn nan_actions_are_non_finite() {
     let server = start_server(0, FaultPlan::none().at(1, InjectedFault::NanActions));
     let mut client = client_for(&server);
-    assert_eq!(
-        fault_of(ask(&mut client, 1)),
-        PolicyFault::NonFinite { frame: 1 }
-    );
+    assert_eq!(fault_of(ask(&mut client, 1)), PolicyFault::NonFinite { frame: 1 });
     assert_chunk(ask(&mut client, 2));
 }
 
 #[test]
 fn wrong_action_dimension_is_rejected() {
-    let server = start_server(
-        0,
-        FaultPlan::none().at(1, InjectedFault::WrongActionDim(50)),
-    );
+    let server = start_server(0, FaultPlan::none().at(1, InjectedFault::WrongActionDim(50)));
     let mut client = client_for(&server);
     let fault = fault_of(ask(&mut client, 1));
-    assert!(
-        matches!(&fault, PolicyFault::Malformed(m) if m.contains("[32, 50]")),
-        "{fault}"
-    );
+    assert!(matches!(&fault, PolicyFault::Malformed(m) if m.contains("[32, 50]")), "{fault}");
 }
 
 #[test]
 fn text_error_frame_is_a_server_error_then_reconnects() {
-    let server = start_server(
-        0,
-        FaultPlan::none().at(
-            2,
-            InjectedFault::TextError("KeyError: 'observation/state'".into()),
-        ),
-    );
+    let server =
+        start_server(0, FaultPlan::none().at(2, InjectedFault::TextError("KeyError: 'observation/state'".into())));
     let mut client = client_for(&server);
     assert_chunk(ask(&mut client, 1));
     let fault = fault_of(ask(&mut client, 2));
@@ -284,53 +222,29 @@ fn connection_dropped_mid_episode_is_unreachable_then_reconnects() {
     let mut client = client_for(&server);
     assert_chunk(ask(&mut client, 1));
     assert_chunk(ask(&mut client, 2));
-    assert!(matches!(
-        fault_of(ask(&mut client, 3)),
-        PolicyFault::Unreachable(_)
-    ));
+    assert!(matches!(fault_of(ask(&mut client, 3)), PolicyFault::Unreachable(_)));
     ask_until_chunk(&mut client, 4);
 }
 
 #[test]
 fn no_server_is_unreachable_at_once() {
     // Bind and release a port so nothing listens there.
-    let port = std::net::TcpListener::bind(loopback(0))
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let mut client = OpenpiClient::start(
-        options_for(format!("ws://127.0.0.1:{port}/")),
-        Box::new(ArmsOnlyDecoder),
-    )
-    .unwrap();
+    let port = std::net::TcpListener::bind(loopback(0)).unwrap().local_addr().unwrap().port();
+    let mut client =
+        OpenpiClient::start(options_for(format!("ws://127.0.0.1:{port}/")), Box::new(ArmsOnlyDecoder)).unwrap();
     let started = Instant::now();
     let fault = fault_of(ask(&mut client, 1));
-    assert!(
-        matches!(&fault, PolicyFault::Unreachable(m) if m.contains("cannot connect")),
-        "{fault}"
-    );
+    assert!(matches!(&fault, PolicyFault::Unreachable(m) if m.contains("cannot connect")), "{fault}");
     assert!(started.elapsed() < Duration::from_secs(2));
 }
 
 #[test]
 fn api_key_is_sent_and_checked() {
-    let options = ServeOptions {
-        api_key: Some("s3cret".into()),
-        ..ServeOptions::default()
-    };
-    let server = serve(
-        loopback(0),
-        Box::new(ScriptedSimPolicy::new("t", 0)),
-        options,
-    )
-    .unwrap();
+    let options = ServeOptions { api_key: Some("s3cret".into()), ..ServeOptions::default() };
+    let server = serve(loopback(0), Box::new(ScriptedSimPolicy::new("t", 0)), options).unwrap();
     let mut anonymous = client_for(&server);
     let fault = fault_of(ask(&mut anonymous, 1));
-    assert!(
-        matches!(&fault, PolicyFault::Unreachable(m) if m.contains("401")),
-        "{fault}"
-    );
+    assert!(matches!(&fault, PolicyFault::Unreachable(m) if m.contains("401")), "{fault}");
 
     let mut o = options_for(server.url());
     o.endpoint.api_key = Some("s3cret".into());
@@ -342,12 +256,8 @@ fn api_key_is_sent_and_checked() {
 fn healthz_answers_200_on_the_websocket_port() {
     let server = start_server(0, FaultPlan::none());
     let mut stream = std::net::TcpStream::connect(server.local_addr()).unwrap();
-    stream
-        .set_read_timeout(Some(Duration::from_secs(5)))
-        .unwrap();
-    stream
-        .write_all(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\n\r\n")
-        .unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    stream.write_all(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\n\r\n").unwrap();
     let mut response = String::new();
     stream.read_to_string(&mut response).unwrap();
     assert!(response.starts_with("HTTP/1.1 200 OK\r\n"), "{response}");
@@ -362,17 +272,11 @@ struct LatentZeros;
 
 impl SimPolicy for LatentZeros {
     fn metadata(&self) -> ServerMetadata {
-        ServerMetadata {
-            action_space: Some(ActionSpace::Latent),
-            ..ServerMetadata::default()
-        }
+        ServerMetadata { action_space: Some(ActionSpace::Latent), ..ServerMetadata::default() }
     }
 
     fn infer(&mut self, _obs: &Observation) -> Result<InferOutput, String> {
-        Ok(InferOutput {
-            actions: vec![vec![0.0; LATENT_DIM]; 32],
-            rl_token: None,
-        })
+        Ok(InferOutput { actions: vec![vec![0.0; LATENT_DIM]; 32], rl_token: None })
     }
 }
 
@@ -383,9 +287,7 @@ fn latent_server_without_codec_gives_a_fault_not_commands() {
     let fault = fault_of(ask(&mut client, 1));
     assert_eq!(
         fault,
-        PolicyFault::Malformed(
-            "latent decode failed: no codec loaded: cannot decode latent actions".into()
-        )
+        PolicyFault::Malformed("latent decode failed: no codec loaded: cannot decode latent actions".into())
     );
 }
 
@@ -393,16 +295,9 @@ fn latent_server_without_codec_gives_a_fault_not_commands() {
 fn newer_request_supersedes_an_untaken_one() {
     // No server: the worker is in backoff, so requests are answered as they come; a burst of
     // requests must still each get exactly one reply or be counted as superseded.
-    let port = std::net::TcpListener::bind(loopback(0))
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let mut client = OpenpiClient::start(
-        options_for(format!("ws://127.0.0.1:{port}/")),
-        Box::new(ArmsOnlyDecoder),
-    )
-    .unwrap();
+    let port = std::net::TcpListener::bind(loopback(0)).unwrap().local_addr().unwrap().port();
+    let mut client =
+        OpenpiClient::start(options_for(format!("ws://127.0.0.1:{port}/")), Box::new(ArmsOnlyDecoder)).unwrap();
     let monitor = client.monitor();
     for id in 1..=20 {
         client.request(ChunkRequest {
@@ -440,9 +335,7 @@ fn wss_to_a_plain_server_fails_cleanly() {
 
 #[test]
 fn invalid_urls_are_rejected_at_start() {
-    let err = OpenpiClient::start(options_for("http://x/".into()), Box::new(ArmsOnlyDecoder))
-        .err()
-        .unwrap();
+    let err = OpenpiClient::start(options_for("http://x/".into()), Box::new(ArmsOnlyDecoder)).err().unwrap();
     assert!(err.to_string().contains("ws://"), "{err}");
     let _ = JOINT_DIM;
 }

@@ -10,11 +10,7 @@ use std::sync::Arc;
 pub trait LatentDecoder: Send {
     /// `latent` has H rows `arm_left[7], zhand_left[9], arm_right[7], zhand_right[9]`; `q0` is the
     /// measured chunk-start state. Returns H absolute joint commands, `q_cmd_t = q0 + D(z; q0)_t`.
-    fn decode(
-        &self,
-        latent: &[[f32; LATENT_DIM]],
-        q0: &JointVector,
-    ) -> Result<Vec<JointVector>, String>;
+    fn decode(&self, latent: &[[f32; LATENT_DIM]], q0: &JointVector) -> Result<Vec<JointVector>, String>;
 
     /// A short identifier for recordings (codec name and version).
     fn describe(&self) -> String;
@@ -26,11 +22,7 @@ pub trait LatentDecoder: Send {
 pub struct ArmsOnlyDecoder;
 
 impl LatentDecoder for ArmsOnlyDecoder {
-    fn decode(
-        &self,
-        _latent: &[[f32; LATENT_DIM]],
-        _q0: &JointVector,
-    ) -> Result<Vec<JointVector>, String> {
+    fn decode(&self, _latent: &[[f32; LATENT_DIM]], _q0: &JointVector) -> Result<Vec<JointVector>, String> {
         Err("no codec loaded: cannot decode latent actions".into())
     }
 
@@ -54,9 +46,8 @@ pub fn chunk_from_result(
                 .actions
                 .iter()
                 .map(|row| {
-                    let mut q = JointVector::from_slice(row).ok_or_else(|| {
-                        PolicyFault::Malformed(format!("raw action row has {} values", row.len()))
-                    })?;
+                    let mut q = JointVector::from_slice(row)
+                        .ok_or_else(|| PolicyFault::Malformed(format!("raw action row has {} values", row.len())))?;
                     if frame == ActionFrame::RelativeToQ0 {
                         for (v, base) in q.0.iter_mut().zip(q0.as_slice()) {
                             *v += base;
@@ -72,24 +63,17 @@ pub fn chunk_from_result(
             for row in &result.actions {
                 let mut z = [0.0f32; LATENT_DIM];
                 if row.len() != LATENT_DIM {
-                    return Err(PolicyFault::Malformed(format!(
-                        "latent action row has {} values",
-                        row.len()
-                    )));
+                    return Err(PolicyFault::Malformed(format!("latent action row has {} values", row.len())));
                 }
                 for (dst, src) in z.iter_mut().zip(row) {
                     *dst = *src as f32;
                 }
                 rows.push(z);
             }
-            let frames = decoder
-                .decode(&rows, q0)
-                .map_err(|e| PolicyFault::Malformed(format!("latent decode failed: {e}")))?;
+            let frames =
+                decoder.decode(&rows, q0).map_err(|e| PolicyFault::Malformed(format!("latent decode failed: {e}")))?;
             if frames.len() != horizon {
-                return Err(PolicyFault::WrongLength {
-                    got: frames.len(),
-                    expected: horizon,
-                });
+                return Err(PolicyFault::WrongLength { got: frames.len(), expected: horizon });
             }
             let latent = rows.iter().map(|z| z.to_vec()).collect();
             (frames, Some(latent))
@@ -103,10 +87,7 @@ pub fn chunk_from_result(
         frames,
         latent,
         rl_token: result.rl_token.map(Arc::new),
-        server_infer_ms: result
-            .timing
-            .server_infer_ms
-            .or(result.timing.policy_infer_ms),
+        server_infer_ms: result.timing.server_infer_ms.or(result.timing.policy_infer_ms),
     })
 }
 
@@ -122,11 +103,7 @@ mod tests {
             action_space: space,
             actions: vec![vec![value; space.dim()]; 3],
             rl_token: Some(vec![1.0; 4]),
-            timing: ResultTiming {
-                policy_infer_ms: Some(3.0),
-                server_infer_ms: Some(4.0),
-                prev_total_ms: None,
-            },
+            timing: ResultTiming { policy_infer_ms: Some(3.0), server_infer_ms: Some(4.0), prev_total_ms: None },
         }
     }
 
@@ -134,14 +111,8 @@ mod tests {
     fn raw_actions_are_relative_to_q0_by_default() {
         let mut q0 = JointVector::zeros();
         q0[0] = 1.0;
-        let chunk = chunk_from_result(
-            7,
-            &q0,
-            result(ActionSpace::Raw, 0.1),
-            ActionFrame::default(),
-            &ArmsOnlyDecoder,
-        )
-        .unwrap();
+        let chunk =
+            chunk_from_result(7, &q0, result(ActionSpace::Raw, 0.1), ActionFrame::default(), &ArmsOnlyDecoder).unwrap();
         assert_eq!(chunk.request_id, 7);
         assert_eq!(chunk.frames.len(), 3);
         assert!((chunk.frames[1][0] - 1.1).abs() < 1e-12);
@@ -150,14 +121,8 @@ mod tests {
         assert_eq!(chunk.rl_token.as_deref().map(Vec::len), Some(4));
         assert!(chunk.latent.is_none());
 
-        let abs = chunk_from_result(
-            7,
-            &q0,
-            result(ActionSpace::Raw, 0.1),
-            ActionFrame::Absolute,
-            &ArmsOnlyDecoder,
-        )
-        .unwrap();
+        let abs =
+            chunk_from_result(7, &q0, result(ActionSpace::Raw, 0.1), ActionFrame::Absolute, &ArmsOnlyDecoder).unwrap();
         assert!((abs.frames[1][0] - 0.1).abs() < 1e-12);
     }
 
@@ -173,27 +138,18 @@ mod tests {
         .unwrap_err();
         assert_eq!(
             err,
-            PolicyFault::Malformed(
-                "latent decode failed: no codec loaded: cannot decode latent actions".into()
-            )
+            PolicyFault::Malformed("latent decode failed: no codec loaded: cannot decode latent actions".into())
         );
     }
 
     struct PassThroughArms;
     impl LatentDecoder for PassThroughArms {
-        fn decode(
-            &self,
-            latent: &[[f32; LATENT_DIM]],
-            q0: &JointVector,
-        ) -> Result<Vec<JointVector>, String> {
+        fn decode(&self, latent: &[[f32; LATENT_DIM]], q0: &JointVector) -> Result<Vec<JointVector>, String> {
             Ok(latent
                 .iter()
                 .map(|z| {
                     let mut q = *q0;
-                    for (j, i) in Block::ArmLeft
-                        .joint_range()
-                        .zip(Block::ArmLeft.latent_range())
-                    {
+                    for (j, i) in Block::ArmLeft.joint_range().zip(Block::ArmLeft.latent_range()) {
                         q[j] += f64::from(z[i]);
                     }
                     q

@@ -39,13 +39,8 @@ pub struct ClientOptions {
 
 impl ClientOptions {
     /// Options for the rig's endpoint with the session's chunk horizon and chunk timeout.
-    pub fn new(
-        endpoint: PolicyEndpointConfig,
-        chunk: &ChunkConfig,
-        timing: &PolicyTimingConfig,
-    ) -> ClientOptions {
-        let request_timeout =
-            Duration::try_from_secs_f64(timing.chunk_timeout_s).unwrap_or(Duration::from_secs(2));
+    pub fn new(endpoint: PolicyEndpointConfig, chunk: &ChunkConfig, timing: &PolicyTimingConfig) -> ClientOptions {
+        let request_timeout = Duration::try_from_secs_f64(timing.chunk_timeout_s).unwrap_or(Duration::from_secs(2));
         ClientOptions {
             endpoint,
             horizon: chunk.horizon,
@@ -141,12 +136,7 @@ impl ClientMonitor {
 
     /// Timing of the reply to `request_id`, if it is still in the history.
     pub fn timing(&self, request_id: u64) -> Option<ChunkTiming> {
-        self.lock()
-            .timings
-            .iter()
-            .rev()
-            .find(|t| t.request_id == request_id)
-            .copied()
+        self.lock().timings.iter().rev().find(|t| t.request_id == request_id).copied()
     }
 
     pub(crate) fn update(&self, f: impl FnOnce(&mut MonitorState)) {
@@ -185,42 +175,25 @@ pub struct OpenpiClient {
 impl OpenpiClient {
     /// Start the client: it connects in the background and keeps reconnecting; requests made
     /// before a connection exists are served once it does (or faulted if the attempt fails).
-    pub fn start(
-        options: ClientOptions,
-        decoder: Box<dyn LatentDecoder>,
-    ) -> Result<OpenpiClient, ClientError> {
+    pub fn start(options: ClientOptions, decoder: Box<dyn LatentDecoder>) -> Result<OpenpiClient, ClientError> {
         let url = options.endpoint.url.clone();
-        let invalid = |reason: String| ClientError::InvalidUrl {
-            url: url.clone(),
-            reason,
-        };
+        let invalid = |reason: String| ClientError::InvalidUrl { url: url.clone(), reason };
         if !(url.starts_with("ws://") || url.starts_with("wss://")) {
             return Err(invalid("must start with ws:// or wss://".into()));
         }
-        url.as_str()
-            .into_client_request()
-            .map_err(|e| invalid(e.to_string()))?;
+        url.as_str().into_client_request().map_err(|e| invalid(e.to_string()))?;
         if let Some(key) = &options.endpoint.api_key {
             connection::api_key_header(key).map_err(ClientError::InvalidApiKey)?;
         }
 
-        let runtime = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .map_err(ClientError::Runtime)?;
+        let runtime =
+            tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(ClientError::Runtime)?;
         let mailbox = Arc::new(Mailbox::default());
         let (reply_tx, replies) = crossbeam_channel::bounded(REPLY_CAPACITY);
         let monitor = ClientMonitor::default();
         let (shutdown, shutdown_rx) = tokio::sync::watch::channel(false);
         let decoder_name = decoder.describe();
-        let worker = connection::Worker::new(
-            options,
-            decoder,
-            mailbox.clone(),
-            reply_tx,
-            monitor.clone(),
-            shutdown_rx,
-        );
+        let worker = connection::Worker::new(options, decoder, mailbox.clone(), reply_tx, monitor.clone(), shutdown_rx);
         let thread = std::thread::Builder::new()
             .name("policy-client".into())
             .spawn(move || {
@@ -229,15 +202,7 @@ impl OpenpiClient {
                 runtime.shutdown_timeout(Duration::from_millis(100));
             })
             .map_err(ClientError::Thread)?;
-        Ok(OpenpiClient {
-            url,
-            mailbox,
-            replies,
-            monitor,
-            decoder_name,
-            shutdown,
-            thread: Some(thread),
-        })
+        Ok(OpenpiClient { url, mailbox, replies, monitor, decoder_name, shutdown, thread: Some(thread) })
     }
 
     /// A read handle on stats and per-chunk timings.
@@ -248,10 +213,7 @@ impl OpenpiClient {
 
 impl PolicySource for OpenpiClient {
     fn request(&mut self, request: ChunkRequest) {
-        let queued = Queued {
-            request,
-            queued_at: Instant::now(),
-        };
+        let queued = Queued { request, queued_at: Instant::now() };
         if self.mailbox.put(queued) {
             self.monitor.superseded.fetch_add(1, Ordering::Relaxed);
         }

@@ -39,12 +39,7 @@ pub(crate) struct Mailbox {
 impl Mailbox {
     /// Put a request; true if it replaced one the worker had not taken.
     pub(crate) fn put(&self, queued: Queued) -> bool {
-        let replaced = self
-            .slot
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .replace(queued)
-            .is_some();
+        let replaced = self.slot.lock().unwrap_or_else(|p| p.into_inner()).replace(queued).is_some();
         self.wake.notify_one();
         replaced
     }
@@ -65,11 +60,7 @@ const MAX_ERROR_CHARS: usize = 800;
 /// A compact form of a server's traceback: the exception line (Python puts it last) followed by
 /// the first lines of the traceback.
 pub(crate) fn summarize_traceback(text: &str) -> String {
-    let lines: Vec<&str> = text
-        .lines()
-        .map(str::trim_end)
-        .filter(|l| !l.trim().is_empty())
-        .collect();
+    let lines: Vec<&str> = text.lines().map(str::trim_end).filter(|l| !l.trim().is_empty()).collect();
     let summary = match lines.as_slice() {
         [] => "empty error message".to_string(),
         [only] => only.trim().to_string(),
@@ -120,14 +111,7 @@ impl Worker {
         monitor: ClientMonitor,
         shutdown: watch::Receiver<bool>,
     ) -> Worker {
-        Worker {
-            options,
-            decoder,
-            mailbox,
-            replies,
-            monitor,
-            shutdown,
-        }
+        Worker { options, decoder, mailbox, replies, monitor, shutdown }
     }
 
     pub(crate) async fn run(self) {
@@ -157,8 +141,7 @@ impl Worker {
                     }
                     continue;
                 }
-                let attempt =
-                    tokio::time::timeout(self.options.connect_timeout, connect(&self.options));
+                let attempt = tokio::time::timeout(self.options.connect_timeout, connect(&self.options));
                 let outcome = tokio::select! {
                     _ = shutdown.changed() => break,
                     r = attempt => r,
@@ -196,11 +179,7 @@ impl Worker {
                         });
                         // A request that waited for this attempt is answered now.
                         if let Some(q) = self.mailbox.take() {
-                            self.reply_fault(
-                                &q,
-                                PolicyFault::Unreachable(last_error.clone()),
-                                None,
-                            );
+                            self.reply_fault(&q, PolicyFault::Unreachable(last_error.clone()), None);
                         }
                     }
                 }
@@ -232,15 +211,7 @@ impl Worker {
     }
 
     fn reply_fault(&self, q: &Queued, fault: PolicyFault, timing: Option<ChunkTiming>) {
-        send_reply(
-            &self.replies,
-            &self.monitor,
-            ChunkReply::Fault {
-                request_id: q.request.id,
-                fault,
-            },
-            timing,
-        );
+        send_reply(&self.replies, &self.monitor, ChunkReply::Fault { request_id: q.request.id, fault }, timing);
     }
 }
 
@@ -253,10 +224,7 @@ fn idle_frame(frame: Option<Result<Message, tokio_tungstenite::tungstenite::Erro
             Keep::Drop
         }
         Some(Ok(other)) => {
-            tracing::warn!(
-                len = other.len(),
-                "policy server sent a frame without a request; reconnecting"
-            );
+            tracing::warn!(len = other.len(), "policy server sent a frame without a request; reconnecting");
             Keep::Drop
         }
         Some(Err(e)) => {
@@ -322,15 +290,7 @@ async fn serve(
         ok: false,
     };
     let fault = |fault: PolicyFault, timing: ChunkTiming| {
-        send_reply(
-            replies,
-            monitor,
-            ChunkReply::Fault {
-                request_id: request.id,
-                fault,
-            },
-            Some(timing),
-        );
+        send_reply(replies, monitor, ChunkReply::Fault { request_id: request.id, fault }, Some(timing));
     };
 
     let bytes = match protocol::encode_observation(
@@ -343,10 +303,7 @@ async fn serve(
         Ok(b) => b,
         Err(e) => {
             // Our own observation is bad; the connection is still in step.
-            fault(
-                PolicyFault::Malformed(format!("cannot encode observation: {e}")),
-                timing,
-            );
+            fault(PolicyFault::Malformed(format!("cannot encode observation: {e}")), timing);
             return Keep::Connection;
         }
     };
@@ -354,10 +311,7 @@ async fn serve(
     timing.encode_us = (sent_at - started).as_secs_f64() * 1e6;
 
     let exchange = async {
-        conn.ws
-            .send(Message::Binary(Bytes::from(bytes)))
-            .await
-            .map_err(|e| format!("send failed: {e}"))?;
+        conn.ws.send(Message::Binary(Bytes::from(bytes))).await.map_err(|e| format!("send failed: {e}"))?;
         loop {
             match conn.ws.next().await {
                 Some(Ok(Message::Binary(b))) => return Ok(Ok(b)),
@@ -398,13 +352,13 @@ async fn serve(
     };
     let decode_start = Instant::now();
     timing.round_trip_ms = ms(decode_start - sent_at);
-    let reply = protocol::decode_result(&received, &conn.expect)
-        .map_err(protocol::ProtocolError::into_fault)
-        .and_then(|result| {
+    let reply = protocol::decode_result(&received, &conn.expect).map_err(protocol::ProtocolError::into_fault).and_then(
+        |result| {
             timing.server_infer_ms = result.timing.server_infer_ms;
             timing.policy_infer_ms = result.timing.policy_infer_ms;
             chunk_from_result(request.id, &request.q0, result, conn.frame, decoder)
-        });
+        },
+    );
     timing.decode_us = decode_start.elapsed().as_secs_f64() * 1e6;
     match reply {
         Ok(chunk) => {
@@ -420,32 +374,20 @@ async fn serve(
 /// Connect, upgrade, and read the metadata frame.
 async fn connect(options: &ClientOptions) -> Result<Connection, String> {
     let endpoint = &options.endpoint;
-    let mut request = endpoint
-        .url
-        .as_str()
-        .into_client_request()
-        .map_err(|e| e.to_string())?;
+    let mut request = endpoint.url.as_str().into_client_request().map_err(|e| e.to_string())?;
     if let Some(key) = &endpoint.api_key {
-        request
-            .headers_mut()
-            .insert("Authorization", api_key_header(key)?);
+        request.headers_mut().insert("Authorization", api_key_header(key)?);
     }
     // openpi: no compression (tungstenite never negotiates it), no size limit.
-    let config = WebSocketConfig::default()
-        .max_message_size(None)
-        .max_frame_size(None);
+    let config = WebSocketConfig::default().max_message_size(None).max_frame_size(None);
     let (mut ws, _response) = open(request, config, endpoint.url.starts_with("wss://")).await?;
     let metadata = loop {
         match ws.next().await {
             Some(Ok(Message::Binary(b))) => {
-                break ServerMetadata::decode(&b)
-                    .map_err(|e| format!("bad metadata frame: {e}"))?;
+                break ServerMetadata::decode(&b).map_err(|e| format!("bad metadata frame: {e}"))?;
             }
             Some(Ok(Message::Text(t))) => {
-                return Err(format!(
-                    "server error before metadata: {}",
-                    summarize_traceback(&t)
-                ));
+                return Err(format!("server error before metadata: {}", summarize_traceback(&t)));
             }
             Some(Ok(Message::Ping(_) | Message::Pong(_) | Message::Frame(_))) => continue,
             Some(Ok(Message::Close(_))) | None => {
@@ -460,22 +402,10 @@ async fn connect(options: &ClientOptions) -> Result<Connection, String> {
         rl_token_dim: metadata.rl_token_dim.unwrap_or(DEFAULT_RL_TOKEN_DIM),
     };
     if let Some(h) = metadata.action_horizon.filter(|h| *h != options.horizon) {
-        tracing::warn!(
-            server = h,
-            ours = options.horizon,
-            "policy server declares a different action horizon"
-        );
+        tracing::warn!(server = h, ours = options.horizon, "policy server declares a different action horizon");
     }
-    let frame = options
-        .action_frame
-        .or(metadata.action_frame)
-        .unwrap_or_default();
-    Ok(Connection {
-        ws,
-        metadata,
-        expect,
-        frame,
-    })
+    let frame = options.action_frame.or(metadata.action_frame).unwrap_or_default();
+    Ok(Connection { ws, metadata, expect, frame })
 }
 
 #[cfg(feature = "wss")]
@@ -483,13 +413,7 @@ async fn open(
     request: tokio_tungstenite::tungstenite::handshake::client::Request,
     config: WebSocketConfig,
     tls: bool,
-) -> Result<
-    (
-        Ws,
-        tokio_tungstenite::tungstenite::handshake::client::Response,
-    ),
-    String,
-> {
+) -> Result<(Ws, tokio_tungstenite::tungstenite::handshake::client::Response), String> {
     let connector = if tls { Some(tls_connector()?) } else { None };
     tokio_tungstenite::connect_async_tls_with_config(request, Some(config), true, connector)
         .await
@@ -501,30 +425,20 @@ async fn open(
     request: tokio_tungstenite::tungstenite::handshake::client::Request,
     config: WebSocketConfig,
     tls: bool,
-) -> Result<
-    (
-        Ws,
-        tokio_tungstenite::tungstenite::handshake::client::Response,
-    ),
-    String,
-> {
+) -> Result<(Ws, tokio_tungstenite::tungstenite::handshake::client::Response), String> {
     if tls {
         return Err("wss:// needs dexloop built with the `wss` feature".into());
     }
-    tokio_tungstenite::connect_async_with_config(request, Some(config), true)
-        .await
-        .map_err(|e| e.to_string())
+    tokio_tungstenite::connect_async_with_config(request, Some(config), true).await.map_err(|e| e.to_string())
 }
 
 /// TLS with the webpki root set and an explicit crypto provider, so no process-wide default
 /// provider has to be installed (and none installed by another crate can conflict).
 #[cfg(feature = "wss")]
 fn tls_connector() -> Result<tokio_tungstenite::Connector, String> {
-    static CONFIG: std::sync::OnceLock<Result<Arc<rustls::ClientConfig>, String>> =
-        std::sync::OnceLock::new();
+    static CONFIG: std::sync::OnceLock<Result<Arc<rustls::ClientConfig>, String>> = std::sync::OnceLock::new();
     let config = CONFIG.get_or_init(|| {
-        let roots =
-            rustls::RootCertStore::from_iter(webpki_roots::TLS_SERVER_ROOTS.iter().cloned());
+        let roots = rustls::RootCertStore::from_iter(webpki_roots::TLS_SERVER_ROOTS.iter().cloned());
         // ring, not aws-lc-rs: no cmake/nasm build; rustls 0.23.48 deprecates it only for
         // lacking post-quantum key exchange, which a policy link does not need.
         #[allow(deprecated)]

@@ -51,18 +51,12 @@ pub(crate) struct FaultState {
 
 impl FaultState {
     pub(crate) fn new(plan: FaultPlan) -> FaultState {
-        FaultState {
-            plan,
-            ..FaultState::default()
-        }
+        FaultState { plan, ..FaultState::default() }
     }
 
     /// Queue a fault for the next request that has none scheduled.
     pub(crate) fn inject_next(&self, fault: InjectedFault) {
-        self.queued
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .push_back(fault);
+        self.queued.lock().unwrap_or_else(|p| p.into_inner()).push_back(fault);
     }
 
     /// Count a request and return the fault it should suffer, if any.
@@ -75,10 +69,7 @@ impl FaultState {
         if let Some((_, fault)) = self.plan.scheduled.iter().find(|(at, _)| *at == n) {
             return Some(fault.clone());
         }
-        self.queued
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .pop_front()
+        self.queued.lock().unwrap_or_else(|p| p.into_inner()).pop_front()
     }
 
     /// Requests received so far.

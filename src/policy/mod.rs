@@ -19,14 +19,10 @@ pub mod server;
 pub mod sim_policy;
 
 pub use actions::{ArmsOnlyDecoder, LatentDecoder, chunk_from_result};
-pub use client::{
-    ChunkTiming, ClientError, ClientMonitor, ClientOptions, ClientStats, OpenpiClient,
-};
+pub use client::{ChunkTiming, ClientError, ClientMonitor, ClientOptions, ClientStats, OpenpiClient};
 pub use fault_plan::{FaultPlan, InjectedFault};
 pub use msgpack_numpy::{DType, NdArray, NdArrayError};
-pub use protocol::{
-    ActionFrame, ActionSpace, Observation, ProtocolError, ServerMetadata, StateDtype,
-};
+pub use protocol::{ActionFrame, ActionSpace, Observation, ProtocolError, ServerMetadata, StateDtype};
 pub use scripted_policy::ScriptedSimPolicy;
 pub use server::{ServeError, ServeOptions, ServerHandle, serve};
 pub use sim_policy::{HoldSimPolicy, InferOutput, SimPolicy};
@@ -36,11 +32,7 @@ use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 /// `dexloop serve-policy`: serve the [`ScriptedSimPolicy`] for `task` on `127.0.0.1:port` with the
 /// default rig's observation keys, blocking until the process is interrupted (Ctrl-C).
 pub fn run_serve_policy(port: u16, task: &str, seed: u64) -> Result<(), ServeError> {
-    run_serve_policy_at(
-        SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALHOST), port),
-        task,
-        seed,
-    )
+    run_serve_policy_at(SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALHOST), port), task, seed)
 }
 
 /// Like [`run_serve_policy`] on any address (e.g. `0.0.0.0:8000` to serve another machine).

@@ -104,17 +104,12 @@ impl DType {
 
     /// A little-endian dtype (what numpy produces on every machine we run on).
     pub const fn little(element: ElementType) -> DType {
-        DType {
-            element,
-            byte_order: ByteOrder::Little,
-        }
+        DType { element, byte_order: ByteOrder::Little }
     }
 
     /// Parse numpy's `dtype.str` (`|u1`, `<f4`, `>f8`, ...). `=` (native) is read as little-endian.
     pub fn parse(s: &str) -> Result<DType, NdArrayError> {
-        let unsupported = || NdArrayError::UnsupportedDtype {
-            dtype: s.to_string(),
-        };
+        let unsupported = || NdArrayError::UnsupportedDtype { dtype: s.to_string() };
         let mut chars = s.chars();
         let order = chars.next().ok_or_else(unsupported)?;
         let element = ElementType::from_code(chars.as_str()).ok_or_else(unsupported)?;
@@ -123,10 +118,7 @@ impl DType {
             ('>', _) => ByteOrder::Big,
             _ => return Err(unsupported()),
         };
-        Ok(DType {
-            element,
-            byte_order,
-        })
+        Ok(DType { element, byte_order })
     }
 
     /// numpy's `dtype.str` for this dtype.
@@ -148,19 +140,12 @@ impl DType {
 /// What was wrong with an array or its encoding.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum NdArrayError {
-    #[error(
-        "unsupported dtype {dtype:?} (supported: b1, u1, i1, [<>]u2..u8, [<>]i2..i8, [<>]f4, [<>]f8)"
-    )]
+    #[error("unsupported dtype {dtype:?} (supported: b1, u1, i1, [<>]u2..u8, [<>]i2..i8, [<>]f4, [<>]f8)")]
     UnsupportedDtype { dtype: String },
     #[error("array has dtype {got}, expected {expected}")]
     WrongDtype { expected: &'static str, got: String },
     #[error("array of shape {shape:?} and dtype {dtype} needs {expected} data bytes, got {got}")]
-    DataLength {
-        shape: Vec<usize>,
-        dtype: String,
-        expected: usize,
-        got: usize,
-    },
+    DataLength { shape: Vec<usize>, dtype: String, expected: usize, got: usize },
     #[error("ndarray field `{field}` is missing")]
     MissingField { field: &'static str },
     #[error("ndarray field `{field}` is invalid: {reason}")]
@@ -246,11 +231,7 @@ impl NdArray {
             .chunks_exact(4)
             .map(|b| {
                 let b = [b[0], b[1], b[2], b[3]];
-                if big {
-                    f32::from_be_bytes(b)
-                } else {
-                    f32::from_le_bytes(b)
-                }
+                if big { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) }
             })
             .collect())
     }
@@ -266,11 +247,7 @@ impl NdArray {
                     .chunks_exact(8)
                     .map(|b| {
                         let b = [b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]];
-                        if big {
-                            f64::from_be_bytes(b)
-                        } else {
-                            f64::from_le_bytes(b)
-                        }
+                        if big { f64::from_be_bytes(b) } else { f64::from_le_bytes(b) }
                     })
                     .collect())
             }
@@ -280,18 +257,11 @@ impl NdArray {
 
     /// A borrowed view for encoding.
     pub fn view(&self) -> NdArrayView<'_> {
-        NdArrayView {
-            dtype: self.dtype,
-            shape: &self.shape,
-            data: &self.data,
-        }
+        NdArrayView { dtype: self.dtype, shape: &self.shape, data: &self.data }
     }
 
     fn wrong_dtype(&self, expected: &'static str) -> NdArrayError {
-        NdArrayError::WrongDtype {
-            expected,
-            got: self.dtype.numpy_str(),
-        }
+        NdArrayError::WrongDtype { expected, got: self.dtype.numpy_str() }
     }
 }
 
@@ -305,20 +275,14 @@ pub struct NdArrayView<'a> {
 
 impl<'a> NdArrayView<'a> {
     /// A view; fails if `data` does not hold exactly `shape` elements of `dtype`.
-    pub fn new(
-        dtype: DType,
-        shape: &'a [usize],
-        data: &'a [u8],
-    ) -> Result<NdArrayView<'a>, NdArrayError> {
+    pub fn new(dtype: DType, shape: &'a [usize], data: &'a [u8]) -> Result<NdArrayView<'a>, NdArrayError> {
         check_length(dtype, shape, data.len())?;
         Ok(NdArrayView { dtype, shape, data })
     }
 }
 
 fn check_length(dtype: DType, shape: &[usize], got: usize) -> Result<(), NdArrayError> {
-    let expected = shape
-        .iter()
-        .try_fold(dtype.item_size(), |acc, &d| acc.checked_mul(d));
+    let expected = shape.iter().try_fold(dtype.item_size(), |acc, &d| acc.checked_mul(d));
     if expected != Some(got) {
         return Err(NdArrayError::DataLength {
             shape: shape.to_vec(),
@@ -357,9 +321,7 @@ impl MsgpackWriter {
 
     /// A writer with room for `bytes` before it reallocates.
     pub fn with_capacity(bytes: usize) -> MsgpackWriter {
-        MsgpackWriter {
-            buf: Vec::with_capacity(bytes),
-        }
+        MsgpackWriter { buf: Vec::with_capacity(bytes) }
     }
 
     /// The encoded bytes.
@@ -521,8 +483,7 @@ impl MsgpackWriter {
 /// msgpack-python's `unpackb`).
 pub fn unpack(bytes: &[u8]) -> Result<ValueRef<'_>, NdArrayError> {
     let mut rest = bytes;
-    let value =
-        rmpv::decode::read_value_ref(&mut rest).map_err(|e| NdArrayError::Decode(e.to_string()))?;
+    let value = rmpv::decode::read_value_ref(&mut rest).map_err(|e| NdArrayError::Decode(e.to_string()))?;
     if !rest.is_empty() {
         return Err(NdArrayError::TrailingBytes(rest.len()));
     }
@@ -530,10 +491,7 @@ pub fn unpack(bytes: &[u8]) -> Result<ValueRef<'_>, NdArrayError> {
 }
 
 /// The value under bin key `key` of a msgpack map's entries.
-fn bin_field<'v, 'a>(
-    entries: &'v [(ValueRef<'a>, ValueRef<'a>)],
-    key: &[u8],
-) -> Option<&'v ValueRef<'a>> {
+fn bin_field<'v, 'a>(entries: &'v [(ValueRef<'a>, ValueRef<'a>)], key: &[u8]) -> Option<&'v ValueRef<'a>> {
     entries.iter().find_map(|(k, v)| match k {
         ValueRef::Binary(b) if *b == key => Some(v),
         _ => None,
@@ -591,10 +549,9 @@ pub fn decode_ndarray(value: &ValueRef<'_>) -> Result<Option<NdArray>, NdArrayEr
 fn decode_dtype(entries: &[(ValueRef<'_>, ValueRef<'_>)]) -> Result<DType, NdArrayError> {
     match bin_field(entries, b"dtype") {
         Some(ValueRef::String(s)) => {
-            let s = s.as_str().ok_or_else(|| NdArrayError::BadField {
-                field: "dtype",
-                reason: "not valid UTF-8".into(),
-            })?;
+            let s = s
+                .as_str()
+                .ok_or_else(|| NdArrayError::BadField { field: "dtype", reason: "not valid UTF-8".into() })?;
             DType::parse(s)
         }
         Some(other) => Err(bad_field("dtype", "str", other)),
@@ -603,10 +560,7 @@ fn decode_dtype(entries: &[(ValueRef<'_>, ValueRef<'_>)]) -> Result<DType, NdArr
 }
 
 fn bad_field(field: &'static str, expected: &str, got: &ValueRef<'_>) -> NdArrayError {
-    NdArrayError::BadField {
-        field,
-        reason: format!("expected {expected}, got {}", kind_name(got)),
-    }
+    NdArrayError::BadField { field, reason: format!("expected {expected}, got {}", kind_name(got)) }
 }
 
 /// A short name of a value's msgpack kind, for error messages.
@@ -632,15 +586,11 @@ pub fn decode_number(value: &ValueRef<'_>) -> Option<f64> {
         ValueRef::Integer(i) => i.as_f64(),
         ValueRef::F32(f) => Some(f64::from(*f)),
         ValueRef::F64(f) => Some(*f),
-        ValueRef::Map(entries) if bin_field(entries, NPGENERIC_TAG).is_some() => {
-            match bin_field(entries, b"data")? {
-                inner @ (ValueRef::Integer(_) | ValueRef::F32(_) | ValueRef::F64(_)) => {
-                    decode_number(inner)
-                }
-                ValueRef::Boolean(b) => Some(if *b { 1.0 } else { 0.0 }),
-                _ => None,
-            }
-        }
+        ValueRef::Map(entries) if bin_field(entries, NPGENERIC_TAG).is_some() => match bin_field(entries, b"data")? {
+            inner @ (ValueRef::Integer(_) | ValueRef::F32(_) | ValueRef::F64(_)) => decode_number(inner),
+            ValueRef::Boolean(b) => Some(if *b { 1.0 } else { 0.0 }),
+            _ => None,
+        },
         _ => None,
     }
 }
@@ -696,10 +646,7 @@ mod tests {
     use super::*;
 
     fn hex(s: &str) -> Vec<u8> {
-        (0..s.len())
-            .step_by(2)
-            .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
-            .collect()
+        (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap()).collect()
     }
 
     // Produced once with openpi-client 0.1.2 (msgpack 1.2.4, numpy 1.26.4):
@@ -752,14 +699,10 @@ mod tests {
     fn ndarray_keys_are_bin_and_other_keys_str() {
         let bytes = hex(GOLDEN_OBS);
         let value = unpack(&bytes).unwrap();
-        let ValueRef::Map(top) = &value else {
-            panic!("not a map")
-        };
+        let ValueRef::Map(top) = &value else { panic!("not a map") };
         assert!(top.iter().all(|(k, _)| matches!(k, ValueRef::String(_))));
         let state = str_field(&value, "observation/state").unwrap();
-        let ValueRef::Map(inner) = state else {
-            panic!("not a map")
-        };
+        let ValueRef::Map(inner) = state else { panic!("not a map") };
         let keys: Vec<&[u8]> = inner
             .iter()
             .map(|(k, _)| match k {
@@ -781,32 +724,21 @@ mod tests {
     fn decodes_python_arrays_with_dtypes_and_shapes() {
         let bytes = hex(GOLDEN_OBS);
         let value = unpack(&bytes).unwrap();
-        let state = decode_ndarray(str_field(&value, "observation/state").unwrap())
-            .unwrap()
-            .unwrap();
+        let state = decode_ndarray(str_field(&value, "observation/state").unwrap()).unwrap().unwrap();
         assert_eq!(state.dtype(), DType::F32);
         assert_eq!(state.shape(), &[2]);
         assert_eq!(state.to_f32_vec().unwrap(), vec![0.5, -1.0]);
-        let img = decode_ndarray(str_field(&value, "img").unwrap())
-            .unwrap()
-            .unwrap();
+        let img = decode_ndarray(str_field(&value, "img").unwrap()).unwrap().unwrap();
         assert_eq!(img.dtype().numpy_str(), "|u1");
         assert_eq!(img.shape(), &[2, 2]);
         assert_eq!(img.as_u8().unwrap(), &[1, 2, 3, 4]);
-        assert!(
-            decode_ndarray(str_field(&value, "prompt").unwrap())
-                .unwrap()
-                .is_none()
-        );
+        assert!(decode_ndarray(str_field(&value, "prompt").unwrap()).unwrap().is_none());
 
         let f8 = hex(GOLDEN_F8);
         let a = decode_ndarray(&unpack(&f8).unwrap()).unwrap().unwrap();
         assert_eq!(a.dtype().numpy_str(), "<f8");
         assert_eq!(a.to_f64_vec().unwrap(), vec![1.0, 2.0]);
-        assert!(matches!(
-            a.to_f32_vec(),
-            Err(NdArrayError::WrongDtype { .. })
-        ));
+        assert!(matches!(a.to_f32_vec(), Err(NdArrayError::WrongDtype { .. })));
 
         let f4 = hex(GOLDEN_F4_2X3);
         let b = decode_ndarray(&unpack(&f4).unwrap()).unwrap().unwrap();
@@ -827,10 +759,7 @@ mod tests {
         assert_eq!(a.to_f64_vec().unwrap(), vec![1.5, -2.0]);
 
         let be8 = DType::parse(">f8").unwrap();
-        let data: Vec<u8> = [0.25f64, -3.0]
-            .iter()
-            .flat_map(|v| v.to_be_bytes())
-            .collect();
+        let data: Vec<u8> = [0.25f64, -3.0].iter().flat_map(|v| v.to_be_bytes()).collect();
         let a = NdArray::new(be8, vec![2], data).unwrap();
         assert_eq!(a.to_f64_vec().unwrap(), vec![0.25, -3.0]);
         assert_eq!(be8.numpy_str(), ">f8");
@@ -839,14 +768,7 @@ mod tests {
     #[test]
     fn data_length_must_match_shape() {
         let err = NdArray::from_u8(vec![2, 3], vec![0; 5]).unwrap_err();
-        assert!(matches!(
-            err,
-            NdArrayError::DataLength {
-                expected: 6,
-                got: 5,
-                ..
-            }
-        ));
+        assert!(matches!(err, NdArrayError::DataLength { expected: 6, got: 5, .. }));
         // A decoded array whose shape disagrees with its data is rejected too.
         let mut w = MsgpackWriter::new();
         w.map_len(4);
@@ -862,10 +784,7 @@ mod tests {
         w.uint(2);
         let bytes = w.into_bytes();
         let err = decode_ndarray(&unpack(&bytes).unwrap()).unwrap_err();
-        assert!(
-            err.to_string().contains("needs 16 data bytes, got 12"),
-            "{err}"
-        );
+        assert!(err.to_string().contains("needs 16 data bytes, got 12"), "{err}");
         // Overflowing shapes do not panic.
         assert!(NdArray::from_u8(vec![usize::MAX, 3], vec![]).is_err());
     }
@@ -876,24 +795,13 @@ mod tests {
         let err = a.as_u8().unwrap_err();
         assert_eq!(err.to_string(), "array has dtype <f4, expected |u1");
         for bad in ["<U5", "|O", "<c8", "<f2", "", "f4", "|f4"] {
-            assert!(
-                matches!(
-                    DType::parse(bad),
-                    Err(NdArrayError::UnsupportedDtype { .. })
-                ),
-                "{bad}"
-            );
+            assert!(matches!(DType::parse(bad), Err(NdArrayError::UnsupportedDtype { .. })), "{bad}");
         }
-        for good in [
-            "|u1", "|i1", "|b1", "<f4", "<f8", ">f4", ">f8", "<i8", ">u2",
-        ] {
+        for good in ["|u1", "|i1", "|b1", "<f4", "<f8", ">f4", ">f8", "<i8", ">u2"] {
             assert_eq!(DType::parse(good).unwrap().numpy_str(), good);
         }
         let u8a = NdArray::from_u8(vec![1], vec![7]).unwrap();
-        assert!(matches!(
-            u8a.to_f64_vec(),
-            Err(NdArrayError::WrongDtype { .. })
-        ));
+        assert!(matches!(u8a.to_f64_vec(), Err(NdArrayError::WrongDtype { .. })));
     }
 
     #[test]
@@ -927,22 +835,10 @@ mod tests {
             let bytes = w.into_bytes();
             let v = unpack(&bytes).unwrap();
             let ValueRef::Array(items) = v else { panic!() };
-            assert!(
-                matches!(&items[0], ValueRef::String(t) if t.as_str().map(str::len) == Some(len))
-            );
+            assert!(matches!(&items[0], ValueRef::String(t) if t.as_str().map(str::len) == Some(len)));
             assert!(matches!(items[1], ValueRef::Binary(b) if b.len() == len));
         }
-        for v in [
-            0u64,
-            127,
-            128,
-            255,
-            256,
-            65535,
-            65536,
-            u32::MAX as u64,
-            u64::MAX,
-        ] {
+        for v in [0u64, 127, 128, 255, 256, 65535, 65536, u32::MAX as u64, u64::MAX] {
             let mut w = MsgpackWriter::new();
             w.uint(v);
             let bytes = w.into_bytes();
@@ -952,14 +848,8 @@ mod tests {
 
     #[test]
     fn trailing_bytes_and_garbage_are_errors() {
-        assert!(matches!(
-            unpack(&[0xc0, 0xc0]),
-            Err(NdArrayError::TrailingBytes(1))
-        ));
-        assert!(matches!(
-            unpack(&[0xc6, 0xff, 0xff]),
-            Err(NdArrayError::Decode(_))
-        ));
+        assert!(matches!(unpack(&[0xc0, 0xc0]), Err(NdArrayError::TrailingBytes(1))));
+        assert!(matches!(unpack(&[0xc6, 0xff, 0xff]), Err(NdArrayError::Decode(_))));
     }
 
     #[test]

@@ -4,8 +4,7 @@
 //! wire format, including our extension keys.
 
 use super::msgpack_numpy::{
-    self, DType, MsgpackWriter, NdArray, NdArrayError, NdArrayView, decode_ndarray, decode_number,
-    kind_name, str_field,
+    self, DType, MsgpackWriter, NdArray, NdArrayError, NdArrayView, decode_ndarray, decode_number, kind_name, str_field,
 };
 use crate::config::PolicyEndpointConfig;
 use crate::control::PolicyFault;
@@ -89,23 +88,11 @@ pub enum ProtocolError {
     #[error("key `{key}` is missing")]
     MissingKey { key: String },
     #[error("`{key}` is a {got}, expected {expected}")]
-    WrongType {
-        key: String,
-        expected: &'static str,
-        got: String,
-    },
+    WrongType { key: String, expected: &'static str, got: String },
     #[error("`{key}` has shape {shape:?}, expected {expected}")]
-    WrongShape {
-        key: String,
-        shape: Vec<usize>,
-        expected: String,
-    },
+    WrongShape { key: String, shape: Vec<usize>, expected: String },
     #[error("`{key}` has an unknown value {value:?} (expected one of {allowed})")]
-    UnknownValue {
-        key: String,
-        value: String,
-        allowed: &'static str,
-    },
+    UnknownValue { key: String, value: String, allowed: &'static str },
     #[error("actions have {got} rows, expected {expected}")]
     WrongHorizon { got: usize, expected: usize },
     #[error("actions row {row} has a non-finite value")]
@@ -124,9 +111,7 @@ impl ProtocolError {
     /// The fault the control core sees for a bad reply.
     pub fn into_fault(self) -> PolicyFault {
         match self {
-            ProtocolError::WrongHorizon { got, expected } => {
-                PolicyFault::WrongLength { got, expected }
-            }
+            ProtocolError::WrongHorizon { got, expected } => PolicyFault::WrongLength { got, expected },
             ProtocolError::NonFiniteAction { row } => PolicyFault::NonFinite { frame: row },
             other => PolicyFault::Malformed(other.to_string()),
         }
@@ -154,9 +139,7 @@ impl ServerMetadata {
     pub fn decode(bytes: &[u8]) -> Result<ServerMetadata, ProtocolError> {
         let value = msgpack_numpy::unpack(bytes)?;
         let ValueRef::Map(entries) = &value else {
-            return Err(ProtocolError::NotAMap {
-                got: kind_name(&value),
-            });
+            return Err(ProtocolError::NotAMap { got: kind_name(&value) });
         };
         let mut meta = ServerMetadata::default();
         for (k, v) in entries {
@@ -168,25 +151,19 @@ impl ServerMetadata {
             match key.as_str() {
                 "action_space" => {
                     let s = expect_str(&key, v)?;
-                    meta.action_space =
-                        Some(
-                            ActionSpace::parse(s).ok_or_else(|| ProtocolError::UnknownValue {
-                                key: key.clone(),
-                                value: s.to_string(),
-                                allowed: "\"latent\", \"raw\"",
-                            })?,
-                        );
+                    meta.action_space = Some(ActionSpace::parse(s).ok_or_else(|| ProtocolError::UnknownValue {
+                        key: key.clone(),
+                        value: s.to_string(),
+                        allowed: "\"latent\", \"raw\"",
+                    })?);
                 }
                 "action_frame" => {
                     let s = expect_str(&key, v)?;
-                    meta.action_frame =
-                        Some(
-                            ActionFrame::parse(s).ok_or_else(|| ProtocolError::UnknownValue {
-                                key: key.clone(),
-                                value: s.to_string(),
-                                allowed: "\"relative_to_q0\", \"absolute\"",
-                            })?,
-                        );
+                    meta.action_frame = Some(ActionFrame::parse(s).ok_or_else(|| ProtocolError::UnknownValue {
+                        key: key.clone(),
+                        value: s.to_string(),
+                        allowed: "\"relative_to_q0\", \"absolute\"",
+                    })?);
                 }
                 "action_horizon" => meta.action_horizon = Some(expect_count(&key, v)?),
                 "rl_token_dim" => meta.rl_token_dim = Some(expect_count(&key, v)?),
@@ -267,20 +244,15 @@ fn expect_str<'v>(key: &str, v: &'v ValueRef<'_>) -> Result<&'v str, ProtocolErr
 
 fn expect_count(key: &str, v: &ValueRef<'_>) -> Result<usize, ProtocolError> {
     match v {
-        ValueRef::Integer(i) => i
-            .as_u64()
-            .and_then(|u| usize::try_from(u).ok())
-            .ok_or_else(|| wrong_type(key, "non-negative int", v)),
+        ValueRef::Integer(i) => {
+            i.as_u64().and_then(|u| usize::try_from(u).ok()).ok_or_else(|| wrong_type(key, "non-negative int", v))
+        }
         _ => Err(wrong_type(key, "non-negative int", v)),
     }
 }
 
 fn wrong_type(key: &str, expected: &'static str, got: &ValueRef<'_>) -> ProtocolError {
-    ProtocolError::WrongType {
-        key: key.to_string(),
-        expected,
-        got: kind_name(got).to_string(),
-    }
+    ProtocolError::WrongType { key: key.to_string(), expected, got: kind_name(got).to_string() }
 }
 
 /// dtype of the state array the client sends.
@@ -307,10 +279,7 @@ pub fn encode_observation(
         .image_keys
         .iter()
         .filter_map(|(camera, key)| {
-            images
-                .iter()
-                .find(|(name, _)| name == camera)
-                .map(|(_, image)| (key.as_str(), image.as_ref()))
+            images.iter().find(|(name, _)| name == camera).map(|(_, image)| (key.as_str(), image.as_ref()))
         })
         .collect();
     let image_bytes: usize = keyed.iter().map(|(_, i)| i.rgb.len()).sum();
@@ -319,12 +288,8 @@ pub fn encode_observation(
     w.map_len(keyed.len() + 2);
     for (key, image) in keyed {
         let shape = [image.height as usize, image.width as usize, 3];
-        let view = NdArrayView::new(DType::U8, &shape, &image.rgb).map_err(|source| {
-            ProtocolError::Image {
-                key: key.to_string(),
-                source,
-            }
-        })?;
+        let view = NdArrayView::new(DType::U8, &shape, &image.rgb)
+            .map_err(|source| ProtocolError::Image { key: key.to_string(), source })?;
         w.str(key);
         w.ndarray(view);
     }
@@ -361,16 +326,10 @@ impl Observation {
 
 /// Parse an observation. The state key is required (as an openpi policy would raise a `KeyError`);
 /// the prompt is optional.
-pub fn decode_observation(
-    bytes: &[u8],
-    state_key: &str,
-    prompt_key: &str,
-) -> Result<Observation, ProtocolError> {
+pub fn decode_observation(bytes: &[u8], state_key: &str, prompt_key: &str) -> Result<Observation, ProtocolError> {
     let value = msgpack_numpy::unpack(bytes)?;
     let ValueRef::Map(entries) = &value else {
-        return Err(ProtocolError::NotAMap {
-            got: kind_name(&value),
-        });
+        return Err(ProtocolError::NotAMap { got: kind_name(&value) });
     };
     let mut obs = Observation::default();
     let mut have_state = false;
@@ -381,10 +340,7 @@ pub fn decode_observation(
             let array = decode_ndarray(v)?.ok_or_else(|| wrong_type(key, "ndarray", v))?;
             obs.state = array.to_f64_vec()?;
             if let Some(index) = obs.state.iter().position(|x| !x.is_finite()) {
-                return Err(ProtocolError::NonFinite {
-                    key: key.to_string(),
-                    index,
-                });
+                return Err(ProtocolError::NonFinite { key: key.to_string(), index });
             }
             have_state = true;
         } else if key == prompt_key {
@@ -397,9 +353,7 @@ pub fn decode_observation(
         }
     }
     if !have_state {
-        return Err(ProtocolError::MissingKey {
-            key: state_key.to_string(),
-        });
+        return Err(ProtocolError::MissingKey { key: state_key.to_string() });
     }
     Ok(obs)
 }
@@ -430,8 +384,7 @@ pub fn encode_result(
         });
     }
     let flat: Vec<f32> = actions.iter().flatten().copied().collect();
-    let mut w =
-        MsgpackWriter::with_capacity(flat.len() * 4 + rl_token.map_or(0, <[f32]>::len) * 4 + 256);
+    let mut w = MsgpackWriter::with_capacity(flat.len() * 4 + rl_token.map_or(0, <[f32]>::len) * 4 + 256);
     w.map_len(3 + usize::from(rl_token.is_some()));
     w.str("actions");
     w.ndarray_f32(&[actions.len(), cols], &flat)?;
@@ -442,13 +395,7 @@ pub fn encode_result(
     w.str("policy_timing");
     write_timing_map(&mut w, &[("infer_ms", timing.policy_infer_ms)]);
     w.str("server_timing");
-    write_timing_map(
-        &mut w,
-        &[
-            ("infer_ms", timing.server_infer_ms),
-            ("prev_total_ms", timing.prev_total_ms),
-        ],
-    );
+    write_timing_map(&mut w, &[("infer_ms", timing.server_infer_ms), ("prev_total_ms", timing.prev_total_ms)]);
     Ok(w.into_bytes())
 }
 
@@ -486,21 +433,14 @@ pub struct InferResult {
 /// Parse and validate a result: `actions` must be a 2-D float32/float64 array of `horizon` rows in
 /// the declared space (54 raw or 32 latent columns), all finite; `rl_token`, if present, must hold
 /// `rl_token_dim` finite floats.
-pub fn decode_result(
-    bytes: &[u8],
-    expect: &ResultExpectation,
-) -> Result<InferResult, ProtocolError> {
+pub fn decode_result(bytes: &[u8], expect: &ResultExpectation) -> Result<InferResult, ProtocolError> {
     let value = msgpack_numpy::unpack(bytes)?;
     if !matches!(value, ValueRef::Map(_)) {
-        return Err(ProtocolError::NotAMap {
-            got: kind_name(&value),
-        });
+        return Err(ProtocolError::NotAMap { got: kind_name(&value) });
     }
-    let actions_value = str_field(&value, "actions").ok_or_else(|| ProtocolError::MissingKey {
-        key: "actions".into(),
-    })?;
-    let actions = decode_ndarray(actions_value)?
-        .ok_or_else(|| wrong_type("actions", "ndarray", actions_value))?;
+    let actions_value =
+        str_field(&value, "actions").ok_or_else(|| ProtocolError::MissingKey { key: "actions".into() })?;
+    let actions = decode_ndarray(actions_value)?.ok_or_else(|| wrong_type("actions", "ndarray", actions_value))?;
     let shape = actions.shape().to_vec();
     let [rows, cols] = shape[..] else {
         return Err(ProtocolError::WrongShape {
@@ -525,18 +465,11 @@ pub fn decode_result(
         return Err(ProtocolError::WrongShape {
             key: "actions".into(),
             shape,
-            expected: format!(
-                "{} columns ({} actions)",
-                action_space.dim(),
-                action_space.as_str()
-            ),
+            expected: format!("{} columns ({} actions)", action_space.dim(), action_space.as_str()),
         });
     }
     if rows != expect.horizon {
-        return Err(ProtocolError::WrongHorizon {
-            got: rows,
-            expected: expect.horizon,
-        });
+        return Err(ProtocolError::WrongHorizon { got: rows, expected: expect.horizon });
     }
     let flat = actions.to_f64_vec()?;
     if let Some(i) = flat.iter().position(|v| !v.is_finite()) {
@@ -548,9 +481,7 @@ pub fn decode_result(
         None | Some(ValueRef::Nil) => None,
         Some(v) => {
             let array = decode_ndarray(v)?.ok_or_else(|| wrong_type("rl_token", "ndarray", v))?;
-            if array.len() != expect.rl_token_dim
-                || array.shape().iter().filter(|d| **d != 1).count() > 1
-            {
+            if array.len() != expect.rl_token_dim || array.shape().iter().filter(|d| **d != 1).count() > 1 {
                 return Err(ProtocolError::WrongShape {
                     key: "rl_token".into(),
                     shape: array.shape().to_vec(),
@@ -559,31 +490,20 @@ pub fn decode_result(
             }
             let token = array.to_f64_vec()?;
             if let Some(index) = token.iter().position(|v| !v.is_finite()) {
-                return Err(ProtocolError::NonFinite {
-                    key: "rl_token".into(),
-                    index,
-                });
+                return Err(ProtocolError::NonFinite { key: "rl_token".into(), index });
             }
             Some(token.into_iter().map(|v| v as f32).collect())
         }
     };
 
-    let timing_field = |map: &str, key: &str| {
-        str_field(&value, map)
-            .and_then(|m| str_field(m, key))
-            .and_then(decode_number)
-    };
+    let timing_field =
+        |map: &str, key: &str| str_field(&value, map).and_then(|m| str_field(m, key)).and_then(decode_number);
     let timing = ResultTiming {
         policy_infer_ms: timing_field("policy_timing", "infer_ms"),
         server_infer_ms: timing_field("server_timing", "infer_ms"),
         prev_total_ms: timing_field("server_timing", "prev_total_ms"),
     };
-    Ok(InferResult {
-        action_space,
-        actions,
-        rl_token,
-        timing,
-    })
+    Ok(InferResult { action_space, actions, rl_token, timing })
 }
 
 #[cfg(test)]
@@ -592,11 +512,7 @@ mod tests {
     use super::*;
 
     fn expectation(space: Option<ActionSpace>) -> ResultExpectation {
-        ResultExpectation {
-            horizon: 4,
-            action_space: space,
-            rl_token_dim: 8,
-        }
+        ResultExpectation { horizon: 4, action_space: space, rl_token_dim: 8 }
     }
 
     fn rows(h: usize, d: usize, v: f32) -> Vec<Vec<f32>> {
@@ -608,15 +524,8 @@ mod tests {
         let keys = PolicyEndpointConfig::default();
         let mut q0 = JointVector::zeros();
         q0[3] = 0.25;
-        let head = Arc::new(Image {
-            width: 4,
-            height: 2,
-            rgb: Arc::new((0..24).collect()),
-        });
-        let images = vec![
-            ("head".to_string(), head.clone()),
-            ("unmapped".to_string(), head.clone()),
-        ];
+        let head = Arc::new(Image { width: 4, height: 2, rgb: Arc::new((0..24).collect()) });
+        let images = vec![("head".to_string(), head.clone()), ("unmapped".to_string(), head.clone())];
         let bytes = encode_observation(&keys, StateDtype::F32, &q0, &images, "pick").unwrap();
         let obs = decode_observation(&bytes, &keys.state_key, &keys.prompt_key).unwrap();
         assert_eq!(obs.state.len(), JOINT_DIM);
@@ -627,40 +536,22 @@ mod tests {
         assert_eq!(img.shape(), &[2, 4, 3]);
         assert_eq!(img.as_u8().unwrap(), head.rgb.as_slice());
         let value = msgpack_numpy::unpack(&bytes).unwrap();
-        let state = decode_ndarray(str_field(&value, "observation/state").unwrap())
-            .unwrap()
-            .unwrap();
+        let state = decode_ndarray(str_field(&value, "observation/state").unwrap()).unwrap().unwrap();
         assert_eq!(state.dtype().numpy_str(), "<f4");
 
         let bytes64 = encode_observation(&keys, StateDtype::F64, &q0, &images, "pick").unwrap();
         let value = msgpack_numpy::unpack(&bytes64).unwrap();
-        let state = decode_ndarray(str_field(&value, "observation/state").unwrap())
-            .unwrap()
-            .unwrap();
+        let state = decode_ndarray(str_field(&value, "observation/state").unwrap()).unwrap().unwrap();
         assert_eq!(state.dtype().numpy_str(), "<f8");
     }
 
     #[test]
     fn bad_image_buffer_is_named() {
         let keys = PolicyEndpointConfig::default();
-        let bad = Arc::new(Image {
-            width: 4,
-            height: 2,
-            rgb: Arc::new(vec![0; 5]),
-        });
-        let err = encode_observation(
-            &keys,
-            StateDtype::F32,
-            &JointVector::zeros(),
-            &[("wrist_left".into(), bad)],
-            "",
-        )
-        .unwrap_err();
-        assert!(
-            err.to_string()
-                .starts_with("image `observation/images/wrist_left`"),
-            "{err}"
-        );
+        let bad = Arc::new(Image { width: 4, height: 2, rgb: Arc::new(vec![0; 5]) });
+        let err = encode_observation(&keys, StateDtype::F32, &JointVector::zeros(), &[("wrist_left".into(), bad)], "")
+            .unwrap_err();
+        assert!(err.to_string().starts_with("image `observation/images/wrist_left`"), "{err}");
     }
 
     #[test]
@@ -670,21 +561,12 @@ mod tests {
         w.str("prompt");
         w.str("x");
         let err = decode_observation(&w.into_bytes(), "observation/state", "prompt").unwrap_err();
-        assert_eq!(
-            err,
-            ProtocolError::MissingKey {
-                key: "observation/state".into()
-            }
-        );
+        assert_eq!(err, ProtocolError::MissingKey { key: "observation/state".into() });
     }
 
     #[test]
     fn result_round_trips_raw_and_latent() {
-        let timing = ResultTiming {
-            policy_infer_ms: Some(1.5),
-            server_infer_ms: Some(2.0),
-            prev_total_ms: None,
-        };
+        let timing = ResultTiming { policy_infer_ms: Some(1.5), server_infer_ms: Some(2.0), prev_total_ms: None };
         let token: Vec<f32> = (0..8).map(|i| i as f32).collect();
         let bytes = encode_result(&rows(4, JOINT_DIM, 0.1), Some(&token), &timing).unwrap();
         let r = decode_result(&bytes, &expectation(None)).unwrap();
@@ -694,8 +576,7 @@ mod tests {
         assert_eq!(r.rl_token.as_deref(), Some(token.as_slice()));
         assert_eq!(r.timing, timing);
 
-        let bytes =
-            encode_result(&rows(4, LATENT_DIM, 0.1), None, &ResultTiming::default()).unwrap();
+        let bytes = encode_result(&rows(4, LATENT_DIM, 0.1), None, &ResultTiming::default()).unwrap();
         let r = decode_result(&bytes, &expectation(Some(ActionSpace::Latent))).unwrap();
         assert_eq!(r.action_space, ActionSpace::Latent);
         assert_eq!(r.rl_token, None);
@@ -707,8 +588,7 @@ mod tests {
         let mut w = MsgpackWriter::new();
         w.map_len(1);
         w.str("actions");
-        w.ndarray_f64(&[4, JOINT_DIM], &vec![0.5; 4 * JOINT_DIM])
-            .unwrap();
+        w.ndarray_f64(&[4, JOINT_DIM], &vec![0.5; 4 * JOINT_DIM]).unwrap();
         let r = decode_result(&w.into_bytes(), &expectation(None)).unwrap();
         assert_eq!(r.actions[3][53], 0.5);
     }
@@ -718,61 +598,39 @@ mod tests {
         let t = ResultTiming::default();
         let wrong_rows = encode_result(&rows(3, JOINT_DIM, 0.0), None, &t).unwrap();
         assert_eq!(
-            decode_result(&wrong_rows, &expectation(None))
-                .unwrap_err()
-                .into_fault(),
-            PolicyFault::WrongLength {
-                got: 3,
-                expected: 4
-            }
+            decode_result(&wrong_rows, &expectation(None)).unwrap_err().into_fault(),
+            PolicyFault::WrongLength { got: 3, expected: 4 }
         );
         let wrong_dim = encode_result(&rows(4, 50, 0.0), None, &t).unwrap();
-        let fault = decode_result(&wrong_dim, &expectation(None))
-            .unwrap_err()
-            .into_fault();
-        assert!(
-            matches!(&fault, PolicyFault::Malformed(m) if m.contains("[4, 50]")),
-            "{fault:?}"
-        );
+        let fault = decode_result(&wrong_dim, &expectation(None)).unwrap_err().into_fault();
+        assert!(matches!(&fault, PolicyFault::Malformed(m) if m.contains("[4, 50]")), "{fault:?}");
         let declared_latent = encode_result(&rows(4, JOINT_DIM, 0.0), None, &t).unwrap();
-        let fault = decode_result(&declared_latent, &expectation(Some(ActionSpace::Latent)))
-            .unwrap_err()
-            .into_fault();
-        assert!(
-            matches!(&fault, PolicyFault::Malformed(m) if m.contains("32 columns")),
-            "{fault:?}"
-        );
+        let fault = decode_result(&declared_latent, &expectation(Some(ActionSpace::Latent))).unwrap_err().into_fault();
+        assert!(matches!(&fault, PolicyFault::Malformed(m) if m.contains("32 columns")), "{fault:?}");
 
         let mut nan = rows(4, JOINT_DIM, 0.0);
         nan[2][7] = f32::NAN;
         let bytes = encode_result(&nan, None, &t).unwrap();
         assert_eq!(
-            decode_result(&bytes, &expectation(None))
-                .unwrap_err()
-                .into_fault(),
+            decode_result(&bytes, &expectation(None)).unwrap_err().into_fault(),
             PolicyFault::NonFinite { frame: 2 }
         );
 
         let bad_token = encode_result(&rows(4, JOINT_DIM, 0.0), Some(&[0.0; 5]), &t).unwrap();
         let err = decode_result(&bad_token, &expectation(None)).unwrap_err();
         assert!(err.to_string().contains("rl_token"), "{err}");
-        let inf_token =
-            encode_result(&rows(4, JOINT_DIM, 0.0), Some(&[f32::INFINITY; 8]), &t).unwrap();
+        let inf_token = encode_result(&rows(4, JOINT_DIM, 0.0), Some(&[f32::INFINITY; 8]), &t).unwrap();
         assert!(decode_result(&inf_token, &expectation(None)).is_err());
 
         assert!(matches!(
-            decode_result(&[0x01, 0x02, 0xff], &expectation(None))
-                .unwrap_err()
-                .into_fault(),
+            decode_result(&[0x01, 0x02, 0xff], &expectation(None)).unwrap_err().into_fault(),
             PolicyFault::Malformed(_)
         ));
         let mut w = MsgpackWriter::new();
         w.map_len(0);
         assert_eq!(
             decode_result(&w.into_bytes(), &expectation(None)).unwrap_err(),
-            ProtocolError::MissingKey {
-                key: "actions".into()
-            }
+            ProtocolError::MissingKey { key: "actions".into() }
         );
     }
 
@@ -785,17 +643,13 @@ mod tests {
             rl_token_dim: Some(2048),
             other: Default::default(),
         };
-        meta.other
-            .insert("task".into(), serde_json::json!("pick_cube"));
+        meta.other.insert("task".into(), serde_json::json!("pick_cube"));
         let back = ServerMetadata::decode(&meta.encode()).unwrap();
         assert_eq!(back, meta);
 
         let mut w = MsgpackWriter::new();
         w.map_len(0);
-        assert_eq!(
-            ServerMetadata::decode(&w.into_bytes()).unwrap(),
-            ServerMetadata::default()
-        );
+        assert_eq!(ServerMetadata::decode(&w.into_bytes()).unwrap(), ServerMetadata::default());
 
         let mut w = MsgpackWriter::new();
         w.map_len(1);

@@ -7,14 +7,10 @@
 //! again, and the arms settle halfway back. Each action row is `target(s_t) - q0`, so chunks
 //! correct whatever tracking error the robot has.
 
-use super::protocol::{
-    ActionFrame, ActionSpace, DEFAULT_RL_TOKEN_DIM, Observation, ServerMetadata,
-};
+use super::protocol::{ActionFrame, ActionSpace, DEFAULT_RL_TOKEN_DIM, Observation, ServerMetadata};
 use super::sim_policy::{InferOutput, SimPolicy};
 use crate::config::{ChunkConfig, ControlConfig};
-use crate::layout::{
-    ARM_DOF, Block, JOINT_DIM, JOINTS_PER_FINGER, Side, finger_of, wuji_hand_limits,
-};
+use crate::layout::{ARM_DOF, Block, JOINT_DIM, JOINTS_PER_FINGER, Side, finger_of, wuji_hand_limits};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -60,21 +56,11 @@ pub struct ScriptedSimPolicy {
 impl ScriptedSimPolicy {
     /// The policy with the session defaults for chunking and control rate.
     pub fn new(task: &str, seed: u64) -> ScriptedSimPolicy {
-        ScriptedSimPolicy::with_timing(
-            task,
-            seed,
-            &ChunkConfig::default(),
-            ControlConfig::default().rate_hz,
-        )
+        ScriptedSimPolicy::with_timing(task, seed, &ChunkConfig::default(), ControlConfig::default().rate_hz)
     }
 
     /// The policy for a given chunking and control rate (they set how far each chunk advances).
-    pub fn with_timing(
-        task: &str,
-        seed: u64,
-        chunk: &ChunkConfig,
-        rate_hz: f64,
-    ) -> ScriptedSimPolicy {
+    pub fn with_timing(task: &str, seed: u64, chunk: &ChunkConfig, rate_hz: f64) -> ScriptedSimPolicy {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ fnv1a(task.as_bytes()));
         let reach_s = rng.random_range(1.2..1.8);
         let reach_start_s = rng.random_range(0.2..0.5);
@@ -90,9 +76,8 @@ impl ScriptedSimPolicy {
         // The projection depends on the seed only, so tokens compare across tasks.
         let mut proj_rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(0x5eed_70c3));
         let scale = (3.0 / TOKEN_FEATURES as f32).sqrt();
-        let projection = (0..DEFAULT_RL_TOKEN_DIM * TOKEN_FEATURES)
-            .map(|_| proj_rng.random_range(-1.0f32..1.0) * scale)
-            .collect();
+        let projection =
+            (0..DEFAULT_RL_TOKEN_DIM * TOKEN_FEATURES).map(|_| proj_rng.random_range(-1.0f32..1.0) * scale).collect();
         ScriptedSimPolicy {
             task: task.to_string(),
             seed,
@@ -111,8 +96,7 @@ impl ScriptedSimPolicy {
         let m = &self.motion;
         let reach = min_jerk((s - m.reach_start_s) / m.reach_s);
         let open_start = m.close_start_s + m.close_s + m.hold_s;
-        let grasp =
-            min_jerk((s - m.close_start_s) / m.close_s) - min_jerk((s - open_start) / m.close_s);
+        let grasp = min_jerk((s - m.close_start_s) / m.close_s) - min_jerk((s - open_start) / m.close_s);
         let settle = min_jerk((s - open_start - m.close_s) / m.reach_s);
         let arm = m.reach_gain * (reach - 0.5 * settle);
         let limits = wuji_hand_limits();
@@ -153,13 +137,7 @@ impl ScriptedSimPolicy {
         features[TOKEN_FEATURES - 1] = (s / 10.0) as f32;
         self.projection
             .chunks_exact(TOKEN_FEATURES)
-            .map(|row| {
-                row.iter()
-                    .zip(&features)
-                    .map(|(w, f)| w * f)
-                    .sum::<f32>()
-                    .tanh()
-            })
+            .map(|row| row.iter().zip(&features).map(|(w, f)| w * f).sum::<f32>().tanh())
             .collect()
     }
 }
@@ -186,21 +164,14 @@ impl SimPolicy for ScriptedSimPolicy {
 
     fn infer(&mut self, obs: &Observation) -> Result<InferOutput, String> {
         if obs.state.len() != JOINT_DIM {
-            return Err(format!(
-                "ValueError: state has {} values, expected {JOINT_DIM}",
-                obs.state.len()
-            ));
+            return Err(format!("ValueError: state has {} values, expected {JOINT_DIM}", obs.state.len()));
         }
         let start = self.start.get_or_insert_with(|| obs.state.clone()).clone();
         let chunk_start_s = (self.step * self.executed as u64) as f64 * self.frame_s;
         let actions = (1..=self.horizon)
             .map(|t| {
                 let target = self.target(&start, chunk_start_s + t as f64 * self.frame_s);
-                target
-                    .iter()
-                    .zip(&obs.state)
-                    .map(|(g, q)| (g - q) as f32)
-                    .collect()
+                target.iter().zip(&obs.state).map(|(g, q)| (g - q) as f32).collect()
             })
             .collect();
         let rl_token = Some(self.rl_token(obs, chunk_start_s));
@@ -231,20 +202,14 @@ fn grid_means(rgb: &[u8], h: usize, w: usize, out: &mut [f32]) {
     }
     for (cell, (sum, count)) in sums.iter().zip(counts).enumerate() {
         for c in 0..3 {
-            out[cell * 3 + c] = if count == 0 {
-                0.0
-            } else {
-                sum[c] as f32 / count as f32 / 255.0
-            };
+            out[cell * 3 + c] = if count == 0 { 0.0 } else { sum[c] as f32 / count as f32 / 255.0 };
         }
     }
 }
 
 /// FNV-1a: a stable hash (std's hasher is not guaranteed stable across releases).
 fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
-        (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3)
-    })
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3))
 }
 
 #[cfg(test)]
@@ -255,10 +220,7 @@ mod tests {
 
     fn obs(state: Vec<f64>, shade: u8) -> Observation {
         Observation {
-            images: vec![(
-                "head".into(),
-                NdArray::from_u8(vec![8, 8, 3], vec![shade; 192]).unwrap(),
-            )],
+            images: vec![("head".into(), NdArray::from_u8(vec![8, 8, 3], vec![shade; 192]).unwrap())],
             state,
             prompt: Some("pick".into()),
         }
@@ -274,34 +236,18 @@ mod tests {
             let y = b.infer(&o).unwrap();
             assert_eq!(x, y);
             assert_eq!(x.actions.len(), ChunkConfig::default().horizon);
-            assert!(
-                x.actions
-                    .iter()
-                    .all(|r| r.len() == JOINT_DIM && r.iter().all(|v| v.is_finite()))
-            );
-            assert_eq!(
-                x.rl_token.as_ref().map(Vec::len),
-                Some(DEFAULT_RL_TOKEN_DIM)
-            );
+            assert!(x.actions.iter().all(|r| r.len() == JOINT_DIM && r.iter().all(|v| v.is_finite())));
+            assert_eq!(x.rl_token.as_ref().map(Vec::len), Some(DEFAULT_RL_TOKEN_DIM));
         }
         let mut c = ScriptedSimPolicy::new("pick_cube", 4);
-        assert_ne!(
-            c.infer(&o).unwrap().actions,
-            ScriptedSimPolicy::new("pick_cube", 3)
-                .infer(&o)
-                .unwrap()
-                .actions
-        );
+        assert_ne!(c.infer(&o).unwrap().actions, ScriptedSimPolicy::new("pick_cube", 3).infer(&o).unwrap().actions);
     }
 
     #[test]
     fn fingers_close_then_open_and_motion_is_smooth() {
         let mut p = ScriptedSimPolicy::new("pick_cube", 1);
         let mut q = vec![0.0; JOINT_DIM];
-        for i in Block::HandLeft
-            .joint_range()
-            .chain(Block::HandRight.joint_range())
-        {
+        for i in Block::HandLeft.joint_range().chain(Block::HandRight.joint_range()) {
             q[i] = 0.05;
         }
         // Follow the chunks perfectly: execute C frames of each, as the control loop would.
@@ -314,16 +260,8 @@ mod tests {
             let base = q.clone();
             let mut prev = q.clone();
             for row in out.actions.iter().take(executed) {
-                let next: Vec<f64> = base
-                    .iter()
-                    .zip(row)
-                    .map(|(b, a)| b + f64::from(*a))
-                    .collect();
-                max_step = prev
-                    .iter()
-                    .zip(&next)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(max_step, f64::max);
+                let next: Vec<f64> = base.iter().zip(row).map(|(b, a)| b + f64::from(*a)).collect();
+                max_step = prev.iter().zip(&next).map(|(a, b)| (a - b).abs()).fold(max_step, f64::max);
                 prev = next;
             }
             q = prev;
@@ -331,14 +269,8 @@ mod tests {
         }
         let peak = closure.iter().cloned().fold(f64::MIN, f64::max);
         assert!(peak > 0.6, "fingers never closed: {closure:?}");
-        assert!(
-            closure.last().unwrap() < &0.2,
-            "fingers never opened: {closure:?}"
-        );
-        assert!(
-            max_step < std::f64::consts::PI / 18.0,
-            "step {max_step} exceeds the rate limit"
-        );
+        assert!(closure.last().unwrap() < &0.2, "fingers never opened: {closure:?}");
+        assert!(max_step < std::f64::consts::PI / 18.0, "step {max_step} exceeds the rate limit");
         let arm_moved = (q[1] - 0.0).abs();
         assert!(arm_moved > 0.01, "arm did not move");
     }
@@ -346,23 +278,11 @@ mod tests {
     #[test]
     fn rl_token_depends_on_images_and_state() {
         let mut p = ScriptedSimPolicy::new("t", 0);
-        let a = p
-            .infer(&obs(vec![0.0; JOINT_DIM], 0))
-            .unwrap()
-            .rl_token
-            .unwrap();
+        let a = p.infer(&obs(vec![0.0; JOINT_DIM], 0)).unwrap().rl_token.unwrap();
         p.on_connect();
-        let b = p
-            .infer(&obs(vec![0.0; JOINT_DIM], 255))
-            .unwrap()
-            .rl_token
-            .unwrap();
+        let b = p.infer(&obs(vec![0.0; JOINT_DIM], 255)).unwrap().rl_token.unwrap();
         p.on_connect();
-        let c = p
-            .infer(&obs(vec![0.3; JOINT_DIM], 0))
-            .unwrap()
-            .rl_token
-            .unwrap();
+        let c = p.infer(&obs(vec![0.3; JOINT_DIM], 0)).unwrap().rl_token.unwrap();
         assert_ne!(a, b);
         assert_ne!(a, c);
         assert!(a.iter().all(|v| v.abs() <= 1.0));

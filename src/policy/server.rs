@@ -145,24 +145,12 @@ impl Drop for ServerHandle {
 }
 
 /// Serve `policy` on `addr` (port 0 picks a free port) from a new thread.
-pub fn serve(
-    addr: SocketAddr,
-    policy: Box<dyn SimPolicy>,
-    options: ServeOptions,
-) -> Result<ServerHandle, ServeError> {
+pub fn serve(addr: SocketAddr, policy: Box<dyn SimPolicy>, options: ServeOptions) -> Result<ServerHandle, ServeError> {
     // Bind here so the caller learns the port, or the bind error, before we return.
-    let listener =
-        std::net::TcpListener::bind(addr).map_err(|source| ServeError::Bind { addr, source })?;
-    let bound = listener
-        .local_addr()
-        .map_err(|source| ServeError::Bind { addr, source })?;
-    listener
-        .set_nonblocking(true)
-        .map_err(|source| ServeError::Bind { addr, source })?;
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(ServeError::Runtime)?;
+    let listener = std::net::TcpListener::bind(addr).map_err(|source| ServeError::Bind { addr, source })?;
+    let bound = listener.local_addr().map_err(|source| ServeError::Bind { addr, source })?;
+    listener.set_nonblocking(true).map_err(|source| ServeError::Bind { addr, source })?;
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(ServeError::Runtime)?;
     let shared = Arc::new(Shared {
         policy: Arc::new(Mutex::new(policy)),
         faults: FaultState::new(options.faults.clone()),
@@ -180,19 +168,10 @@ pub fn serve(
         })
         .map_err(ServeError::Thread)?;
     tracing::info!(url = %format!("ws://{bound}/"), "policy server listening");
-    Ok(ServerHandle {
-        addr: bound,
-        shared,
-        shutdown,
-        thread: Some(thread),
-    })
+    Ok(ServerHandle { addr: bound, shared, shutdown, thread: Some(thread) })
 }
 
-async fn accept_loop(
-    listener: std::net::TcpListener,
-    shared: Arc<Shared>,
-    mut shutdown: watch::Receiver<bool>,
-) {
+async fn accept_loop(listener: std::net::TcpListener, shared: Arc<Shared>, mut shutdown: watch::Receiver<bool>) {
     let listener = match TcpListener::from_std(listener) {
         Ok(l) => l,
         Err(e) => {
@@ -253,10 +232,7 @@ async fn route(stream: &TcpStream, deadline: tokio::time::Instant) -> std::io::R
 
 /// Answer `GET /healthz` with 200. The request head is read first: closing a socket with unread
 /// data makes the kernel send a reset, which can destroy the response in flight.
-async fn answer_health(
-    mut stream: TcpStream,
-    deadline: tokio::time::Instant,
-) -> std::io::Result<()> {
+async fn answer_health(mut stream: TcpStream, deadline: tokio::time::Instant) -> std::io::Result<()> {
     let mut head = Vec::with_capacity(256);
     let mut chunk = [0u8; 512];
     while !head.windows(4).any(|w| w == b"\r\n\r\n") && head.len() < 8192 {
@@ -295,28 +271,21 @@ async fn handle_connection(
         }
     }
     let api_key = shared.options.api_key.clone();
-    let check_key =
-        move |request: &Request, response: Response| -> Result<Response, ErrorResponse> {
-            let Some(key) = api_key else {
-                return Ok(response);
-            };
-            let sent = request
-                .headers()
-                .get("authorization")
-                .and_then(|v| v.to_str().ok());
-            if sent == Some(format!("Api-Key {key}").as_str()) {
-                Ok(response)
-            } else {
-                let mut reject = ErrorResponse::new(Some("missing or wrong API key\n".into()));
-                *reject.status_mut() = StatusCode::UNAUTHORIZED;
-                Err(reject)
-            }
+    let check_key = move |request: &Request, response: Response| -> Result<Response, ErrorResponse> {
+        let Some(key) = api_key else {
+            return Ok(response);
         };
-    let config = WebSocketConfig::default()
-        .max_message_size(None)
-        .max_frame_size(None);
-    let handshake =
-        tokio_tungstenite::accept_hdr_async_with_config(stream, check_key, Some(config));
+        let sent = request.headers().get("authorization").and_then(|v| v.to_str().ok());
+        if sent == Some(format!("Api-Key {key}").as_str()) {
+            Ok(response)
+        } else {
+            let mut reject = ErrorResponse::new(Some("missing or wrong API key\n".into()));
+            *reject.status_mut() = StatusCode::UNAUTHORIZED;
+            Err(reject)
+        }
+    };
+    let config = WebSocketConfig::default().max_message_size(None).max_frame_size(None);
+    let handshake = tokio_tungstenite::accept_hdr_async_with_config(stream, check_key, Some(config));
     let ws = match tokio::time::timeout_at(deadline, handshake).await {
         Ok(Ok(ws)) => ws,
         Ok(Err(e)) => {
@@ -351,20 +320,14 @@ async fn session(mut ws: ServerWs, shared: &Shared) -> Result<(), String> {
         policy.on_connect();
         policy.metadata()
     };
-    ws.send(Message::Binary(Bytes::from(metadata.encode())))
-        .await
-        .map_err(|e| format!("sending metadata: {e}"))?;
+    ws.send(Message::Binary(Bytes::from(metadata.encode()))).await.map_err(|e| format!("sending metadata: {e}"))?;
     let mut prev_total_ms = None;
     while let Some(message) = ws.next().await {
         let bytes = match message.map_err(|e| e.to_string())? {
             Message::Binary(b) => b,
             Message::Text(_) => {
                 // openpi's unpackb raises on a str; we answer the same way.
-                return fail(
-                    &mut ws,
-                    "TypeError: expected a binary msgpack frame, got text",
-                )
-                .await;
+                return fail(&mut ws, "TypeError: expected a binary msgpack frame, got text").await;
             }
             Message::Close(_) => return Ok(()),
             Message::Ping(_) | Message::Pong(_) | Message::Frame(_) => continue,
@@ -374,9 +337,7 @@ async fn session(mut ws: ServerWs, shared: &Shared) -> Result<(), String> {
         match &fault {
             Some(InjectedFault::Hang(d)) => tokio::time::sleep(*d).await,
             Some(InjectedFault::Garbage) => {
-                ws.send(Message::Binary(Bytes::from_static(GARBAGE)))
-                    .await
-                    .map_err(|e| e.to_string())?;
+                ws.send(Message::Binary(Bytes::from_static(GARBAGE))).await.map_err(|e| e.to_string())?;
                 continue;
             }
             // Dropping the socket without a close frame, like a crashed process.
@@ -386,11 +347,7 @@ async fn session(mut ws: ServerWs, shared: &Shared) -> Result<(), String> {
             Some(InjectedFault::TextError(msg)) => return fail(&mut ws, msg).await,
             _ => {}
         }
-        let obs = match protocol::decode_observation(
-            &bytes,
-            &shared.options.state_key,
-            &shared.options.prompt_key,
-        ) {
+        let obs = match protocol::decode_observation(&bytes, &shared.options.state_key, &shared.options.prompt_key) {
             Ok(obs) => obs,
             Err(e) => return fail(&mut ws, &format!("ValueError: bad observation: {e}")).await,
         };
@@ -413,29 +370,20 @@ async fn session(mut ws: ServerWs, shared: &Shared) -> Result<(), String> {
             }
             _ => {}
         }
-        let timing = ResultTiming {
-            policy_infer_ms: Some(policy_ms),
-            server_infer_ms: Some(server_infer_ms),
-            prev_total_ms,
+        let timing =
+            ResultTiming { policy_infer_ms: Some(policy_ms), server_infer_ms: Some(server_infer_ms), prev_total_ms };
+        let reply = match protocol::encode_result(&output.actions, output.rl_token.as_deref(), &timing) {
+            Ok(r) => r,
+            Err(e) => return fail(&mut ws, &format!("ValueError: policy output: {e}")).await,
         };
-        let reply =
-            match protocol::encode_result(&output.actions, output.rl_token.as_deref(), &timing) {
-                Ok(r) => r,
-                Err(e) => return fail(&mut ws, &format!("ValueError: policy output: {e}")).await,
-            };
-        ws.send(Message::Binary(Bytes::from(reply)))
-            .await
-            .map_err(|e| e.to_string())?;
+        ws.send(Message::Binary(Bytes::from(reply))).await.map_err(|e| e.to_string())?;
         prev_total_ms = Some(ms(started.elapsed()));
     }
     Ok(())
 }
 
 /// Run the policy off the async thread (a task-aware sim policy may take milliseconds).
-async fn infer(
-    policy: Arc<Mutex<Box<dyn SimPolicy>>>,
-    obs: Observation,
-) -> Result<(InferOutput, f64), String> {
+async fn infer(policy: Arc<Mutex<Box<dyn SimPolicy>>>, obs: Observation) -> Result<(InferOutput, f64), String> {
     let job = tokio::task::spawn_blocking(move || {
         let mut policy = policy.lock().unwrap_or_else(|p| p.into_inner());
         let started = Instant::now();
@@ -450,11 +398,7 @@ async fn infer(
 
 /// openpi's error path: the traceback as a text frame, then close with 1011.
 async fn fail(ws: &mut ServerWs, error: &str) -> Result<(), String> {
-    let error = if error.contains("Error:") {
-        error.to_string()
-    } else {
-        format!("RuntimeError: {error}")
-    };
+    let error = if error.contains("Error:") { error.to_string() } else { format!("RuntimeError: {error}") };
     let traceback = format!(
         "Traceback (most recent call last):\n  File \"dexloop/src/policy/server.rs\", in session\n    action = policy.infer(obs)\n{error}\n"
     );
@@ -465,10 +409,7 @@ async fn fail(ws: &mut ServerWs, error: &str) -> Result<(), String> {
     };
     let _ = ws.close(Some(close)).await;
     // Let the client's close reply arrive, bounded, so the close handshake completes cleanly.
-    let _ = tokio::time::timeout(Duration::from_millis(500), async {
-        while ws.next().await.is_some() {}
-    })
-    .await;
+    let _ = tokio::time::timeout(Duration::from_millis(500), async { while ws.next().await.is_some() {} }).await;
     Err(error)
 }
 

@@ -1,9 +1,7 @@
 //! What the simulated policy server runs: the [`SimPolicy`] trait and the trivial [`HoldSimPolicy`].
 //! Task-aware sim policies implement the same trait; the server does not care which one it serves.
 
-use super::protocol::{
-    ActionFrame, ActionSpace, DEFAULT_RL_TOKEN_DIM, Observation, ServerMetadata,
-};
+use super::protocol::{ActionFrame, ActionSpace, DEFAULT_RL_TOKEN_DIM, Observation, ServerMetadata};
 use crate::config::ChunkConfig;
 use crate::layout::JOINT_DIM;
 
@@ -37,9 +35,7 @@ pub struct HoldSimPolicy {
 
 impl HoldSimPolicy {
     pub fn new(chunk: &ChunkConfig) -> HoldSimPolicy {
-        HoldSimPolicy {
-            horizon: chunk.horizon,
-        }
+        HoldSimPolicy { horizon: chunk.horizon }
     }
 }
 
@@ -57,9 +53,6 @@ impl SimPolicy for HoldSimPolicy {
     }
 
     fn infer(&mut self, _obs: &Observation) -> Result<InferOutput, String> {
-        Ok(InferOutput {
-            actions: vec![vec![0.0; JOINT_DIM]; self.horizon],
-            rl_token: None,
-        })
+        Ok(InferOutput { actions: vec![vec![0.0; JOINT_DIM]; self.horizon], rl_token: None })
     }
 }
