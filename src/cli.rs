@@ -34,6 +34,18 @@ pub enum Command {
         /// Write the executed commands (54 little-endian f64 per frame) to this file.
         #[arg(long)]
         command_log: Option<PathBuf>,
+        /// Run policy episodes against this openpi-protocol server (ws:// or wss://).
+        #[arg(long)]
+        policy: Option<String>,
+    },
+    /// Serve the simulated reference policy on openpi's websocket protocol.
+    ServePolicy {
+        #[arg(long, default_value_t = 8000)]
+        port: u16,
+        #[arg(long, default_value = "hold")]
+        task: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
     },
     /// Measure things that need a running loop.
     Bench {
@@ -77,13 +89,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     let rig = rig_path(&cli);
     match &cli.command {
         None => run_default(&rig, cli.session.as_deref()),
-        Some(Command::Headless { scenario, clock, command_log }) => {
+        Some(Command::ServePolicy { port, task, seed }) => Ok(crate::policy::run_serve_policy(*port, task, *seed)?),
+        Some(Command::Headless { scenario, clock, command_log, policy }) => {
             let options = HeadlessOptions {
                 rig,
                 session: cli.session.clone(),
                 scenario: scenario.clone(),
                 clock: *clock,
                 command_log: command_log.clone(),
+                policy_url: policy.clone(),
             };
             let summary = run_headless(&options)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
@@ -113,6 +127,7 @@ fn run_default(rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
         scenario,
         clock: ClockKind::Virtual,
         command_log: None,
+        policy_url: None,
     };
     let summary = run_headless(&options)?;
     println!("{}", serde_json::to_string_pretty(&summary)?);

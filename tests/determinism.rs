@@ -15,6 +15,7 @@ fn run(scenario: &str, log: &Path) -> dexloop::session::summary::RunSummary {
         scenario: root().join("tests/scenarios").join(scenario),
         clock: ClockKind::Virtual,
         command_log: Some(log.to_path_buf()),
+        policy_url: None,
     };
     run_headless(&options).unwrap()
 }

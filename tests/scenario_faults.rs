@@ -17,6 +17,7 @@ fn run(scenario: &str) -> (RunSummary, Collected) {
         scenario: root.join("tests/scenarios").join(scenario),
         clock: ClockKind::Virtual,
         command_log: None,
+        policy_url: None,
     };
     let (collector, collected) = FrameCollector::new();
     let summary = run_headless_with(&options, vec![Box::new(collector)]).unwrap();

@@ -6,6 +6,8 @@ use super::station::{ClockKind, LoadedRig, Station, StationOptions};
 use super::summary::{RunSummary, SummaryObserver};
 use crate::clock::secs_to_ns;
 use crate::config::SessionConfig;
+use crate::control::PolicySource;
+use crate::policy::{ArmsOnlyDecoder, ClientOptions, OpenpiClient};
 use anyhow::Context;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -18,6 +20,18 @@ pub struct HeadlessOptions {
     pub clock: ClockKind,
     /// Write every executed command (54 little-endian f64 per frame) here.
     pub command_log: Option<PathBuf>,
+    /// Run policy episodes against this openpi-protocol server instead of the local scripted policy.
+    pub policy_url: Option<String>,
+}
+
+/// Connect to a policy server for the rig's observation keys and the session's chunking.
+pub fn remote_policy(rig: &LoadedRig, session: &SessionConfig, url: &str) -> anyhow::Result<Box<dyn PolicySource>> {
+    let mut endpoint = rig.config.policy.clone();
+    endpoint.url = url.to_string();
+    let options = ClientOptions::new(endpoint, &session.chunk, &session.policy);
+    let client = OpenpiClient::start(options, Box::new(ArmsOnlyDecoder))
+        .with_context(|| format!("starting the policy client for {url}"))?;
+    Ok(Box::new(client))
 }
 
 /// Load the session settings, or the defaults when no file is given.
@@ -48,7 +62,11 @@ pub fn run_headless_with(
         prompt: scenario.prompt.clone(),
         scripted_latency_s: scenario.policy_latency_s,
     };
-    let mut station = Station::build(&rig, station_options, None)?;
+    let policy = match &options.policy_url {
+        Some(url) => Some(remote_policy(&rig, &station_options.session, url)?),
+        None => None,
+    };
+    let mut station = Station::build(&rig, station_options, policy)?;
     let (summary, shared) = SummaryObserver::new(station.control_loop.start_ns());
     let log = Arc::new(Mutex::new(Vec::new()));
     station.control_loop.add_observer(Box::new(summary.with_command_log(log.clone())));
