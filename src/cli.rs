@@ -54,11 +54,28 @@ pub enum Command {
     },
     /// Print the effective rig and session configuration as TOML.
     Config,
+    /// Headless experiments comparing the method's mechanisms with their baselines (JSON output).
+    Experiment {
+        #[command(subcommand)]
+        what: ExperimentCommand,
+    },
     /// Fit the glove calibration (flat, fist, spread) on the simulated operator and save it.
     Calibrate {
         /// Where to write the calibration (default: the rig's calibration file).
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ExperimentCommand {
+    /// Direct switching against rollback + alignment + blend, over seeded takeovers.
+    Takeover {
+        #[arg(long, default_value_t = 50)]
+        seeds: u64,
+        /// Also list every run.
+        #[arg(long)]
+        runs: bool,
     },
 }
 
@@ -107,6 +124,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             bench_jitter(&rig, cli.session.as_deref(), *seconds, *load)
         }
         Some(Command::Calibrate { out }) => calibrate(&rig, out.as_deref()),
+        Some(Command::Experiment { what: ExperimentCommand::Takeover { seeds, runs } }) => {
+            let loaded = LoadedRig::load(&rig)?;
+            let mut report = crate::experiment::takeover::run_experiment(&loaded, *seeds)?;
+            if !runs {
+                report.runs.clear();
+            }
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            Ok(())
+        }
         Some(Command::Config) => {
             let loaded = LoadedRig::load(&rig)?;
             let session = load_session(cli.session.as_deref())?;

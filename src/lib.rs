@@ -6,6 +6,7 @@ pub mod clock;
 pub mod config;
 pub mod control;
 pub mod devices;
+pub mod experiment;
 pub mod layout;
 pub mod policy;
 pub mod retarget;

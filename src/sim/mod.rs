@@ -2,6 +2,8 @@
 //! Simulation is a first-class mode of the same graph: these types implement the device traits.
 
 pub mod camera;
+pub mod grip;
+pub mod hold_task;
 pub mod noise;
 pub mod operator;
 pub mod robot;

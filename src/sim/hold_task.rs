@@ -1,0 +1,163 @@
+//! The sim task for DAgger takeovers: the right hand holds a marker in a precision grip. The frozen
+//! reference policy closes onto the grip and holds it, but from a seeded moment on its grip drifts
+//! open, and the marker slips once the grip has opened too far. An operator has to notice, roll back
+//! to before the drift, align and take over, without jerking the fingers (which also drops it).
+
+use super::grip::{Grip, GripLimits};
+use super::operator::synergy_posture;
+use crate::clock::{ns_to_secs, secs_to_ns};
+use crate::control::{ChunkReply, ChunkRequest, PolicyChunk, PolicySource};
+use crate::layout::{Block, HAND_DOF, JointVector, Side};
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex};
+
+/// The hand that holds the marker.
+pub const HOLD_SIDE: Side = Side::Right;
+
+/// The precision grip on the marker: thumb, index and middle carry it.
+pub fn marker_grip_posture() -> [f64; HAND_DOF] {
+    synergy_posture(0.55, 0.0, 0.7)
+}
+
+/// Fingers that carry the marker.
+pub fn marker_grip_fingers() -> Vec<usize> {
+    vec![0, 1, 2]
+}
+
+/// Parameters of one hold episode.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct HoldTaskSpec {
+    /// When the reference policy's grip starts to drift open (s after the start).
+    pub drift_start_s: f64,
+    /// How fast the grip opens (rad/s on each gripping joint).
+    pub drift_rad_per_s: f64,
+}
+
+/// The marker-holding task's state.
+#[derive(Clone, Debug)]
+pub struct HoldTask {
+    pub spec: HoldTaskSpec,
+    pub grip: Grip,
+    /// The grip is acquired once the hand first closes onto it.
+    pub acquired: bool,
+    start_ns: Option<u64>,
+}
+
+impl HoldTask {
+    pub fn new(spec: HoldTaskSpec) -> Self {
+        let grip = Grip::new(HOLD_SIDE, marker_grip_posture(), marker_grip_fingers(), GripLimits::default());
+        HoldTask { spec, grip, acquired: false, start_ns: None }
+    }
+
+    /// Advance with the robot's state at `t_ns`.
+    pub fn step(&mut self, q: &JointVector, t_ns: u64) {
+        self.start_ns.get_or_insert(t_ns);
+        if !self.acquired {
+            // The marker is placed in the hand once the grip has closed on it.
+            if self.grip.error_rad(q) < 0.08 {
+                self.acquired = true;
+            } else {
+                return;
+            }
+        }
+        self.grip.step(q, t_ns);
+    }
+
+    pub fn holding(&self) -> bool {
+        self.acquired && self.grip.held
+    }
+
+    /// The reference policy's intended hand at `t_s` after the start: the grip, drifting open.
+    pub fn reference_hand(spec: &HoldTaskSpec, t_s: f64) -> [f64; HAND_DOF] {
+        let mut hand = marker_grip_posture();
+        let drift = (t_s - spec.drift_start_s).max(0.0) * spec.drift_rad_per_s;
+        for f in marker_grip_fingers() {
+            for j in f * 4..f * 4 + 4 {
+                hand[j] -= drift;
+            }
+        }
+        hand
+    }
+
+    pub fn elapsed_s(&self, t_ns: u64) -> f64 {
+        self.start_ns.map(|s| ns_to_secs(t_ns.saturating_sub(s))).unwrap_or(0.0)
+    }
+}
+
+/// A task shared by the loop's observers and the task's reference policy.
+pub type SharedHoldTask = Arc<Mutex<HoldTask>>;
+
+/// The frozen reference policy of the hold task, as a local [`PolicySource`]: each chunk moves the
+/// right hand from `q0` onto the (drifting) grip and holds everything else.
+pub struct HoldReferencePolicy {
+    spec: HoldTaskSpec,
+    horizon: usize,
+    period_s: f64,
+    origin_ns: u64,
+    pending: VecDeque<ChunkReply>,
+}
+
+impl HoldReferencePolicy {
+    pub fn new(spec: HoldTaskSpec, horizon: usize, rate_hz: f64, origin_ns: u64) -> Self {
+        HoldReferencePolicy { spec, horizon, period_s: 1.0 / rate_hz, origin_ns, pending: VecDeque::new() }
+    }
+}
+
+/// Frames over which a chunk closes the gap from `q0` to the reference (so chunks start at `q0`).
+const APPROACH_FRAMES: f64 = 10.0;
+
+impl PolicySource for HoldReferencePolicy {
+    fn request(&mut self, request: ChunkRequest) {
+        let t0 = ns_to_secs(request.issued_ns.saturating_sub(self.origin_ns));
+        let hand = Block::hand(HOLD_SIDE).joint_range();
+        let frames = (1..=self.horizon)
+            .map(|k| {
+                let target = HoldTask::reference_hand(&self.spec, t0 + k as f64 * self.period_s);
+                let w = (k as f64 / APPROACH_FRAMES).min(1.0);
+                let mut q = request.q0;
+                for j in 0..HAND_DOF {
+                    q[hand.start + j] += w * (target[j] - request.q0[hand.start + j]);
+                }
+                q
+            })
+            .collect();
+        let chunk = PolicyChunk { request_id: request.id, frames, latent: None, rl_token: None, server_infer_ms: None };
+        self.pending.push_back(ChunkReply::Chunk(chunk));
+    }
+
+    fn poll(&mut self, _now_ns: u64) -> Option<ChunkReply> {
+        self.pending.pop_front()
+    }
+
+    fn describe(&self) -> String {
+        "sim-hold-reference".into()
+    }
+}
+
+/// How long the approach to the grip takes at most, for scheduling.
+pub fn acquire_time_ns() -> u64 {
+    secs_to_ns(1.5)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn drifting_reference_eventually_drops_the_marker() {
+        let spec = HoldTaskSpec { drift_start_s: 1.0, drift_rad_per_s: 0.2 };
+        let mut task = HoldTask::new(spec);
+        let mut q = JointVector::zeros();
+        let hand = Block::hand(HOLD_SIDE).joint_range();
+        for k in 0..200u64 {
+            let t = k as f64 / 30.0;
+            let target = HoldTask::reference_hand(&spec, t);
+            for j in 0..HAND_DOF {
+                q[hand.start + j] = target[j];
+            }
+            task.step(&q, secs_to_ns(t));
+        }
+        assert!(task.acquired);
+        assert!(!task.holding(), "the drift opens the grip past its limit");
+    }
+}
