@@ -6,5 +6,6 @@ pub mod config;
 pub mod control;
 pub mod devices;
 pub mod layout;
+pub mod record;
 pub mod retarget;
 pub mod sim;
