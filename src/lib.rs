@@ -9,6 +9,7 @@ pub mod devices;
 pub mod experiment;
 pub mod layout;
 pub mod policy;
+pub mod record;
 pub mod retarget;
 pub mod session;
 pub mod sim;
