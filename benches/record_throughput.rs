@@ -27,11 +27,7 @@ const CAMERAS: [&str; 3] = ["head", "wrist_left", "wrist_right"];
 /// renderer. The scene moves from frame to frame, like a real episode.
 fn render_cameras() -> Vec<Vec<Image>> {
     (0..CAMERAS.len() as u32)
-        .map(|view| {
-            (0..RATE_HZ)
-                .map(|k| synthetic_image(224, 224, k as f64 / RATE_HZ as f64 * 3.0, view))
-                .collect()
-        })
+        .map(|view| (0..RATE_HZ).map(|k| synthetic_image(224, 224, k as f64 / RATE_HZ as f64 * 3.0, view)).collect())
         .collect()
 }
 
@@ -50,21 +46,13 @@ fn record_episode(images: &[Vec<Image>], compression: Compression) -> Run {
         queue_budget_bytes: 2 << 30,
         queue_capacity_messages: 1 << 17,
         clock: Arc::new(VirtualClock::starting_at(ORIGIN_NS)),
-        writer: WriterOptions {
-            compression,
-            ..WriterOptions::default()
-        },
+        writer: WriterOptions { compression, ..WriterOptions::default() },
         ..RecorderOptions::default()
     };
     let rec = Recorder::start(dir.path(), "bench", options).expect("start");
     let start = Instant::now();
-    rec.begin_episode(EpisodeMeta::new(
-        EpisodeKind::Demonstration,
-        "bench",
-        "stack the cubes",
-        ORIGIN_NS,
-    ))
-    .expect("begin");
+    rec.begin_episode(EpisodeMeta::new(EpisodeKind::Demonstration, "bench", "stack the cubes", ORIGIN_NS))
+        .expect("begin");
     let ticks = EPISODE_S * RATE_HZ;
     for k in 0..ticks {
         let t = ORIGIN_NS + k * FRAME_NS;
@@ -80,44 +68,22 @@ fn record_episode(images: &[Vec<Image>], compression: Compression) -> Run {
         for sub in 0..3u64 {
             let ts = t + sub * FRAME_NS / 3;
             for side in Side::BOTH {
-                send(RecordMessage::Tracker {
-                    side,
-                    pose: synthetic_tracker(side, ts),
-                });
-                send(RecordMessage::Glove {
-                    side,
-                    sample: synthetic_glove(ts),
-                });
+                send(RecordMessage::Tracker { side, pose: synthetic_tracker(side, ts) });
+                send(RecordMessage::Glove { side, sample: synthetic_glove(ts) });
             }
         }
         if k.is_multiple_of(25) {
             let chunk = synthetic_chunk(k / 25, 32);
-            send(RecordMessage::PolicyChunk {
-                received_ns: t,
-                q0: chunk.frames[0],
-                chunk,
-                latency_ms: 90.0,
-            });
+            send(RecordMessage::PolicyChunk { received_ns: t, q0: chunk.frames[0], chunk, latency_ms: 90.0 });
         }
     }
-    let summary = rec
-        .end_episode(Disposition::Keep(Outcome::Unlabelled))
-        .expect("end");
-    Run {
-        wall: start.elapsed(),
-        bytes: summary.bytes,
-        frames: summary.frames,
-        dropped: summary.dropped,
-    }
+    let summary = rec.end_episode(Disposition::Keep(Outcome::Unlabelled)).expect("end");
+    Run { wall: start.elapsed(), bytes: summary.bytes, frames: summary.frames, dropped: summary.dropped }
 }
 
 fn bench(c: &mut Criterion) {
     let images = render_cameras();
-    let options = [
-        ("zstd-1", Compression::Zstd { level: 1 }),
-        ("lz4", Compression::Lz4),
-        ("none", Compression::None),
-    ];
+    let options = [("zstd-1", Compression::Zstd { level: 1 }), ("lz4", Compression::Lz4), ("none", Compression::None)];
     println!(
         "record_throughput: {EPISODE_S} s episodes at {RATE_HZ} Hz, 3 cameras 224x224 JPEG q85, \
          joints + 2 trackers + 2 gloves at {} Hz + policy chunks",
@@ -126,9 +92,7 @@ fn bench(c: &mut Criterion) {
     for (name, compression) in options {
         // Warm the page cache and the allocator once, then take the best of three.
         let _ = record_episode(&images, compression);
-        let runs: Vec<Run> = (0..3)
-            .map(|_| record_episode(&images, compression))
-            .collect();
+        let runs: Vec<Run> = (0..3).map(|_| record_episode(&images, compression)).collect();
         let best = runs.iter().min_by_key(|r| r.wall).expect("three runs");
         let multiple = EPISODE_S as f64 / best.wall.as_secs_f64();
         let per_minute = best.bytes as f64 * 60.0 / EPISODE_S as f64;
@@ -145,11 +109,7 @@ fn bench(c: &mut Criterion) {
     group.sample_size(10);
     group.measurement_time(Duration::from_secs(40));
     group.bench_function("10s_episode_3cams_224_zstd1", |b| {
-        b.iter_custom(|iters| {
-            (0..iters)
-                .map(|_| record_episode(&images, Compression::Zstd { level: 1 }).wall)
-                .sum()
-        })
+        b.iter_custom(|iters| (0..iters).map(|_| record_episode(&images, Compression::Zstd { level: 1 }).wall).sum())
     });
     group.finish();
 }

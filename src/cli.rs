@@ -37,6 +37,36 @@ pub enum Command {
         /// Run policy episodes against this openpi-protocol server (ws:// or wss://).
         #[arg(long)]
         policy: Option<String>,
+        /// Record the scenario's episodes under this folder (default: recordings/ when it records).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Session name of the recordings (default: the scenario's name).
+        #[arg(long)]
+        name: Option<String>,
+        /// Print a progress line to stderr every second of run time.
+        #[arg(long)]
+        progress: bool,
+    },
+    /// Topics, counts, duration, dropped frames and labels of an episode file or a session folder.
+    Inspect {
+        path: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Turn a `.mcap.partial` left by a crash into a valid file with every complete chunk.
+    Recover {
+        path: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Feed a recorded episode back through the control core on the virtual clock and compare.
+    Replay { path: PathBuf },
+    /// Label an episode of a session after it was closed (writes only the session index).
+    Label {
+        session_dir: PathBuf,
+        episode: u32,
+        #[arg(value_parser = parse_outcome)]
+        outcome: crate::record::Outcome,
     },
     /// Serve the simulated reference policy on openpi's websocket protocol.
     ServePolicy {
@@ -107,7 +137,36 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match &cli.command {
         None => run_default(&rig, cli.session.as_deref()),
         Some(Command::ServePolicy { port, task, seed }) => Ok(crate::policy::run_serve_policy(*port, task, *seed)?),
-        Some(Command::Headless { scenario, clock, command_log, policy }) => {
+        Some(Command::Inspect { path, json }) => {
+            let report = crate::record::inspect(path)?;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                println!("{report}");
+            }
+            Ok(())
+        }
+        Some(Command::Recover { path, json }) => {
+            let report = crate::record::recover(path)?;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                println!("{report}");
+            }
+            Ok(())
+        }
+        Some(Command::Replay { path }) => {
+            let loaded = LoadedRig::load(&rig)?;
+            let report = crate::session::replay::replay(path, &loaded, &load_session(cli.session.as_deref())?)?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            if report.identical { Ok(()) } else { anyhow::bail!("the replay diverged from the recording") }
+        }
+        Some(Command::Label { session_dir, episode, outcome }) => {
+            let entry = crate::record::label(session_dir, *episode, *outcome)?;
+            println!("episode {} ({}) labelled {}", entry.index, entry.kind, entry.outcome);
+            Ok(())
+        }
+        Some(Command::Headless { scenario, clock, command_log, policy, out, name, progress }) => {
             let options = HeadlessOptions {
                 rig,
                 session: cli.session.clone(),
@@ -115,6 +174,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 clock: *clock,
                 command_log: command_log.clone(),
                 policy_url: policy.clone(),
+                out: out.clone(),
+                session_name: name.clone(),
+                progress: *progress,
             };
             let summary = run_headless(&options)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
@@ -154,6 +216,9 @@ fn run_default(rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
         clock: ClockKind::Virtual,
         command_log: None,
         policy_url: None,
+        out: None,
+        session_name: None,
+        progress: false,
     };
     let summary = run_headless(&options)?;
     println!("{}", serde_json::to_string_pretty(&summary)?);
@@ -224,4 +289,13 @@ fn calibrate(rig: &Path, out: Option<&Path>) -> anyhow::Result<()> {
     calibration.save(&path)?;
     eprintln!("calibration: saved {}", path.display());
     Ok(())
+}
+
+fn parse_outcome(s: &str) -> Result<crate::record::Outcome, String> {
+    match crate::record::Outcome::from_name(s) {
+        Some(crate::record::Outcome::Discarded) | None => {
+            Err(format!("`{s}` is not a label: use success, failure or unlabelled"))
+        }
+        Some(o) => Ok(o),
+    }
 }

@@ -16,6 +16,9 @@ fn run(scenario: &str, log: &Path) -> dexloop::session::summary::RunSummary {
         clock: ClockKind::Virtual,
         command_log: Some(log.to_path_buf()),
         policy_url: None,
+        out: None,
+        session_name: None,
+        progress: false,
     };
     run_headless(&options).unwrap()
 }

@@ -33,6 +33,9 @@ fn remote_faults_hold_alarm_and_recover() {
         clock: ClockKind::Virtual,
         command_log: None,
         policy_url: Some(server.url()),
+        out: None,
+        session_name: None,
+        progress: false,
     };
     let (collector, collected) = FrameCollector::new();
     let summary = run_headless_with(&headless, vec![Box::new(collector)]).unwrap();

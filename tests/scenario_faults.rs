@@ -18,6 +18,9 @@ fn run(scenario: &str) -> (RunSummary, Collected) {
         clock: ClockKind::Virtual,
         command_log: None,
         policy_url: None,
+        out: None,
+        session_name: None,
+        progress: false,
     };
     let (collector, collected) = FrameCollector::new();
     let summary = run_headless_with(&options, vec![Box::new(collector)]).unwrap();

@@ -49,6 +49,9 @@ pub struct ControlInputs {
     pub gloves: [Option<Stamped<GloveSample>>; 2],
     pub requests: Vec<ControlRequest>,
     pub policy_reply: Option<ChunkReply>,
+    /// Alarms raised (`Some(message)`) or cleared (`None`) by parts outside the core, such as the
+    /// recorder; the core keeps the one list of alarms.
+    pub external_alarms: Vec<(AlarmSource, Option<String>)>,
 }
 
 /// One recorded control frame.
@@ -174,7 +177,15 @@ impl ControlCore {
         }
         let held = self.safety.last().copied().unwrap_or_default();
 
+        for (source, message) in &inputs.external_alarms {
+            match message {
+                Some(m) => self.alarms.raise(*source, m, now_ns, &mut events),
+                None => self.alarms.clear(*source, now_ns, &mut events),
+            }
+        }
         for request in &inputs.requests {
+            // Every request is recorded, so a recording can be replayed through the core.
+            events.push(ControlEvent { time_ns: now_ns, kind: EventKind::Requested { request: request.clone() } });
             self.handle_request(request, robot.is_some(), &held, now_ns, &mut events);
         }
         if robot.is_none() && !matches!(self.mode, Mode::EStop | Mode::Hold) {

@@ -118,6 +118,10 @@ pub enum EventKind {
     },
     /// The takeover blend reached alpha = 1.
     BlendComplete,
+    /// An operator request reached the core (handled or refused, see the events after it).
+    Requested {
+        request: crate::control::ControlRequest,
+    },
 }
 
 /// An event with the tick time it happened at.

@@ -24,30 +24,15 @@ pub enum RecordMessage {
     /// A raw camera frame; the recorder encodes it to JPEG.
     Camera { name: String, image: Stamped<Image> },
     /// A wrist tracker sample; also feeds `/tf` while the tracker is valid.
-    Tracker {
-        side: Side,
-        pose: Stamped<TrackerPose>,
-    },
+    Tracker { side: Side, pose: Stamped<TrackerPose> },
     /// A glove sample.
-    Glove {
-        side: Side,
-        sample: Stamped<GloveSample>,
-    },
+    Glove { side: Side, sample: Stamped<GloveSample> },
     /// A chunk the control core received.
-    PolicyChunk {
-        received_ns: u64,
-        q0: JointVector,
-        chunk: PolicyChunk,
-        latency_ms: f64,
-    },
+    PolicyChunk { received_ns: u64, q0: JointVector, chunk: PolicyChunk, latency_ms: f64 },
     /// A control event.
     Event(ControlEvent),
     /// A free-text note from the session or the operator.
-    Note {
-        time_ns: u64,
-        level: LogLevel,
-        text: String,
-    },
+    Note { time_ns: u64, level: LogLevel, text: String },
 }
 
 impl RecordMessage {
@@ -74,19 +59,14 @@ impl RecordMessage {
             RecordMessage::Tracker { .. } | RecordMessage::Glove { .. } => 0,
             RecordMessage::PolicyChunk { chunk, .. } => {
                 chunk.frames.len() * std::mem::size_of::<JointVector>()
-                    + chunk
-                        .latent
-                        .as_ref()
-                        .map_or(0, |l| l.iter().map(|r| r.len() * 4).sum())
+                    + chunk.latent.as_ref().map_or(0, |l| l.iter().map(|r| r.len() * 4).sum())
                     + chunk.rl_token.as_ref().map_or(0, |t| t.len() * 4)
             }
             RecordMessage::Event(e) => match &e.kind {
                 crate::control::EventKind::ModeChanged { reason, .. } => reason.len(),
                 crate::control::EventKind::Alarm { message, .. }
                 | crate::control::EventKind::PolicyFault { message, .. } => message.len(),
-                crate::control::EventKind::Refused { request, reason } => {
-                    request.len() + reason.len()
-                }
+                crate::control::EventKind::Refused { request, reason } => request.len() + reason.len(),
                 _ => 0,
             },
             RecordMessage::Note { text, .. } => text.len(),
@@ -123,12 +103,7 @@ fn push<T: Serialize>(
     value: &T,
 ) -> Result<(), String> {
     let data = json(&topic, value)?;
-    out.messages.push(TopicMessage {
-        topic,
-        schema,
-        log_time_ns,
-        data,
-    });
+    out.messages.push(TopicMessage { topic, schema, log_time_ns, data });
     Ok(())
 }
 
@@ -142,52 +117,27 @@ pub(crate) fn encode(msg: &RecordMessage, jpeg_quality: u8) -> Result<Encoded, S
     match msg {
         RecordMessage::Frame(f) => encode_frame(f, &mut out)?,
         RecordMessage::Camera { name, image } => {
-            let jpeg = encode_jpeg(&image.value, jpeg_quality)
-                .map_err(|e| format!("{}: {e}", camera_topic(name)))?;
+            let jpeg = encode_jpeg(&image.value, jpeg_quality).map_err(|e| format!("{}: {e}", camera_topic(name)))?;
             let body = CompressedImageMsg {
                 timestamp: Time::from_ns(image.capture_ns),
                 frame_id: camera_frame(name),
                 data: Base64Bytes(jpeg),
                 format: "jpeg".to_string(),
             };
-            push(
-                &mut out,
-                camera_topic(name),
-                SchemaKind::CompressedImage,
-                image.capture_ns,
-                &body,
-            )?;
+            push(&mut out, camera_topic(name), SchemaKind::CompressedImage, image.capture_ns, &body)?;
         }
         RecordMessage::Tracker { side, pose } => {
             let p = &pose.value;
             let q = p.orientation.quaternion();
-            let position = Vector3Msg {
-                x: p.position_m.x,
-                y: p.position_m.y,
-                z: p.position_m.z,
-            };
-            let orientation = QuaternionMsg {
-                x: q.i,
-                y: q.j,
-                z: q.k,
-                w: q.w,
-            };
+            let position = Vector3Msg { x: p.position_m.x, y: p.position_m.y, z: p.position_m.z };
+            let orientation = QuaternionMsg { x: q.i, y: q.j, z: q.k, w: q.w };
             let body = TrackerPoseMsg {
                 timestamp: Time::from_ns(pose.capture_ns),
                 frame_id: WORLD_FRAME.to_string(),
-                pose: PoseMsg {
-                    position,
-                    orientation,
-                },
+                pose: PoseMsg { position, orientation },
                 valid: p.valid,
             };
-            push(
-                &mut out,
-                tracker_topic(*side),
-                SchemaKind::TrackerPose,
-                pose.capture_ns,
-                &body,
-            )?;
+            push(&mut out, tracker_topic(*side), SchemaKind::TrackerPose, pose.capture_ns, &body)?;
             // A lost tracker has no meaningful pose; drawing it would show a jump.
             if p.valid {
                 let tf = FrameTransformsMsg {
@@ -199,13 +149,7 @@ pub(crate) fn encode(msg: &RecordMessage, jpeg_quality: u8) -> Result<Encoded, S
                         rotation: orientation,
                     }],
                 };
-                push(
-                    &mut out,
-                    TOPIC_TF.to_string(),
-                    SchemaKind::FrameTransforms,
-                    pose.capture_ns,
-                    &tf,
-                )?;
+                push(&mut out, TOPIC_TF.to_string(), SchemaKind::FrameTransforms, pose.capture_ns, &tf)?;
             }
         }
         RecordMessage::Glove { side, sample } => {
@@ -214,20 +158,9 @@ pub(crate) fn encode(msg: &RecordMessage, jpeg_quality: u8) -> Result<Encoded, S
                 angles_rad: sample.value.angles_rad.iter().map(|v| finite(*v)).collect(),
                 confidence: sample.value.confidence.iter().map(|v| finite(*v)).collect(),
             };
-            push(
-                &mut out,
-                glove_topic(*side),
-                SchemaKind::GloveSample,
-                sample.capture_ns,
-                &body,
-            )?;
+            push(&mut out, glove_topic(*side), SchemaKind::GloveSample, sample.capture_ns, &body)?;
         }
-        RecordMessage::PolicyChunk {
-            received_ns,
-            q0,
-            chunk,
-            latency_ms,
-        } => {
+        RecordMessage::PolicyChunk { received_ns, q0, chunk, latency_ms } => {
             let body = PolicyChunkMsg {
                 timestamp: Time::from_ns(*received_ns),
                 request_id: chunk.request_id,
@@ -239,28 +172,12 @@ pub(crate) fn encode(msg: &RecordMessage, jpeg_quality: u8) -> Result<Encoded, S
                 latent: chunk.latent.clone(),
                 rl_token: chunk.rl_token.as_ref().map(|t| t.as_ref().clone()),
             };
-            push(
-                &mut out,
-                TOPIC_POLICY_CHUNK.to_string(),
-                SchemaKind::PolicyChunk,
-                *received_ns,
-                &body,
-            )?;
+            push(&mut out, TOPIC_POLICY_CHUNK.to_string(), SchemaKind::PolicyChunk, *received_ns, &body)?;
         }
         RecordMessage::Event(event) => {
-            push(
-                &mut out,
-                TOPIC_EVENTS.to_string(),
-                SchemaKind::Log,
-                event.time_ns,
-                &LogMsg::from_event(event),
-            )?;
+            push(&mut out, TOPIC_EVENTS.to_string(), SchemaKind::Log, event.time_ns, &LogMsg::from_event(event))?;
         }
-        RecordMessage::Note {
-            time_ns,
-            level,
-            text,
-        } => {
+        RecordMessage::Note { time_ns, level, text } => {
             let body = LogMsg {
                 timestamp: Time::from_ns(*time_ns),
                 level: level.value(),
@@ -269,13 +186,7 @@ pub(crate) fn encode(msg: &RecordMessage, jpeg_quality: u8) -> Result<Encoded, S
                 file: String::new(),
                 line: 0,
             };
-            push(
-                &mut out,
-                TOPIC_EVENTS.to_string(),
-                SchemaKind::Log,
-                *time_ns,
-                &body,
-            )?;
+            push(&mut out, TOPIC_EVENTS.to_string(), SchemaKind::Log, *time_ns, &body)?;
         }
     }
     Ok(out)
@@ -291,13 +202,7 @@ fn encode_frame(f: &Frame, out: &mut Encoded) -> Result<(), String> {
     };
     // The measured state is logged at its capture time, like every other sample.
     let measured_log_ns = f.measured.as_ref().map_or(f.time_ns, |m| m.capture_ns);
-    push(
-        out,
-        TOPIC_MEASURED.to_string(),
-        SchemaKind::MeasuredState,
-        measured_log_ns,
-        &measured,
-    )?;
+    push(out, TOPIC_MEASURED.to_string(), SchemaKind::MeasuredState, measured_log_ns, &measured)?;
     let command = JointCommandMsg {
         tick: f.tick,
         timestamp,
@@ -309,45 +214,22 @@ fn encode_frame(f: &Frame, out: &mut Encoded) -> Result<(), String> {
             rate_limited_joints: u32::try_from(f.safety.rate_limited_joints).unwrap_or(u32::MAX),
         },
     };
-    push(
-        out,
-        TOPIC_COMMAND.to_string(),
-        SchemaKind::JointCommand,
-        f.time_ns,
-        &command,
-    )?;
-    let operator = OperatorCommandMsg {
-        tick: f.tick,
-        timestamp,
-        q: f.operator,
-        live: LiveBlocksMsg::from_array(f.operator_live),
-    };
-    push(
-        out,
-        TOPIC_OPERATOR.to_string(),
-        SchemaKind::OperatorCommand,
-        f.time_ns,
-        &operator,
-    )?;
+    push(out, TOPIC_COMMAND.to_string(), SchemaKind::JointCommand, f.time_ns, &command)?;
+    let operator =
+        OperatorCommandMsg { tick: f.tick, timestamp, q: f.operator, live: LiveBlocksMsg::from_array(f.operator_live) };
+    push(out, TOPIC_OPERATOR.to_string(), SchemaKind::OperatorCommand, f.time_ns, &operator)?;
     let mode = ControlModeMsg {
         tick: f.tick,
         timestamp,
         mode: f.mode,
         intervention: f.intervention,
-        policy_frame: f.policy_frame.map(|(request_id, frame)| PolicyFrameMsg {
-            request_id,
-            frame_index: frame as u64,
-        }),
+        policy_frame: f
+            .policy_frame
+            .map(|(request_id, frame)| PolicyFrameMsg { request_id, frame_index: frame as u64 }),
         alignment: f.alignment,
         blend_alpha: f.blend_alpha,
     };
-    push(
-        out,
-        TOPIC_MODE.to_string(),
-        SchemaKind::ControlMode,
-        f.time_ns,
-        &mode,
-    )?;
+    push(out, TOPIC_MODE.to_string(), SchemaKind::ControlMode, f.time_ns, &mode)?;
     out.frame_time_ns = Some(f.time_ns);
     Ok(())
 }

@@ -23,26 +23,13 @@ pub enum RecordError {
     NotMcap { path: PathBuf },
     /// The file ends in the middle of a record or before its footer.
     #[error("{path}: truncated at byte {offset}: {what}")]
-    Truncated {
-        path: PathBuf,
-        offset: u64,
-        what: String,
-    },
+    Truncated { path: PathBuf, offset: u64, what: String },
     /// A record is malformed or fails its CRC.
     #[error("{path}: corrupt at byte {offset}: {what}")]
-    Corrupt {
-        path: PathBuf,
-        offset: u64,
-        what: String,
-    },
+    Corrupt { path: PathBuf, offset: u64, what: String },
     /// A message does not decode as its topic's schema.
     #[error("{path}: message {sequence} on {topic} does not match its schema: {what}")]
-    BadMessage {
-        path: PathBuf,
-        topic: String,
-        sequence: u32,
-        what: String,
-    },
+    BadMessage { path: PathBuf, topic: String, sequence: u32, what: String },
     /// The messages decode but do not fit together (e.g. a frame without its command).
     #[error("{path}: inconsistent recording: {what}")]
     Inconsistent { path: PathBuf, what: String },
@@ -57,18 +44,10 @@ pub enum RecordError {
     NoSuchEpisode { session_dir: PathBuf, episode: u32 },
     /// A label or operation that does not apply to this episode.
     #[error("{session_dir}: episode {episode}: {what}")]
-    Refused {
-        session_dir: PathBuf,
-        episode: u32,
-        what: String,
-    },
+    Refused { session_dir: PathBuf, episode: u32, what: String },
     /// A name that cannot be used as a file or directory name.
     #[error("invalid {what} name {name:?}: {reason}")]
-    InvalidName {
-        what: &'static str,
-        name: String,
-        reason: &'static str,
-    },
+    InvalidName { what: &'static str, name: String, reason: &'static str },
     /// A destination that must not be overwritten already exists.
     #[error("{path}: already exists, refusing to overwrite it")]
     AlreadyExists { path: PathBuf },
@@ -93,18 +72,11 @@ pub enum RecordError {
 impl RecordError {
     /// Shorthand for [`RecordError::Io`].
     pub fn io(path: impl Into<PathBuf>, action: impl Into<String>, source: std::io::Error) -> Self {
-        RecordError::Io {
-            path: path.into(),
-            action: action.into(),
-            source,
-        }
+        RecordError::Io { path: path.into(), action: action.into(), source }
     }
 
     /// Shorthand for [`RecordError::Mcap`].
     pub fn mcap(path: impl Into<PathBuf>, source: mcap::McapError) -> Self {
-        RecordError::Mcap {
-            path: path.into(),
-            source,
-        }
+        RecordError::Mcap { path: path.into(), source }
     }
 }

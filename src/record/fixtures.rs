@@ -47,8 +47,7 @@ pub fn synthetic_frame(tick: u64, time_ns: u64) -> Frame {
 }
 
 fn noise(x: u32, y: u32, t: u32) -> i32 {
-    let mut h =
-        x.wrapping_mul(0x9E37_79B1) ^ y.wrapping_mul(0x85EB_CA77) ^ t.wrapping_mul(0xC2B2_AE3D);
+    let mut h = x.wrapping_mul(0x9E37_79B1) ^ y.wrapping_mul(0x85EB_CA77) ^ t.wrapping_mul(0xC2B2_AE3D);
     h ^= h >> 15;
     h = h.wrapping_mul(0x27D4_EB2F);
     h ^= h >> 13;
@@ -64,24 +63,9 @@ pub fn synthetic_image(width: u32, height: u32, t_s: f64, view: u32) -> Image {
     let h = height as f64;
     let horizon = 0.45 + 0.05 * f64::from(view % 3);
     let blobs = [
-        (
-            0.35 + 0.15 * (t_s * 0.7).sin(),
-            0.65,
-            0.09,
-            [200.0, 60.0, 40.0],
-        ),
-        (
-            0.65 + 0.1 * (t_s * 0.5 + 1.0).cos(),
-            0.7 + 0.05 * (t_s).sin(),
-            0.07,
-            [50.0, 120.0, 210.0],
-        ),
-        (
-            0.5 + 0.2 * (t_s * 0.9).sin(),
-            0.35 + 0.1 * (t_s * 1.3).cos(),
-            0.06,
-            [180.0, 180.0, 170.0],
-        ),
+        (0.35 + 0.15 * (t_s * 0.7).sin(), 0.65, 0.09, [200.0, 60.0, 40.0]),
+        (0.65 + 0.1 * (t_s * 0.5 + 1.0).cos(), 0.7 + 0.05 * (t_s).sin(), 0.07, [50.0, 120.0, 210.0]),
+        (0.5 + 0.2 * (t_s * 0.9).sin(), 0.35 + 0.1 * (t_s * 1.3).cos(), 0.06, [180.0, 180.0, 170.0]),
     ];
     let frame_no = (t_s * 30.0) as u32;
     for y in 0..height {
@@ -97,11 +81,7 @@ pub fn synthetic_image(width: u32, height: u32, t_s: f64, view: u32) -> Image {
                 let depth = (v - horizon) / (1.0 - horizon) + 0.05;
                 let stripe = ((u - 0.5) / depth * 18.0).sin() * 0.5 + 0.5;
                 let shade = 0.6 + 0.4 * depth;
-                [
-                    (120.0 + 30.0 * stripe) * shade,
-                    (80.0 + 20.0 * stripe) * shade,
-                    (50.0 + 10.0 * stripe) * shade,
-                ]
+                [(120.0 + 30.0 * stripe) * shade, (80.0 + 20.0 * stripe) * shade, (50.0 + 10.0 * stripe) * shade]
             };
             for (bx, by, r, color) in blobs {
                 let dx = (u - bx) / r;
@@ -116,20 +96,12 @@ pub fn synthetic_image(width: u32, height: u32, t_s: f64, view: u32) -> Image {
             }
             let i = ((y * width + x) * 3) as usize;
             for k in 0..3 {
-                let n = noise(
-                    x,
-                    y,
-                    frame_no.wrapping_add(k as u32 * 7919 + view * 104_729),
-                );
+                let n = noise(x, y, frame_no.wrapping_add(k as u32 * 7919 + view * 104_729));
                 rgb[i + k] = (c[k] as i32 + n).clamp(0, 255) as u8;
             }
         }
     }
-    Image {
-        width,
-        height,
-        rgb: Arc::new(rgb),
-    }
+    Image { width, height, rgb: Arc::new(rgb) }
 }
 
 /// A wrist tracker pose moving on a small circle.
@@ -153,13 +125,7 @@ pub fn synthetic_glove(capture_ns: u64) -> Stamped<GloveSample> {
     for (j, a) in angles_rad.iter_mut().enumerate() {
         *a = 0.6 + 0.5 * (t + j as f64 * 0.2).sin();
     }
-    Stamped::new(
-        capture_ns,
-        GloveSample {
-            angles_rad,
-            confidence: [0.95; HAND_DOF],
-        },
-    )
+    Stamped::new(capture_ns, GloveSample { angles_rad, confidence: [0.95; HAND_DOF] })
 }
 
 /// A policy chunk of `horizon` frames with a latent chunk.
@@ -173,18 +139,6 @@ pub fn synthetic_chunk(request_id: u64, horizon: usize) -> PolicyChunk {
             q
         })
         .collect();
-    let latent = (0..horizon)
-        .map(|k| {
-            (0..LATENT_DIM)
-                .map(|d| ((k * d) as f32 * 0.01).sin())
-                .collect()
-        })
-        .collect();
-    PolicyChunk {
-        request_id,
-        frames,
-        latent: Some(latent),
-        rl_token: None,
-        server_infer_ms: Some(41.5),
-    }
+    let latent = (0..horizon).map(|k| (0..LATENT_DIM).map(|d| ((k * d) as f32 * 0.01).sin()).collect()).collect();
+    PolicyChunk { request_id, frames, latent: Some(latent), rl_token: None, server_infer_ms: Some(41.5) }
 }

@@ -9,9 +9,7 @@ use std::path::Path;
 /// Make a rename or a create inside `dir` durable: the directory entry itself must reach the disk.
 pub(crate) fn sync_dir(dir: &Path) -> Result<(), RecordError> {
     let handle = File::open(dir).map_err(|e| RecordError::io(dir, "open directory to sync", e))?;
-    handle
-        .sync_all()
-        .map_err(|e| RecordError::io(dir, "sync directory", e))
+    handle.sync_all().map_err(|e| RecordError::io(dir, "sync directory", e))
 }
 
 /// Replace `path` with `bytes` so that a reader (or a crash) sees either the old or the new
@@ -28,12 +26,10 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RecordError>
             .truncate(true)
             .open(&tmp)
             .map_err(|e| RecordError::io(&tmp, "create", e))?;
-        f.write_all(bytes)
-            .map_err(|e| RecordError::io(&tmp, "write", e))?;
+        f.write_all(bytes).map_err(|e| RecordError::io(&tmp, "write", e))?;
         f.sync_all().map_err(|e| RecordError::io(&tmp, "sync", e))?;
     }
-    std::fs::rename(&tmp, path)
-        .map_err(|e| RecordError::io(&tmp, format!("rename to {}", path.display()), e))?;
+    std::fs::rename(&tmp, path).map_err(|e| RecordError::io(&tmp, format!("rename to {}", path.display()), e))?;
     sync_dir(dir)
 }
 
@@ -43,20 +39,13 @@ pub(crate) fn validate_name(what: &'static str, name: &str) -> Result<(), Record
         Some("it is empty")
     } else if name == "." || name == ".." {
         Some("it is a relative directory reference")
-    } else if !name
-        .chars()
-        .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
-    {
+    } else if !name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.')) {
         Some("use only ASCII letters, digits, '-', '_' and '.'")
     } else {
         None
     };
     match reason {
-        Some(reason) => Err(RecordError::InvalidName {
-            what,
-            name: name.to_string(),
-            reason,
-        }),
+        Some(reason) => Err(RecordError::InvalidName { what, name: name.to_string(), reason }),
         None => Ok(()),
     }
 }

@@ -62,12 +62,7 @@ pub struct SessionIndex {
 
 impl SessionIndex {
     pub fn new(session: &str, rig: &str) -> Self {
-        SessionIndex {
-            format: INDEX_FORMAT,
-            session: session.to_string(),
-            rig: rig.to_string(),
-            episodes: Vec::new(),
-        }
+        SessionIndex { format: INDEX_FORMAT, session: session.to_string(), rig: rig.to_string(), episodes: Vec::new() }
     }
 
     pub fn path(session_dir: &Path) -> PathBuf {
@@ -82,17 +77,12 @@ impl SessionIndex {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
             Err(e) => return Err(RecordError::io(&path, "read", e)),
         };
-        let index: SessionIndex = serde_json::from_str(&text).map_err(|e| RecordError::Index {
-            path: path.clone(),
-            what: e.to_string(),
-        })?;
+        let index: SessionIndex =
+            serde_json::from_str(&text).map_err(|e| RecordError::Index { path: path.clone(), what: e.to_string() })?;
         if index.format != INDEX_FORMAT {
             return Err(RecordError::Index {
                 path,
-                what: format!(
-                    "format {} is not the supported format {INDEX_FORMAT}",
-                    index.format
-                ),
+                what: format!("format {} is not the supported format {INDEX_FORMAT}", index.format),
             });
         }
         Ok(Some(index))
@@ -101,10 +91,8 @@ impl SessionIndex {
     /// Write the index atomically.
     pub fn save(&self, session_dir: &Path) -> Result<(), RecordError> {
         let path = Self::path(session_dir);
-        let text = serde_json::to_vec_pretty(self).map_err(|e| RecordError::Index {
-            path: path.clone(),
-            what: format!("cannot serialize: {e}"),
-        })?;
+        let text = serde_json::to_vec_pretty(self)
+            .map_err(|e| RecordError::Index { path: path.clone(), what: format!("cannot serialize: {e}") })?;
         write_atomic(&path, &text)
     }
 
@@ -120,11 +108,7 @@ impl SessionIndex {
     /// in the directory, so a number is never handed out twice, even if the index was lost.
     pub fn next_episode(&self, session_dir: &Path) -> u32 {
         let from_index = self.episodes.iter().map(|e| e.index + 1).max().unwrap_or(0);
-        let from_files = episode_numbers_on_disk(session_dir)
-            .into_iter()
-            .map(|n| n + 1)
-            .max()
-            .unwrap_or(0);
+        let from_files = episode_numbers_on_disk(session_dir).into_iter().map(|n| n + 1).max().unwrap_or(0);
         from_index.max(from_files)
     }
 }
@@ -138,9 +122,7 @@ pub fn episode_numbers_on_disk(session_dir: &Path) -> Vec<u32> {
         .filter_map(|e| e.ok())
         .filter_map(|e| {
             let name = e.file_name().to_string_lossy().into_owned();
-            let stem = name
-                .strip_suffix(".mcap.partial")
-                .or_else(|| name.strip_suffix(".mcap"))?;
+            let stem = name.strip_suffix(".mcap.partial").or_else(|| name.strip_suffix(".mcap"))?;
             let n: u32 = stem.parse().ok()?;
             // Only our own naming counts, so `12.mcap` copied in by hand does not shift numbering.
             (name == episode_file_name(n) || name == partial_file_name(n)).then_some(n)
@@ -167,11 +149,7 @@ pub(crate) fn update_index<T>(
 /// Label a closed episode. Touches only the index, never the MCAP file. Refuses to label an
 /// episode that was discarded, and refuses `Outcome::Discarded` as a label (discarding deletes
 /// data, so it happens only through the recorder).
-pub fn label(
-    session_dir: &Path,
-    episode: u32,
-    outcome: Outcome,
-) -> Result<EpisodeEntry, RecordError> {
+pub fn label(session_dir: &Path, episode: u32, outcome: Outcome) -> Result<EpisodeEntry, RecordError> {
     if outcome == Outcome::Discarded {
         return Err(RecordError::Refused {
             session_dir: session_dir.to_path_buf(),
@@ -180,10 +158,7 @@ pub fn label(
         });
     }
     if SessionIndex::load(session_dir)?.is_none() {
-        return Err(RecordError::Index {
-            path: SessionIndex::path(session_dir),
-            what: "no session index here".into(),
-        });
+        return Err(RecordError::Index { path: SessionIndex::path(session_dir), what: "no session index here".into() });
     }
     update_index(
         session_dir,
@@ -191,10 +166,7 @@ pub fn label(
         |index| {
             let entry = index
                 .entry_mut(episode)
-                .ok_or_else(|| RecordError::NoSuchEpisode {
-                    session_dir: session_dir.to_path_buf(),
-                    episode,
-                })?;
+                .ok_or_else(|| RecordError::NoSuchEpisode { session_dir: session_dir.to_path_buf(), episode })?;
             if entry.outcome == Outcome::Discarded {
                 return Err(RecordError::Refused {
                     session_dir: session_dir.to_path_buf(),
@@ -203,6 +175,22 @@ pub fn label(
                 });
             }
             entry.outcome = outcome;
+            Ok(entry.clone())
+        },
+    )
+}
+
+/// Change a closed episode's kind in the index (a policy episode in which the operator took over
+/// becomes a correction). Like [`label`], it never touches the MCAP file.
+pub fn reclassify(session_dir: &Path, episode: u32, kind: EpisodeKind) -> Result<EpisodeEntry, RecordError> {
+    update_index(
+        session_dir,
+        || SessionIndex::new("", ""),
+        |index| {
+            let entry = index
+                .entry_mut(episode)
+                .ok_or_else(|| RecordError::NoSuchEpisode { session_dir: session_dir.to_path_buf(), episode })?;
+            entry.kind = kind;
             Ok(entry.clone())
         },
     )
@@ -246,18 +234,9 @@ mod tests {
         let back = SessionIndex::load(dir.path()).unwrap().unwrap();
         assert_eq!(back.entry(0).unwrap().outcome, Outcome::Success);
 
-        assert!(matches!(
-            label(dir.path(), 1, Outcome::Failure),
-            Err(RecordError::Refused { .. })
-        ));
-        assert!(matches!(
-            label(dir.path(), 0, Outcome::Discarded),
-            Err(RecordError::Refused { .. })
-        ));
-        assert!(matches!(
-            label(dir.path(), 7, Outcome::Failure),
-            Err(RecordError::NoSuchEpisode { episode: 7, .. })
-        ));
+        assert!(matches!(label(dir.path(), 1, Outcome::Failure), Err(RecordError::Refused { .. })));
+        assert!(matches!(label(dir.path(), 0, Outcome::Discarded), Err(RecordError::Refused { .. })));
+        assert!(matches!(label(dir.path(), 7, Outcome::Failure), Err(RecordError::NoSuchEpisode { episode: 7, .. })));
         // No temporary file is left behind by the atomic rewrite.
         assert!(!dir.path().join("session.json.tmp").exists());
     }

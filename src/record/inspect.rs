@@ -107,15 +107,13 @@ pub fn inspect_file(path: &Path) -> Result<FileReport, RecordError> {
             Some((lo, hi)) => (lo.min(m.log_time_ns), hi.max(m.log_time_ns)),
             None => (m.log_time_ns, m.log_time_ns),
         });
-        let t = topics
-            .entry(m.topic.to_string())
-            .or_insert_with(|| TopicReport {
-                topic: m.topic.to_string(),
-                schema: m.schema_name.to_string(),
-                messages: 0,
-                first_log_time_ns: m.log_time_ns,
-                last_log_time_ns: m.log_time_ns,
-            });
+        let t = topics.entry(m.topic.to_string()).or_insert_with(|| TopicReport {
+            topic: m.topic.to_string(),
+            schema: m.schema_name.to_string(),
+            messages: 0,
+            first_log_time_ns: m.log_time_ns,
+            last_log_time_ns: m.log_time_ns,
+        });
         t.messages += 1;
         t.first_log_time_ns = t.first_log_time_ns.min(m.log_time_ns);
         t.last_log_time_ns = t.last_log_time_ns.max(m.log_time_ns);
@@ -145,15 +143,11 @@ pub fn inspect_file(path: &Path) -> Result<FileReport, RecordError> {
 
 /// A cut-off `.partial` file is an unfinished episode, not a broken one: say what to do.
 fn with_partial_hint(path: &Path, e: RecordError) -> RecordError {
-    let partial = path
-        .file_name()
-        .is_some_and(|n| n.to_string_lossy().ends_with(".partial"));
+    let partial = path.file_name().is_some_and(|n| n.to_string_lossy().ends_with(".partial"));
     match e {
-        RecordError::Truncated { path, offset, what } if partial => RecordError::Truncated {
-            path,
-            offset,
-            what: format!("{what}; the episode was not finished: recover it"),
-        },
+        RecordError::Truncated { path, offset, what } if partial => {
+            RecordError::Truncated { path, offset, what: format!("{what}; the episode was not finished: recover it") }
+        }
         other => other,
     }
 }
@@ -170,9 +164,7 @@ pub fn inspect_session(dir: &Path) -> Result<SessionReport, RecordError> {
     let mut total_frames = 0;
     let mut total_bytes = 0;
     for entry in &index.episodes {
-        *outcomes
-            .entry(entry.outcome.name().to_string())
-            .or_insert(0) += 1;
+        *outcomes.entry(entry.outcome.name().to_string()).or_insert(0) += 1;
         let path = dir.join(&entry.file);
         let partial = dir.join(format!("{}.partial", entry.file));
         let (file, problem) = if entry.outcome == Outcome::Discarded {
@@ -189,21 +181,11 @@ pub fn inspect_session(dir: &Path) -> Result<SessionReport, RecordError> {
                 Err(e) => (None, Some(e.to_string())),
             }
         } else if partial.exists() {
-            (
-                None,
-                Some(format!(
-                    "{} was not finished; recover it",
-                    partial.display()
-                )),
-            )
+            (None, Some(format!("{} was not finished; recover it", partial.display())))
         } else {
             (None, Some(format!("{} is missing", path.display())))
         };
-        episodes.push(EpisodeReport {
-            entry: entry.clone(),
-            file,
-            problem,
-        });
+        episodes.push(EpisodeReport { entry: entry.clone(), file, problem });
     }
     Ok(SessionReport {
         dir: dir.to_path_buf(),
@@ -227,11 +209,7 @@ impl fmt::Display for FileReport {
             self.messages,
             self.duration_s,
             self.frames,
-            if self.frames_consistent {
-                ""
-            } else {
-                " (per-frame topics disagree!)"
-            }
+            if self.frames_consistent { "" } else { " (per-frame topics disagree!)" }
         )?;
         if let Some(m) = &self.meta {
             writeln!(
@@ -250,11 +228,9 @@ impl fmt::Display for FileReport {
             )?;
         }
         match (&self.end, self.dropped) {
-            (Some(e), _) => writeln!(
-                f,
-                "  finished cleanly: {} frames, {} dropped, {:.2} s",
-                e.frames, e.dropped, e.duration_s
-            )?,
+            (Some(e), _) => {
+                writeln!(f, "  finished cleanly: {} frames, {} dropped, {:.2} s", e.frames, e.dropped, e.duration_s)?
+            }
             (None, Some(d)) => writeln!(f, "  no end record (recovered?); {d} dropped per index")?,
             (None, None) => writeln!(f, "  no end record (recovered?)")?,
         }
@@ -284,24 +260,14 @@ impl fmt::Display for SessionReport {
             self.total_frames,
             self.total_bytes
         )?;
-        let counts: Vec<String> = self
-            .outcomes
-            .iter()
-            .map(|(k, v)| format!("{k} {v}"))
-            .collect();
+        let counts: Vec<String> = self.outcomes.iter().map(|(k, v)| format!("{k} {v}")).collect();
         writeln!(f, "  outcomes: {}", counts.join(", "))?;
         for e in &self.episodes {
             let en = &e.entry;
             write!(
                 f,
                 "  {:04} {:<13} {:<10} round {} {:>6} frames {:>6.1} s {:>4} dropped",
-                en.index,
-                en.kind,
-                en.outcome,
-                en.dagger_round,
-                en.frames,
-                en.duration_s,
-                en.dropped
+                en.index, en.kind, en.outcome, en.dagger_round, en.frames, en.duration_s, en.dropped
             )?;
             match &e.problem {
                 Some(p) => writeln!(f, "  [{p}]")?,

@@ -7,10 +7,7 @@ use jpeg_encoder::{ColorType, Encoder};
 /// Encode an RGB8 image as baseline JPEG at `quality` (1..=100).
 pub(crate) fn encode_jpeg(image: &Image, quality: u8) -> Result<Vec<u8>, String> {
     let (Ok(width), Ok(height)) = (u16::try_from(image.width), u16::try_from(image.height)) else {
-        return Err(format!(
-            "image {}x{} is larger than JPEG allows (65535)",
-            image.width, image.height
-        ));
+        return Err(format!("image {}x{} is larger than JPEG allows (65535)", image.width, image.height));
     };
     let expected = usize::from(width) * usize::from(height) * 3;
     if image.rgb.len() != expected || expected == 0 {
@@ -37,18 +34,10 @@ mod tests {
 
     #[test]
     fn encodes_a_jpeg_and_refuses_wrong_sizes() {
-        let img = Image {
-            width: 16,
-            height: 8,
-            rgb: Arc::new((0..16 * 8 * 3).map(|i| (i % 251) as u8).collect()),
-        };
+        let img = Image { width: 16, height: 8, rgb: Arc::new((0..16 * 8 * 3).map(|i| (i % 251) as u8).collect()) };
         let jpeg = encode_jpeg(&img, 85).unwrap();
         assert_eq!(&jpeg[..2], &[0xff, 0xd8]);
-        let bad = Image {
-            width: 16,
-            height: 8,
-            rgb: Arc::new(vec![0; 10]),
-        };
+        let bad = Image { width: 16, height: 8, rgb: Arc::new(vec![0; 10]) };
         assert!(encode_jpeg(&bad, 85).unwrap_err().contains("expected 384"));
     }
 }

@@ -16,17 +16,12 @@ pub struct Time {
 
 impl Time {
     pub fn from_ns(ns: u64) -> Self {
-        Time {
-            sec: ns / NS_PER_S,
-            nsec: (ns % NS_PER_S) as u32,
-        }
+        Time { sec: ns / NS_PER_S, nsec: (ns % NS_PER_S) as u32 }
     }
 
     /// Nanoseconds, saturating at `u64::MAX` for out-of-range seconds.
     pub fn to_ns(self) -> u64 {
-        self.sec
-            .saturating_mul(NS_PER_S)
-            .saturating_add(u64::from(self.nsec))
+        self.sec.saturating_mul(NS_PER_S).saturating_add(u64::from(self.nsec))
     }
 }
 
@@ -43,10 +38,7 @@ pub mod joints {
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<JointVector, D::Error> {
         let values: Vec<Option<f64>> = Vec::deserialize(d)?;
         if values.len() != JOINT_DIM {
-            return Err(serde::de::Error::custom(format!(
-                "expected {JOINT_DIM} joint values, got {}",
-                values.len()
-            )));
+            return Err(serde::de::Error::custom(format!("expected {JOINT_DIM} joint values, got {}", values.len())));
         }
         let mut q = JointVector::zeros();
         for (slot, v) in q.0.iter_mut().zip(values) {
@@ -87,10 +79,7 @@ pub mod joints_list {
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<JointVector>, D::Error> {
         #[derive(Deserialize)]
         struct Wrapped(#[serde(with = "joints")] JointVector);
-        Ok(Vec::<Wrapped>::deserialize(d)?
-            .into_iter()
-            .map(|w| w.0)
-            .collect())
+        Ok(Vec::<Wrapped>::deserialize(d)?.into_iter().map(|w| w.0).collect())
     }
 }
 
@@ -136,21 +125,11 @@ pub struct LiveBlocksMsg {
 impl LiveBlocksMsg {
     /// From `[bool; 4]` in [`crate::layout::Block::ALL`] order.
     pub fn from_array(live: [bool; 4]) -> Self {
-        LiveBlocksMsg {
-            arm_left: live[0],
-            hand_left: live[1],
-            arm_right: live[2],
-            hand_right: live[3],
-        }
+        LiveBlocksMsg { arm_left: live[0], hand_left: live[1], arm_right: live[2], hand_right: live[3] }
     }
 
     pub fn to_array(self) -> [bool; 4] {
-        [
-            self.arm_left,
-            self.hand_left,
-            self.arm_right,
-            self.hand_right,
-        ]
+        [self.arm_left, self.hand_left, self.arm_right, self.hand_right]
     }
 }
 
@@ -289,47 +268,29 @@ impl LogMsg {
     /// event it is (`control.<kind>`) so a log panel can filter on it.
     pub fn from_event(event: &ControlEvent) -> Self {
         let (level, kind, message) = match &event.kind {
-            EventKind::ModeChanged { from, to, reason } => (
-                LogLevel::Info,
-                "mode_changed",
-                format!("mode {} -> {}: {reason}", from.name(), to.name()),
-            ),
-            EventKind::Alarm { source, message } => (
-                LogLevel::Warning,
-                "alarm",
-                format!("alarm {}: {message}", source.name()),
-            ),
-            EventKind::AlarmCleared { source } => (
-                LogLevel::Info,
-                "alarm_cleared",
-                format!("alarm {} cleared", source.name()),
-            ),
-            EventKind::PolicyRequested { request_id } => (
-                LogLevel::Debug,
-                "policy_requested",
-                format!("policy chunk {request_id} requested"),
-            ),
-            EventKind::PolicyChunkStarted {
-                request_id,
-                latency_ms,
-            } => (
+            EventKind::ModeChanged { from, to, reason } => {
+                (LogLevel::Info, "mode_changed", format!("mode {} -> {}: {reason}", from.name(), to.name()))
+            }
+            EventKind::Alarm { source, message } => {
+                (LogLevel::Warning, "alarm", format!("alarm {}: {message}", source.name()))
+            }
+            EventKind::AlarmCleared { source } => {
+                (LogLevel::Info, "alarm_cleared", format!("alarm {} cleared", source.name()))
+            }
+            EventKind::PolicyRequested { request_id } => {
+                (LogLevel::Debug, "policy_requested", format!("policy chunk {request_id} requested"))
+            }
+            EventKind::PolicyChunkStarted { request_id, latency_ms } => (
                 LogLevel::Debug,
                 "policy_chunk_started",
                 format!("policy chunk {request_id} started after {latency_ms:.1} ms"),
             ),
-            EventKind::PolicyFault {
-                request_id,
-                message,
-            } => (
-                LogLevel::Error,
-                "policy_fault",
-                format!("policy chunk {request_id} failed: {message}"),
-            ),
-            EventKind::Refused { request, reason } => (
-                LogLevel::Warning,
-                "refused",
-                format!("refused {request}: {reason}"),
-            ),
+            EventKind::PolicyFault { request_id, message } => {
+                (LogLevel::Error, "policy_fault", format!("policy chunk {request_id} failed: {message}"))
+            }
+            EventKind::Refused { request, reason } => {
+                (LogLevel::Warning, "refused", format!("refused {request}: {reason}"))
+            }
             EventKind::RollbackStarted { offset_s, point_ns, frames } => (
                 LogLevel::Info,
                 "rollback_started",
@@ -348,6 +309,12 @@ impl LogMsg {
                 ),
             ),
             EventKind::BlendComplete => (LogLevel::Info, "blend_complete", "takeover blend complete".to_string()),
+            EventKind::Requested { request } => (
+                LogLevel::Info,
+                "requested",
+                // The request as JSON, so a replay can feed it back to the core.
+                serde_json::to_string(request).unwrap_or_else(|_| format!("{request:?}")),
+            ),
         };
         LogMsg {
             timestamp: Time::from_ns(event.time_ns),

@@ -38,14 +38,9 @@ impl EpisodeKind {
     }
 
     pub fn from_name(name: &str) -> Option<Self> {
-        [
-            EpisodeKind::Demonstration,
-            EpisodeKind::Policy,
-            EpisodeKind::Correction,
-            EpisodeKind::Rl,
-        ]
-        .into_iter()
-        .find(|k| k.name() == name)
+        [EpisodeKind::Demonstration, EpisodeKind::Policy, EpisodeKind::Correction, EpisodeKind::Rl]
+            .into_iter()
+            .find(|k| k.name() == name)
     }
 }
 
@@ -71,14 +66,9 @@ impl Outcome {
     }
 
     pub fn from_name(name: &str) -> Option<Self> {
-        [
-            Outcome::Success,
-            Outcome::Failure,
-            Outcome::Unlabelled,
-            Outcome::Discarded,
-        ]
-        .into_iter()
-        .find(|k| k.name() == name)
+        [Outcome::Success, Outcome::Failure, Outcome::Unlabelled, Outcome::Discarded]
+            .into_iter()
+            .find(|k| k.name() == name)
     }
 }
 
@@ -197,16 +187,10 @@ impl EpisodeEnd {
         let mut m = BTreeMap::new();
         m.insert("frames".into(), self.frames.to_string());
         m.insert("dropped".into(), self.dropped.to_string());
-        m.insert(
-            "dropped_by_topic".into(),
-            serde_json::to_string(&self.dropped_by_topic).unwrap_or_default(),
-        );
+        m.insert("dropped_by_topic".into(), serde_json::to_string(&self.dropped_by_topic).unwrap_or_default());
         m.insert("duration_s".into(), format!("{}", self.duration_s));
         m.insert("messages".into(), self.messages.to_string());
-        m.insert(
-            "outcome_at_close".into(),
-            self.outcome_at_close.name().into(),
-        );
+        m.insert("outcome_at_close".into(), self.outcome_at_close.name().into());
         m
     }
 
@@ -220,17 +204,14 @@ impl EpisodeEnd {
                 .map_err(|e| format!("key `dropped_by_topic`: {e}"))?,
             duration_s: number(m, "duration_s")?,
             messages: number(m, "messages")?,
-            outcome_at_close: Outcome::from_name(&outcome_name).ok_or_else(|| {
-                format!("key `outcome_at_close`: unknown outcome {outcome_name:?}")
-            })?,
+            outcome_at_close: Outcome::from_name(&outcome_name)
+                .ok_or_else(|| format!("key `outcome_at_close`: unknown outcome {outcome_name:?}"))?,
         })
     }
 }
 
 fn text(m: &BTreeMap<String, String>, key: &str) -> Result<String, String> {
-    m.get(key)
-        .cloned()
-        .ok_or_else(|| format!("missing key `{key}`"))
+    m.get(key).cloned().ok_or_else(|| format!("missing key `{key}`"))
 }
 
 fn number<T: std::str::FromStr>(m: &BTreeMap<String, String>, key: &str) -> Result<T, String>
@@ -238,8 +219,7 @@ where
     T::Err: fmt::Display,
 {
     let t = text(m, key)?;
-    t.parse()
-        .map_err(|e| format!("key `{key}`: {t:?} is not a number: {e}"))
+    t.parse().map_err(|e| format!("key `{key}`: {t:?} is not a number: {e}"))
 }
 
 #[cfg(test)]

@@ -16,6 +16,7 @@ pub mod error;
 pub mod fixtures;
 mod fsutil;
 pub mod index;
+pub mod inputs;
 pub mod inspect;
 mod jpeg;
 pub mod messages;
@@ -33,13 +34,11 @@ mod tests;
 
 pub use encode::{FRAMES_KEY, RecordMessage};
 pub use error::RecordError;
-pub use index::{EpisodeEntry, FileState, SessionIndex, label};
+pub use index::{EpisodeEntry, FileState, SessionIndex, label, reclassify};
 pub use inspect::{FileReport, InspectReport, SessionReport, inspect};
 pub use messages::LogLevel;
 pub use meta::{EpisodeEnd, EpisodeKind, EpisodeMeta, Outcome};
 pub use reader::{RecordedFrame, read_frames};
-pub use recorder::{
-    Backpressure, Disposition, EpisodeSummary, Recorder, RecorderOptions, RecorderStats,
-};
+pub use recorder::{Backpressure, Disposition, EpisodeSummary, Recorder, RecorderOptions, RecorderStats};
 pub use recover::{RecoverReport, recover};
 pub use writer::{Compression, EpisodeWriter, WriterOptions};

@@ -58,10 +58,9 @@ impl FileContents {
     ) -> Result<Option<T>, RecordError> {
         match self.metadata.iter().find(|(n, _)| n == name) {
             None => Ok(None),
-            Some((_, map)) => parse(map).map(Some).map_err(|what| RecordError::Metadata {
-                path: self.path.clone(),
-                what: format!("{name}: {what}"),
-            }),
+            Some((_, map)) => parse(map)
+                .map(Some)
+                .map_err(|what| RecordError::Metadata { path: self.path.clone(), what: format!("{name}: {what}") }),
         }
     }
 }
@@ -81,11 +80,7 @@ impl Linker {
     /// Topic and schema name of a channel, if both are known.
     pub fn resolve(&self, channel_id: u16) -> Option<(&str, &str)> {
         let channel = self.channels.get(&channel_id)?;
-        let schema = if channel.schema_id == 0 {
-            ""
-        } else {
-            self.schemas.get(&channel.schema_id)?.name.as_str()
-        };
+        let schema = if channel.schema_id == 0 { "" } else { self.schemas.get(&channel.schema_id)?.name.as_str() };
         Some((channel.topic.as_str(), schema))
     }
 }
@@ -148,10 +143,7 @@ pub fn for_each_message(
 }
 
 /// Decode a JSON message body, naming the file, topic and sequence on failure.
-pub fn decode_json<T: DeserializeOwned>(
-    path: &Path,
-    msg: &MessageView<'_>,
-) -> Result<T, RecordError> {
+pub fn decode_json<T: DeserializeOwned>(path: &Path, msg: &MessageView<'_>) -> Result<T, RecordError> {
     serde_json::from_slice(msg.data).map_err(|e| RecordError::BadMessage {
         path: path.to_path_buf(),
         topic: msg.topic.to_string(),
@@ -282,9 +274,7 @@ pub fn read_frames(path: &Path) -> Result<Vec<RecordedFrame>, RecordError> {
                 clamped_joints: command.safety.clamped_joints as usize,
                 rate_limited_joints: command.safety.rate_limited_joints as usize,
             },
-            policy_frame: mode
-                .policy_frame
-                .map(|p| (p.request_id, p.frame_index as usize)),
+            policy_frame: mode.policy_frame.map(|p| (p.request_id, p.frame_index as usize)),
             alignment: mode.alignment,
             blend_alpha: mode.blend_alpha,
         });

@@ -81,12 +81,7 @@ pub enum Backpressure {
     #[error(
         "recorder queue full: {topic} message of {message_bytes} B refused ({queued_bytes} of {budget_bytes} B queued)"
     )]
-    QueueFull {
-        topic: String,
-        message_bytes: usize,
-        queued_bytes: usize,
-        budget_bytes: usize,
-    },
+    QueueFull { topic: String, message_bytes: usize, queued_bytes: usize, budget_bytes: usize },
     /// No episode is open; the message belongs to no recording and is not counted.
     #[error("no episode is being recorded; {topic} message not recorded")]
     NotRecording { topic: String },
@@ -137,21 +132,10 @@ pub struct RecorderStats {
 // Data is by far the most frequent command, so it is the one that sets the slot size.
 #[allow(clippy::large_enum_variant)]
 enum Command {
-    Begin {
-        meta: Box<EpisodeMeta>,
-        reply: Sender<Result<u32, RecordError>>,
-    },
-    Data {
-        msg: RecordMessage,
-        cost_bytes: usize,
-    },
-    End {
-        disposition: Disposition,
-        reply: Sender<Result<EpisodeSummary, RecordError>>,
-    },
-    Shutdown {
-        reply: Sender<Result<Option<EpisodeSummary>, RecordError>>,
-    },
+    Begin { meta: Box<EpisodeMeta>, reply: Sender<Result<u32, RecordError>> },
+    Data { msg: RecordMessage, cost_bytes: usize },
+    End { disposition: Disposition, reply: Sender<Result<EpisodeSummary, RecordError>> },
+    Shutdown { reply: Sender<Result<Option<EpisodeSummary>, RecordError>> },
 }
 
 struct Shared {
@@ -185,20 +169,12 @@ pub struct Recorder {
 impl Recorder {
     /// Open (or create) `<root>/<session>` and its index, and start the `recorder` thread.
     /// Episode numbering resumes after every number the index or the directory already uses.
-    pub fn start(
-        root: &Path,
-        session: &str,
-        options: RecorderOptions,
-    ) -> Result<Recorder, RecordError> {
+    pub fn start(root: &Path, session: &str, options: RecorderOptions) -> Result<Recorder, RecordError> {
         validate_name("session", session)?;
         let session_dir = root.join(session);
         std::fs::create_dir_all(&session_dir)
             .map_err(|e| RecordError::io(&session_dir, "create session directory", e))?;
-        update_index(
-            &session_dir,
-            || SessionIndex::new(session, &options.rig),
-            |_| Ok(()),
-        )?;
+        update_index(&session_dir, || SessionIndex::new(session, &options.rig), |_| Ok(()))?;
         let leftover_partials = super::index::episode_numbers_on_disk(&session_dir)
             .into_iter()
             .map(|n| session_dir.join(super::writer::partial_file_name(n)))
@@ -231,13 +207,7 @@ impl Recorder {
             .name("recorder".to_string())
             .spawn(move || worker.run(rx))
             .map_err(|e| RecordError::io(&session_dir, "spawn the recorder thread", e))?;
-        Ok(Recorder {
-            shared,
-            tx,
-            thread: Some(thread),
-            session_dir,
-            leftover_partials,
-        })
+        Ok(Recorder { shared, tx, thread: Some(thread), session_dir, leftover_partials })
     }
 
     /// The session directory, `<root>/<session>`.
@@ -250,13 +220,8 @@ impl Recorder {
         &self.leftover_partials
     }
 
-    fn request<T>(
-        &self,
-        make: impl FnOnce(Sender<Result<T, RecordError>>) -> Command,
-    ) -> Result<T, RecordError> {
-        let stopped = || RecordError::RecorderStopped {
-            session: self.shared.session.clone(),
-        };
+    fn request<T>(&self, make: impl FnOnce(Sender<Result<T, RecordError>>) -> Command) -> Result<T, RecordError> {
+        let stopped = || RecordError::RecorderStopped { session: self.shared.session.clone() };
         let (reply_tx, reply_rx) = bounded(1);
         self.tx.send(make(reply_tx)).map_err(|_| stopped())?;
         reply_rx.recv().map_err(|_| stopped())?
@@ -266,10 +231,22 @@ impl Recorder {
     /// `meta.software_version` are filled in here; an empty `meta.rig` takes the session's rig.
     /// Blocks until the file exists on disk.
     pub fn begin_episode(&self, meta: EpisodeMeta) -> Result<u32, RecordError> {
-        self.request(|reply| Command::Begin {
-            meta: Box::new(meta),
-            reply,
-        })
+        self.request(|reply| Command::Begin { meta: Box::new(meta), reply })
+    }
+
+    /// Wait (up to `timeout`) until a message of `bytes` would fit in the queue. Only runs on the
+    /// virtual clock call this: simulated time can wait for the disk, and then nothing is refused
+    /// just because the simulation outran the writer. Returns whether there is room.
+    pub fn wait_for_room(&self, bytes: usize, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let fits = self.shared.queued_bytes.load(Ordering::Acquire) + bytes <= self.shared.budget_bytes;
+            let slots = self.tx.capacity().map(|c| self.tx.len() < c).unwrap_or(true);
+            if (fits && slots) || Instant::now() >= deadline {
+                return fits && slots;
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
     }
 
     /// Queue one message for the open episode. Never blocks.
@@ -281,10 +258,7 @@ impl Recorder {
         if shared.failed.load(Ordering::Acquire) {
             let topic = msg.topic();
             shared.count_drop(&topic);
-            let reason = self
-                .stats()
-                .writer_error
-                .unwrap_or_else(|| "write error".to_string());
+            let reason = self.stats().writer_error.unwrap_or_else(|| "write error".to_string());
             return Err(Backpressure::Failed { topic, reason });
         }
         let cost_bytes = msg.queued_bytes();
@@ -328,10 +302,7 @@ impl Recorder {
                         budget_bytes: shared.budget_bytes,
                     })
                 } else {
-                    Err(Backpressure::Failed {
-                        topic,
-                        reason: "the recorder thread has stopped".to_string(),
-                    })
+                    Err(Backpressure::Failed { topic, reason: "the recorder thread has stopped".to_string() })
                 }
             }
         }
@@ -354,19 +325,9 @@ impl Recorder {
 
     /// A snapshot of counters and the open file.
     pub fn stats(&self) -> RecorderStats {
-        let mut stats = self
-            .shared
-            .stats
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone();
+        let mut stats = self.shared.stats.lock().unwrap_or_else(|p| p.into_inner()).clone();
         stats.queue_bytes = self.shared.queued_bytes.load(Ordering::Relaxed);
-        stats.dropped = self
-            .shared
-            .dropped
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone();
+        stats.dropped = self.shared.dropped.lock().unwrap_or_else(|p| p.into_inner()).clone();
         stats
     }
 
@@ -419,9 +380,7 @@ impl Worker {
                 Ok(Command::Data { msg, cost_bytes }) => {
                     self.record(&msg);
                     drop(msg);
-                    self.shared
-                        .queued_bytes
-                        .fetch_sub(cost_bytes, Ordering::AcqRel);
+                    self.shared.queued_bytes.fetch_sub(cost_bytes, Ordering::AcqRel);
                 }
                 Ok(Command::Begin { meta, reply }) => {
                     let _ = reply.send(self.begin(*meta));
@@ -523,10 +482,7 @@ impl Worker {
 
     fn begin(&mut self, mut meta: EpisodeMeta) -> Result<u32, RecordError> {
         if let Some(open) = &self.episode_meta {
-            return Err(RecordError::EpisodeOpen {
-                session: self.shared.session.clone(),
-                episode: open.episode,
-            });
+            return Err(RecordError::EpisodeOpen { session: self.shared.session.clone(), episode: open.episode });
         }
         let session = self.shared.session.clone();
         let rig = self.options.rig.clone();
@@ -566,11 +522,7 @@ impl Worker {
         self.writer = Some(writer);
         self.failure = None;
         self.episode_meta = Some(meta);
-        self.shared
-            .dropped
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clear();
+        self.shared.dropped.lock().unwrap_or_else(|p| p.into_inner()).clear();
         self.shared.failed.store(false, Ordering::Release);
         {
             let mut stats = self.shared.stats.lock().unwrap_or_else(|p| p.into_inner());
@@ -587,17 +539,9 @@ impl Worker {
 
     fn end(&mut self, disposition: Disposition) -> Result<EpisodeSummary, RecordError> {
         let (Some(writer), Some(meta)) = (self.writer.take(), self.episode_meta.take()) else {
-            return Err(RecordError::NoEpisodeOpen {
-                session: self.shared.session.clone(),
-            });
+            return Err(RecordError::NoEpisodeOpen { session: self.shared.session.clone() });
         };
-        let dropped_by_topic = std::mem::take(
-            &mut *self
-                .shared
-                .dropped
-                .lock()
-                .unwrap_or_else(|p| p.into_inner()),
-        );
+        let dropped_by_topic = std::mem::take(&mut *self.shared.dropped.lock().unwrap_or_else(|p| p.into_inner()));
         let dropped: u64 = dropped_by_topic.values().sum();
         let ws = writer.stats().clone();
         let outcome = match disposition {

@@ -5,9 +5,7 @@
 use super::RecordError;
 use super::fsutil::sync_dir;
 use super::index::{FileState, SessionIndex, update_index};
-use super::meta::{
-    EPISODE_END_METADATA, EPISODE_METADATA, EpisodeEnd, EpisodeMeta, RECOVERY_METADATA,
-};
+use super::meta::{EPISODE_END_METADATA, EPISODE_METADATA, EpisodeEnd, EpisodeMeta, RECOVERY_METADATA};
 use super::reader::read_file;
 use super::scan::{Item, ScanMode, scan};
 use super::schema::TOPIC_MODE;
@@ -50,10 +48,7 @@ pub struct RecoverReport {
 
 /// The output path: `X.mcap.partial` becomes `X.mcap`, anything else `X.recovered.mcap`.
 pub fn recovered_path(source: &Path) -> PathBuf {
-    let name = source
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let name = source.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let out = match name.strip_suffix(".partial") {
         Some(stem) if stem.ends_with(".mcap") => stem.to_string(),
         _ => {
@@ -88,8 +83,7 @@ pub fn recover(source: &Path) -> Result<RecoverReport, RecordError> {
             return Err(e);
         }
     };
-    std::fs::rename(&tmp, &output)
-        .map_err(|e| RecordError::io(&tmp, format!("rename to {}", output.display()), e))?;
+    std::fs::rename(&tmp, &output).map_err(|e| RecordError::io(&tmp, format!("rename to {}", output.display()), e))?;
     if let Some(dir) = output.parent() {
         sync_dir(dir)?;
     }
@@ -111,12 +105,7 @@ struct Rewriter {
     last_log_ns: Option<u64>,
 }
 
-fn write_recovered(
-    source: &Path,
-    bytes: &[u8],
-    tmp: &Path,
-    file: std::fs::File,
-) -> Result<RecoverReport, RecordError> {
+fn write_recovered(source: &Path, bytes: &[u8], tmp: &Path, file: std::fs::File) -> Result<RecoverReport, RecordError> {
     let mcap = mcap::WriteOptions::new()
         .library(format!("dexloop {} (recover)", env!("CARGO_PKG_VERSION")))
         .compression(Some(mcap::Compression::Zstd))
@@ -139,19 +128,14 @@ fn write_recovered(
         let mcap_err = |e| RecordError::mcap(tmp, e);
         match item {
             Item::Schema(s) => {
-                let id = rw
-                    .mcap
-                    .add_schema(&s.name, &s.encoding, &s.data)
-                    .map_err(mcap_err)?;
+                let id = rw.mcap.add_schema(&s.name, &s.encoding, &s.data).map_err(mcap_err)?;
                 rw.schema_ids.insert(s.id, id);
             }
             Item::Channel(c) => {
                 // A channel whose schema was lost keeps its messages, without a schema.
                 let schema_id = rw.schema_ids.get(&c.schema_id).copied().unwrap_or(0);
-                let id = rw
-                    .mcap
-                    .add_channel(schema_id, &c.topic, &c.message_encoding, &c.metadata)
-                    .map_err(mcap_err)?;
+                let id =
+                    rw.mcap.add_channel(schema_id, &c.topic, &c.message_encoding, &c.metadata).map_err(mcap_err)?;
                 rw.channel_ids.insert(c.id, (id, c.topic));
             }
             Item::Message(m) => match rw.channel_ids.get(&m.channel_id) {
@@ -187,27 +171,15 @@ fn write_recovered(
                     rw.metadata_dropped.push(format!("{name}: {why}"));
                     return Ok(());
                 }
-                rw.mcap
-                    .write_metadata(&Metadata {
-                        name,
-                        metadata: map,
-                    })
-                    .map_err(mcap_err)?;
+                rw.mcap.write_metadata(&Metadata { name, metadata: map }).map_err(mcap_err)?;
                 rw.metadata_kept += 1;
             }
         }
         Ok(())
     })?;
     let bad_bytes: u64 = scan_report.chunks_bad.iter().map(|(_, _, n)| *n).sum();
-    let tail_lost = if scan_report.complete {
-        0
-    } else {
-        bytes.len() as u64 - scan_report.good_end
-    };
-    let stopped = scan_report
-        .stopped
-        .as_ref()
-        .map(|(at, why)| format!("byte {at}: {why}"));
+    let tail_lost = if scan_report.complete { 0 } else { bytes.len() as u64 - scan_report.good_end };
+    let stopped = scan_report.stopped.as_ref().map(|(at, why)| format!("byte {at}: {why}"));
     let mut report = RecoverReport {
         source: source.to_path_buf(),
         output: PathBuf::new(),
@@ -215,11 +187,7 @@ fn write_recovered(
         output_bytes: 0,
         bytes_lost: tail_lost + bad_bytes,
         chunks_kept: scan_report.chunks_ok,
-        chunks_skipped: scan_report
-            .chunks_bad
-            .iter()
-            .map(|(at, why, _)| format!("byte {at}: {why}"))
-            .collect(),
+        chunks_skipped: scan_report.chunks_bad.iter().map(|(at, why, _)| format!("byte {at}: {why}")).collect(),
         messages_kept: rw.messages_kept,
         messages_orphaned: rw.messages_orphaned,
         frames_kept: rw.frames_kept,
@@ -234,35 +202,21 @@ fn write_recovered(
     note.insert("source".to_string(), source.display().to_string());
     note.insert("source_bytes".to_string(), report.source_bytes.to_string());
     note.insert("bytes_lost".to_string(), report.bytes_lost.to_string());
-    note.insert(
-        "messages_kept".to_string(),
-        report.messages_kept.to_string(),
-    );
+    note.insert("messages_kept".to_string(), report.messages_kept.to_string());
     note.insert("frames_kept".to_string(), report.frames_kept.to_string());
     note.insert(
         "last_good_log_time_ns".to_string(),
-        report
-            .last_good_log_time_ns
-            .map_or(String::new(), |t| t.to_string()),
+        report.last_good_log_time_ns.map_or(String::new(), |t| t.to_string()),
     );
     rw.mcap
-        .write_metadata(&Metadata {
-            name: RECOVERY_METADATA.to_string(),
-            metadata: note,
-        })
+        .write_metadata(&Metadata { name: RECOVERY_METADATA.to_string(), metadata: note })
         .map_err(|e| RecordError::mcap(tmp, e))?;
     rw.mcap.finish().map_err(|e| RecordError::mcap(tmp, e))?;
     let mut out = rw.mcap.into_inner();
     out.flush().map_err(|e| RecordError::io(tmp, "write", e))?;
-    let file = out
-        .into_inner()
-        .map_err(|e| RecordError::io(tmp, "write", e.into_error()))?;
-    file.sync_all()
-        .map_err(|e| RecordError::io(tmp, "sync", e))?;
-    report.output_bytes = file
-        .metadata()
-        .map_err(|e| RecordError::io(tmp, "stat", e))?
-        .len();
+    let file = out.into_inner().map_err(|e| RecordError::io(tmp, "write", e.into_error()))?;
+    file.sync_all().map_err(|e| RecordError::io(tmp, "sync", e))?;
+    report.output_bytes = file.metadata().map_err(|e| RecordError::io(tmp, "stat", e))?.len();
     Ok(report)
 }
 
@@ -271,10 +225,7 @@ fn update_session_index(output: &Path, report: &RecoverReport) -> Result<bool, R
     let Some(dir) = output.parent() else {
         return Ok(false);
     };
-    let name = output
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let name = output.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let Some(index) = SessionIndex::load(dir)? else {
         return Ok(false);
     };
@@ -298,28 +249,18 @@ fn update_session_index(output: &Path, report: &RecoverReport) -> Result<bool, R
 
 impl fmt::Display for RecoverReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        writeln!(
-            f,
-            "recovered {} -> {}",
-            self.source.display(),
-            self.output.display()
-        )?;
+        writeln!(f, "recovered {} -> {}", self.source.display(), self.output.display())?;
         writeln!(
             f,
             "  kept {} messages ({} frames) in {} chunks, {} metadata records; {} orphaned",
-            self.messages_kept,
-            self.frames_kept,
-            self.chunks_kept,
-            self.metadata_kept,
-            self.messages_orphaned
+            self.messages_kept, self.frames_kept, self.chunks_kept, self.metadata_kept, self.messages_orphaned
         )?;
         writeln!(
             f,
             "  lost {} of {} bytes; last good log time {}",
             self.bytes_lost,
             self.source_bytes,
-            self.last_good_log_time_ns
-                .map_or("none".to_string(), |t| format!("{t} ns"))
+            self.last_good_log_time_ns.map_or("none".to_string(), |t| format!("{t} ns"))
         )?;
         if let Some(s) = &self.stopped {
             writeln!(f, "  stopped at {s}")?;

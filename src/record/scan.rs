@@ -64,10 +64,7 @@ pub(crate) enum Item<'a> {
     Schema(SchemaInfo),
     Channel(ChannelInfo),
     Message(MessageRef<'a>),
-    Metadata {
-        name: String,
-        map: BTreeMap<String, String>,
-    },
+    Metadata { name: String, map: BTreeMap<String, String> },
 }
 
 /// What a scan found besides the records.
@@ -92,16 +89,8 @@ enum Defect {
 
 fn defect_error(path: &Path, offset: u64, d: Defect) -> RecordError {
     match d {
-        Defect::Truncated(what) => RecordError::Truncated {
-            path: path.to_path_buf(),
-            offset,
-            what,
-        },
-        Defect::Corrupt(what) => RecordError::Corrupt {
-            path: path.to_path_buf(),
-            offset,
-            what,
-        },
+        Defect::Truncated(what) => RecordError::Truncated { path: path.to_path_buf(), offset, what },
+        Defect::Corrupt(what) => RecordError::Corrupt { path: path.to_path_buf(), offset, what },
     }
 }
 
@@ -132,9 +121,7 @@ fn frame_at(bytes: &[u8], pos: u64) -> Result<(u8, &[u8], u64), Defect> {
     let len = bytes.len() as u64;
     let remaining = len.saturating_sub(pos);
     if remaining < RECORD_PREFIX {
-        return Err(Defect::Truncated(format!(
-            "record header cut off ({remaining} of {RECORD_PREFIX} bytes)"
-        )));
+        return Err(Defect::Truncated(format!("record header cut off ({remaining} of {RECORD_PREFIX} bytes)")));
     }
     let p = pos as usize;
     let opcode = bytes[p];
@@ -154,8 +141,7 @@ fn frame_at(bytes: &[u8], pos: u64) -> Result<(u8, &[u8], u64), Defect> {
 }
 
 fn parse<'a>(opcode: u8, body: &'a [u8]) -> Result<Record<'a>, Defect> {
-    mcap::parse_record(opcode, body)
-        .map_err(|e| Defect::Corrupt(format!("malformed {}: {e}", op_name(opcode))))
+    mcap::parse_record(opcode, body).map_err(|e| Defect::Corrupt(format!("malformed {}: {e}", op_name(opcode))))
 }
 
 /// Decompress a chunk body and check its CRC.
@@ -167,9 +153,7 @@ fn chunk_records(body: &[u8]) -> Result<Cow<'_, [u8]>, String> {
     };
     let size = header.uncompressed_size;
     if size > MAX_CHUNK_BYTES {
-        return Err(format!(
-            "chunk claims {size} uncompressed bytes (limit {MAX_CHUNK_BYTES})"
-        ));
+        return Err(format!("chunk claims {size} uncompressed bytes (limit {MAX_CHUNK_BYTES})"));
     }
     let data: &[u8] = match data {
         Cow::Borrowed(d) => d,
@@ -179,8 +163,7 @@ fn chunk_records(body: &[u8]) -> Result<Cow<'_, [u8]>, String> {
     let raw: Cow<'_, [u8]> = match header.compression.as_str() {
         "" => Cow::Borrowed(data),
         "zstd" => Cow::Owned(
-            zstd::bulk::decompress(data, size as usize)
-                .map_err(|e| format!("zstd chunk does not decompress: {e}"))?,
+            zstd::bulk::decompress(data, size as usize).map_err(|e| format!("zstd chunk does not decompress: {e}"))?,
         ),
         "lz4" => {
             let mut out = Vec::with_capacity(size as usize);
@@ -192,18 +175,12 @@ fn chunk_records(body: &[u8]) -> Result<Cow<'_, [u8]>, String> {
         other => return Err(format!("chunk compression {other:?} is not supported")),
     };
     if raw.len() as u64 != size {
-        return Err(format!(
-            "chunk holds {} bytes, its header says {size}",
-            raw.len()
-        ));
+        return Err(format!("chunk holds {} bytes, its header says {size}", raw.len()));
     }
     if header.uncompressed_crc != 0 {
         let crc = crc32fast::hash(&raw);
         if crc != header.uncompressed_crc {
-            return Err(format!(
-                "chunk CRC mismatch (stored {:08x}, computed {crc:08x})",
-                header.uncompressed_crc
-            ));
+            return Err(format!("chunk CRC mismatch (stored {:08x}, computed {crc:08x})", header.uncompressed_crc));
         }
     }
     Ok(raw)
@@ -255,10 +232,7 @@ fn to_item(record: Record<'_>) -> Option<Item<'_>> {
             })),
             Cow::Owned(_) => None,
         },
-        Record::Metadata(m) => Some(Item::Metadata {
-            name: m.name,
-            map: m.metadata,
-        }),
+        Record::Metadata(m) => Some(Item::Metadata { name: m.name, map: m.metadata }),
         _ => None,
     }
 }
@@ -274,21 +248,13 @@ pub(crate) fn scan(
     let magic = mcap::MAGIC;
     let mut report = ScanReport::default();
     if bytes.is_empty() {
-        return Err(RecordError::Empty {
-            path: path.to_path_buf(),
-        });
+        return Err(RecordError::Empty { path: path.to_path_buf() });
     }
     if bytes.len() < magic.len() {
         if !magic.starts_with(bytes) {
-            return Err(RecordError::NotMcap {
-                path: path.to_path_buf(),
-            });
+            return Err(RecordError::NotMcap { path: path.to_path_buf() });
         }
-        let what = format!(
-            "file is {} bytes, shorter than the {}-byte MCAP magic",
-            bytes.len(),
-            magic.len()
-        );
+        let what = format!("file is {} bytes, shorter than the {}-byte MCAP magic", bytes.len(), magic.len());
         return match mode {
             ScanMode::Strict => Err(defect_error(path, 0, Defect::Truncated(what))),
             ScanMode::Salvage => {
@@ -298,9 +264,7 @@ pub(crate) fn scan(
         };
     }
     if &bytes[..magic.len()] != magic {
-        return Err(RecordError::NotMcap {
-            path: path.to_path_buf(),
-        });
+        return Err(RecordError::NotMcap { path: path.to_path_buf() });
     }
     let mut pos = magic.len() as u64;
     report.good_end = pos;
@@ -322,8 +286,7 @@ pub(crate) fn scan(
                     path,
                     pos,
                     Defect::Truncated(
-                        "file ends before its data-end record: it was not finished (recover it)"
-                            .to_string(),
+                        "file ends before its data-end record: it was not finished (recover it)".to_string(),
                     ),
                 ));
             }
@@ -342,10 +305,7 @@ pub(crate) fn scan(
                 stop(
                     &mut report,
                     pos,
-                    Defect::Corrupt(format!(
-                        "first record is a {}, not a header",
-                        op_name(opcode)
-                    )),
+                    Defect::Corrupt(format!("first record is a {}, not a header", op_name(opcode))),
                 )?;
                 break;
             }
@@ -402,11 +362,7 @@ pub(crate) fn scan(
                 return Ok(report);
             }
             op::FOOTER => {
-                stop(
-                    &mut report,
-                    pos,
-                    Defect::Corrupt("footer record before the data-end record".to_string()),
-                )?;
+                stop(&mut report, pos, Defect::Corrupt("footer record before the data-end record".to_string()))?;
                 break;
             }
             // Message indexes, attachments and unknown records carry nothing we read.
@@ -419,14 +375,8 @@ pub(crate) fn scan(
 }
 
 fn check_data_end(path: &Path, bytes: &[u8], pos: u64, body: &[u8]) -> Result<(), RecordError> {
-    let Record::DataEnd(data_end) =
-        parse(op::DATA_END, body).map_err(|d| defect_error(path, pos, d))?
-    else {
-        return Err(defect_error(
-            path,
-            pos,
-            Defect::Corrupt("data-end record did not parse".to_string()),
-        ));
+    let Record::DataEnd(data_end) = parse(op::DATA_END, body).map_err(|d| defect_error(path, pos, d))? else {
+        return Err(defect_error(path, pos, Defect::Corrupt("data-end record did not parse".to_string())));
     };
     if data_end.data_section_crc != 0 {
         let crc = crc32fast::hash(&bytes[..pos as usize]);
@@ -444,11 +394,7 @@ fn check_data_end(path: &Path, bytes: &[u8], pos: u64, body: &[u8]) -> Result<()
     Ok(())
 }
 
-fn check_summary_and_footer(
-    path: &Path,
-    bytes: &[u8],
-    summary_start: u64,
-) -> Result<(), RecordError> {
+fn check_summary_and_footer(path: &Path, bytes: &[u8], summary_start: u64) -> Result<(), RecordError> {
     let len = bytes.len() as u64;
     let mut pos = summary_start;
     loop {
@@ -458,20 +404,11 @@ fn check_summary_and_footer(
                 return Err(defect_error(
                     path,
                     pos,
-                    Defect::Corrupt(format!(
-                        "footer is {} bytes, expected {FOOTER_BODY}",
-                        body.len()
-                    )),
+                    Defect::Corrupt(format!("footer is {} bytes, expected {FOOTER_BODY}", body.len())),
                 ));
             }
-            let Record::Footer(footer) =
-                parse(op::FOOTER, body).map_err(|d| defect_error(path, pos, d))?
-            else {
-                return Err(defect_error(
-                    path,
-                    pos,
-                    Defect::Corrupt("footer record did not parse".to_string()),
-                ));
+            let Record::Footer(footer) = parse(op::FOOTER, body).map_err(|d| defect_error(path, pos, d))? else {
+                return Err(defect_error(path, pos, Defect::Corrupt("footer record did not parse".to_string())));
             };
             if footer.summary_crc != 0 {
                 // The CRC runs from the start of the summary through the footer's offset fields.
@@ -491,18 +428,10 @@ fn check_summary_and_footer(
             let magic = mcap::MAGIC;
             let tail = &bytes[end as usize..];
             if tail.len() < magic.len() {
-                return Err(defect_error(
-                    path,
-                    end,
-                    Defect::Truncated("end magic cut off".to_string()),
-                ));
+                return Err(defect_error(path, end, Defect::Truncated("end magic cut off".to_string())));
             }
             if &tail[..magic.len()] != magic {
-                return Err(defect_error(
-                    path,
-                    end,
-                    Defect::Corrupt("bad end magic".to_string()),
-                ));
+                return Err(defect_error(path, end, Defect::Corrupt("bad end magic".to_string())));
             }
             if end + magic.len() as u64 != len {
                 return Err(defect_error(
@@ -526,14 +455,8 @@ mod tests {
     fn tiny_inputs_give_typed_errors() {
         let p = Path::new("x.mcap");
         let mut none = |_: Item<'_>| Ok(());
-        assert!(matches!(
-            scan(p, b"", ScanMode::Strict, &mut none),
-            Err(RecordError::Empty { .. })
-        ));
-        assert!(matches!(
-            scan(p, b"hello world", ScanMode::Strict, &mut none),
-            Err(RecordError::NotMcap { .. })
-        ));
+        assert!(matches!(scan(p, b"", ScanMode::Strict, &mut none), Err(RecordError::Empty { .. })));
+        assert!(matches!(scan(p, b"hello world", ScanMode::Strict, &mut none), Err(RecordError::NotMcap { .. })));
         assert!(matches!(
             scan(p, &mcap::MAGIC[..5], ScanMode::Strict, &mut none),
             Err(RecordError::Truncated { offset: 0, .. })

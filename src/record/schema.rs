@@ -394,13 +394,7 @@ mod tests {
         assert_eq!(img["properties"]["data"]["contentEncoding"], "base64");
         let tf = SchemaKind::FrameTransforms.json_schema();
         let item = &tf["properties"]["transforms"]["items"]["properties"];
-        for field in [
-            "timestamp",
-            "parent_frame_id",
-            "child_frame_id",
-            "translation",
-            "rotation",
-        ] {
+        for field in ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"] {
             assert!(item[field].is_object(), "{field}");
         }
         let log = SchemaKind::Log.json_schema();

@@ -27,12 +27,7 @@ fn options() -> RecorderOptions {
 }
 
 fn meta() -> EpisodeMeta {
-    let mut m = EpisodeMeta::new(
-        EpisodeKind::Demonstration,
-        "stack",
-        "stack the cubes",
-        ORIGIN_NS,
-    );
+    let mut m = EpisodeMeta::new(EpisodeKind::Demonstration, "stack", "stack the cubes", ORIGIN_NS);
     m.calibration_id = "cal-7".into();
     m
 }
@@ -40,11 +35,7 @@ fn meta() -> EpisodeMeta {
 fn wait_written(rec: &Recorder, frames: u64) {
     let deadline = Instant::now() + Duration::from_secs(60);
     while rec.stats().frames < frames || rec.stats().queue_bytes > 0 {
-        assert!(
-            Instant::now() < deadline,
-            "recorder did not catch up: {:?}",
-            rec.stats()
-        );
+        assert!(Instant::now() < deadline, "recorder did not catch up: {:?}", rec.stats());
         std::thread::sleep(Duration::from_millis(5));
     }
 }
@@ -53,8 +44,7 @@ fn wait_written(rec: &Recorder, frames: u64) {
 /// and an event.
 fn send_tick(rec: &Recorder, k: u64, cameras: &[(&str, &Image)]) {
     let t = ORIGIN_NS + k * FRAME_NS;
-    rec.send(RecordMessage::Frame(synthetic_frame(k, t)))
-        .unwrap();
+    rec.send(RecordMessage::Frame(synthetic_frame(k, t))).unwrap();
     for (i, (name, img)) in cameras.iter().enumerate() {
         rec.send(RecordMessage::Camera {
             name: name.to_string(),
@@ -63,33 +53,15 @@ fn send_tick(rec: &Recorder, k: u64, cameras: &[(&str, &Image)]) {
         .unwrap();
     }
     for side in Side::BOTH {
-        rec.send(RecordMessage::Tracker {
-            side,
-            pose: synthetic_tracker(side, t - 2_000_000),
-        })
-        .unwrap();
-        rec.send(RecordMessage::Glove {
-            side,
-            sample: synthetic_glove(t - 3_000_000),
-        })
-        .unwrap();
+        rec.send(RecordMessage::Tracker { side, pose: synthetic_tracker(side, t - 2_000_000) }).unwrap();
+        rec.send(RecordMessage::Glove { side, sample: synthetic_glove(t - 3_000_000) }).unwrap();
     }
     if k.is_multiple_of(25) {
         let chunk = synthetic_chunk(k / 25, 32);
-        rec.send(RecordMessage::PolicyChunk {
-            received_ns: t,
-            q0: chunk.frames[0],
-            chunk,
-            latency_ms: 95.0,
-        })
-        .unwrap();
+        rec.send(RecordMessage::PolicyChunk { received_ns: t, q0: chunk.frames[0], chunk, latency_ms: 95.0 }).unwrap();
         rec.send(RecordMessage::Event(ControlEvent {
             time_ns: t,
-            kind: EventKind::ModeChanged {
-                from: Mode::Teleop,
-                to: Mode::Policy,
-                reason: "operator".into(),
-            },
+            kind: EventKind::ModeChanged { from: Mode::Teleop, to: Mode::Policy, reason: "operator".into() },
         }))
         .unwrap();
     }
@@ -105,14 +77,8 @@ fn record_small_episode(root: &Path, session: &str, frames: u64) -> EpisodeSumma
     for k in 0..frames {
         send_tick(&rec, k, &[("head", &img)]);
     }
-    rec.send(RecordMessage::Note {
-        time_ns: ORIGIN_NS,
-        level: LogLevel::Info,
-        text: "note".into(),
-    })
-    .unwrap();
-    rec.end_episode(Disposition::Keep(Outcome::Unlabelled))
-        .unwrap()
+    rec.send(RecordMessage::Note { time_ns: ORIGIN_NS, level: LogLevel::Info, text: "note".into() }).unwrap();
+    rec.end_episode(Disposition::Keep(Outcome::Unlabelled)).unwrap()
 }
 
 #[test]
@@ -124,18 +90,12 @@ fn episode_with_all_topics_reads_back() {
     let head = synthetic_image(224, 224, 0.0, 0);
     let left = synthetic_image(224, 224, 0.0, 1);
     let right = synthetic_image(224, 224, 0.0, 2);
-    let cams = [
-        ("head", &head),
-        ("wrist_left", &left),
-        ("wrist_right", &right),
-    ];
+    let cams = [("head", &head), ("wrist_left", &left), ("wrist_right", &right)];
     let frames = 60u64;
     for k in 0..frames {
         send_tick(&rec, k, &cams);
     }
-    let summary = rec
-        .end_episode(Disposition::Keep(Outcome::Unlabelled))
-        .unwrap();
+    let summary = rec.end_episode(Disposition::Keep(Outcome::Unlabelled)).unwrap();
     assert_eq!(summary.frames, frames);
     assert_eq!(summary.dropped, 0);
     let file = summary.file.clone().unwrap();
@@ -147,13 +107,7 @@ fn episode_with_all_topics_reads_back() {
     };
     assert!(report.frames_consistent);
     assert_eq!(report.frames, frames);
-    let count = |topic: &str| {
-        report
-            .topics
-            .iter()
-            .find(|t| t.topic == topic)
-            .map_or(0, |t| t.messages)
-    };
+    let count = |topic: &str| report.topics.iter().find(|t| t.topic == topic).map_or(0, |t| t.messages);
     for topic in PER_FRAME_TOPICS {
         assert_eq!(count(topic), frames, "{topic}");
     }
@@ -168,10 +122,7 @@ fn episode_with_all_topics_reads_back() {
     assert_eq!(count(TOPIC_POLICY_CHUNK), 3);
     assert_eq!(count(TOPIC_EVENTS), 3);
     let m = report.meta.clone().unwrap();
-    assert_eq!(
-        (m.session.as_str(), m.episode, m.rig.as_str()),
-        ("s1", 0, "sim")
-    );
+    assert_eq!((m.session.as_str(), m.episode, m.rig.as_str()), ("s1", 0, "sim"));
     assert_eq!(m.calibration_id, "cal-7");
     let end = report.end.clone().unwrap();
     assert_eq!((end.frames, end.dropped), (frames, 0));
@@ -235,11 +186,7 @@ fn partial_file_holds_closed_chunks_every_second_of_log_time() {
     rec.begin_episode(meta()).unwrap();
     // Three seconds at 30 Hz on a fake time base.
     for k in 0..90 {
-        rec.send(RecordMessage::Frame(synthetic_frame(
-            k,
-            ORIGIN_NS + k * FRAME_NS,
-        )))
-        .unwrap();
+        rec.send(RecordMessage::Frame(synthetic_frame(k, ORIGIN_NS + k * FRAME_NS))).unwrap();
     }
     wait_written(&rec, 90);
     let partial = dir.path().join("s/0000.mcap.partial");
@@ -254,14 +201,9 @@ fn partial_file_holds_closed_chunks_every_second_of_log_time() {
     assert!(r.metadata_kept >= 1);
     let recovered = read_frames(&r.output).unwrap();
     assert_eq!(recovered.len(), 60);
-    let summary = rec
-        .end_episode(Disposition::Keep(Outcome::Success))
-        .unwrap();
+    let summary = rec.end_episode(Disposition::Keep(Outcome::Success)).unwrap();
     assert_eq!(summary.frames, 90);
-    assert_eq!(
-        read_frames(summary.file.as_ref().unwrap()).unwrap().len(),
-        90
-    );
+    assert_eq!(read_frames(summary.file.as_ref().unwrap()).unwrap().len(), 90);
 }
 
 #[test]
@@ -273,20 +215,12 @@ fn partial_file_is_flushed_on_wall_time_without_new_data() {
     let rec = Recorder::start(dir.path(), "s", opts).unwrap();
     rec.begin_episode(meta()).unwrap();
     for k in 0..5 {
-        rec.send(RecordMessage::Frame(synthetic_frame(
-            k,
-            ORIGIN_NS + k * FRAME_NS,
-        )))
-        .unwrap();
+        rec.send(RecordMessage::Frame(synthetic_frame(k, ORIGIN_NS + k * FRAME_NS))).unwrap();
     }
     wait_written(&rec, 5);
     std::thread::sleep(Duration::from_millis(400));
     let snapshot = tempfile::tempdir().unwrap();
-    let copy = copy_as_partial(
-        &dir.path().join("s/0000.mcap.partial"),
-        snapshot.path(),
-        "copy",
-    );
+    let copy = copy_as_partial(&dir.path().join("s/0000.mcap.partial"), snapshot.path(), "copy");
     let r = recover(&copy).unwrap();
     assert_eq!(r.frames_kept, 5, "{r}");
     rec.end_episode(Disposition::Discard).unwrap();
@@ -308,18 +242,12 @@ fn backpressure_is_refused_counted_and_reported() {
     let mut refused = 0u64;
     let mut accepted = 0u64;
     for k in 0..40u64 {
-        let msg = RecordMessage::Camera {
-            name: "head".into(),
-            image: Stamped::new(ORIGIN_NS + k * FRAME_NS, img.clone()),
-        };
+        let msg =
+            RecordMessage::Camera { name: "head".into(), image: Stamped::new(ORIGIN_NS + k * FRAME_NS, img.clone()) };
         let start = Instant::now();
         match rec.send(msg) {
             Ok(()) => accepted += 1,
-            Err(Backpressure::QueueFull {
-                topic,
-                budget_bytes,
-                ..
-            }) => {
+            Err(Backpressure::QueueFull { topic, budget_bytes, .. }) => {
                 assert_eq!(topic, "/camera/head");
                 assert_eq!(budget_bytes, 200_000);
                 refused += 1;
@@ -329,35 +257,21 @@ fn backpressure_is_refused_counted_and_reported() {
         // send never blocks on the writer.
         assert!(start.elapsed() < Duration::from_millis(100));
     }
-    assert!(
-        refused > 0,
-        "a 200 kB budget must refuse 150 kB frames sent back to back"
-    );
+    assert!(refused > 0, "a 200 kB budget must refuse 150 kB frames sent back to back");
     // A message larger than the whole budget can never be queued.
     let huge = Image::black(400, 400);
     assert!(matches!(
-        rec.send(RecordMessage::Camera {
-            name: "big".into(),
-            image: Stamped::new(ORIGIN_NS, huge)
-        }),
+        rec.send(RecordMessage::Camera { name: "big".into(), image: Stamped::new(ORIGIN_NS, huge) }),
         Err(Backpressure::QueueFull { .. })
     ));
     refused += 1;
     let stats = rec.stats();
     assert_eq!(stats.dropped.values().sum::<u64>(), refused);
-    let summary = rec
-        .end_episode(Disposition::Keep(Outcome::Unlabelled))
-        .unwrap();
+    let summary = rec.end_episode(Disposition::Keep(Outcome::Unlabelled)).unwrap();
     assert_eq!(summary.dropped, refused);
-    assert_eq!(
-        summary.dropped_by_topic.get("/camera/head"),
-        Some(&(refused - 1))
-    );
+    assert_eq!(summary.dropped_by_topic.get("/camera/head"), Some(&(refused - 1)));
     assert_eq!(summary.dropped_by_topic.get("/camera/big"), Some(&1));
-    assert_eq!(
-        summary.messages_by_topic.get("/camera/head"),
-        Some(&accepted)
-    );
+    assert_eq!(summary.messages_by_topic.get("/camera/head"), Some(&accepted));
     let report = super::inspect::inspect_file(summary.file.as_ref().unwrap()).unwrap();
     assert_eq!(report.end.unwrap().dropped, refused);
     let index = SessionIndex::load(&dir.path().join("s")).unwrap().unwrap();
@@ -375,14 +289,12 @@ fn numbering_resumes_after_restart_and_never_reuses_a_number() {
     {
         let rec = Recorder::start(dir.path(), "s", options()).unwrap();
         assert_eq!(rec.begin_episode(meta()).unwrap(), 0);
-        rec.end_episode(Disposition::Keep(Outcome::Unlabelled))
-            .unwrap();
+        rec.end_episode(Disposition::Keep(Outcome::Unlabelled)).unwrap();
         assert_eq!(rec.begin_episode(meta()).unwrap(), 1);
         rec.end_episode(Disposition::Discard).unwrap();
         // Dropped with an episode open: it is finished and kept.
         assert_eq!(rec.begin_episode(meta()).unwrap(), 2);
-        rec.send(RecordMessage::Frame(synthetic_frame(0, ORIGIN_NS)))
-            .unwrap();
+        rec.send(RecordMessage::Frame(synthetic_frame(0, ORIGIN_NS))).unwrap();
     }
     assert!(dir.path().join("s/0002.mcap").exists());
     // A crash leaves a partial file the index may not know about.
@@ -395,8 +307,7 @@ fn numbering_resumes_after_restart_and_never_reuses_a_number() {
     let rec = Recorder::start(dir.path(), "s", options()).unwrap();
     assert_eq!(rec.leftover_partials(), std::slice::from_ref(&partial));
     assert_eq!(rec.begin_episode(meta()).unwrap(), 4);
-    rec.end_episode(Disposition::Keep(Outcome::Failure))
-        .unwrap();
+    rec.end_episode(Disposition::Keep(Outcome::Failure)).unwrap();
     let index = SessionIndex::load(&session_dir).unwrap().unwrap();
     let numbers: Vec<u32> = index.episodes.iter().map(|e| e.index).collect();
     assert_eq!(numbers, vec![0, 1, 2, 4]);
@@ -415,16 +326,9 @@ fn discard_deletes_the_file_keeps_the_entry_and_rerecord_takes_a_new_number() {
     let rec = Recorder::start(dir.path(), "s", options()).unwrap();
     assert_eq!(rec.begin_episode(meta()).unwrap(), 0);
     for k in 0..10 {
-        rec.send(RecordMessage::Frame(synthetic_frame(
-            k,
-            ORIGIN_NS + k * FRAME_NS,
-        )))
-        .unwrap();
+        rec.send(RecordMessage::Frame(synthetic_frame(k, ORIGIN_NS + k * FRAME_NS))).unwrap();
     }
-    assert!(matches!(
-        rec.begin_episode(meta()),
-        Err(RecordError::EpisodeOpen { episode: 0, .. })
-    ));
+    assert!(matches!(rec.begin_episode(meta()), Err(RecordError::EpisodeOpen { episode: 0, .. })));
     let new = rec.rerecord(meta()).unwrap();
     assert_eq!(new, 1);
     let session_dir = dir.path().join("s");
@@ -433,16 +337,10 @@ fn discard_deletes_the_file_keeps_the_entry_and_rerecord_takes_a_new_number() {
     let summary = rec.end_episode(Disposition::Discard).unwrap();
     assert_eq!(summary.file, None);
     assert_eq!(summary.outcome, Outcome::Discarded);
-    assert!(matches!(
-        rec.end_episode(Disposition::Discard),
-        Err(RecordError::NoEpisodeOpen { .. })
-    ));
+    assert!(matches!(rec.end_episode(Disposition::Discard), Err(RecordError::NoEpisodeOpen { .. })));
     let index = SessionIndex::load(&session_dir).unwrap().unwrap();
     for e in &index.episodes {
-        assert_eq!(
-            (e.outcome, e.state),
-            (Outcome::Discarded, FileState::Deleted)
-        );
+        assert_eq!((e.outcome, e.state), (Outcome::Discarded, FileState::Deleted));
     }
     assert_eq!(index.entry(0).unwrap().frames, 10);
     assert!(label(&session_dir, 0, Outcome::Success).is_err());
@@ -490,10 +388,7 @@ fn recover_works_on_a_file_cut_at_any_offset() {
     let full_frames = 30;
     let mut last_frames = 0;
     // Every offset would take long in a debug build; a prime stride hits every record kind.
-    for cut in (1..=bytes.len())
-        .step_by(37)
-        .chain([bytes.len() - 1, bytes.len()])
-    {
+    for cut in (1..=bytes.len()).step_by(37).chain([bytes.len() - 1, bytes.len()]) {
         let src = work.path().join(format!("{cut}.mcap.partial"));
         std::fs::write(&src, &bytes[..cut]).unwrap();
         let r = recover(&src).unwrap_or_else(|e| panic!("cut at {cut}: {e}"));
@@ -501,10 +396,7 @@ fn recover_works_on_a_file_cut_at_any_offset() {
             .unwrap_or_else(|e| panic!("recovered file from cut {cut} is invalid: {e}"));
         assert_eq!(out.frames, r.frames_kept);
         assert!(out.frames_consistent, "cut {cut}");
-        assert!(
-            r.frames_kept >= last_frames,
-            "more bytes never recover less"
-        );
+        assert!(r.frames_kept >= last_frames, "more bytes never recover less");
         last_frames = r.frames_kept;
         assert!(r.bytes_lost <= r.source_bytes);
         if cut == bytes.len() {
@@ -578,18 +470,12 @@ mod damaged_files {
         let inspected = inspect(&file);
         let frames = read_frames(&file);
         if let Err(e) = &inspected {
-            assert!(
-                e.to_string().contains("0000.mcap"),
-                "error must name the file: {e}"
-            );
+            assert!(e.to_string().contains("0000.mcap"), "error must name the file: {e}");
         }
         if inspected.is_ok() {
             assert!(
                 frames.is_ok()
-                    || matches!(
-                        frames,
-                        Err(RecordError::BadMessage { .. }) | Err(RecordError::Inconsistent { .. })
-                    )
+                    || matches!(frames, Err(RecordError::BadMessage { .. }) | Err(RecordError::Inconsistent { .. }))
             );
         }
         let partial = work.path().join("0001.mcap.partial");

@@ -125,10 +125,7 @@ impl Seek for Sink {
     fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
         match pos {
             SeekFrom::Current(0) => Ok(self.position.load(Ordering::Relaxed)),
-            _ => Err(std::io::Error::new(
-                std::io::ErrorKind::Unsupported,
-                "episode files are written front to back",
-            )),
+            _ => Err(std::io::Error::new(std::io::ErrorKind::Unsupported, "episode files are written front to back")),
         }
     }
 }
@@ -160,35 +157,23 @@ pub struct EpisodeWriter {
 impl EpisodeWriter {
     /// Create `<session_dir>/<episode>.mcap.partial` (never overwriting anything), write the
     /// header and the `dexloop.episode` metadata, and make that durable at once.
-    pub fn create(
-        session_dir: &Path,
-        meta: &EpisodeMeta,
-        options: &WriterOptions,
-    ) -> Result<Self, RecordError> {
+    pub fn create(session_dir: &Path, meta: &EpisodeMeta, options: &WriterOptions) -> Result<Self, RecordError> {
         let partial_path = session_dir.join(partial_file_name(meta.episode));
         let final_path = session_dir.join(episode_file_name(meta.episode));
         if final_path.exists() {
             return Err(RecordError::AlreadyExists { path: final_path });
         }
-        let file = OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&partial_path)
-            .map_err(|e| {
-                if e.kind() == std::io::ErrorKind::AlreadyExists {
-                    RecordError::AlreadyExists {
-                        path: partial_path.clone(),
-                    }
-                } else {
-                    RecordError::io(&partial_path, "create", e)
-                }
-            })?;
+        let file = OpenOptions::new().write(true).create_new(true).open(&partial_path).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::AlreadyExists {
+                RecordError::AlreadyExists { path: partial_path.clone() }
+            } else {
+                RecordError::io(&partial_path, "create", e)
+            }
+        })?;
         let file = Arc::new(file);
         let position = Arc::new(AtomicU64::new(0));
-        let sink = Sink {
-            out: BufWriter::with_capacity(64 * 1024, SharedFile(file.clone())),
-            position: position.clone(),
-        };
+        let sink =
+            Sink { out: BufWriter::with_capacity(64 * 1024, SharedFile(file.clone())), position: position.clone() };
         let (compression, level) = match options.compression {
             Compression::None => (None, 0),
             Compression::Zstd { level } => (Some(mcap::Compression::Zstd), level),
@@ -205,9 +190,7 @@ impl EpisodeWriter {
             // the MCAP writer: a control frame's four messages must land in the same chunk.
             .chunk_size(None)
             .disable_seeking(true);
-        let mcap = mcap_options
-            .create(sink)
-            .map_err(|e| RecordError::mcap(&partial_path, e))?;
+        let mcap = mcap_options.create(sink).map_err(|e| RecordError::mcap(&partial_path, e))?;
         let mut writer = EpisodeWriter {
             partial_path,
             final_path,
@@ -246,22 +229,13 @@ impl EpisodeWriter {
 
     fn mcap(&mut self) -> Result<&mut mcap::Writer<Sink>, RecordError> {
         let path = &self.partial_path;
-        self.mcap
-            .as_mut()
-            .ok_or_else(|| RecordError::mcap(path, mcap::McapError::AttemptedWriteAfterFailure))
+        self.mcap.as_mut().ok_or_else(|| RecordError::mcap(path, mcap::McapError::AttemptedWriteAfterFailure))
     }
 
-    fn write_metadata(
-        &mut self,
-        name: &str,
-        metadata: BTreeMap<String, String>,
-    ) -> Result<(), RecordError> {
+    fn write_metadata(&mut self, name: &str, metadata: BTreeMap<String, String>) -> Result<(), RecordError> {
         let path = self.partial_path.clone();
         self.mcap()?
-            .write_metadata(&Metadata {
-                name: name.to_string(),
-                metadata,
-            })
+            .write_metadata(&Metadata { name: name.to_string(), metadata })
             .map_err(|e| RecordError::mcap(&path, e))
     }
 
@@ -283,17 +257,11 @@ impl EpisodeWriter {
         };
         let mut metadata = BTreeMap::new();
         if PER_FRAME_TOPICS.contains(&topic) || topic == TOPIC_POLICY_CHUNK {
-            metadata.insert(
-                "joint_names".to_string(),
-                serde_json::to_string(&joint_names()).unwrap_or_default(),
-            );
+            metadata.insert("joint_names".to_string(), serde_json::to_string(&joint_names()).unwrap_or_default());
         }
-        let id = self
-            .mcap()?
-            .add_channel(schema_id, topic, "json", &metadata)
-            .map_err(|e| RecordError::mcap(&path, e))?;
-        self.channels
-            .insert(topic.to_string(), ChannelSlot { id, sequence: 0 });
+        let id =
+            self.mcap()?.add_channel(schema_id, topic, "json", &metadata).map_err(|e| RecordError::mcap(&path, e))?;
+        self.channels.insert(topic.to_string(), ChannelSlot { id, sequence: 0 });
         Ok(id)
     }
 
@@ -313,11 +281,7 @@ impl EpisodeWriter {
     /// Write messages that belong together (one control frame's topics) into the same chunk.
     /// The open chunk is closed first, and synced, if these messages would make it span a full
     /// flush interval of log time; it is closed without a sync if it has grown past the chunk size.
-    pub(crate) fn write_group(
-        &mut self,
-        messages: &[TopicMessage],
-        publish_time_ns: u64,
-    ) -> Result<(), RecordError> {
+    pub(crate) fn write_group(&mut self, messages: &[TopicMessage], publish_time_ns: u64) -> Result<(), RecordError> {
         let Some(lo) = messages.iter().map(|m| m.log_time_ns).min() else {
             return Ok(());
         };
@@ -335,9 +299,7 @@ impl EpisodeWriter {
             if hi.max(open_hi) - lo.min(open_lo) >= self.options.flush_interval_log_ns {
                 return self.flush();
             }
-            if self.open_chunk_bytes > 0
-                && self.open_chunk_bytes + bytes > self.options.chunk_size_bytes
-            {
+            if self.open_chunk_bytes > 0 && self.open_chunk_bytes + bytes > self.options.chunk_size_bytes {
                 return self.close_chunk();
             }
         }
@@ -363,12 +325,7 @@ impl EpisodeWriter {
         let path = self.partial_path.clone();
         self.mcap()?
             .write_to_known_channel(
-                &MessageHeader {
-                    channel_id,
-                    sequence,
-                    log_time: log_time_ns,
-                    publish_time: publish_time_ns,
-                },
+                &MessageHeader { channel_id, sequence, log_time: log_time_ns, publish_time: publish_time_ns },
                 data,
             )
             .map_err(|e| RecordError::mcap(&path, e))?;
@@ -378,11 +335,7 @@ impl EpisodeWriter {
         });
         self.open_chunk_bytes += data.len() as u64;
         self.stats.messages += 1;
-        *self
-            .stats
-            .messages_by_topic
-            .entry(topic.to_string())
-            .or_insert(0) += 1;
+        *self.stats.messages_by_topic.entry(topic.to_string()).or_insert(0) += 1;
         self.stats.bytes_written = self.position.load(Ordering::Relaxed);
         Ok(())
     }
@@ -396,9 +349,7 @@ impl EpisodeWriter {
 
     /// Flush if the wall-time interval has passed and something is unflushed.
     pub fn flush_if_due(&mut self, now: Instant) -> Result<bool, RecordError> {
-        if self.unflushed_log_ns.is_some()
-            && now.duration_since(self.last_flush) >= self.options.flush_interval_wall
-        {
+        if self.unflushed_log_ns.is_some() && now.duration_since(self.last_flush) >= self.options.flush_interval_wall {
             self.flush()?;
             return Ok(true);
         }
@@ -407,16 +358,13 @@ impl EpisodeWriter {
 
     /// When the next wall-time flush is due, if anything is unflushed.
     pub fn next_flush_due(&self) -> Option<Instant> {
-        self.unflushed_log_ns
-            .map(|_| self.last_flush + self.options.flush_interval_wall)
+        self.unflushed_log_ns.map(|_| self.last_flush + self.options.flush_interval_wall)
     }
 
     /// Close the open chunk and hand it to the file, without waiting for the disk.
     fn close_chunk(&mut self) -> Result<(), RecordError> {
         let path = self.partial_path.clone();
-        self.mcap()?
-            .flush()
-            .map_err(|e| RecordError::mcap(&path, e))?;
+        self.mcap()?.flush().map_err(|e| RecordError::mcap(&path, e))?;
         self.open_chunk_bytes = 0;
         self.stats.bytes_written = self.position.load(Ordering::Relaxed);
         Ok(())
@@ -426,9 +374,7 @@ impl EpisodeWriter {
     pub fn flush(&mut self) -> Result<(), RecordError> {
         self.close_chunk()?;
         if self.options.sync_to_disk {
-            self.file
-                .sync_data()
-                .map_err(|e| RecordError::io(&self.partial_path, "sync", e))?;
+            self.file.sync_data().map_err(|e| RecordError::io(&self.partial_path, "sync", e))?;
         }
         self.unflushed_log_ns = None;
         self.last_flush = Instant::now();
@@ -441,26 +387,16 @@ impl EpisodeWriter {
     pub fn finish(mut self, end: &EpisodeEnd) -> Result<(PathBuf, u64), RecordError> {
         self.write_metadata(EPISODE_END_METADATA, end.to_map())?;
         let path = self.partial_path.clone();
-        let mut mcap = self
-            .mcap
-            .take()
-            .ok_or_else(|| RecordError::mcap(&path, mcap::McapError::AttemptedWriteAfterFailure))?;
+        let mut mcap =
+            self.mcap.take().ok_or_else(|| RecordError::mcap(&path, mcap::McapError::AttemptedWriteAfterFailure))?;
         mcap.finish().map_err(|e| RecordError::mcap(&path, e))?;
         let mut sink = mcap.into_inner();
-        sink.flush()
-            .map_err(|e| RecordError::io(&path, "write", e))?;
+        sink.flush().map_err(|e| RecordError::io(&path, "write", e))?;
         let bytes = sink.position.load(Ordering::Relaxed);
         drop(sink);
-        self.file
-            .sync_all()
-            .map_err(|e| RecordError::io(&path, "sync", e))?;
-        std::fs::rename(&self.partial_path, &self.final_path).map_err(|e| {
-            RecordError::io(
-                &self.partial_path,
-                format!("rename to {}", self.final_path.display()),
-                e,
-            )
-        })?;
+        self.file.sync_all().map_err(|e| RecordError::io(&path, "sync", e))?;
+        std::fs::rename(&self.partial_path, &self.final_path)
+            .map_err(|e| RecordError::io(&self.partial_path, format!("rename to {}", self.final_path.display()), e))?;
         sync_dir(&self.dir)?;
         Ok((self.final_path.clone(), bytes))
     }
@@ -471,8 +407,7 @@ impl EpisodeWriter {
         if let Some(mcap) = self.mcap.take() {
             drop(mcap.into_inner());
         }
-        std::fs::remove_file(&self.partial_path)
-            .map_err(|e| RecordError::io(&self.partial_path, "delete", e))?;
+        std::fs::remove_file(&self.partial_path).map_err(|e| RecordError::io(&self.partial_path, "delete", e))?;
         sync_dir(&self.dir)
     }
 

@@ -4,6 +4,7 @@
 //! once, observers only enqueue.
 
 use super::cameras::CameraHub;
+use super::episodes::{EpisodeAction, EpisodeRecorder};
 use super::rig::DeviceSet;
 use crate::clock::Clock;
 use crate::control::PolicySource;
@@ -55,6 +56,8 @@ pub enum LoopCommand {
     Sim(SimAction),
     /// Make the local scripted policy misbehave (ignored for other sources).
     PolicyFault(ScriptedFault),
+    /// Start, stop, discard, re-record or label an episode (ignored when nothing records).
+    Episode(EpisodeAction),
     Stop,
 }
 
@@ -98,6 +101,7 @@ pub struct ControlLoop {
     last_glove_ns: [Option<u64>; 2],
     stopped: bool,
     scripted_fault_hook: Option<Box<dyn FnMut(ScriptedFault) + Send>>,
+    episodes: Option<EpisodeRecorder>,
 }
 
 impl ControlLoop {
@@ -123,6 +127,7 @@ impl ControlLoop {
             last_glove_ns: [None; 2],
             stopped: false,
             scripted_fault_hook: None,
+            episodes: None,
         }
     }
 
@@ -144,6 +149,12 @@ impl ControlLoop {
 
     pub fn with_inbox(mut self, inbox: Receiver<LoopCommand>) -> Self {
         self.inbox = Some(inbox);
+        self
+    }
+
+    /// Record episodes through this recorder.
+    pub fn with_episodes(mut self, episodes: EpisodeRecorder) -> Self {
+        self.episodes = Some(episodes);
         self
     }
 
@@ -174,6 +185,10 @@ impl ControlLoop {
         match command {
             LoopCommand::Control(r) => requests.push(r),
             LoopCommand::Stop => self.stopped = true,
+            LoopCommand::Episode(action) => match self.episodes.as_mut() {
+                Some(e) => e.apply(action, now_ns),
+                None => tracing::warn!("episode action {action:?} ignored: this station does not record"),
+            },
             LoopCommand::PolicyFault(f) => {
                 if let Some(hook) = self.scripted_fault_hook.as_mut() {
                     hook(f);
@@ -235,7 +250,8 @@ impl ControlLoop {
             self.apply(cmd, now_ns, &mut requests);
         }
 
-        let mut inputs = ControlInputs { requests, ..Default::default() };
+        let external_alarms = self.episodes.as_mut().map(|e| e.take_alarms()).unwrap_or_default();
+        let mut inputs = ControlInputs { requests, external_alarms, ..Default::default() };
         inputs.robot = self.devices.robot.state(now_ns);
         let mut new_trackers = Vec::new();
         let mut new_gloves = Vec::new();
@@ -296,6 +312,9 @@ impl ControlLoop {
         };
         for observer in &mut self.observers {
             observer.observe(&report);
+        }
+        if let Some(episodes) = self.episodes.as_mut() {
+            episodes.observe(&report);
         }
         self.ticks += 1;
     }

@@ -1,6 +1,7 @@
 //! `dexloop headless`: run a scenario on the simulated rig and report a JSON summary.
 
-use super::control_loop::TickObserver;
+use super::control_loop::{TickObserver, TickReport};
+use super::episodes::{EpisodeDefaults, EpisodeRecorder};
 use super::scenario::Scenario;
 use super::station::{ClockKind, LoadedRig, Station, StationOptions};
 use super::summary::{RunSummary, SummaryObserver};
@@ -8,6 +9,7 @@ use crate::clock::secs_to_ns;
 use crate::config::SessionConfig;
 use crate::control::PolicySource;
 use crate::policy::{ArmsOnlyDecoder, ClientOptions, OpenpiClient};
+use crate::record::{Recorder, RecorderOptions};
 use anyhow::Context;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -22,6 +24,48 @@ pub struct HeadlessOptions {
     pub command_log: Option<PathBuf>,
     /// Run policy episodes against this openpi-protocol server instead of the local scripted policy.
     pub policy_url: Option<String>,
+    /// Record the scenario's episodes under this folder (default `recordings/` when the scenario
+    /// records anything).
+    pub out: Option<PathBuf>,
+    /// Session name of the recordings (default: the scenario's name).
+    pub session_name: Option<String>,
+    /// Print a progress line to stderr every second of run time.
+    pub progress: bool,
+}
+
+/// Prints `progress tick=<n> t=<s>` to stderr once per second of run time (for the kill test and
+/// for long real-clock runs).
+struct ProgressObserver {
+    period_ticks: u64,
+    ticks: u64,
+}
+
+impl TickObserver for ProgressObserver {
+    fn observe(&mut self, report: &TickReport) {
+        if let Some(f) = &report.output.frame
+            && self.ticks % self.period_ticks == 0
+        {
+            eprintln!("progress tick={} time_ns={}", f.tick, f.time_ns);
+        }
+        self.ticks += 1;
+    }
+}
+
+impl HeadlessOptions {
+    /// Options for a scenario on a rig, with every other setting at its default.
+    pub fn new(rig: PathBuf, scenario: PathBuf) -> Self {
+        HeadlessOptions {
+            rig,
+            session: None,
+            scenario,
+            clock: ClockKind::Virtual,
+            command_log: None,
+            policy_url: None,
+            out: None,
+            session_name: None,
+            progress: false,
+        }
+    }
 }
 
 /// Connect to a policy server for the rig's observation keys and the session's chunking.
@@ -73,15 +117,48 @@ pub fn run_headless_with(
     for observer in observers {
         station.control_loop.add_observer(observer);
     }
-    for event in &scenario.events {
-        station.control_loop.schedule(secs_to_ns(event.at_s), event.action.to_loop_command());
+    if options.progress {
+        let period_ticks = station.control_loop.core.config().control.rate_hz.round().max(1.0) as u64;
+        station.control_loop.add_observer(Box::new(ProgressObserver { period_ticks, ticks: 0 }));
     }
+    for event in &scenario.events {
+        station.control_loop.schedule(secs_to_ns(event.at_s), event.action.to_loop_command(&scenario));
+    }
+    let episode_log = if options.out.is_some() || scenario.records_episodes() {
+        let root = options.out.clone().unwrap_or_else(|| PathBuf::from("recordings"));
+        let name = options.session_name.clone().unwrap_or_else(|| scenario.name.clone());
+        let recorder_options = RecorderOptions {
+            rig: rig.config.name.clone(),
+            clock: station.clock.clone(),
+            ..RecorderOptions::default()
+        };
+        let recorder = Recorder::start(&root, &name, recorder_options)
+            .with_context(|| format!("opening session {name} under {}", root.display()))?;
+        for partial in recorder.leftover_partials() {
+            tracing::warn!("unfinished recording {} found: run `dexloop recover` on it", partial.display());
+        }
+        let defaults = EpisodeDefaults {
+            rig: rig.config.name.clone(),
+            calibration_id: rig.config.calibration.gloves.display().to_string(),
+            policy_id: options.policy_url.clone().unwrap_or_else(|| "scripted-local".into()),
+            codec_id: String::new(),
+        };
+        let (episodes, log) = EpisodeRecorder::new(recorder, defaults, !station.clock.is_virtual())?;
+        station.control_loop = station.control_loop.with_episodes(episodes);
+        Some(log)
+    } else {
+        None
+    };
     let handle = station.control_loop.spawn(Some(secs_to_ns(scenario.duration_s)))?;
     handle.join().map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
     if let Some(path) = &options.command_log {
         let bytes = log.lock().unwrap_or_else(|p| p.into_inner()).clone();
         std::fs::write(path, bytes).with_context(|| format!("writing command log {}", path.display()))?;
     }
-    let summary = shared.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    let mut summary = shared.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    if let Some(log) = episode_log {
+        log.close();
+        summary.recordings = log.summaries();
+    }
     Ok(summary)
 }

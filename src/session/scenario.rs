@@ -2,8 +2,10 @@
 //! (`tests/scenarios/*.toml`). The same engine runs them as the GUI drives interactively.
 
 use super::control_loop::{LoopCommand, SimAction};
+use super::episodes::EpisodeAction;
 use crate::config::{ConfigError, Validate, ensure};
 use crate::control::ControlRequest;
+use crate::record::{EpisodeKind, Outcome};
 use crate::sim::scripted_policy::ScriptedFault;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -19,11 +21,18 @@ pub struct Scenario {
     pub duration_s: f64,
     #[serde(default)]
     pub prompt: String,
+    /// Task name written into recorded episodes.
+    #[serde(default = "default_task")]
+    pub task: String,
     /// Simulated inference latency of the local scripted policy (s).
     #[serde(default)]
     pub policy_latency_s: f64,
     #[serde(default)]
     pub events: Vec<ScenarioEvent>,
+}
+
+fn default_task() -> String {
+    "sim".into()
 }
 
 /// One scripted event.
@@ -76,6 +85,23 @@ pub enum ScenarioAction {
     },
     /// The simulated operator moves freely again.
     OperatorFree,
+    /// Start recording an episode (the scenario's task and prompt).
+    StartEpisode {
+        episode: EpisodeKind,
+        #[serde(default)]
+        dagger_round: u32,
+    },
+    /// Finish and keep the open episode, optionally labelled.
+    StopEpisode {
+        #[serde(default)]
+        outcome: Option<Outcome>,
+    },
+    DiscardEpisode,
+    RerecordEpisode,
+    /// Label the last finished episode.
+    LabelEpisode {
+        outcome: Outcome,
+    },
 }
 
 /// Scripted policy faults, by name.
@@ -89,8 +115,21 @@ pub enum PolicyFaultKind {
 }
 
 impl ScenarioAction {
-    pub fn to_loop_command(&self) -> LoopCommand {
+    /// The loop command for this action in `scenario` (which supplies task and prompt).
+    pub fn to_loop_command(&self, scenario: &Scenario) -> LoopCommand {
         match self {
+            ScenarioAction::StartEpisode { episode, dagger_round } => LoopCommand::Episode(EpisodeAction::Start {
+                kind: *episode,
+                task: scenario.task.clone(),
+                prompt: scenario.prompt.clone(),
+                dagger_round: *dagger_round,
+            }),
+            ScenarioAction::StopEpisode { outcome } => LoopCommand::Episode(EpisodeAction::Stop { outcome: *outcome }),
+            ScenarioAction::DiscardEpisode => LoopCommand::Episode(EpisodeAction::Discard),
+            ScenarioAction::RerecordEpisode => LoopCommand::Episode(EpisodeAction::Rerecord),
+            ScenarioAction::LabelEpisode { outcome } => {
+                LoopCommand::Episode(EpisodeAction::Label { outcome: *outcome })
+            }
             ScenarioAction::EngageTeleop => LoopCommand::Control(ControlRequest::EngageTeleop),
             ScenarioAction::StartPolicy => LoopCommand::Control(ControlRequest::StartPolicy),
             ScenarioAction::Hold => LoopCommand::Control(ControlRequest::Hold),
@@ -127,7 +166,19 @@ impl ScenarioAction {
 impl Scenario {
     /// The loop command that hands the robot to the operator.
     pub fn engage_teleop_command() -> LoopCommand {
-        ScenarioAction::EngageTeleop.to_loop_command()
+        LoopCommand::Control(ControlRequest::EngageTeleop)
+    }
+
+    /// Whether any event records episodes.
+    pub fn records_episodes(&self) -> bool {
+        self.events.iter().any(|e| {
+            matches!(
+                e.action,
+                ScenarioAction::StartEpisode { .. }
+                    | ScenarioAction::StopEpisode { .. }
+                    | ScenarioAction::RerecordEpisode
+            )
+        })
     }
 
     pub fn load(file: &Path) -> Result<Scenario, ConfigError> {

@@ -57,6 +57,8 @@ pub struct RunSummary {
     pub takeovers: Vec<TakeoverRecord>,
     /// FNV-1a 64 of the executed commands' little-endian bytes, in order.
     pub command_fingerprint: String,
+    /// Episodes recorded during the run.
+    pub recordings: Vec<crate::record::EpisodeSummary>,
 }
 
 /// Collects a [`RunSummary`] (and optionally the raw executed-command log) from ticks.
@@ -118,7 +120,10 @@ impl TickObserver for SummaryObserver {
                 EventKind::Takeover { aligned, max_error_rad, .. } => {
                     s.takeovers.push(TakeoverRecord { t_s, aligned: *aligned, max_error_rad: *max_error_rad })
                 }
-                EventKind::PolicyRequested { .. } | EventKind::RollbackReached { .. } | EventKind::BlendComplete => {}
+                EventKind::PolicyRequested { .. }
+                | EventKind::RollbackReached { .. }
+                | EventKind::BlendComplete
+                | EventKind::Requested { .. } => {}
             }
         }
         let Some(frame) = &report.output.frame else {

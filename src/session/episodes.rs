@@ -1,0 +1,295 @@
+//! Episodes: start, stop (keep), discard, re-record and label, recorded through the MCAP
+//! [`Recorder`]. The same [`EpisodeRecorder`] serves the GUI and headless scenarios.
+//!
+//! Every tick it hands frames, events, device samples, camera frames and policy chunks to the
+//! recorder, which never blocks. Episode actions that touch the disk (opening, finishing, fsync)
+//! run inline on the virtual clock, where simulated time simply waits, and on a named worker thread
+//! on the real clock, so the control loop never waits on the disk.
+
+use super::control_loop::{TickObserver, TickReport};
+use crate::control::{AlarmSource, ChunkReply, EventKind};
+use crate::layout::JointVector;
+use crate::record::{
+    Backpressure, Disposition, EpisodeKind, EpisodeMeta, EpisodeSummary, Outcome, RecordMessage, Recorder, label,
+    reclassify,
+};
+use crossbeam_channel::{Receiver, Sender};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+/// An operator action on episodes (a key in the GUI, an event in a headless scenario).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EpisodeAction {
+    Start {
+        kind: EpisodeKind,
+        task: String,
+        prompt: String,
+        dagger_round: u32,
+    },
+    /// Finish and keep the open episode, optionally labelled at once.
+    Stop {
+        outcome: Option<Outcome>,
+    },
+    Discard,
+    /// Discard the open episode and start a new one with the same settings.
+    Rerecord,
+    /// Label the last closed episode (writes only the session index).
+    Label {
+        outcome: Outcome,
+    },
+}
+
+/// Identifiers written into every episode's metadata.
+#[derive(Clone, Debug, Default)]
+pub struct EpisodeDefaults {
+    pub rig: String,
+    pub calibration_id: String,
+    pub policy_id: String,
+    pub codec_id: String,
+}
+
+/// State shared by the control-thread side and the worker.
+#[derive(Default)]
+struct Book {
+    open: Option<(u32, EpisodeMeta)>,
+    last_closed: Option<u32>,
+    summaries: Vec<EpisodeSummary>,
+    alarms: Vec<(AlarmSource, Option<String>)>,
+}
+
+struct Shared {
+    recorder: Arc<Recorder>,
+    defaults: EpisodeDefaults,
+    book: Mutex<Book>,
+    /// The open episode saw a DAgger takeover (a policy episode then becomes a correction).
+    takeover: AtomicBool,
+}
+
+impl Shared {
+    fn book(&self) -> std::sync::MutexGuard<'_, Book> {
+        self.book.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn fail(&self, what: &str, e: impl std::fmt::Display) {
+        tracing::error!("episode {what}: {e}");
+        self.book().alarms.push((AlarmSource::Recorder, Some(format!("episode {what} failed: {e}"))));
+    }
+
+    fn begin(&self, meta: EpisodeMeta) {
+        self.takeover.store(false, Ordering::SeqCst);
+        match self.recorder.begin_episode(meta.clone()) {
+            Ok(index) => self.book().open = Some((index, meta)),
+            Err(e) => self.fail("start", e),
+        }
+    }
+
+    fn finish(&self, disposition: Disposition) {
+        let Some((index, meta)) = self.book().open.take() else { return };
+        match self.recorder.end_episode(disposition) {
+            Ok(summary) => {
+                if matches!(disposition, Disposition::Keep(_)) {
+                    if meta.kind == EpisodeKind::Policy
+                        && self.takeover.load(Ordering::SeqCst)
+                        && let Err(e) = reclassify(self.recorder.session_dir(), index, EpisodeKind::Correction)
+                    {
+                        self.fail("reclassify", e);
+                    }
+                    self.book().last_closed = Some(index);
+                }
+                self.book().summaries.push(summary);
+            }
+            Err(e) => self.fail("finish", e),
+        }
+    }
+
+    /// Carry out one action; may block on the disk.
+    fn execute(&self, action: EpisodeAction, now_ns: u64) {
+        match action {
+            EpisodeAction::Start { kind, task, prompt, dagger_round } => {
+                self.finish(Disposition::Keep(Outcome::Unlabelled));
+                let mut meta = EpisodeMeta::new(kind, &task, &prompt, now_ns);
+                meta.dagger_round = dagger_round;
+                meta.rig = self.defaults.rig.clone();
+                meta.calibration_id = self.defaults.calibration_id.clone();
+                meta.policy_id = self.defaults.policy_id.clone();
+                meta.codec_id = self.defaults.codec_id.clone();
+                self.begin(meta);
+            }
+            EpisodeAction::Stop { outcome } => self.finish(Disposition::Keep(outcome.unwrap_or(Outcome::Unlabelled))),
+            EpisodeAction::Discard => self.finish(Disposition::Discard),
+            EpisodeAction::Rerecord => {
+                let meta = self.book().open.as_ref().map(|(_, m)| m.clone());
+                self.finish(Disposition::Discard);
+                if let Some(mut meta) = meta {
+                    meta.start_time_ns = now_ns;
+                    self.begin(meta);
+                }
+            }
+            EpisodeAction::Label { outcome } => {
+                let last = self.book().last_closed;
+                match last {
+                    Some(index) => {
+                        if let Err(e) = label(self.recorder.session_dir(), index, outcome) {
+                            self.fail("label", e);
+                        }
+                    }
+                    None => self.fail("label", "no closed episode to label"),
+                }
+            }
+        }
+    }
+}
+
+/// Records the open episode and carries out episode actions.
+pub struct EpisodeRecorder {
+    shared: Arc<Shared>,
+    worker: Option<Sender<(EpisodeAction, u64)>>,
+    /// Chunk-start states of outstanding policy requests, to record with their chunks.
+    request_q0: BTreeMap<u64, JointVector>,
+    refusing: bool,
+    /// Virtual clock: wait for queue room instead of refusing (see [`Recorder::wait_for_room`]).
+    wait_for_room: bool,
+}
+
+/// Longest a virtual-clock run waits for the recorder before a message is refused after all.
+const ROOM_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// A handle to read what the episodes came to.
+#[derive(Clone)]
+pub struct EpisodeLog(Arc<Shared>);
+
+impl EpisodeLog {
+    pub fn summaries(&self) -> Vec<EpisodeSummary> {
+        self.0.book().summaries.clone()
+    }
+
+    pub fn recorder(&self) -> &Arc<Recorder> {
+        &self.0.recorder
+    }
+
+    /// Finish whatever is open (kept, unlabelled), e.g. when a run ends.
+    pub fn close(&self) {
+        self.0.finish(Disposition::Keep(Outcome::Unlabelled));
+    }
+}
+
+impl EpisodeRecorder {
+    /// `threaded`: run disk work on a worker thread (real clock) instead of inline (virtual clock).
+    pub fn new(recorder: Recorder, defaults: EpisodeDefaults, threaded: bool) -> std::io::Result<(Self, EpisodeLog)> {
+        let shared = Arc::new(Shared {
+            recorder: Arc::new(recorder),
+            defaults,
+            book: Mutex::new(Book::default()),
+            takeover: AtomicBool::new(false),
+        });
+        let worker = if threaded {
+            let (tx, rx): (Sender<(EpisodeAction, u64)>, Receiver<(EpisodeAction, u64)>) =
+                crossbeam_channel::unbounded();
+            let s = shared.clone();
+            std::thread::Builder::new().name("episodes".into()).spawn(move || {
+                for (action, now_ns) in rx {
+                    s.execute(action, now_ns);
+                }
+            })?;
+            Some(tx)
+        } else {
+            None
+        };
+        let log = EpisodeLog(shared.clone());
+        let recorder =
+            EpisodeRecorder { shared, worker, request_q0: BTreeMap::new(), refusing: false, wait_for_room: !threaded };
+        Ok((recorder, log))
+    }
+
+    /// Carry out an episode action (queued to the worker on the real clock).
+    pub fn apply(&mut self, action: EpisodeAction, now_ns: u64) {
+        match &self.worker {
+            Some(tx) => {
+                if tx.send((action, now_ns)).is_err() {
+                    self.shared.fail("action", "the episode worker has stopped");
+                }
+            }
+            None => self.shared.execute(action, now_ns),
+        }
+    }
+
+    /// Alarms to raise or clear in the core this tick.
+    pub fn take_alarms(&mut self) -> Vec<(AlarmSource, Option<String>)> {
+        std::mem::take(&mut self.shared.book().alarms)
+    }
+
+    fn send(&mut self, msg: RecordMessage) {
+        if self.wait_for_room {
+            self.shared.recorder.wait_for_room(msg.queued_bytes(), ROOM_WAIT);
+        }
+        match self.shared.recorder.send(msg) {
+            Ok(()) => {
+                if self.refusing {
+                    self.refusing = false;
+                    self.shared.book().alarms.push((AlarmSource::Recorder, None));
+                }
+            }
+            Err(Backpressure::NotRecording { .. }) => {}
+            Err(e) => {
+                // Counted by the recorder; the operator is told once per run of refusals.
+                if !self.refusing {
+                    self.refusing = true;
+                    self.shared
+                        .book()
+                        .alarms
+                        .push((AlarmSource::Recorder, Some(format!("recorder refused data: {e:?}"))));
+                }
+            }
+        }
+    }
+}
+
+impl TickObserver for EpisodeRecorder {
+    fn observe(&mut self, report: &TickReport) {
+        let out = report.output;
+        if let Some(request) = &out.policy_request {
+            self.request_q0.insert(request.id, request.q0);
+        }
+        for e in &out.events {
+            if matches!(e.kind, EventKind::Takeover { .. }) {
+                self.shared.takeover.store(true, Ordering::SeqCst);
+            }
+        }
+        if let Some(ChunkReply::Chunk(chunk)) = report.policy_reply {
+            let q0 = self.request_q0.remove(&chunk.request_id).unwrap_or_default();
+            let latency_ms = out
+                .events
+                .iter()
+                .find_map(|e| match e.kind {
+                    EventKind::PolicyChunkStarted { request_id, latency_ms } if request_id == chunk.request_id => {
+                        Some(latency_ms)
+                    }
+                    _ => None,
+                })
+                .unwrap_or(f64::NAN);
+            self.send(RecordMessage::PolicyChunk { received_ns: report.now_ns, q0, chunk: chunk.clone(), latency_ms });
+        }
+        // Old requests never answered must not pile up.
+        while self.request_q0.len() > 16 {
+            self.request_q0.pop_first();
+        }
+        for (side, pose) in &report.new_trackers {
+            self.send(RecordMessage::Tracker { side: *side, pose: pose.clone() });
+        }
+        for (side, sample) in &report.new_gloves {
+            self.send(RecordMessage::Glove { side: *side, sample: sample.clone() });
+        }
+        for (name, image) in &report.new_images {
+            self.send(RecordMessage::Camera { name: name.clone(), image: image.clone() });
+        }
+        for e in &out.events {
+            self.send(RecordMessage::Event(e.clone()));
+        }
+        if let Some(frame) = &out.frame {
+            self.send(RecordMessage::Frame(frame.clone()));
+        }
+    }
+}

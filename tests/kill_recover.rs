@@ -1,0 +1,71 @@
+//! Crash safety: a headless recording child on the real clock (as at the robot) is killed with
+//! SIGKILL at a random moment, 20 times; `recover` must then give a valid file holding every frame
+//! except at most the last second.
+
+use dexloop::record::{read_frames, recover};
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Kill after this many progress lines (one per second of run time), plus a few milliseconds.
+fn kill_point(k: u64) -> (u64, u64) {
+    let h = k.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 33;
+    (2 + h % 3, h % 1000)
+}
+
+#[test]
+fn sigkill_then_recover_loses_at_most_the_last_second() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for k in 0..20u64 {
+        let dir = tempfile::tempdir().unwrap();
+        let mut child = Command::new(env!("CARGO_BIN_EXE_dexloop"))
+            .args(["headless", "--clock", "real", "--progress", "--scenario"])
+            .arg(root.join("tests/scenarios/kill_long.toml"))
+            .arg("--rig")
+            .arg(root.join("devices/sim.toml"))
+            .arg("--out")
+            .arg(dir.path())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let (lines_before_kill, extra_ms) = kill_point(k);
+        let stderr = BufReader::new(child.stderr.take().unwrap());
+        let mut last_tick = 0u64;
+        let mut seen = 0;
+        let started = Instant::now();
+        for line in stderr.lines() {
+            let line = line.unwrap();
+            if let Some(rest) = line.strip_prefix("progress tick=") {
+                last_tick = rest.split_whitespace().next().unwrap().parse().unwrap();
+                seen += 1;
+                if seen >= lines_before_kill {
+                    break;
+                }
+            }
+            assert!(started.elapsed() < Duration::from_secs(120), "child made no progress");
+        }
+        std::thread::sleep(Duration::from_millis(extra_ms));
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+
+        let partial = dir.path().join("kill_long/0000.mcap.partial");
+        assert!(partial.exists(), "run {k}: no partial file");
+        let report = recover(&partial).unwrap_or_else(|e| panic!("run {k}: recover failed: {e}"));
+        let frames = read_frames(&report.output).unwrap_or_else(|e| panic!("run {k}: recovered file unreadable: {e}"));
+        assert!(frames.windows(2).all(|w| w[1].tick == w[0].tick + 1), "run {k}: a hole in the recovered frames");
+        let last = frames.last().map(|f| f.tick).unwrap_or(0);
+        // The loop had produced at least `last_tick` frames; at most one second (30 frames) may be lost.
+        assert!(last + 30 >= last_tick, "run {k}: recovered up to tick {last}, child had reached {last_tick}");
+        if std::env::var("DEXLOOP_PY_CONFORMANCE").as_deref() == Ok("1") {
+            let ok = Command::new("python3")
+                .arg(root.join("tests/conformance/check_mcap.py"))
+                .arg(&report.output)
+                .status()
+                .unwrap()
+                .success();
+            assert!(ok, "run {k}: the official reader rejected the recovered file");
+        }
+    }
+}
