@@ -61,6 +61,11 @@ pub enum Command {
     },
     /// Feed a recorded episode back through the control core on the virtual clock and compare.
     Replay { path: PathBuf },
+    /// Training datasets from recordings.
+    Dataset {
+        #[command(subcommand)]
+        what: DatasetCommand,
+    },
     /// Label an episode of a session after it was closed (writes only the session index).
     Label {
         session_dir: PathBuf,
@@ -92,6 +97,21 @@ pub enum Command {
     /// Fit the glove calibration (flat, fist, spread) on the simulated operator and save it.
     Calibrate {
         /// Where to write the calibration (default: the rig's calibration file).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum DatasetCommand {
+    /// The training manifest of a DAgger round: supervision segments and alpha_new sampling weights.
+    Manifest {
+        /// Session folders (each with a session.json).
+        #[arg(long = "session-dir", required = true)]
+        sessions: Vec<PathBuf>,
+        #[arg(long)]
+        round: u32,
+        /// Where to write the manifest JSON (default: print it).
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -152,6 +172,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {
                 println!("{report}");
+            }
+            Ok(())
+        }
+        Some(Command::Dataset { what: DatasetCommand::Manifest { sessions, round, out } }) => {
+            let alpha_new = load_session(cli.session.as_deref())?.dagger.alpha_new;
+            let manifest = crate::dataset::manifest::build_manifest(sessions, *round, alpha_new)?;
+            match out {
+                Some(path) => crate::dataset::manifest::write_manifest(&manifest, path)?,
+                None => println!("{}", serde_json::to_string_pretty(&manifest)?),
             }
             Ok(())
         }

@@ -5,6 +5,7 @@ pub mod cli;
 pub mod clock;
 pub mod config;
 pub mod control;
+pub mod dataset;
 pub mod devices;
 pub mod experiment;
 pub mod layout;

@@ -63,6 +63,21 @@ fn session_lifecycle_index_resume_and_replay() {
     assert!(report.identical, "{report:?}");
     assert!(report.recorded_frames > 80);
 
+    // The round-1 manifest: the correction is supervision from its takeover on and makes up
+    // alpha_new = 0.5 of each batch; the policy rollout and the pre-takeover segments are excluded.
+    let manifest = dexloop::dataset::manifest::build_manifest(&[session_dir.clone()], 1, 0.5).unwrap();
+    let share = |i: u32| manifest.episodes.iter().find(|e| e.index == i).unwrap().batch_share;
+    assert!((share(5) - 0.5).abs() < 1e-9);
+    assert!((share(0) + share(4) - 0.5).abs() < 1e-9);
+    assert_eq!(share(1), 0.0);
+    let correction = manifest.episodes.iter().find(|e| e.index == 5).unwrap();
+    assert!(correction.rolled_back);
+    let last = correction.segments.last().unwrap();
+    assert_eq!(last.reason, "correction from takeover");
+    assert!(correction.segments.iter().any(|s| s.reason == "pre-takeover policy segment"));
+    let total: f64 = manifest.episodes.iter().map(|e| e.batch_share).sum();
+    assert!((total - 1.0).abs() < 1e-9);
+
     // A restart resumes the session: numbering continues and nothing is overwritten.
     let before = std::fs::read(session_dir.join("0005.mcap")).unwrap();
     record(dir.path());

@@ -1,0 +1,3 @@
+//! Training-data views of recordings: the DAgger round manifest.
+
+pub mod manifest;
