@@ -2,6 +2,7 @@
 
 use crate::clock::secs_to_ns;
 use crate::session::headless::{HeadlessOptions, load_session, run_headless};
+use crate::session::control_loop::LoopCommand;
 use crate::session::jitter::{JitterObserver, jitter_report};
 use crate::session::scenario::Scenario;
 use crate::session::station::{ClockKind, LoadedRig, Station, StationOptions};
@@ -138,6 +139,9 @@ pub enum BenchCommand {
         /// Keep the other core busy with a spinning thread while measuring.
         #[arg(long)]
         load: bool,
+        /// Record an episode (three cameras and every stream) to a temporary folder meanwhile.
+        #[arg(long)]
+        record: bool,
     },
 }
 
@@ -211,8 +215,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             println!("{}", serde_json::to_string_pretty(&summary)?);
             Ok(())
         }
-        Some(Command::Bench { what: BenchCommand::Jitter { seconds, load } }) => {
-            bench_jitter(&rig, cli.session.as_deref(), *seconds, *load)
+        Some(Command::Bench { what: BenchCommand::Jitter { seconds, load, record } }) => {
+            bench_jitter(&rig, cli.session.as_deref(), *seconds, *load, *record)
         }
         Some(Command::Calibrate { out }) => calibrate(&rig, out.as_deref()),
         Some(Command::Experiment { what: ExperimentCommand::Takeover { seeds, runs } }) => {
@@ -254,7 +258,7 @@ fn run_default(rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn bench_jitter(rig: &Path, session: Option<&Path>, seconds: f64, load: bool) -> anyhow::Result<()> {
+fn bench_jitter(rig: &Path, session: Option<&Path>, seconds: f64, load: bool, record: bool) -> anyhow::Result<()> {
     let loaded = LoadedRig::load(rig)?;
     let options = StationOptions {
         session: load_session(session)?,
@@ -268,6 +272,25 @@ fn bench_jitter(rig: &Path, session: Option<&Path>, seconds: f64, load: bool) ->
     let (observer, starts) = JitterObserver::new();
     station.control_loop.add_observer(Box::new(observer));
     station.control_loop.schedule(secs_to_ns(0.2), Scenario::engage_teleop_command());
+    let record_dir = std::env::temp_dir().join(format!("dexloop-jitter-{}", std::process::id()));
+    let episodes = if record {
+        use crate::record::{EpisodeKind, Recorder, RecorderOptions};
+        use crate::session::episodes::{EpisodeAction, EpisodeDefaults, EpisodeRecorder};
+        let options = RecorderOptions { clock: station.clock.clone(), ..RecorderOptions::default() };
+        let recorder = Recorder::start(&record_dir, "jitter", options)?;
+        let (episodes, log) = EpisodeRecorder::new(recorder, EpisodeDefaults::default(), true)?;
+        station.control_loop = station.control_loop.with_episodes(episodes);
+        let start = EpisodeAction::Start {
+            kind: EpisodeKind::Demonstration,
+            task: "jitter".into(),
+            prompt: String::new(),
+            dagger_round: 0,
+        };
+        station.control_loop.schedule(secs_to_ns(0.1), LoopCommand::Episode(start));
+        Some(log)
+    } else {
+        None
+    };
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let spinner = if load {
         let stop = stop.clone();
@@ -287,6 +310,13 @@ fn bench_jitter(rig: &Path, session: Option<&Path>, seconds: f64, load: bool) ->
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     if let Some(s) = spinner {
         s.join().map_err(|_| anyhow::anyhow!("the load thread panicked"))?;
+    }
+    if let Some(log) = episodes {
+        log.close();
+        for s in log.summaries() {
+            eprintln!("recorded {} frames, {} bytes, {} dropped", s.frames, s.bytes, s.dropped);
+        }
+        std::fs::remove_dir_all(&record_dir).ok();
     }
     let starts = starts.lock().map_err(|_| anyhow::anyhow!("jitter log poisoned"))?.clone();
     let report = jitter_report(&starts, start_ns, period_ns);
