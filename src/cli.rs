@@ -1,8 +1,8 @@
 //! The command line. `main.rs` only parses and dispatches here, so every command is a library call.
 
 use crate::clock::secs_to_ns;
-use crate::session::headless::{HeadlessOptions, load_session, run_headless};
 use crate::session::control_loop::LoopCommand;
+use crate::session::headless::{HeadlessOptions, load_session, run_headless};
 use crate::session::jitter::{JitterObserver, jitter_report};
 use crate::session::scenario::Scenario;
 use crate::session::station::{ClockKind, LoadedRig, Station, StationOptions};
@@ -82,6 +82,9 @@ pub enum Command {
         task: String,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// For `--task hold`: the share of episodes the reference policy gets right.
+        #[arg(long, default_value_t = 0.5)]
+        competence: f64,
     },
     /// Measure things that need a running loop.
     Bench {
@@ -160,7 +163,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     let rig = rig_path(&cli);
     match &cli.command {
         None => run_default(&rig, cli.session.as_deref()),
-        Some(Command::ServePolicy { port, task, seed }) => Ok(crate::policy::run_serve_policy(*port, task, *seed)?),
+        Some(Command::ServePolicy { port, task, seed, competence }) => {
+            Ok(crate::policy::run_serve_policy(*port, task, *seed, *competence)?)
+        }
         Some(Command::Inspect { path, json }) => {
             let report = crate::record::inspect(path)?;
             if *json {

@@ -12,6 +12,7 @@ pub mod actions;
 pub mod client;
 mod connection;
 pub mod fault_plan;
+pub mod marker_hold_policy;
 pub mod msgpack_numpy;
 pub mod protocol;
 pub mod scripted_policy;
@@ -29,16 +30,29 @@ pub use sim_policy::{HoldSimPolicy, InferOutput, SimPolicy};
 
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 
-/// `dexloop serve-policy`: serve the [`ScriptedSimPolicy`] for `task` on `127.0.0.1:port` with the
-/// default rig's observation keys, blocking until the process is interrupted (Ctrl-C).
-pub fn run_serve_policy(port: u16, task: &str, seed: u64) -> Result<(), ServeError> {
-    run_serve_policy_at(SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALHOST), port), task, seed)
+/// The sim policy for a task name: `hold` is the marker-holding task's reference policy with the
+/// given competence (success probability per episode); any other name gets the scripted motion.
+pub fn sim_policy_for(task: &str, seed: u64, competence: f64) -> Box<dyn SimPolicy> {
+    match task {
+        "hold" => Box::new(marker_hold_policy::MarkerHoldPolicy::new(
+            competence,
+            seed,
+            &crate::config::ChunkConfig::default(),
+            &crate::config::ControlConfig::default(),
+        )),
+        _ => Box::new(ScriptedSimPolicy::new(task, seed)),
+    }
+}
+
+/// `dexloop serve-policy`: serve the sim policy for `task` on `127.0.0.1:port` with the default
+/// rig's observation keys, blocking until the process is interrupted (Ctrl-C).
+pub fn run_serve_policy(port: u16, task: &str, seed: u64, competence: f64) -> Result<(), ServeError> {
+    run_serve_policy_at(SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALHOST), port), task, seed, competence)
 }
 
 /// Like [`run_serve_policy`] on any address (e.g. `0.0.0.0:8000` to serve another machine).
-pub fn run_serve_policy_at(addr: SocketAddr, task: &str, seed: u64) -> Result<(), ServeError> {
-    let policy = ScriptedSimPolicy::new(task, seed);
-    let handle = serve(addr, Box::new(policy), ServeOptions::default())?;
+pub fn run_serve_policy_at(addr: SocketAddr, task: &str, seed: u64, competence: f64) -> Result<(), ServeError> {
+    let handle = serve(addr, sim_policy_for(task, seed, competence), ServeOptions::default())?;
     tracing::info!(url = %handle.url(), task, seed, "serving the scripted sim policy until interrupted");
     handle.wait();
     Ok(())

@@ -106,21 +106,33 @@ impl HoldReferencePolicy {
 /// Frames over which a chunk closes the gap from `q0` to the reference (so chunks start at `q0`).
 const APPROACH_FRAMES: f64 = 10.0;
 
+/// The reference policy's chunk from `q0` at `t0_s` after the start: absolute commands for frames
+/// 1..=horizon that move the holding hand onto the (drifting) grip and keep everything else.
+pub fn reference_chunk(
+    spec: &HoldTaskSpec,
+    t0_s: f64,
+    q0: &JointVector,
+    horizon: usize,
+    period_s: f64,
+) -> Vec<JointVector> {
+    let hand = Block::hand(HOLD_SIDE).joint_range();
+    (1..=horizon)
+        .map(|k| {
+            let target = HoldTask::reference_hand(spec, t0_s + k as f64 * period_s);
+            let w = (k as f64 / APPROACH_FRAMES).min(1.0);
+            let mut q = *q0;
+            for j in 0..HAND_DOF {
+                q[hand.start + j] += w * (target[j] - q0[hand.start + j]);
+            }
+            q
+        })
+        .collect()
+}
+
 impl PolicySource for HoldReferencePolicy {
     fn request(&mut self, request: ChunkRequest) {
         let t0 = ns_to_secs(request.issued_ns.saturating_sub(self.origin_ns));
-        let hand = Block::hand(HOLD_SIDE).joint_range();
-        let frames = (1..=self.horizon)
-            .map(|k| {
-                let target = HoldTask::reference_hand(&self.spec, t0 + k as f64 * self.period_s);
-                let w = (k as f64 / APPROACH_FRAMES).min(1.0);
-                let mut q = request.q0;
-                for j in 0..HAND_DOF {
-                    q[hand.start + j] += w * (target[j] - request.q0[hand.start + j]);
-                }
-                q
-            })
-            .collect();
+        let frames = reference_chunk(&self.spec, t0, &request.q0, self.horizon, self.period_s);
         let chunk = PolicyChunk { request_id: request.id, frames, latent: None, rl_token: None, server_infer_ms: None };
         self.pending.push_back(ChunkReply::Chunk(chunk));
     }
