@@ -247,17 +247,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 fn run_default(rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
     let scenario = project_root().join("tests/scenarios/demo.toml");
     eprintln!("dexloop: no display console in this build; running the demo scenario {}", scenario.display());
-    let options = HeadlessOptions {
-        rig: rig.to_path_buf(),
-        session: session.map(Path::to_path_buf),
-        scenario,
-        clock: ClockKind::Virtual,
-        command_log: None,
-        policy_url: None,
-        out: None,
-        session_name: None,
-        progress: false,
-    };
+    let mut options = HeadlessOptions::new(rig.to_path_buf(), scenario);
+    options.session = session.map(Path::to_path_buf);
     let summary = run_headless(&options)?;
     println!("{}", serde_json::to_string_pretty(&summary)?);
     Ok(())

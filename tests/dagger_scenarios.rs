@@ -1,32 +1,12 @@
 //! DAgger scenarios on the simulated rig: rollback, alignment, takeover blend, and the faults that
 //! can hit them. Each must give defined, safe behaviour and a clear event.
 
+mod common;
+use common::run;
+
 use dexloop::control::{AlarmSource, ControlEvent, EventKind, Frame, Mode};
 use dexloop::layout::Block;
-use dexloop::session::collector::{Collected, FrameCollector};
-use dexloop::session::headless::{HeadlessOptions, run_headless_with};
-use dexloop::session::station::ClockKind;
-use dexloop::session::summary::RunSummary;
-use std::path::Path;
-
-fn run(scenario: &str) -> (RunSummary, Collected) {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let options = HeadlessOptions {
-        rig: root.join("devices/sim.toml"),
-        session: None,
-        scenario: root.join("tests/scenarios").join(scenario),
-        clock: ClockKind::Virtual,
-        command_log: None,
-        policy_url: None,
-        out: None,
-        session_name: None,
-        progress: false,
-    };
-    let (collector, collected) = FrameCollector::new();
-    let summary = run_headless_with(&options, vec![Box::new(collector)]).unwrap();
-    let c = collected.lock().unwrap().clone();
-    (summary, c)
-}
+use dexloop::session::collector::Collected;
 
 fn find<'a>(c: &'a Collected, pred: impl Fn(&EventKind) -> bool) -> Vec<&'a ControlEvent> {
     c.events.iter().filter(|e| pred(&e.kind)).collect()

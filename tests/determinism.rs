@@ -1,25 +1,12 @@
 //! The same scenario and seed give a byte-identical executed-command log, run after run.
 
-use dexloop::session::headless::{HeadlessOptions, run_headless};
-use dexloop::session::station::ClockKind;
-use std::path::{Path, PathBuf};
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()
-}
+mod common;
+use dexloop::session::headless::run_headless;
+use std::path::Path;
 
 fn run(scenario: &str, log: &Path) -> dexloop::session::summary::RunSummary {
-    let options = HeadlessOptions {
-        rig: root().join("devices/sim.toml"),
-        session: None,
-        scenario: root().join("tests/scenarios").join(scenario),
-        clock: ClockKind::Virtual,
-        command_log: Some(log.to_path_buf()),
-        policy_url: None,
-        out: None,
-        session_name: None,
-        progress: false,
-    };
+    let mut options = common::options(scenario);
+    options.command_log = Some(log.to_path_buf());
     run_headless(&options).unwrap()
 }
 

@@ -2,12 +2,10 @@
 //! about C of them succeed on the simulated marker-holding task, run through the real websocket,
 //! control core and sim robot.
 
+mod common;
 use dexloop::control::Frame;
 use dexloop::policy::{ServeOptions, serve, sim_policy_for};
-use dexloop::session::collector::FrameCollector;
-use dexloop::session::headless::{HeadlessOptions, run_headless_with};
 use dexloop::sim::hold_task::{HoldTask, HoldTaskSpec};
-use std::path::Path;
 
 fn held_to_the_end(frames: &[Frame]) -> bool {
     // The task's success criterion, applied to the robot's measured hand.
@@ -24,16 +22,13 @@ fn held_to_the_end(frames: &[Frame]) -> bool {
 fn competence_sets_the_success_rate() {
     let server =
         serve("127.0.0.1:0".parse().unwrap(), sim_policy_for("hold", 3, 0.5), ServeOptions::default()).unwrap();
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let episodes = 16;
     let mut successes = 0;
     for _ in 0..episodes {
-        let mut options =
-            HeadlessOptions::new(root.join("devices/sim.toml"), root.join("tests/scenarios/remote_policy.toml"));
+        let mut options = common::options("remote_policy.toml");
         options.policy_url = Some(server.url());
-        let (collector, collected) = FrameCollector::new();
-        run_headless_with(&options, vec![Box::new(collector)]).unwrap();
-        if held_to_the_end(&collected.lock().unwrap().frames) {
+        let (_, collected) = common::run_collected(&options);
+        if held_to_the_end(&collected.frames) {
             successes += 1;
         }
     }

@@ -63,6 +63,21 @@ fn session_lifecycle_index_resume_and_replay() {
     assert!(report.identical, "{report:?}");
     assert!(report.recorded_frames > 80);
 
+    // The correction's DAgger events are in the recording, as Foxglove log lines.
+    let mut names = Vec::new();
+    dexloop::record::reader::for_each_message(&session_dir.join("0005.mcap"), |m| {
+        if m.topic == "/events" {
+            let log: serde_json::Value = serde_json::from_slice(m.data).unwrap();
+            names.push(log["name"].as_str().unwrap().to_string());
+        }
+        Ok(())
+    })
+    .unwrap();
+    for needed in ["control.rollback_started", "control.rollback_reached", "control.takeover", "control.blend_complete"]
+    {
+        assert!(names.iter().any(|n| n == needed), "{needed} missing from the recording: {names:?}");
+    }
+
     // The round-1 manifest: the correction is supervision from its takeover on and makes up
     // alpha_new = 0.5 of each batch; the policy rollout and the pre-takeover segments are excluded.
     let manifest = dexloop::dataset::manifest::build_manifest(&[session_dir.clone()], 1, 0.5).unwrap();

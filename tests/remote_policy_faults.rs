@@ -3,13 +3,10 @@
 //! and a hang. Each gives a hold, an alarm and a recorded fault; nothing bad is executed; chunks
 //! flow again afterwards (the client reconnects after the dropped connection).
 
+mod common;
 use dexloop::control::{AlarmSource, EventKind};
 use dexloop::policy::{FaultPlan, InjectedFault, ScriptedSimPolicy, ServeOptions, serve};
-use dexloop::session::collector::FrameCollector;
-use dexloop::session::headless::{HeadlessOptions, run_headless_with};
-use dexloop::session::station::ClockKind;
 use std::net::SocketAddr;
-use std::path::Path;
 use std::time::Duration;
 
 #[test]
@@ -25,21 +22,10 @@ fn remote_faults_hold_alarm_and_recover() {
     let addr: SocketAddr = "127.0.0.1:0".parse().unwrap();
     let server = serve(addr, Box::new(ScriptedSimPolicy::new("hold", 1)), options).unwrap();
 
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let headless = HeadlessOptions {
-        rig: root.join("devices/sim.toml"),
-        session: None,
-        scenario: root.join("tests/scenarios/remote_policy.toml"),
-        clock: ClockKind::Virtual,
-        command_log: None,
-        policy_url: Some(server.url()),
-        out: None,
-        session_name: None,
-        progress: false,
-    };
-    let (collector, collected) = FrameCollector::new();
-    let summary = run_headless_with(&headless, vec![Box::new(collector)]).unwrap();
-    let c = collected.lock().unwrap();
+    let mut headless = common::options("remote_policy.toml");
+    headless.policy_url = Some(server.url());
+    let (summary, c) = common::run_collected(&headless);
+
     let faults: Vec<&str> = c
         .events
         .iter()

@@ -1,32 +1,12 @@
 //! Scenario tests of the foundation: dropouts in teleop, policy faults, robot faults and e-stops.
 //! Each must give a hold plus an alarm, and control must resume without a jump.
 
+mod common;
+use common::run;
+
 use dexloop::control::{AlarmSource, EventKind, Frame, Mode};
 use dexloop::layout::{Block, Side};
-use dexloop::session::collector::{Collected, FrameCollector};
-use dexloop::session::headless::{HeadlessOptions, run_headless_with};
-use dexloop::session::station::ClockKind;
-use dexloop::session::summary::RunSummary;
-use std::path::Path;
-
-fn run(scenario: &str) -> (RunSummary, Collected) {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let options = HeadlessOptions {
-        rig: root.join("devices/sim.toml"),
-        session: None,
-        scenario: root.join("tests/scenarios").join(scenario),
-        clock: ClockKind::Virtual,
-        command_log: None,
-        policy_url: None,
-        out: None,
-        session_name: None,
-        progress: false,
-    };
-    let (collector, collected) = FrameCollector::new();
-    let summary = run_headless_with(&options, vec![Box::new(collector)]).unwrap();
-    let collected = collected.lock().unwrap().clone();
-    (summary, collected)
-}
+use dexloop::session::collector::Collected;
 
 fn t_of(frames: &[Frame], frame: &Frame) -> f64 {
     (frame.time_ns - frames[0].time_ns) as f64 * 1e-9
