@@ -61,7 +61,7 @@ fn sigkill_then_recover_loses_at_most_the_last_second() {
         if std::env::var("DEXLOOP_PY_CONFORMANCE").as_deref() == Ok("1") {
             let ok = Command::new("python3")
                 .arg(root.join("tests/conformance/check_mcap.py"))
-                .arg(&report.output)
+                .arg(dir.path().join("kill_long"))
                 .status()
                 .unwrap()
                 .success();
