@@ -166,24 +166,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Command::ServePolicy { port, task, seed, competence }) => {
             Ok(crate::policy::run_serve_policy(*port, task, *seed, *competence)?)
         }
-        Some(Command::Inspect { path, json }) => {
-            let report = crate::record::inspect(path)?;
-            if *json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
-            } else {
-                println!("{report}");
-            }
-            Ok(())
-        }
-        Some(Command::Recover { path, json }) => {
-            let report = crate::record::recover(path)?;
-            if *json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
-            } else {
-                println!("{report}");
-            }
-            Ok(())
-        }
+        Some(Command::Inspect { path, json }) => print_report(&crate::record::inspect(path)?, *json),
+        Some(Command::Recover { path, json }) => print_report(&crate::record::recover(path)?, *json),
         Some(Command::Dataset { what: DatasetCommand::Manifest { sessions, round, out } }) => {
             let alpha_new = load_session(cli.session.as_deref())?.dagger.alpha_new;
             let manifest = crate::dataset::manifest::build_manifest(sessions, *round, alpha_new)?;
@@ -353,4 +337,14 @@ fn parse_outcome(s: &str) -> Result<crate::record::Outcome, String> {
         }
         Some(o) => Ok(o),
     }
+}
+
+/// Print a report as text, or as JSON with `--json`.
+fn print_report<R: std::fmt::Display + serde::Serialize>(report: &R, json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(report)?);
+    } else {
+        println!("{report}");
+    }
+    Ok(())
 }

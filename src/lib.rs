@@ -10,6 +10,7 @@ pub mod devices;
 pub mod experiment;
 pub mod layout;
 pub mod policy;
+pub mod realtime;
 pub mod record;
 pub mod retarget;
 pub mod session;

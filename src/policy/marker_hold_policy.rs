@@ -2,7 +2,7 @@
 //! competence: each episode (one client connection) the grip drifts open with probability
 //! `1 - competence`, so about `competence` of the episodes succeed.
 
-use super::protocol::{ActionFrame, ActionSpace, DEFAULT_RL_TOKEN_DIM, Observation, ServerMetadata};
+use super::protocol::{DEFAULT_RL_TOKEN_DIM, Observation, ServerMetadata};
 use super::sim_policy::{InferOutput, SimPolicy};
 use crate::config::{ChunkConfig, ControlConfig};
 use crate::layout::{JOINT_DIM, JointVector};
@@ -46,16 +46,10 @@ impl MarkerHoldPolicy {
 
 impl SimPolicy for MarkerHoldPolicy {
     fn metadata(&self) -> ServerMetadata {
-        let mut other = serde_json::Map::new();
-        other.insert("policy".into(), "sim-marker-hold".into());
-        other.insert("competence".into(), self.competence.into());
-        ServerMetadata {
-            action_space: Some(ActionSpace::Raw),
-            action_frame: Some(ActionFrame::RelativeToQ0),
-            action_horizon: Some(self.horizon),
-            rl_token_dim: Some(DEFAULT_RL_TOKEN_DIM),
-            other,
-        }
+        ServerMetadata::raw_relative(
+            self.horizon,
+            &[("policy", "sim-marker-hold".into()), ("competence", self.competence.into())],
+        )
     }
 
     fn on_connect(&mut self) {

@@ -135,6 +135,20 @@ pub struct ServerMetadata {
 }
 
 impl ServerMetadata {
+    /// What our sim servers announce: raw H x 54 actions relative to q0, an RL token, and the given
+    /// extra keys (policy name, task, ...).
+    pub fn raw_relative(horizon: usize, extra: &[(&str, serde_json::Value)]) -> ServerMetadata {
+        ServerMetadata {
+            action_space: Some(ActionSpace::Raw),
+            action_frame: Some(ActionFrame::RelativeToQ0),
+            action_horizon: Some(horizon),
+            rl_token_dim: Some(DEFAULT_RL_TOKEN_DIM),
+            other: extra.iter().map(|(k, v)| (k.to_string(), v.clone())).collect(),
+        }
+    }
+}
+
+impl ServerMetadata {
     /// Parse a metadata frame.
     pub fn decode(bytes: &[u8]) -> Result<ServerMetadata, ProtocolError> {
         let value = msgpack_numpy::unpack(bytes)?;

@@ -7,7 +7,7 @@
 //! again, and the arms settle halfway back. Each action row is `target(s_t) - q0`, so chunks
 //! correct whatever tracking error the robot has.
 
-use super::protocol::{ActionFrame, ActionSpace, DEFAULT_RL_TOKEN_DIM, Observation, ServerMetadata};
+use super::protocol::{DEFAULT_RL_TOKEN_DIM, Observation, ServerMetadata};
 use super::sim_policy::{InferOutput, SimPolicy};
 use crate::config::{ChunkConfig, ControlConfig};
 use crate::layout::{ARM_DOF, Block, JOINT_DIM, JOINTS_PER_FINGER, Side, finger_of, wuji_hand_limits};
@@ -144,17 +144,10 @@ impl ScriptedSimPolicy {
 
 impl SimPolicy for ScriptedSimPolicy {
     fn metadata(&self) -> ServerMetadata {
-        let mut other = serde_json::Map::new();
-        other.insert("policy".into(), "scripted".into());
-        other.insert("task".into(), self.task.clone().into());
-        other.insert("seed".into(), self.seed.into());
-        ServerMetadata {
-            action_space: Some(ActionSpace::Raw),
-            action_frame: Some(ActionFrame::RelativeToQ0),
-            action_horizon: Some(self.horizon),
-            rl_token_dim: Some(DEFAULT_RL_TOKEN_DIM),
-            other,
-        }
+        ServerMetadata::raw_relative(
+            self.horizon,
+            &[("policy", "scripted".into()), ("task", self.task.clone().into()), ("seed", self.seed.into())],
+        )
     }
 
     fn on_connect(&mut self) {

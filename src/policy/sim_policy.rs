@@ -1,7 +1,7 @@
 //! What the simulated policy server runs: the [`SimPolicy`] trait and the trivial [`HoldSimPolicy`].
 //! Task-aware sim policies implement the same trait; the server does not care which one it serves.
 
-use super::protocol::{ActionFrame, ActionSpace, DEFAULT_RL_TOKEN_DIM, Observation, ServerMetadata};
+use super::protocol::{Observation, ServerMetadata};
 use crate::config::ChunkConfig;
 use crate::layout::JOINT_DIM;
 
@@ -41,15 +41,7 @@ impl HoldSimPolicy {
 
 impl SimPolicy for HoldSimPolicy {
     fn metadata(&self) -> ServerMetadata {
-        let mut other = serde_json::Map::new();
-        other.insert("policy".into(), "hold".into());
-        ServerMetadata {
-            action_space: Some(ActionSpace::Raw),
-            action_frame: Some(ActionFrame::RelativeToQ0),
-            action_horizon: Some(self.horizon),
-            rl_token_dim: Some(DEFAULT_RL_TOKEN_DIM),
-            other,
-        }
+        ServerMetadata::raw_relative(self.horizon, &[("policy", "hold".into())])
     }
 
     fn infer(&mut self, _obs: &Observation) -> Result<InferOutput, String> {

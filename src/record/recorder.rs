@@ -170,6 +170,7 @@ impl Recorder {
     /// Open (or create) `<root>/<session>` and its index, and start the `recorder` thread.
     /// Episode numbering resumes after every number the index or the directory already uses.
     pub fn start(root: &Path, session: &str, options: RecorderOptions) -> Result<Recorder, RecordError> {
+        let real_time = !options.clock.is_virtual();
         validate_name("session", session)?;
         let session_dir = root.join(session);
         std::fs::create_dir_all(&session_dir)
@@ -205,7 +206,12 @@ impl Recorder {
         };
         let thread = std::thread::Builder::new()
             .name("recorder".to_string())
-            .spawn(move || worker.run(rx))
+            .spawn(move || {
+                if real_time {
+                    crate::realtime::raise_current_thread(crate::realtime::RECORDER_PRIORITY);
+                }
+                worker.run(rx)
+            })
             .map_err(|e| RecordError::io(&session_dir, "spawn the recorder thread", e))?;
         Ok(Recorder { shared, tx, thread: Some(thread), session_dir, leftover_partials })
     }

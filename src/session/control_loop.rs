@@ -338,7 +338,7 @@ impl ControlLoop {
     pub fn spawn(mut self, duration_ns: Option<u64>) -> std::io::Result<std::thread::JoinHandle<ControlLoop>> {
         std::thread::Builder::new().name("control".into()).spawn(move || {
             if !self.clock.is_virtual() {
-                super::realtime::raise_current_thread();
+                crate::realtime::raise_current_thread(crate::realtime::CONTROL_PRIORITY);
             }
             self.run_for(duration_ns);
             self

@@ -8,7 +8,6 @@ pub mod control_loop;
 pub mod episodes;
 pub mod headless;
 pub mod jitter;
-pub mod realtime;
 pub mod replay;
 pub mod rig;
 pub mod scenario;

@@ -8,3 +8,26 @@ pub mod noise;
 pub mod operator;
 pub mod robot;
 pub mod scripted_policy;
+
+use std::sync::{Arc, Mutex};
+
+/// A simulated device shared between the views the rig needs of it (trackers and gloves of one
+/// operator) and the scenario that injects its faults.
+pub struct Shared<T>(Arc<Mutex<T>>);
+
+impl<T> Clone for Shared<T> {
+    fn clone(&self) -> Self {
+        Shared(Arc::clone(&self.0))
+    }
+}
+
+impl<T> Shared<T> {
+    pub fn new(device: T) -> Self {
+        Shared(Arc::new(Mutex::new(device)))
+    }
+
+    /// Run `f` on the device; a poisoned lock still gives the device (its state stays usable).
+    pub fn with<R>(&self, f: impl FnOnce(&mut T) -> R) -> R {
+        f(&mut self.0.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+}

@@ -15,7 +15,6 @@ use crate::layout::{FINGERS, HAND_DOF, JOINTS_PER_FINGER, Side, wuji_hand_limits
 use crate::retarget::glove::{CalibrationPose, pose_targets};
 use nalgebra::{UnitQuaternion, Vector3};
 use std::f64::consts::TAU;
-use std::sync::{Arc, Mutex};
 
 /// Which simulated device a dropout hits.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -297,20 +296,8 @@ pub fn synergy_posture(closure: f64, spread: f64, opposition: f64) -> [f64; HAND
     q
 }
 
-/// A handle to one operator shared by its tracker and glove views and by the scenario runner.
-#[derive(Clone)]
-pub struct SharedOperator(pub Arc<Mutex<SimOperator>>);
-
-impl SharedOperator {
-    pub fn new(op: SimOperator) -> Self {
-        SharedOperator(Arc::new(Mutex::new(op)))
-    }
-
-    pub fn with<R>(&self, f: impl FnOnce(&mut SimOperator) -> R) -> R {
-        let mut guard = self.0.lock().unwrap_or_else(|p| p.into_inner());
-        f(&mut guard)
-    }
-}
+/// One operator shared by its tracker and glove views and by the scenario runner.
+pub type SharedOperator = super::Shared<SimOperator>;
 
 impl WristTrackers for SharedOperator {
     fn latest(&mut self, side: Side, now_ns: u64) -> Option<Stamped<TrackerPose>> {

@@ -6,7 +6,6 @@ use crate::clock::{NS_PER_S, ns_to_secs};
 use crate::config::SimRobotConfig;
 use crate::devices::{Robot, RobotState, Stamped};
 use crate::layout::{JOINT_DIM, JointLimits, JointVector};
-use std::sync::{Arc, Mutex};
 
 const STREAM_STATE_NOISE: u64 = 31;
 
@@ -103,20 +102,8 @@ impl Robot for SimRobot {
     }
 }
 
-/// A handle to one simulated robot shared by the control loop, the cameras and the scenario.
-#[derive(Clone)]
-pub struct SharedRobot(pub Arc<Mutex<SimRobot>>);
-
-impl SharedRobot {
-    pub fn new(robot: SimRobot) -> Self {
-        SharedRobot(Arc::new(Mutex::new(robot)))
-    }
-
-    pub fn with<R>(&self, f: impl FnOnce(&mut SimRobot) -> R) -> R {
-        let mut guard = self.0.lock().unwrap_or_else(|p| p.into_inner());
-        f(&mut guard)
-    }
-}
+/// One simulated robot shared by the control loop and the scenario.
+pub type SharedRobot = super::Shared<SimRobot>;
 
 impl Robot for SharedRobot {
     fn state(&mut self, now_ns: u64) -> Option<Stamped<RobotState>> {
