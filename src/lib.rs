@@ -3,6 +3,8 @@
 
 pub mod cli;
 pub mod clock;
+#[cfg(feature = "codec")]
+pub mod codec;
 pub mod config;
 pub mod control;
 pub mod devices;

@@ -14,6 +14,7 @@ pub struct SessionConfig {
     pub safety: SafetyConfig,
     pub policy: PolicyTimingConfig,
     pub dagger: DaggerConfig,
+    pub codec: CodecConfig,
 }
 
 /// The control loop.
@@ -133,6 +134,174 @@ impl Default for DaggerConfig {
     }
 }
 
+/// The hand-action codec (paper Step 1, appendix "Hand-action codec" and Table model_zoo (a)).
+/// The chunk length is [`ChunkConfig::horizon`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CodecConfig {
+    /// Transformer width d.
+    pub d_model: usize,
+    /// Transformer blocks per encoder and per decoder.
+    pub layers: usize,
+    /// Attention heads.
+    pub heads: usize,
+    /// MLP hidden width as a multiple of `d_model`.
+    pub mlp_ratio: usize,
+    /// Latent width per hand and frame (9 in the paper; the 32-D policy interface needs exactly 9).
+    pub latent_dim: usize,
+    /// Huber threshold tau (standardized units).
+    pub huber_tau: f64,
+    /// Weights lambda_k of the 0th, 1st and 2nd temporal differences.
+    pub diff_weights: [f64; 3],
+    /// Joint weight per finger, thumb first.
+    pub finger_weights: [f64; 5],
+    /// Steps with KL weight 0 before the ramp starts.
+    pub kl_zero_steps: usize,
+    /// Steps of the linear ramp to `kl_weight`.
+    pub kl_ramp_steps: usize,
+    /// Final KL weight beta_KL.
+    pub kl_weight: f64,
+    /// AdamW peak learning rate (cosine decay to 0 over `steps`).
+    pub learning_rate: f64,
+    /// AdamW decoupled weight decay.
+    pub weight_decay: f64,
+    /// Chunks per training step. The paper uses 4096 on accelerators; 256 keeps a CPU step short.
+    pub batch_size: usize,
+    /// Optimizer steps (paper: 30 k).
+    pub steps: usize,
+    /// Share of episodes held out for validation (episode-level split).
+    pub val_fraction: f64,
+    /// Seed of the episode split.
+    pub split_seed: u64,
+    /// Seed of weight initialisation, batch sampling and posterior noise.
+    pub train_seed: u64,
+    /// Validate (and maybe checkpoint) every this many steps.
+    pub eval_every: usize,
+    /// Frames between the starts of consecutive training windows.
+    pub window_stride: usize,
+    /// Percentile of |mu| per latent dimension that becomes the latent envelope b^z.
+    pub envelope_percentile: f64,
+    /// Components of the Frame PCA baseline (the same width as the latent).
+    pub pca_components: usize,
+    /// Latent widths of the evaluation sweep.
+    pub sweep_widths: Vec<usize>,
+}
+
+impl Default for CodecConfig {
+    fn default() -> Self {
+        CodecConfig {
+            d_model: 128,
+            layers: 3,
+            heads: 4,
+            mlp_ratio: 2,
+            latent_dim: crate::layout::HAND_LATENT_DIM,
+            huber_tau: 1.0,
+            diff_weights: [1.0, 0.2, 0.05],
+            finger_weights: [1.0, 1.0, 1.0, 0.5, 0.5],
+            kl_zero_steps: 4000,
+            kl_ramp_steps: 4000,
+            kl_weight: 3e-4,
+            learning_rate: 3e-4,
+            weight_decay: 1e-4,
+            batch_size: 256,
+            steps: 30_000,
+            val_fraction: 0.1,
+            split_seed: 0,
+            train_seed: 0,
+            eval_every: 500,
+            window_stride: 4,
+            envelope_percentile: 99.5,
+            pca_components: crate::layout::HAND_LATENT_DIM,
+            sweep_widths: vec![6, 9, 12],
+        }
+    }
+}
+
+impl CodecConfig {
+    /// Check the values; `file` only names the source in the error.
+    pub fn validate(&self, file: &Path) -> Result<(), ConfigError> {
+        ensure(self.d_model >= 8, file, "codec.d_model", "must be >= 8")?;
+        ensure(self.layers >= 1, file, "codec.layers", "must be >= 1")?;
+        ensure(
+            self.heads >= 1 && self.d_model % self.heads == 0,
+            file,
+            "codec.heads",
+            "must be >= 1 and divide codec.d_model",
+        )?;
+        ensure(self.mlp_ratio >= 1, file, "codec.mlp_ratio", "must be >= 1")?;
+        ensure(
+            (1..=crate::layout::HAND_DOF).contains(&self.latent_dim),
+            file,
+            "codec.latent_dim",
+            "must be between 1 and 20",
+        )?;
+        ensure(positive(self.huber_tau), file, "codec.huber_tau", "must be > 0")?;
+        ensure(
+            self.diff_weights.iter().all(|w| w.is_finite() && *w >= 0.0) && self.diff_weights[0] > 0.0,
+            file,
+            "codec.diff_weights",
+            "must be finite, >= 0, with the 0th > 0",
+        )?;
+        ensure(self.finger_weights.iter().all(|w| positive(*w)), file, "codec.finger_weights", "must all be > 0")?;
+        ensure(
+            self.kl_weight.is_finite() && self.kl_weight >= 0.0,
+            file,
+            "codec.kl_weight",
+            "must be finite and >= 0",
+        )?;
+        ensure(positive(self.learning_rate), file, "codec.learning_rate", "must be > 0")?;
+        ensure(
+            self.weight_decay.is_finite() && self.weight_decay >= 0.0,
+            file,
+            "codec.weight_decay",
+            "must be finite and >= 0",
+        )?;
+        ensure(self.batch_size >= 1, file, "codec.batch_size", "must be >= 1")?;
+        ensure(self.steps >= 1, file, "codec.steps", "must be >= 1")?;
+        ensure(self.val_fraction > 0.0 && self.val_fraction < 1.0, file, "codec.val_fraction", "must be in (0, 1)")?;
+        ensure(self.eval_every >= 1, file, "codec.eval_every", "must be >= 1")?;
+        ensure(self.window_stride >= 1, file, "codec.window_stride", "must be >= 1")?;
+        ensure(
+            self.envelope_percentile > 50.0 && self.envelope_percentile <= 100.0,
+            file,
+            "codec.envelope_percentile",
+            "must be in (50, 100]",
+        )?;
+        ensure(
+            (1..=crate::layout::HAND_DOF).contains(&self.pca_components),
+            file,
+            "codec.pca_components",
+            "must be between 1 and 20",
+        )?;
+        ensure(
+            !self.sweep_widths.is_empty()
+                && self.sweep_widths.iter().all(|w| (1..=crate::layout::HAND_DOF).contains(w)),
+            file,
+            "codec.sweep_widths",
+            "must be non-empty, each between 1 and 20",
+        )?;
+        Ok(())
+    }
+
+    /// KL weight beta_KL at optimizer step `step` (0-based): zero, then a linear ramp, then flat.
+    pub fn kl_beta(&self, step: usize) -> f64 {
+        if step < self.kl_zero_steps {
+            0.0
+        } else if self.kl_ramp_steps == 0 {
+            self.kl_weight
+        } else {
+            let ramp = (step - self.kl_zero_steps) as f64 / self.kl_ramp_steps as f64;
+            self.kl_weight * ramp.min(1.0)
+        }
+    }
+
+    /// Cosine-decayed learning rate at `step` (0-based) of `steps`.
+    pub fn learning_rate_at(&self, step: usize, steps: usize) -> f64 {
+        let progress = step as f64 / steps.max(1) as f64;
+        0.5 * self.learning_rate * (1.0 + (std::f64::consts::PI * progress.min(1.0)).cos())
+    }
+}
+
 fn positive(v: f64) -> bool {
     v.is_finite() && v > 0.0
 }
@@ -166,6 +335,7 @@ impl Validate for SessionConfig {
         ensure(positive(d.blend_s), file, "dagger.blend_s", "must be > 0")?;
         ensure(positive(d.align_threshold_rad), file, "dagger.align_threshold_rad", "must be > 0")?;
         ensure((0.0..=1.0).contains(&d.alpha_new), file, "dagger.alpha_new", "must be in [0, 1]")?;
+        self.codec.validate(file)?;
         Ok(())
     }
 }

@@ -1,0 +1,156 @@
+//! The model card (`card.json` beside the weights): architecture, per-hand standardization, the
+//! latent envelope b^z, validation MAE, training provenance, and a hash that identifies the codec
+//! in recordings. The hash is SHA-256 over the card's JSON with `hash` empty; the card holds the
+//! SHA-256 of the weights file, so the hash covers the weights too.
+
+use super::CodecError;
+use super::data::{Standardizer, hex};
+use super::vae::Architecture;
+use crate::layout::Side;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::path::Path;
+
+/// The card format this build writes and reads.
+pub const CARD_FORMAT: &str = "dexloop-hand-codec/1";
+/// File names inside a model folder.
+pub const CARD_FILE: &str = "card.json";
+pub const WEIGHTS_FILE: &str = "codec.safetensors";
+
+/// Everything one hand needs besides its weights.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HandCard {
+    pub side: Side,
+    pub standardization: Standardizer,
+    /// b^z: per latent dimension, the envelope |z| <= b^z (a percentile of |mu| on train windows).
+    pub latent_envelope: Vec<f32>,
+    /// Validation MAE per joint (degrees) of the saved checkpoint.
+    pub val_mae_deg: Vec<f64>,
+    /// Step of the saved checkpoint (lowest validation MAE).
+    pub best_step: usize,
+    pub encoder_params: usize,
+    pub decoder_params: usize,
+}
+
+/// Where the codec came from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingInfo {
+    /// SHA-256 of the training data (episode names and frames; see `data_hash`).
+    pub data_hash: String,
+    pub episodes_train: usize,
+    pub episodes_val: usize,
+    pub steps: usize,
+    pub batch_size: usize,
+    /// Validation MAE (degrees, pooled over both hands' joints) of the Frame PCA baseline.
+    pub pca_val_mae_deg: Option<f64>,
+    /// Free text: software version, trainer, framework.
+    pub trainer: String,
+}
+
+/// The model card.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CodecCard {
+    pub format: String,
+    pub architecture: Architecture,
+    pub hands: Vec<HandCard>,
+    pub training: TrainingInfo,
+    pub weights_file: String,
+    pub weights_sha256: String,
+    /// SHA-256 of this card serialized with `hash` = "".
+    pub hash: String,
+}
+
+impl CodecCard {
+    /// The card's content hash (of the JSON with an empty `hash` field).
+    pub fn compute_hash(&self) -> Result<String, CodecError> {
+        let mut bare = self.clone();
+        bare.hash = String::new();
+        let text = serde_json::to_vec(&bare).map_err(|e| CodecError::Data(e.to_string()))?;
+        Ok(hex(&Sha256::digest(&text)))
+    }
+
+    /// Fill in `hash`.
+    pub fn seal(mut self) -> Result<Self, CodecError> {
+        self.hash = self.compute_hash()?;
+        Ok(self)
+    }
+
+    /// Short identifier for recordings and logs: `hand-codec-<first 12 hex of the hash>`.
+    pub fn codec_id(&self) -> String {
+        format!("hand-codec-{}", self.hash.get(..12).unwrap_or(&self.hash))
+    }
+
+    /// The card of `side`.
+    pub fn hand(&self, side: Side) -> Option<&HandCard> {
+        self.hands.iter().find(|h| h.side == side)
+    }
+
+    /// Pooled validation MAE (degrees) over every joint of every hand.
+    pub fn pooled_val_mae_deg(&self) -> f64 {
+        let all: Vec<f64> = self.hands.iter().flat_map(|h| h.val_mae_deg.iter().copied()).collect();
+        all.iter().sum::<f64>() / all.len().max(1) as f64
+    }
+
+    /// Read and check a card: format, hash, architecture, one entry per hand with sane stats.
+    pub fn load(path: &Path) -> Result<Self, CodecError> {
+        let text = std::fs::read_to_string(path).map_err(|source| CodecError::Read { file: path.into(), source })?;
+        let card: CodecCard =
+            serde_json::from_str(&text).map_err(|e| CodecError::bad_file(path, format!("not a codec card: {e}")))?;
+        card.check(path)?;
+        Ok(card)
+    }
+
+    fn check(&self, path: &Path) -> Result<(), CodecError> {
+        if self.format != CARD_FORMAT {
+            return Err(CodecError::bad_file(
+                path,
+                format!("format `{}`, this build reads `{CARD_FORMAT}`", self.format),
+            ));
+        }
+        if self.compute_hash()? != self.hash {
+            return Err(CodecError::bad_file(path, "hash does not match the card's content (edited or damaged)"));
+        }
+        self.architecture.validate().map_err(|r| CodecError::bad_file(path, r))?;
+        for side in Side::BOTH {
+            let n = self.hands.iter().filter(|h| h.side == side).count();
+            if n != 1 {
+                return Err(CodecError::bad_file(
+                    path,
+                    format!("{n} entries for the {} hand, expected 1", side.name()),
+                ));
+            }
+        }
+        if self.hands.len() != 2 {
+            return Err(CodecError::bad_file(path, format!("{} hand entries, expected 2", self.hands.len())));
+        }
+        for h in &self.hands {
+            let name = h.side.name();
+            h.standardization.validate().map_err(|r| CodecError::bad_file(path, format!("{name} hand: {r}")))?;
+            let l = self.architecture.latent_dim;
+            if h.latent_envelope.len() != l {
+                return Err(CodecError::bad_file(
+                    path,
+                    format!("{name} hand: latent envelope has {} values, latent width is {l}", h.latent_envelope.len()),
+                ));
+            }
+            if h.latent_envelope.iter().any(|b| !b.is_finite() || *b <= 0.0) {
+                return Err(CodecError::bad_file(path, format!("{name} hand: latent envelope must be finite and > 0")));
+            }
+        }
+        Ok(())
+    }
+
+    /// Write the card (pretty JSON).
+    pub fn save(&self, path: &Path) -> Result<(), CodecError> {
+        let text = serde_json::to_string_pretty(self).map_err(|e| CodecError::Data(e.to_string()))?;
+        std::fs::write(path, text).map_err(|source| CodecError::Write { file: path.into(), source })
+    }
+}
+
+/// SHA-256 (hex) of bytes.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    hex(&Sha256::digest(bytes))
+}

@@ -1,0 +1,249 @@
+//! Training one hand's codec (paper appendix "Hand-action codec"): AdamW with cosine decay,
+//! the weighted multi-difference Huber loss, the delayed KL ramp, and the checkpoint with the
+//! lowest validation MAE in degrees. The device is a parameter so the same code runs on a GPU
+//! backend of burn.
+
+use super::CodecError;
+use super::data::{HandWindows, Standardizer};
+use super::hand::HandCodec;
+use super::init::Init;
+use super::loss::{CodecLoss, kl_divergence};
+use super::metrics::{mae_per_joint_deg, pooled};
+use super::model::{tensor2, tensor3};
+use super::vae::{Architecture, HandVae};
+use crate::config::CodecConfig;
+use crate::layout::{HAND_DOF, Side};
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::tensor::{Device, Tensor};
+use std::time::Instant;
+
+/// Windows scored at each checkpoint decision (evenly spaced over the validation set).
+const CHECKPOINT_VAL_WINDOWS: usize = 2048;
+/// Windows encoded to measure the latent envelope.
+const ENVELOPE_WINDOWS: usize = 8192;
+/// Bounds of log sigma^2 inside the reparameterisation (keeps exp finite while KL is off).
+const LOGVAR_RANGE: (f64, f64) = (-12.0, 6.0);
+
+/// What a training run reports while it runs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Progress {
+    pub side: Side,
+    /// Steps done.
+    pub step: usize,
+    pub steps: usize,
+    /// Last step's total loss, reconstruction part and KL (unweighted).
+    pub loss: f64,
+    pub recon: f64,
+    pub kl: f64,
+    pub kl_beta: f64,
+    pub learning_rate: f64,
+    /// Validation MAE (deg) if this step was a checkpoint decision.
+    pub val_mae_deg: Option<f64>,
+    pub best_val_mae_deg: Option<f64>,
+    pub elapsed_s: f64,
+    pub eta_s: f64,
+}
+
+/// The knobs of one run that are not in [`CodecConfig`].
+#[derive(Clone, Debug)]
+pub struct TrainRun {
+    pub side: Side,
+    pub arch: Architecture,
+    pub steps: usize,
+    pub batch_size: usize,
+    pub device: Device,
+}
+
+/// A trained hand and how it got there.
+pub struct TrainedHand {
+    pub codec: HandCodec,
+    /// Validation MAE per joint (deg) of the kept checkpoint, on every validation window.
+    pub val_mae_deg: Vec<f64>,
+    pub best_step: usize,
+    /// (step, pooled validation MAE) at every checkpoint decision.
+    pub history: Vec<(usize, f64)>,
+    pub seconds: f64,
+}
+
+fn scalar(t: Tensor<1>) -> Result<f64, CodecError> {
+    let v = t.into_data().try_to_vec::<f32>().map_err(|e| CodecError::Backend(format!("{e:?}")))?;
+    Ok(f64::from(v.first().copied().unwrap_or(f32::NAN)))
+}
+
+fn evenly_spaced(n: usize, max: usize) -> Vec<usize> {
+    if n <= max { (0..n).collect() } else { (0..max).map(|i| i * n / max).collect() }
+}
+
+/// Percentile `p` (0..100) of |values| per column of a `.. x width` matrix, floored at `min`.
+pub fn abs_percentile(values: &[f32], width: usize, p: f64, min: f32) -> Vec<f32> {
+    (0..width)
+        .map(|c| {
+            let mut col: Vec<f32> = values.chunks_exact(width).map(|r| r[c].abs()).collect();
+            col.sort_by(f32::total_cmp);
+            if col.is_empty() {
+                return min;
+            }
+            let rank = ((p / 100.0) * col.len() as f64).ceil() as usize;
+            col[rank.clamp(1, col.len()) - 1].max(min)
+        })
+        .collect()
+}
+
+/// One hand's model, optimizer and loss: a single [`Trainer::step`] is one optimizer update.
+pub struct Trainer {
+    /// Always `Some` between calls; taken by value for the optimizer step.
+    model: Option<HandVae>,
+    optim: burn::optim::ModuleOptimizer,
+    loss_fn: CodecLoss,
+    arch: Architecture,
+    device: Device,
+}
+
+impl Trainer {
+    /// Fresh weights from `seed` on `device` (autodiff is added here).
+    pub fn new(arch: &Architecture, config: &CodecConfig, seed: u64, device: &Device) -> Self {
+        let device = device.clone().autodiff();
+        Trainer {
+            model: Some(HandVae::init(arch, seed, &device)),
+            optim: AdamWConfig::new().with_weight_decay(config.weight_decay as f32).with_epsilon(1e-8).init(),
+            loss_fn: CodecLoss::new(config, &device),
+            arch: *arch,
+            device,
+        }
+    }
+
+    /// The current weights (on the autodiff device).
+    pub fn model(&self) -> Result<&HandVae, CodecError> {
+        self.model.as_ref().ok_or_else(|| CodecError::Backend("trainer lost its model".into()))
+    }
+
+    /// One update on a batch of `b` standardized windows (`x`: `b x H x 20`, `q0`: `b x 20`) with
+    /// posterior noise `eps` (`b x H x L`). Returns the (lazy) reconstruction loss and KL.
+    pub fn step(
+        &mut self,
+        x: &[f32],
+        q0: &[f32],
+        eps: Vec<f32>,
+        b: usize,
+        lr: f64,
+        kl_beta: f64,
+    ) -> Result<(Tensor<1>, Tensor<1>), CodecError> {
+        let (h, l) = (self.arch.horizon, self.arch.latent_dim);
+        let model = self.model.take().ok_or_else(|| CodecError::Backend("trainer lost its model".into()))?;
+        let x = tensor3(x.to_vec(), [b, h, HAND_DOF], &self.device);
+        let q = tensor2(q0.to_vec(), [b, HAND_DOF], &self.device);
+        let (mu, logvar) = model.encode(x.clone(), q.clone());
+        let logvar = logvar.clamp(LOGVAR_RANGE.0, LOGVAR_RANGE.1);
+        let eps = tensor3(eps, [b, h, l], &self.device);
+        let z = mu.clone() + logvar.clone().mul_scalar(0.5).exp() * eps;
+        let recon = self.loss_fn.reconstruction(model.decode(z, q), x);
+        let kl = kl_divergence(mu, logvar);
+        let loss = recon.clone() + kl.clone().mul_scalar(kl_beta);
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        self.model = Some(self.optim.step(lr, model, grads));
+        Ok((recon.detach(), kl.detach()))
+    }
+}
+
+/// Train one hand on `train`, choosing the checkpoint on `val`.
+pub fn train_hand(
+    run: &TrainRun,
+    config: &CodecConfig,
+    train: &HandWindows,
+    val: &HandWindows,
+    on_progress: &mut dyn FnMut(&Progress),
+) -> Result<TrainedHand, CodecError> {
+    let started = Instant::now();
+    let arch = run.arch;
+    let (h, l) = (arch.horizon, arch.latent_dim);
+    if train.horizon != h || val.horizon != h {
+        return Err(CodecError::Data(format!("windows have horizon {}, the codec {h}", train.horizon)));
+    }
+    if val.is_empty() {
+        return Err(CodecError::Data("no validation windows (episodes shorter than the horizon?)".into()));
+    }
+    let stats = Standardizer::fit(train)?;
+    let mut xa = train.actions.clone();
+    stats.normalize_actions(&mut xa);
+    let mut xq = train.q0.clone();
+    stats.normalize_q0(&mut xq);
+    let n = train.len();
+    let seed = config.train_seed.wrapping_add(run.side.index() as u64 * 7919).wrapping_add(l as u64 * 104_729);
+    let mut trainer = Trainer::new(&arch, config, seed, &run.device);
+    let mut rng = Init::new(seed ^ 0xba7c_4e5);
+    let val_pick = val.select(&evenly_spaced(val.len(), CHECKPOINT_VAL_WINDOWS));
+    let b = run.batch_size.max(1);
+    let chunk = h * HAND_DOF;
+    let mut best: Option<(f64, usize, HandVae)> = None;
+    let mut history = Vec::new();
+    let mut bx = vec![0.0f32; b * chunk];
+    let mut bq = vec![0.0f32; b * HAND_DOF];
+    for step in 0..run.steps {
+        for i in 0..b {
+            let k = rng.index(n);
+            bx[i * chunk..(i + 1) * chunk].copy_from_slice(&xa[k * chunk..(k + 1) * chunk]);
+            bq[i * HAND_DOF..(i + 1) * HAND_DOF].copy_from_slice(&xq[k * HAND_DOF..(k + 1) * HAND_DOF]);
+        }
+        let eps = rng.normal(b * h * l);
+        let beta = config.kl_beta(step);
+        let lr = config.learning_rate_at(step, run.steps);
+        let (recon, kl) = trainer.step(&bx, &bq, eps, b, lr, beta)?;
+        let done = step + 1;
+        let decide = done % config.eval_every == 0 || done == run.steps;
+        let report = decide || done % 10 == 0 || done == 1;
+        if !report {
+            continue;
+        }
+        let (recon_v, kl_v) = (scalar(recon)?, scalar(kl)?);
+        if !recon_v.is_finite() {
+            return Err(CodecError::Data(format!("{} hand: loss diverged at step {done}", run.side.name())));
+        }
+        let mut val_mae = None;
+        if decide {
+            let snapshot = trainer.model()?.valid();
+            let codec = HandCodec::new(run.side, arch, snapshot, stats.clone(), vec![f32::MAX; l], run.device.clone());
+            let mae = pooled(&mae_per_joint_deg(&codec.reconstruct(&val_pick)?, &val_pick.actions));
+            history.push((done, mae));
+            val_mae = Some(mae);
+            if best.as_ref().is_none_or(|(m, _, _)| mae < *m) {
+                best = Some((mae, done, codec.vae));
+            }
+        }
+        let elapsed_s = started.elapsed().as_secs_f64();
+        on_progress(&Progress {
+            side: run.side,
+            step: done,
+            steps: run.steps,
+            loss: recon_v + beta * kl_v,
+            recon: recon_v,
+            kl: kl_v,
+            kl_beta: beta,
+            learning_rate: lr,
+            val_mae_deg: val_mae,
+            best_val_mae_deg: best.as_ref().map(|b| b.0),
+            elapsed_s,
+            eta_s: elapsed_s / done as f64 * (run.steps - done) as f64,
+        });
+    }
+    let (_, best_step, vae) = best.ok_or_else(|| CodecError::Data("training ran no steps".into()))?;
+    let mut codec = HandCodec::new(run.side, arch, vae, stats, vec![f32::MAX; l], run.device.clone());
+    let env_pick = train.select(&evenly_spaced(train.len(), ENVELOPE_WINDOWS));
+    let mu = codec.encode(&env_pick.q0, &env_pick.actions)?;
+    codec.envelope = abs_percentile(&mu, l, config.envelope_percentile, 1e-3);
+    let val_mae_deg = mae_per_joint_deg(&codec.reconstruct(val)?, &val.actions);
+    Ok(TrainedHand { codec, val_mae_deg, best_step, history, seconds: started.elapsed().as_secs_f64() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentile_envelope_per_column() {
+        let v: Vec<f32> = (0..200).flat_map(|i| [i as f32, -(i as f32) * 2.0]).collect();
+        let env = abs_percentile(&v, 2, 99.5, 1e-3);
+        assert_eq!(env, vec![198.0, 396.0]);
+        assert_eq!(abs_percentile(&[0.0, 0.0], 2, 99.5, 1e-3), vec![1e-3, 1e-3]);
+    }
+}

@@ -1,0 +1,242 @@
+//! The model file: every parameter of both hands as a named little-endian f32 tensor in one
+//! safetensors file, in PyTorch's layouts (linear weights `[out, in]`), so a codec trained in
+//! PyTorch or JAX loads unchanged. Names and shapes are documented in devices/PROTOCOLS.md.
+//!
+//! Loading checks every expected tensor (present, f32, exact shape, finite) and refuses extras, so
+//! a wrong or damaged file fails here with its name and reason, never later at decode time.
+
+use super::CodecError;
+use super::model::{Block, Dense, HandNet, NetShape, Norm, tensor1, tensor2};
+use super::vae::{Architecture, HandVae};
+use crate::layout::Side;
+use burn::module::Param;
+use burn::tensor::{Device, Tensor};
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+/// A named tensor: shape and row-major values.
+pub type NamedTensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+
+fn values<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, CodecError> {
+    t.into_data().try_to_vec::<f32>().map_err(|e| CodecError::Backend(format!("{e:?}")))
+}
+
+/// `[rows, cols]` row-major -> `[cols, rows]` row-major.
+fn transpose(v: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut out = vec![0.0; v.len()];
+    for r in 0..rows {
+        for c in 0..cols {
+            out[c * rows + r] = v[r * cols + c];
+        }
+    }
+    out
+}
+
+fn put_dense(out: &mut NamedTensors, name: &str, d: &Dense) -> Result<(), CodecError> {
+    let [d_in, d_out] = d.weight.dims();
+    let w = values(d.weight.val())?;
+    out.insert(format!("{name}.weight"), (vec![d_out, d_in], transpose(&w, d_in, d_out)));
+    out.insert(format!("{name}.bias"), (vec![d_out], values(d.bias.val())?));
+    Ok(())
+}
+
+fn put_norm(out: &mut NamedTensors, name: &str, n: &Norm) -> Result<(), CodecError> {
+    let d = n.gamma.dims()[0];
+    out.insert(format!("{name}.weight"), (vec![d], values(n.gamma.val())?));
+    out.insert(format!("{name}.bias"), (vec![d], values(n.beta.val())?));
+    Ok(())
+}
+
+fn put_net(out: &mut NamedTensors, prefix: &str, net: &HandNet) -> Result<(), CodecError> {
+    put_dense(out, &format!("{prefix}.frame_in"), &net.frame_in)?;
+    let [h, d] = net.time_embed.dims();
+    out.insert(format!("{prefix}.time_embed"), (vec![h, d], values(net.time_embed.val())?));
+    put_dense(out, &format!("{prefix}.cond_in"), &net.cond_in)?;
+    put_dense(out, &format!("{prefix}.cond_hidden"), &net.cond_hidden)?;
+    put_norm(out, &format!("{prefix}.embed_norm"), &net.embed_norm)?;
+    for (i, b) in net.blocks.iter().enumerate() {
+        let p = format!("{prefix}.blocks.{i}");
+        put_norm(out, &format!("{p}.norm1"), &b.norm1)?;
+        put_dense(out, &format!("{p}.attn.qkv"), &b.qkv)?;
+        put_dense(out, &format!("{p}.attn.out"), &b.out)?;
+        put_norm(out, &format!("{p}.norm2"), &b.norm2)?;
+        put_dense(out, &format!("{p}.mlp.fc1"), &b.fc1)?;
+        put_dense(out, &format!("{p}.mlp.fc2"), &b.fc2)?;
+    }
+    put_norm(out, &format!("{prefix}.final_norm"), &net.final_norm)?;
+    put_dense(out, &format!("{prefix}.head"), &net.head)
+}
+
+/// All tensors of one hand, named `{side}.encoder.*` and `{side}.decoder.*`.
+pub fn export_hand(side: Side, vae: &HandVae) -> Result<NamedTensors, CodecError> {
+    let mut out = NamedTensors::new();
+    put_net(&mut out, &format!("{}.encoder", side.name()), &vae.encoder)?;
+    put_net(&mut out, &format!("{}.decoder", side.name()), &vae.decoder)?;
+    Ok(out)
+}
+
+/// The names and shapes a net of `shape` must have under `prefix` (PyTorch layout).
+pub fn expected_net(prefix: &str, shape: &NetShape) -> Vec<(String, Vec<usize>)> {
+    let d = shape.d_model;
+    let m = shape.mlp_ratio * d;
+    let mut out = Vec::new();
+    let dense = |name: String, i: usize, o: usize, out: &mut Vec<(String, Vec<usize>)>| {
+        out.push((format!("{name}.weight"), vec![o, i]));
+        out.push((format!("{name}.bias"), vec![o]));
+    };
+    let norm = |name: String, out: &mut Vec<(String, Vec<usize>)>| {
+        out.push((format!("{name}.weight"), vec![d]));
+        out.push((format!("{name}.bias"), vec![d]));
+    };
+    dense(format!("{prefix}.frame_in"), shape.in_dim, d, &mut out);
+    out.push((format!("{prefix}.time_embed"), vec![shape.horizon, d]));
+    dense(format!("{prefix}.cond_in"), shape.cond_dim, d, &mut out);
+    dense(format!("{prefix}.cond_hidden"), d, d, &mut out);
+    norm(format!("{prefix}.embed_norm"), &mut out);
+    for i in 0..shape.layers {
+        let p = format!("{prefix}.blocks.{i}");
+        norm(format!("{p}.norm1"), &mut out);
+        dense(format!("{p}.attn.qkv"), d, 3 * d, &mut out);
+        dense(format!("{p}.attn.out"), d, d, &mut out);
+        norm(format!("{p}.norm2"), &mut out);
+        dense(format!("{p}.mlp.fc1"), d, m, &mut out);
+        dense(format!("{p}.mlp.fc2"), m, d, &mut out);
+    }
+    norm(format!("{prefix}.final_norm"), &mut out);
+    dense(format!("{prefix}.head"), d, shape.out_dim, &mut out);
+    out
+}
+
+/// Write both hands' tensors and `metadata` to one safetensors file.
+pub fn save_safetensors(
+    path: &Path,
+    tensors: &NamedTensors,
+    metadata: BTreeMap<String, String>,
+) -> Result<(), CodecError> {
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
+        .iter()
+        .map(|(name, (shape, v))| (name.clone(), shape.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect()))
+        .collect();
+    let views = bytes
+        .iter()
+        .map(|(name, shape, data)| {
+            TensorView::new(Dtype::F32, shape.clone(), data)
+                .map(|v| (name.clone(), v))
+                .map_err(|e| CodecError::bad_tensor(path, name, e.to_string()))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let meta: std::collections::HashMap<String, String> = metadata.into_iter().collect();
+    let data = safetensors::serialize(views, Some(meta)).map_err(|e| CodecError::bad_file(path, e.to_string()))?;
+    std::fs::write(path, data).map_err(|source| CodecError::Write { file: path.into(), source })
+}
+
+/// A parsed model file: tensors checked against the architecture of the card.
+pub struct LoadedWeights {
+    pub tensors: NamedTensors,
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// Read and check a model file against `arch` for `sides`.
+pub fn load_safetensors(
+    path: &Path,
+    bytes: &[u8],
+    arch: &Architecture,
+    sides: &[Side],
+) -> Result<LoadedWeights, CodecError> {
+    let (_, meta) = SafeTensors::read_metadata(bytes)
+        .map_err(|e| CodecError::bad_file(path, format!("not a safetensors file: {e}")))?;
+    let st = SafeTensors::deserialize(bytes)
+        .map_err(|e| CodecError::bad_file(path, format!("not a safetensors file: {e}")))?;
+    let mut expected = Vec::new();
+    for side in sides {
+        expected.extend(expected_net(&format!("{}.encoder", side.name()), &arch.encoder()));
+        expected.extend(expected_net(&format!("{}.decoder", side.name()), &arch.decoder()));
+    }
+    let wanted: BTreeSet<&str> = expected.iter().map(|(n, _)| n.as_str()).collect();
+    if let Some(extra) = st.names().into_iter().find(|n| !wanted.contains(n)) {
+        return Err(CodecError::bad_tensor(path, extra, "not part of this architecture (wrong hand or shape?)"));
+    }
+    let mut tensors = NamedTensors::new();
+    for (name, shape) in expected {
+        let view = st.tensor(&name).map_err(|_| CodecError::bad_tensor(path, &name, "missing"))?;
+        if view.dtype() != Dtype::F32 {
+            return Err(CodecError::bad_tensor(path, &name, format!("dtype {:?}, expected F32", view.dtype())));
+        }
+        if view.shape() != shape.as_slice() {
+            return Err(CodecError::bad_tensor(path, &name, format!("shape {:?}, expected {:?}", view.shape(), shape)));
+        }
+        let v: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(CodecError::bad_tensor(path, &name, "has a non-finite value"));
+        }
+        tensors.insert(name, (shape, v));
+    }
+    let metadata = meta.metadata().clone().map(|m| m.into_iter().collect()).unwrap_or_default();
+    Ok(LoadedWeights { tensors, metadata })
+}
+
+fn take(t: &mut NamedTensors, name: &str) -> Result<(Vec<usize>, Vec<f32>), CodecError> {
+    t.remove(name).ok_or_else(|| CodecError::Input(format!("tensor `{name}` missing after checking")))
+}
+
+fn dense_from(t: &mut NamedTensors, name: &str, device: &Device) -> Result<Dense, CodecError> {
+    let (shape, w) = take(t, &format!("{name}.weight"))?;
+    let (_, b) = take(t, &format!("{name}.bias"))?;
+    let (d_out, d_in) = (shape[0], shape[1]);
+    Ok(Dense {
+        weight: Param::from_tensor(tensor2(transpose(&w, d_out, d_in), [d_in, d_out], device)),
+        bias: Param::from_tensor(tensor1(b, device)),
+    })
+}
+
+fn norm_from(t: &mut NamedTensors, name: &str, device: &Device) -> Result<Norm, CodecError> {
+    let (_, g) = take(t, &format!("{name}.weight"))?;
+    let (_, b) = take(t, &format!("{name}.bias"))?;
+    Ok(Norm { gamma: Param::from_tensor(tensor1(g, device)), beta: Param::from_tensor(tensor1(b, device)) })
+}
+
+fn net_from(t: &mut NamedTensors, prefix: &str, shape: &NetShape, device: &Device) -> Result<HandNet, CodecError> {
+    let frame_in = dense_from(t, &format!("{prefix}.frame_in"), device)?;
+    let (ts, tv) = take(t, &format!("{prefix}.time_embed"))?;
+    let time_embed = Param::from_tensor(tensor2(tv, [ts[0], ts[1]], device));
+    let cond_in = dense_from(t, &format!("{prefix}.cond_in"), device)?;
+    let cond_hidden = dense_from(t, &format!("{prefix}.cond_hidden"), device)?;
+    let embed_norm = norm_from(t, &format!("{prefix}.embed_norm"), device)?;
+    let mut blocks = Vec::with_capacity(shape.layers);
+    for i in 0..shape.layers {
+        let p = format!("{prefix}.blocks.{i}");
+        blocks.push(Block {
+            norm1: norm_from(t, &format!("{p}.norm1"), device)?,
+            qkv: dense_from(t, &format!("{p}.attn.qkv"), device)?,
+            out: dense_from(t, &format!("{p}.attn.out"), device)?,
+            norm2: norm_from(t, &format!("{p}.norm2"), device)?,
+            fc1: dense_from(t, &format!("{p}.mlp.fc1"), device)?,
+            fc2: dense_from(t, &format!("{p}.mlp.fc2"), device)?,
+            heads: shape.heads,
+        });
+    }
+    Ok(HandNet {
+        frame_in,
+        time_embed,
+        cond_in,
+        cond_hidden,
+        embed_norm,
+        blocks,
+        final_norm: norm_from(t, &format!("{prefix}.final_norm"), device)?,
+        head: dense_from(t, &format!("{prefix}.head"), device)?,
+    })
+}
+
+/// Build one hand's VAE from checked tensors (consumes that hand's entries).
+pub fn import_hand(
+    tensors: &mut NamedTensors,
+    side: Side,
+    arch: &Architecture,
+    device: &Device,
+) -> Result<HandVae, CodecError> {
+    Ok(HandVae {
+        encoder: net_from(tensors, &format!("{}.encoder", side.name()), &arch.encoder(), device)?,
+        decoder: net_from(tensors, &format!("{}.decoder", side.name()), &arch.decoder(), device)?,
+    })
+}
