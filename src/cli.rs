@@ -47,6 +47,9 @@ pub enum Command {
         /// Print a progress line to stderr every second of run time.
         #[arg(long)]
         progress: bool,
+        /// Decode latent policy actions with this codec model folder.
+        #[arg(long)]
+        codec: Option<PathBuf>,
     },
     /// Topics, counts, duration, dropped frames and labels of an episode file or a session folder.
     Inspect {
@@ -270,7 +273,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             println!("episode {} ({}) labelled {}", entry.index, entry.kind, entry.outcome);
             Ok(())
         }
-        Some(Command::Headless { scenario, clock, command_log, policy, out, name, progress }) => {
+        Some(Command::Headless { scenario, clock, command_log, policy, out, name, progress, codec }) => {
             let options = HeadlessOptions {
                 rig,
                 session: cli.session.clone(),
@@ -281,6 +284,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 out: out.clone(),
                 session_name: name.clone(),
                 progress: *progress,
+                codec: codec.clone(),
             };
             let summary = run_headless(&options)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);

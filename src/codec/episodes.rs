@@ -67,35 +67,62 @@ pub fn save_episode_file(path: &Path, episode: &Episode, rate_hz: f64) -> Result
 /// path so the data (and its hash) never depends on directory order.
 pub fn load_episode_folder(dir: &Path) -> Result<Vec<Episode>, CodecError> {
     let mut files = Vec::new();
-    collect_json(dir, &mut files, 1)?;
+    collect_ext(dir, "json", &mut files, 1)?;
     files.sort();
     files.iter().map(|f| load_episode_file(f)).collect()
 }
 
-fn collect_json(dir: &Path, out: &mut Vec<PathBuf>, depth: usize) -> Result<(), CodecError> {
+
+/// Episodes from a dexloop recordings folder: every `.mcap` in it and in its session subfolders
+/// (sorted by path), cut into the runs of frames where the operator drove the robot with live
+/// gloves (the live operator command, never the blended one), plus any episode files (`*.json`).
+pub fn load_episodes_from_recordings(dir: &Path) -> Result<Vec<Episode>, CodecError> {
+    let mut files = Vec::new();
+    collect_ext(dir, "mcap", &mut files, 1)?;
+    files.sort();
+    let mut episodes = Vec::new();
+    for file in &files {
+        let frames = crate::record::read_frames(file).map_err(|e| CodecError::Data(e.to_string()))?;
+        let mut run: Vec<&crate::record::RecordedFrame> = Vec::new();
+        let mut flush = |run: &mut Vec<&crate::record::RecordedFrame>, episodes: &mut Vec<Episode>| {
+            if !run.is_empty() {
+                episodes.push(Episode {
+                    name: format!("{}@{}", file.display(), run[0].tick),
+                    commands: run.iter().map(|f| f.operator).collect(),
+                    states: Some(run.iter().map(|f| f.measured.as_ref().map(|m| m.value).unwrap_or(f.executed)).collect()),
+                });
+            }
+            run.clear();
+        };
+        for f in &frames {
+            // Both gloves live and the operator in control: real human hand motion.
+            if f.intervention && f.operator_live[1] && f.operator_live[3] {
+                run.push(f);
+            } else {
+                flush(&mut run, &mut episodes);
+            }
+        }
+        flush(&mut run, &mut episodes);
+    }
+    episodes.extend(load_episode_folder(dir)?);
+    if episodes.is_empty() {
+        return Err(CodecError::Data(format!("{}: no recordings (*.mcap) or episode files (*.json)", dir.display())));
+    }
+    Ok(episodes)
+}
+
+fn collect_ext(dir: &Path, ext: &str, out: &mut Vec<PathBuf>, depth: usize) -> Result<(), CodecError> {
     let entries = std::fs::read_dir(dir).map_err(|source| CodecError::Read { file: dir.into(), source })?;
     for entry in entries {
         let path = entry.map_err(|source| CodecError::Read { file: dir.into(), source })?.path();
         if path.is_dir() && depth > 0 {
-            collect_json(&path, out, depth - 1)?;
-        } else if path.extension().is_some_and(|e| e == "json") {
+            collect_ext(&path, ext, out, depth - 1)?;
+        } else if path.extension().is_some_and(|e| e == ext) && !path.ends_with("session.json") {
+            // A session's index sits beside its recordings; it is not an episode.
             out.push(path);
         }
     }
     Ok(())
-}
-
-/// Episodes from a dexloop recordings folder. The MCAP recorder lives on another branch; until it
-/// lands this reads the episode-file format only, and says so when it finds nothing else.
-pub fn load_episodes_from_recordings(dir: &Path) -> Result<Vec<Episode>, CodecError> {
-    let episodes = load_episode_folder(dir)?;
-    if episodes.is_empty() {
-        return Err(CodecError::Data(format!(
-            "{}: no episode files (*.json); MCAP recordings are not readable in this build yet",
-            dir.display()
-        )));
-    }
-    Ok(episodes)
 }
 
 /// How to synthesize training data from the simulated operator.

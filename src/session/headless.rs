@@ -8,10 +8,10 @@ use super::summary::{RunSummary, SummaryObserver};
 use crate::clock::secs_to_ns;
 use crate::config::SessionConfig;
 use crate::control::PolicySource;
-use crate::policy::{ArmsOnlyDecoder, ClientOptions, OpenpiClient};
+use crate::policy::{ArmsOnlyDecoder, ClientOptions, LatentDecoder, OpenpiClient};
 use crate::record::{Recorder, RecorderOptions};
 use anyhow::Context;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 /// Options of one headless run.
@@ -31,6 +31,8 @@ pub struct HeadlessOptions {
     pub session_name: Option<String>,
     /// Print a progress line to stderr every second of run time.
     pub progress: bool,
+    /// Decode latent policy actions with this codec model folder.
+    pub codec: Option<PathBuf>,
 }
 
 /// Prints `progress tick=<n> t=<s>` to stderr once per second of run time (for the kill test and
@@ -64,17 +66,37 @@ impl HeadlessOptions {
             out: None,
             session_name: None,
             progress: false,
+            codec: None,
         }
     }
 }
 
+/// The decoder for latent policy actions: the codec in `codec` when given, else one that refuses
+/// latent chunks with a clear fault.
+pub fn latent_decoder(codec: Option<&Path>) -> anyhow::Result<Box<dyn LatentDecoder>> {
+    match codec {
+        #[cfg(feature = "codec")]
+        Some(dir) => Ok(Box::new(
+            crate::codec::ActionCodec::load(dir).with_context(|| format!("loading the codec in {}", dir.display()))?,
+        )),
+        #[cfg(not(feature = "codec"))]
+        Some(dir) => anyhow::bail!("this build has no codec support (feature `codec`); cannot load {}", dir.display()),
+        None => Ok(Box::new(ArmsOnlyDecoder)),
+    }
+}
+
 /// Connect to a policy server for the rig's observation keys and the session's chunking.
-pub fn remote_policy(rig: &LoadedRig, session: &SessionConfig, url: &str) -> anyhow::Result<Box<dyn PolicySource>> {
+pub fn remote_policy(
+    rig: &LoadedRig,
+    session: &SessionConfig,
+    url: &str,
+    decoder: Box<dyn LatentDecoder>,
+) -> anyhow::Result<Box<dyn PolicySource>> {
     let mut endpoint = rig.config.policy.clone();
     endpoint.url = url.to_string();
     let options = ClientOptions::new(endpoint, &session.chunk, &session.policy);
-    let client = OpenpiClient::start(options, Box::new(ArmsOnlyDecoder))
-        .with_context(|| format!("starting the policy client for {url}"))?;
+    let client =
+        OpenpiClient::start(options, decoder).with_context(|| format!("starting the policy client for {url}"))?;
     Ok(Box::new(client))
 }
 
@@ -107,7 +129,7 @@ pub fn run_headless_with(
         scripted_latency_s: scenario.policy_latency_s,
     };
     let policy = match &options.policy_url {
-        Some(url) => Some(remote_policy(&rig, &station_options.session, url)?),
+        Some(url) => Some(remote_policy(&rig, &station_options.session, url, latent_decoder(options.codec.as_deref())?)?),
         None => None,
     };
     let mut station = Station::build(&rig, station_options, policy)?;
@@ -141,7 +163,7 @@ pub fn run_headless_with(
             rig: rig.config.name.clone(),
             calibration_id: rig.config.calibration.gloves.display().to_string(),
             policy_id: options.policy_url.clone().unwrap_or_else(|| "scripted-local".into()),
-            codec_id: String::new(),
+            codec_id: options.codec.as_ref().map(|c| c.display().to_string()).unwrap_or_default(),
         };
         let (episodes, log) = EpisodeRecorder::new(recorder, defaults, !station.clock.is_virtual())?;
         station.control_loop = station.control_loop.with_episodes(episodes);
