@@ -21,7 +21,9 @@ fn setup() -> (ControlCore, Vec<(ControlInputs, u64)>) {
     let session = SessionConfig::default();
     let period = session.control.period_ns();
     let mut core = ControlCore::new(session, retarget);
-    let mut devices = build_devices(&rig, &limits, 1, 0);
+    let clock: std::sync::Arc<dyn dexloop::clock::Clock> =
+        std::sync::Arc::new(dexloop::clock::VirtualClock::starting_at(0));
+    let mut devices = build_devices(&rig, &limits, 1, clock).expect("sim devices");
     let mut stream = Vec::new();
     for k in 0..2000u64 {
         let now = k * period;

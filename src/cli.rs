@@ -98,11 +98,39 @@ pub enum Command {
         #[command(subcommand)]
         what: ExperimentCommand,
     },
+    /// Serve the simulated robot on the robot-bridge protocol (UDP), for a rig with `robot.kind = "bridge"`.
+    SimRobot {
+        #[arg(long, default_value = "127.0.0.1:9870")]
+        bind: String,
+        /// Hold the robot when no command arrived for this long.
+        #[arg(long, default_value_t = 0.25)]
+        command_timeout_s: f64,
+        /// Stop after this many seconds (default: run until killed).
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+    /// Real devices of a rig.
+    Devices {
+        #[command(subcommand)]
+        what: DevicesCommand,
+    },
     /// Fit the glove calibration (flat, fist, spread) on the simulated operator and save it.
     Calibrate {
         /// Where to write the calibration (default: the rig's calibration file).
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum DevicesCommand {
+    /// Start the rig's drivers, listen, and list each device: present, rate, last-sample age,
+    /// errors. Exits non-zero when a required device is missing.
+    Check {
+        #[arg(long, default_value_t = 2.0)]
+        listen_s: f64,
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -224,6 +252,24 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             bench_jitter(&rig, cli.session.as_deref(), *seconds, *load, *record)
         }
         Some(Command::Calibrate { out }) => calibrate(&rig, out.as_deref()),
+        Some(Command::SimRobot { bind, command_timeout_s, seconds }) => {
+            sim_robot(&rig, bind, *command_timeout_s, *seconds)
+        }
+        Some(Command::Devices { what: DevicesCommand::Check { listen_s, json } }) => {
+            let loaded = LoadedRig::load(&rig)?;
+            let report = crate::session::devices_check::check_devices(&loaded, *listen_s)?;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&report).context("encoding the report")?);
+            } else {
+                print!("{}", report.table());
+            }
+            let missing = report.missing();
+            if missing.is_empty() {
+                Ok(())
+            } else {
+                anyhow::bail!("required device(s) missing: {}", missing.join(", "))
+            }
+        }
         Some(Command::Experiment { what: ExperimentCommand::Takeover { seeds, runs } }) => {
             let loaded = LoadedRig::load(&rig)?;
             let mut report = crate::experiment::takeover::run_experiment(&loaded, *seeds)?;
@@ -320,13 +366,58 @@ fn bench_jitter(rig: &Path, session: Option<&Path>, seconds: f64, load: bool, re
     Ok(())
 }
 
+fn sim_robot(rig: &Path, bind: &str, command_timeout_s: f64, seconds: Option<f64>) -> anyhow::Result<()> {
+    use crate::clock::{Clock, RealClock};
+    use crate::config::{RobotConfig, SimRobotConfig};
+    use crate::drivers::sim_robot_endpoint::{EndpointConfig, SimRobotEndpoint};
+    use crate::sim::robot::{SharedRobot, SimRobot};
+    let loaded = LoadedRig::load(rig)?;
+    let retarget = crate::retarget::Retargeter::from_rig(&loaded.config, &loaded.dir)
+        .with_context(|| format!("loading kinematics of rig {}", rig.display()))?;
+    let limits = retarget.joint_limits();
+    let robot_cfg = match &loaded.config.robot {
+        RobotConfig::Sim(c) => c.clone(),
+        RobotConfig::Bridge { .. } => SimRobotConfig { lag_s: 0.05, noise_rad: 0.0005, state_rate_hz: 100.0 },
+    };
+    let clock: std::sync::Arc<dyn Clock> = std::sync::Arc::new(RealClock::default());
+    let start = crate::session::rig::start_posture(&loaded.config, &limits);
+    let rate = robot_cfg.state_rate_hz;
+    let robot = SharedRobot::new(SimRobot::new(robot_cfg, 0x5EED, limits, start, clock.now_ns()));
+    let config = EndpointConfig { bind: bind.to_string(), command_timeout_s, state_rate_hz: rate };
+    let endpoint = SimRobotEndpoint::spawn(config, robot, clock.clone())?;
+    eprintln!("sim-robot: serving the robot bridge on udp://{}", endpoint.local_addr);
+    let deadline = seconds.map(|s| clock.now_ns() + secs_to_ns(s));
+    let mut last = endpoint.status();
+    loop {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        let s = endpoint.status();
+        if s.holding != last.holding {
+            eprintln!("sim-robot: {}", if s.holding { "no commands: holding" } else { "commands resumed" });
+        }
+        last = s;
+        if deadline.is_some_and(|d| clock.now_ns() >= d) {
+            return Ok(());
+        }
+    }
+}
+
 fn calibrate(rig: &Path, out: Option<&Path>) -> anyhow::Result<()> {
     use crate::config::{GlovesConfig, TrackersConfig};
     use crate::session::calibration::{CalibrationTiming, calibrate_gloves};
     use crate::sim::operator::{SharedOperator, SimOperator};
     let loaded = LoadedRig::load(rig)?;
-    let GlovesConfig::Sim { rate_hz: glove_hz } = loaded.config.gloves;
-    let TrackersConfig::Sim { rate_hz: tracker_hz } = loaded.config.trackers;
+    let GlovesConfig::Sim { rate_hz: glove_hz } = loaded.config.gloves else {
+        anyhow::bail!(
+            "dexloop calibrate drives the simulated gloves; rig {} has real ones (gloves.kind)",
+            rig.display()
+        );
+    };
+    let TrackersConfig::Sim { rate_hz: tracker_hz } = loaded.config.trackers else {
+        anyhow::bail!(
+            "dexloop calibrate needs simulated trackers; rig {} has real ones (trackers.kind)",
+            rig.display()
+        );
+    };
     let operator = SharedOperator::new(SimOperator::new(loaded.config.operator.clone(), 0, tracker_hz, glove_hz));
     let mut gloves = operator.clone();
     let calibration = calibrate_gloves(

@@ -7,6 +7,7 @@ pub mod config;
 pub mod control;
 pub mod dataset;
 pub mod devices;
+pub mod drivers;
 pub mod experiment;
 pub mod layout;
 pub mod policy;

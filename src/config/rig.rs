@@ -103,6 +103,79 @@ pub struct CalibrationConfig {
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum RobotConfig {
     Sim(SimRobotConfig),
+    /// A robot behind the UDP bridge protocol (devices/PROTOCOLS.md, "Robot bridge").
+    Bridge {
+        /// Endpoint address, `host:port`.
+        addr: String,
+        /// Longest time between two datagrams to the endpoint (s); a heartbeat fills the silence.
+        #[serde(default = "default_heartbeat_s")]
+        heartbeat_s: f64,
+        /// No state for this long (s) and the client reports the link down and its state stale.
+        #[serde(default = "default_watchdog_s")]
+        watchdog_s: f64,
+    },
+}
+
+fn default_heartbeat_s() -> f64 {
+    0.1
+}
+
+fn default_watchdog_s() -> f64 {
+    0.2
+}
+
+/// One serial port.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SerialPortConfig {
+    /// Device path, e.g. `/dev/serial/by-id/usb-...` (a stable name survives re-plugging).
+    pub path: PathBuf,
+    pub baud: u32,
+}
+
+/// Which tracker (by serial number) plays which role.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackerRoleConfig {
+    pub serial: String,
+    pub role: TrackerRole,
+    /// Pose of the wrist in the tracker's frame (`tracker_from_wrist`).
+    #[serde(default)]
+    pub mounting_offset: MountPose,
+    /// `devices check` fails when a required tracker is absent.
+    #[serde(default = "yes")]
+    pub required: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// The role a tracker is bound to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrackerRole {
+    LeftWrist,
+    RightWrist,
+    ChestReference,
+}
+
+/// One-Euro filter parameters (Casiez et al. 2012).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OneEuroConfig {
+    /// Cutoff at rest (Hz): lower removes more jitter.
+    pub min_cutoff: f64,
+    /// How fast the cutoff rises with speed: higher removes more lag.
+    pub beta: f64,
+    /// Cutoff of the derivative estimate (Hz).
+    pub d_cutoff: f64,
+}
+
+impl Default for OneEuroConfig {
+    fn default() -> Self {
+        OneEuroConfig { min_cutoff: 1.0, beta: 0.5, d_cutoff: 1.0 }
+    }
 }
 
 /// The simulated robot: first-order tracking with lag, measurement noise and hard limits.
@@ -121,14 +194,36 @@ pub struct SimRobotConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum TrackersConfig {
-    Sim { rate_hz: f64 },
+    Sim {
+        rate_hz: f64,
+    },
+    /// Poses from a tracking bridge as UDP datagrams (devices/PROTOCOLS.md, "Tracker datagrams").
+    Udp {
+        /// Local address to listen on, `host:port`.
+        bind: String,
+        roles: Vec<TrackerRoleConfig>,
+        #[serde(default)]
+        one_euro: OneEuroConfig,
+    },
 }
 
 /// Data gloves.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum GlovesConfig {
-    Sim { rate_hz: f64 },
+    Sim {
+        rate_hz: f64,
+    },
+    /// One serial port per hand carrying glove frames (devices/PROTOCOLS.md, "Glove frames").
+    Serial {
+        left: SerialPortConfig,
+        right: SerialPortConfig,
+    },
+    /// Glove frames as UDP datagrams, both hands on one port; the frame says which hand.
+    Udp {
+        /// Local address to listen on, `host:port`.
+        bind: String,
+    },
 }
 
 /// One camera.
@@ -239,6 +334,14 @@ impl RigConfig {
     }
 }
 
+/// `host:port` with a numeric port (the host is resolved when the driver starts).
+fn socket_addr(s: &str) -> bool {
+    match s.rsplit_once(':') {
+        Some((host, port)) => !host.is_empty() && port.parse::<u16>().is_ok(),
+        None => false,
+    }
+}
+
 fn positive(v: f64) -> bool {
     v.is_finite() && v > 0.0
 }
@@ -251,14 +354,56 @@ impl Validate for RigConfig {
         ensure(k.rest_posture_right.len() == 7, file, "kinematics.rest_posture_right", "needs 7 values")?;
         ensure(positive(k.ik.damping), file, "kinematics.ik.damping", "must be > 0")?;
         ensure(k.ik.max_iterations > 0, file, "kinematics.ik.max_iterations", "must be > 0")?;
-        let RobotConfig::Sim(r) = &self.robot;
-        ensure(positive(r.lag_s), file, "robot.lag_s", "must be > 0")?;
-        ensure(r.noise_rad >= 0.0, file, "robot.noise_rad", "must be >= 0")?;
-        ensure(positive(r.state_rate_hz), file, "robot.state_rate_hz", "must be > 0")?;
-        let TrackersConfig::Sim { rate_hz } = &self.trackers;
-        ensure(positive(*rate_hz), file, "trackers.rate_hz", "must be > 0")?;
-        let GlovesConfig::Sim { rate_hz } = &self.gloves;
-        ensure(positive(*rate_hz), file, "gloves.rate_hz", "must be > 0")?;
+        match &self.robot {
+            RobotConfig::Sim(r) => {
+                ensure(positive(r.lag_s), file, "robot.lag_s", "must be > 0")?;
+                ensure(r.noise_rad >= 0.0, file, "robot.noise_rad", "must be >= 0")?;
+                ensure(positive(r.state_rate_hz), file, "robot.state_rate_hz", "must be > 0")?;
+            }
+            RobotConfig::Bridge { addr, heartbeat_s, watchdog_s } => {
+                ensure(socket_addr(addr), file, "robot.addr", "must be host:port")?;
+                ensure(positive(*heartbeat_s), file, "robot.heartbeat_s", "must be > 0")?;
+                ensure(positive(*watchdog_s), file, "robot.watchdog_s", "must be > 0")?;
+                ensure(watchdog_s > heartbeat_s, file, "robot.watchdog_s", "must be longer than robot.heartbeat_s")?;
+            }
+        }
+        match &self.trackers {
+            TrackersConfig::Sim { rate_hz } => ensure(positive(*rate_hz), file, "trackers.rate_hz", "must be > 0")?,
+            TrackersConfig::Udp { bind, roles, one_euro } => {
+                ensure(socket_addr(bind), file, "trackers.bind", "must be host:port")?;
+                let mut serials = std::collections::BTreeSet::new();
+                let mut seen = std::collections::BTreeSet::new();
+                for (i, r) in roles.iter().enumerate() {
+                    let field = format!("trackers.roles[{i}]");
+                    ensure(!r.serial.trim().is_empty(), file, &format!("{field}.serial"), "must not be empty")?;
+                    ensure(serials.insert(r.serial.clone()), file, &format!("{field}.serial"), "duplicate serial")?;
+                    ensure(seen.insert(format!("{:?}", r.role)), file, &format!("{field}.role"), "duplicate role")?;
+                }
+                for side in [TrackerRole::LeftWrist, TrackerRole::RightWrist] {
+                    ensure(
+                        roles.iter().any(|r| r.role == side),
+                        file,
+                        "trackers.roles",
+                        "needs a left_wrist and a right_wrist tracker",
+                    )?;
+                }
+                ensure(positive(one_euro.min_cutoff), file, "trackers.one_euro.min_cutoff", "must be > 0")?;
+                ensure(one_euro.beta >= 0.0, file, "trackers.one_euro.beta", "must be >= 0")?;
+                ensure(positive(one_euro.d_cutoff), file, "trackers.one_euro.d_cutoff", "must be > 0")?;
+            }
+        }
+        match &self.gloves {
+            GlovesConfig::Sim { rate_hz } => ensure(positive(*rate_hz), file, "gloves.rate_hz", "must be > 0")?,
+            GlovesConfig::Serial { left, right } => {
+                for (name, p) in [("left", left), ("right", right)] {
+                    let path = p.path.to_string_lossy();
+                    ensure(!path.trim().is_empty(), file, &format!("gloves.{name}.path"), "must not be empty")?;
+                    ensure(p.baud > 0, file, &format!("gloves.{name}.baud"), "must be > 0")?;
+                }
+                ensure(left.path != right.path, file, "gloves.right.path", "must differ from gloves.left.path")?;
+            }
+            GlovesConfig::Udp { bind } => ensure(socket_addr(bind), file, "gloves.bind", "must be host:port")?,
+        }
         let mut names = std::collections::BTreeSet::new();
         for (i, c) in self.cameras.iter().enumerate() {
             let field = format!("cameras[{i}]");

@@ -5,6 +5,7 @@ pub mod calibration;
 pub mod cameras;
 pub mod collector;
 pub mod control_loop;
+pub mod devices_check;
 pub mod episodes;
 pub mod headless;
 pub mod jitter;

@@ -108,6 +108,7 @@ pub fn replay(path: &Path, rig: &LoadedRig, session: &SessionConfig) -> anyhow::
         robot: Box::new(ReplayRobot(measured)),
         cameras: Vec::new(),
         sim: None,
+        status: Vec::new(),
     };
     let retarget = Retargeter::from_rig(&rig.config, &rig.dir)?;
     let clock: Arc<dyn Clock> = Arc::new(VirtualClock::starting_at(start_ns));

@@ -1,13 +1,18 @@
-//! Building the device set a rig file describes. Today every device kind has a simulated driver;
-//! real drivers plug in here by `kind`.
+//! Building the device set a rig file describes: simulated devices, or the real drivers of
+//! [`crate::drivers`], chosen by each device's `kind`.
 
+use crate::clock::Clock;
 use crate::config::{CameraSource, GlovesConfig, RigConfig, RobotConfig, TrackersConfig};
 use crate::devices::slot::LatestSlot;
 use crate::devices::{Camera, Gloves, Robot, WristTrackers};
+use crate::drivers::robot_bridge::{BridgeClientConfig, BridgeRobot};
+use crate::drivers::stats::StatsHandle;
 use crate::layout::{Block, JointLimits, JointVector, Side};
 use crate::sim::camera::{SceneState, SimCamera};
 use crate::sim::operator::{SharedOperator, SimOperator};
 use crate::sim::robot::{SharedRobot, SimRobot};
+use anyhow::Context;
+use std::sync::Arc;
 
 /// Handles into the simulated devices, for fault injection and for drawing the scene.
 #[derive(Clone)]
@@ -23,9 +28,24 @@ pub struct DeviceSet {
     pub gloves: Box<dyn Gloves>,
     pub robot: Box<dyn Robot>,
     pub cameras: Vec<Box<dyn Camera>>,
-    /// Present when any device is simulated.
+    /// Present when the robot is simulated.
     pub sim: Option<SimHandles>,
+    /// Health of every real driver, for `devices check` and the UI.
+    pub status: Vec<DeviceStatus>,
 }
+
+/// One real device's name (as in the rig, e.g. `gloves.left`), whether the rig needs it, and its
+/// driver's counters.
+#[derive(Clone)]
+pub struct DeviceStatus {
+    pub name: String,
+    pub required: bool,
+    pub stats: StatsHandle,
+}
+
+/// Default rates of the simulated operator's streams when the other device of the pair is real.
+const SIM_TRACKER_HZ: f64 = 90.0;
+const SIM_GLOVE_HZ: f64 = 120.0;
 
 /// The posture the simulated robot starts in: the rig's rest posture with open hands.
 pub fn start_posture(rig: &RigConfig, limits: &JointLimits) -> JointVector {
@@ -43,16 +63,78 @@ pub fn start_posture(rig: &RigConfig, limits: &JointLimits) -> JointVector {
     q
 }
 
-/// Build the devices of `rig`, seeding every simulated one from `seed`.
-pub fn build_devices(rig: &RigConfig, limits: &JointLimits, seed: u64, start_ns: u64) -> DeviceSet {
-    let TrackersConfig::Sim { rate_hz: tracker_hz } = rig.trackers;
-    let GlovesConfig::Sim { rate_hz: glove_hz } = rig.gloves;
+/// Build the devices of `rig`, seeding every simulated one from `seed` and stamping real samples
+/// with `clock`. Real drivers start their threads here; a driver that cannot start (a port in use,
+/// an address that does not resolve) is an error naming the device.
+pub fn build_devices(
+    rig: &RigConfig,
+    limits: &JointLimits,
+    seed: u64,
+    clock: Arc<dyn Clock>,
+) -> anyhow::Result<DeviceSet> {
+    let start_ns = clock.now_ns();
+    let tracker_hz = match rig.trackers {
+        TrackersConfig::Sim { rate_hz } => rate_hz,
+        _ => SIM_TRACKER_HZ,
+    };
+    let glove_hz = match rig.gloves {
+        GlovesConfig::Sim { rate_hz } => rate_hz,
+        _ => SIM_GLOVE_HZ,
+    };
     let operator = SharedOperator::new(SimOperator::new(rig.operator.clone(), seed, tracker_hz, glove_hz));
-    let RobotConfig::Sim(robot_cfg) = &rig.robot;
+    let mut status = Vec::new();
+    let trackers: Box<dyn WristTrackers> = match &rig.trackers {
+        TrackersConfig::Sim { .. } => Box::new(operator.clone()),
+        TrackersConfig::Udp { bind, roles, one_euro } => {
+            let t = crate::drivers::udp_trackers::udp_trackers(bind, roles, *one_euro, clock.clone())
+                .context("starting the UDP tracker receiver (trackers.bind)")?;
+            status.push(DeviceStatus { name: "trackers.udp".into(), required: false, stats: t.socket.stats.clone() });
+            for (name, required, stats) in &t.roles {
+                status.push(DeviceStatus { name: name.clone(), required: *required, stats: stats.clone() });
+            }
+            Box::new(t)
+        }
+    };
+    let gloves: Box<dyn Gloves> = match &rig.gloves {
+        GlovesConfig::Sim { .. } => Box::new(operator.clone()),
+        GlovesConfig::Serial { left, right } => {
+            let g = crate::drivers::serial_glove::serial_gloves(left.clone(), right.clone(), clock.clone())
+                .context("starting the serial glove readers (gloves.left/right)")?;
+            for (name, d) in &g.drivers {
+                status.push(DeviceStatus { name: name.clone(), required: true, stats: d.stats.clone() });
+            }
+            Box::new(g)
+        }
+        GlovesConfig::Udp { bind } => {
+            let g = crate::drivers::udp_glove::udp_gloves(bind, clock.clone())
+                .context("starting the UDP glove receiver (gloves.bind)")?;
+            for (name, d) in &g.drivers {
+                status.push(DeviceStatus { name: name.clone(), required: true, stats: d.stats.clone() });
+            }
+            Box::new(g)
+        }
+    };
     let start = start_posture(rig, limits);
-    let robot = SharedRobot::new(SimRobot::new(robot_cfg.clone(), seed ^ 0x5EED, limits.clone(), start, start_ns));
     let scene = LatestSlot::default();
     scene.put(SceneState { robot_q: start, ..Default::default() });
+    let (robot, sim): (Box<dyn Robot>, Option<SimHandles>) = match &rig.robot {
+        RobotConfig::Sim(robot_cfg) => {
+            let robot =
+                SharedRobot::new(SimRobot::new(robot_cfg.clone(), seed ^ 0x5EED, limits.clone(), start, start_ns));
+            (Box::new(robot.clone()), Some(SimHandles { operator: operator.clone(), robot, scene: scene.clone() }))
+        }
+        RobotConfig::Bridge { addr, heartbeat_s, watchdog_s } => {
+            let cfg = BridgeClientConfig { addr: addr.clone(), heartbeat_s: *heartbeat_s, watchdog_s: *watchdog_s };
+            let r =
+                BridgeRobot::connect(cfg, clock.clone()).context("starting the robot bridge client (robot.addr)")?;
+            status.push(DeviceStatus {
+                name: format!("robot.bridge ({addr})"),
+                required: true,
+                stats: r.thread.stats.clone(),
+            });
+            (Box::new(r), None)
+        }
+    };
     let cameras = rig
         .cameras
         .iter()
@@ -61,11 +143,5 @@ pub fn build_devices(rig: &RigConfig, limits: &JointLimits, seed: u64, start_ns:
             Box::new(SimCamera::new(&c.name, view, c.width, c.height, c.rate_hz, scene.clone())) as Box<dyn Camera>
         })
         .collect();
-    DeviceSet {
-        trackers: Box::new(operator.clone()),
-        gloves: Box::new(operator.clone()),
-        robot: Box::new(robot.clone()),
-        cameras,
-        sim: Some(SimHandles { operator, robot, scene }),
-    }
+    Ok(DeviceSet { trackers, gloves, robot, cameras, sim, status })
 }

@@ -94,7 +94,8 @@ impl Station {
             ClockKind::Virtual => Arc::new(VirtualClock::starting_at(VIRTUAL_EPOCH_NS)),
             ClockKind::Real => Arc::new(RealClock::default()),
         };
-        let devices = build_devices(&rig.config, &limits, options.seed, clock.now_ns());
+        let devices = build_devices(&rig.config, &limits, options.seed, clock.clone())
+            .with_context(|| format!("starting the devices of rig {}", rig.path.display()))?;
         let sim = devices.sim.clone();
         let core = ControlCore::new(options.session.clone(), retarget);
         let mut control_loop = ControlLoop::new(core, devices, clock.clone()).with_prompt(&options.prompt);

@@ -1,0 +1,13 @@
+//! Real device drivers. Each runs on its own named thread, fills a [`crate::devices::slot::LatestSlot`]
+//! and publishes a [`stats::DriverStats`]; the device-trait methods only read those and never block.
+//! A device fault is a counter and a `last_error`, never a panic. Wire formats are in
+//! `devices/PROTOCOLS.md`.
+
+pub mod glove_frame;
+pub mod one_euro;
+pub mod robot_bridge;
+pub mod serial_glove;
+pub mod sim_robot_endpoint;
+pub mod stats;
+pub mod udp_glove;
+pub mod udp_trackers;

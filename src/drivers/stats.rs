@@ -1,0 +1,150 @@
+//! Health counters every driver publishes: what arrived, what was wrong, and how fast.
+
+use std::sync::{Arc, Mutex};
+
+/// Counters and the last error of one driver. Counters only grow.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct DriverStats {
+    /// Samples accepted and published.
+    pub samples: u64,
+    /// Frames whose CRC did not match.
+    pub crc_errors: u64,
+    /// Frames cut short by the start of the next one.
+    pub truncated: u64,
+    /// Bytes skipped while looking for a frame start.
+    pub garbage_bytes: u64,
+    /// Frames or datagrams that could not be decoded (bad version, length, non-finite values).
+    pub malformed: u64,
+    /// Times the sequence number jumped forward by more than one.
+    pub gaps: u64,
+    /// Frames missing inside those jumps.
+    pub lost: u64,
+    /// Samples dropped because they repeated or were older than one already published.
+    pub stale_dropped: u64,
+    /// Frames for a hand or tracker this driver is not bound to.
+    pub unbound: u64,
+    /// Times a link watchdog tripped (no data within its timeout).
+    pub watchdog_trips: u64,
+    /// Successful re-opens after the device went away.
+    pub reconnects: u64,
+    /// The device is open (serial) or has been heard from within the last second (UDP).
+    pub connected: bool,
+    /// Station time of the newest published sample (0 = never).
+    pub last_sample_ns: u64,
+    /// Published samples per second, measured over the last full second.
+    pub rate_hz: f64,
+    /// The most recent fault, in words.
+    pub last_error: Option<String>,
+}
+
+/// A shared, lock-protected [`DriverStats`]; the driver thread writes, anyone reads a copy.
+#[derive(Clone, Default)]
+pub struct StatsHandle(Arc<Mutex<StatsInner>>);
+
+#[derive(Default)]
+struct StatsInner {
+    stats: DriverStats,
+    window_start_ns: u64,
+    window_samples: u64,
+}
+
+impl StatsHandle {
+    /// A copy of the current counters.
+    pub fn snapshot(&self) -> DriverStats {
+        self.0.lock().unwrap_or_else(|p| p.into_inner()).stats.clone()
+    }
+
+    /// Change the counters under the lock.
+    pub fn update<R>(&self, f: impl FnOnce(&mut DriverStats) -> R) -> R {
+        let mut g = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        f(&mut g.stats)
+    }
+
+    /// Count one published sample at `now_ns` and refresh the rate estimate once a second.
+    pub fn sample(&self, now_ns: u64) {
+        let mut g = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        g.stats.samples += 1;
+        g.stats.last_sample_ns = now_ns;
+        g.stats.connected = true;
+        if g.window_start_ns == 0 {
+            g.window_start_ns = now_ns;
+        }
+        g.window_samples += 1;
+        let elapsed_ns = now_ns.saturating_sub(g.window_start_ns);
+        if elapsed_ns >= crate::clock::NS_PER_S {
+            g.stats.rate_hz = g.window_samples as f64 / crate::clock::ns_to_secs(elapsed_ns);
+            g.window_start_ns = now_ns;
+            g.window_samples = 0;
+        }
+    }
+
+    /// Record a fault (it stays as `last_error` until the next one).
+    pub fn error(&self, message: String) {
+        self.update(|s| s.last_error = Some(message));
+    }
+}
+
+/// Tracks a sequence number stream: gaps forward are counted, repeats and older numbers rejected.
+#[derive(Clone, Debug, Default)]
+pub struct SequenceTracker {
+    last: Option<u32>,
+}
+
+/// What a sequence number means relative to the ones seen before.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SeqVerdict {
+    /// The next one, or the first.
+    InOrder,
+    /// Forward by more than one; this many are missing.
+    Gap(u32),
+    /// Equal to or older than one already accepted.
+    Old,
+}
+
+impl SequenceTracker {
+    /// Classify `seq` (wrapping arithmetic: a jump of more than 2^31 counts as old) and remember it
+    /// unless it is old.
+    pub fn observe(&mut self, seq: u32) -> SeqVerdict {
+        let verdict = match self.last {
+            None => SeqVerdict::InOrder,
+            Some(last) => {
+                let d = seq.wrapping_sub(last);
+                if d == 1 {
+                    SeqVerdict::InOrder
+                } else if d == 0 || d > u32::MAX / 2 {
+                    SeqVerdict::Old
+                } else {
+                    SeqVerdict::Gap(d - 1)
+                }
+            }
+        };
+        if verdict != SeqVerdict::Old {
+            self.last = Some(seq);
+        }
+        verdict
+    }
+
+    /// Forget the stream (a re-plugged device starts counting again).
+    pub fn reset(&mut self) {
+        self.last = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sequence_verdicts() {
+        let mut t = SequenceTracker::default();
+        assert_eq!(t.observe(5), SeqVerdict::InOrder);
+        assert_eq!(t.observe(6), SeqVerdict::InOrder);
+        assert_eq!(t.observe(9), SeqVerdict::Gap(2));
+        assert_eq!(t.observe(9), SeqVerdict::Old);
+        assert_eq!(t.observe(7), SeqVerdict::Old);
+        assert_eq!(t.observe(10), SeqVerdict::InOrder);
+        let mut w = SequenceTracker::default();
+        w.observe(u32::MAX);
+        assert_eq!(w.observe(0), SeqVerdict::InOrder);
+    }
+}

@@ -1,0 +1,83 @@
+//! A glove pair streaming [`super::glove_frame`] frames as UDP datagrams (one frame per datagram,
+//! both hands on one port). Datagrams may be reordered or repeated: a frame whose sequence number is
+//! not newer than the last one published for its hand is dropped and counted; a datagram that is
+//! not exactly one valid frame is counted as a CRC error or malformed.
+
+use super::glove_frame::{FRAME_LEN, FrameError, decode};
+use super::serial_glove::{DriverError, DriverThread, GloveSink, GloveSlot, SlotGloves};
+use super::stats::{SequenceTracker, StatsHandle};
+use crate::clock::Clock;
+use crate::layout::Side;
+use std::net::UdpSocket;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// Receive timeout; bounds how long a stop request waits.
+const RECV_TIMEOUT: Duration = Duration::from_millis(20);
+/// Silence after which the driver reports itself disconnected.
+const SILENT_NS: u64 = crate::clock::NS_PER_S;
+
+/// Bind `bind` and start the receiver thread `glove-udp`.
+pub fn udp_gloves(bind: &str, clock: Arc<dyn Clock>) -> Result<SlotGloves, DriverError> {
+    let socket = bind_udp(bind, RECV_TIMEOUT)?;
+    let (l, r) = (GloveSlot::default(), GloveSlot::default());
+    let (ls, rs) = (l.clone(), r.clone());
+    let thread = DriverThread::spawn("glove-udp", move |stop, stats| {
+        udp_loop(&socket, [&ls, &rs], clock.as_ref(), &stop, &stats)
+    })?;
+    Ok(SlotGloves { left: l, right: r, drivers: vec![("gloves.udp".into(), thread)] })
+}
+
+/// Bind a UDP socket with a receive timeout, naming the address on failure.
+pub(crate) fn bind_udp(bind: &str, timeout: Duration) -> Result<UdpSocket, DriverError> {
+    let err = |what, source| DriverError::Socket { what, addr: bind.to_string(), source };
+    let socket = UdpSocket::bind(bind).map_err(|e| err("binding", e))?;
+    socket.set_read_timeout(Some(timeout)).map_err(|e| err("setting a timeout on", e))?;
+    Ok(socket)
+}
+
+fn udp_loop(socket: &UdpSocket, slots: [&GloveSlot; 2], clock: &dyn Clock, stop: &AtomicBool, stats: &StatsHandle) {
+    let mut sinks = [Side::Left, Side::Right].map(|hand| GloveSink {
+        hand,
+        sequence: SequenceTracker::default(),
+        accept_restarts: false,
+    });
+    let mut buf = vec![0u8; 2048];
+    while !stop.load(Ordering::Relaxed) {
+        match socket.recv_from(&mut buf) {
+            Ok((n, from)) => {
+                let now_ns = clock.now_ns();
+                let Some(bytes) = buf.get(..n) else { continue };
+                match decode(bytes) {
+                    Ok(frame) => {
+                        let i = usize::from(frame.hand == Side::Right);
+                        sinks[i].publish(&frame, slots[i], now_ns, stats);
+                    }
+                    Err(e) => stats.update(|s| {
+                        match e {
+                            FrameError::Crc { .. } => s.crc_errors += 1,
+                            _ => s.malformed += 1,
+                        }
+                        s.last_error = Some(format!("datagram from {from}: {e}"));
+                    }),
+                }
+            }
+            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+                let now_ns = clock.now_ns();
+                stats.update(|s| {
+                    if s.connected && now_ns.saturating_sub(s.last_sample_ns) > SILENT_NS {
+                        s.connected = false;
+                    }
+                });
+            }
+            Err(e) => {
+                stats.error(format!("receiving glove datagrams: {e}"));
+                super::serial_glove::sleep_unless_stopped(stop, RECV_TIMEOUT);
+            }
+        }
+    }
+}
+
+/// Bytes of one glove datagram (exactly one frame).
+pub const DATAGRAM_LEN: usize = FRAME_LEN;
