@@ -87,6 +87,8 @@ pub struct SlotGloves {
     pub right: GloveSlot,
     /// The driver threads, named, with their stats; dropped with the gloves.
     pub drivers: Vec<(String, DriverThread)>,
+    /// The bound address of a UDP glove receiver.
+    pub local_addr: Option<std::net::SocketAddr>,
 }
 
 impl Gloves for SlotGloves {
@@ -118,7 +120,12 @@ pub fn serial_gloves(
     let (l, r) = (GloveSlot::default(), GloveSlot::default());
     let dl = spawn_serial_glove(left, Side::Left, l.clone(), clock.clone())?;
     let dr = spawn_serial_glove(right, Side::Right, r.clone(), clock)?;
-    Ok(SlotGloves { left: l, right: r, drivers: vec![("gloves.left".into(), dl), ("gloves.right".into(), dr)] })
+    Ok(SlotGloves {
+        left: l,
+        right: r,
+        drivers: vec![("gloves.left".into(), dl), ("gloves.right".into(), dr)],
+        local_addr: None,
+    })
 }
 
 pub(crate) fn side_name(side: Side) -> &'static str {

@@ -21,12 +21,13 @@ const SILENT_NS: u64 = crate::clock::NS_PER_S;
 /// Bind `bind` and start the receiver thread `glove-udp`.
 pub fn udp_gloves(bind: &str, clock: Arc<dyn Clock>) -> Result<SlotGloves, DriverError> {
     let socket = bind_udp(bind, RECV_TIMEOUT)?;
+    let local_addr = socket.local_addr().ok();
     let (l, r) = (GloveSlot::default(), GloveSlot::default());
     let (ls, rs) = (l.clone(), r.clone());
     let thread = DriverThread::spawn("glove-udp", move |stop, stats| {
         udp_loop(&socket, [&ls, &rs], clock.as_ref(), &stop, &stats)
     })?;
-    Ok(SlotGloves { left: l, right: r, drivers: vec![("gloves.udp".into(), thread)] })
+    Ok(SlotGloves { left: l, right: r, drivers: vec![("gloves.udp".into(), thread)], local_addr })
 }
 
 /// Bind a UDP socket with a receive timeout, naming the address on failure.

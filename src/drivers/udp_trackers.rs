@@ -155,6 +155,8 @@ pub struct UdpTrackers {
     pub socket: DriverThread,
     /// Per-role counters, with the role's name and whether it is required.
     pub roles: Vec<(String, bool, StatsHandle)>,
+    /// The bound address.
+    pub local_addr: Option<std::net::SocketAddr>,
 }
 
 impl WristTrackers for UdpTrackers {
@@ -191,6 +193,7 @@ pub fn udp_trackers(
     clock: Arc<dyn Clock>,
 ) -> Result<UdpTrackers, DriverError> {
     let socket = bind_udp(bind, RECV_TIMEOUT)?;
+    let local_addr = socket.local_addr().ok();
     let (left, right, chest) = (PoseSlot::default(), PoseSlot::default(), PoseSlot::default());
     let mut bound = Vec::new();
     let mut role_stats = Vec::new();
@@ -214,7 +217,7 @@ pub fn udp_trackers(
     let socket = DriverThread::spawn("trackers-udp", move |stop, stats| {
         tracker_loop(&socket, &mut bound, clock.as_ref(), &stop, &stats)
     })?;
-    Ok(UdpTrackers { left, right, chest, socket, roles: role_stats })
+    Ok(UdpTrackers { left, right, chest, socket, roles: role_stats, local_addr })
 }
 
 fn tracker_loop(socket: &UdpSocket, bound: &mut [Bound], clock: &dyn Clock, stop: &AtomicBool, stats: &StatsHandle) {
