@@ -35,7 +35,10 @@
 //! The client sends every command the control loop hands it (30 Hz) and a heartbeat whenever
 //! nothing was sent for `heartbeat_s`. If no state arrives for `watchdog_s` the client reports the
 //! link down (stats, and a fault in the state it returns); the returned state keeps its old capture
-//! time, so the control core's staleness check holds the robot. The endpoint holds the robot when
+//! time, so the control core's staleness check holds the robot. A state is stamped with its arrival
+//! time, unless the command it echoes (`command_seq`) was sent more than `watchdog_s` before: then
+//! the link is delayed, the state is stamped with that command's send time (so it is stale) and
+//! carries a fault. No clock synchronisation between the hosts is needed. The endpoint holds the robot when
 //! no command or heartbeat arrived within its own timeout.
 
 use super::serial_glove::{DriverError, DriverThread, sleep_unless_stopped};
@@ -59,6 +62,8 @@ pub const FLAG_NO_COMMAND: u8 = 2;
 pub const FLAG_ESTOP: u8 = 1;
 pub const FLAG_HOLDING: u8 = 2;
 const POLL: Duration = Duration::from_millis(2);
+/// Send times kept for round-trip measurement (at 30 Hz plus heartbeats, several seconds).
+const SENT_RING: usize = 256;
 
 /// A command datagram.
 #[derive(Clone, Debug, PartialEq)]
@@ -270,6 +275,9 @@ fn client_loop(
     let mut last_state_ns = clock.now_ns();
     let mut link_up = false;
     let mut last_state_seq = None::<u32>;
+    // Send times of recent datagrams by sequence, to measure the round trip a state echoes.
+    let mut sent_ns = vec![0u64; SENT_RING];
+    let mut delayed = false;
     let mut buf = vec![0u8; 4096];
     while !stop.load(Ordering::Relaxed) {
         let now_ns = clock.now_ns();
@@ -282,6 +290,9 @@ fn client_loop(
                 (false, true) => FLAG_HEARTBEAT,
             };
             let msg = CommandMsg { flags, sequence, client_time_ns: now_ns, q: q.unwrap_or_else(JointVector::zeros) };
+            if let Some(slot) = sent_ns.get_mut(sequence as usize % SENT_RING) {
+                *slot = now_ns;
+            }
             sequence = sequence.wrapping_add(1);
             sent_count = count;
             last_send_ns = now_ns;
@@ -298,12 +309,38 @@ fn client_loop(
                     } else {
                         last_state_seq = Some(m.sequence);
                         last_state_ns = rx_ns;
-                        let fault = match (m.fault, m.holding) {
+                        // The round trip of the newest command the endpoint had seen. Within
+                        // SENT_RING datagrams of ours, the echo is recent enough to look up.
+                        let echoed_ns = (sequence.wrapping_sub(m.command_seq) < SENT_RING as u32)
+                            .then(|| sent_ns.get(m.command_seq as usize % SENT_RING).copied())
+                            .flatten();
+                        let round_trip_ns = echoed_ns.map(|t| rx_ns.saturating_sub(t)).unwrap_or(0);
+                        let mut fault = match (m.fault, m.holding) {
                             (Some(f), _) => Some(f),
                             (None, true) => Some("endpoint holding: its command watchdog tripped".to_string()),
                             (None, false) => None,
                         };
-                        state.put(Stamped::new(rx_ns, RobotState { q: m.q, estop: m.estop, fault }));
+                        // A state that answers a command older than the watchdog is as old as that
+                        // command: stamp it so, and the control core sees it stale.
+                        let mut capture_ns = rx_ns;
+                        if round_trip_ns > watchdog_ns {
+                            capture_ns = echoed_ns.unwrap_or(rx_ns);
+                            let msg = format!(
+                                "robot bridge: link delayed, round trip {:.0} ms",
+                                ns_to_secs(round_trip_ns) * 1e3
+                            );
+                            if !delayed {
+                                delayed = true;
+                                stats.update(|s| {
+                                    s.watchdog_trips += 1;
+                                    s.last_error = Some(msg.clone());
+                                });
+                            }
+                            fault.get_or_insert(msg);
+                        } else {
+                            delayed = false;
+                        }
+                        state.put(Stamped::new(capture_ns, RobotState { q: m.q, estop: m.estop, fault }));
                         stats.sample(rx_ns);
                         if !link_up {
                             link_up = true;

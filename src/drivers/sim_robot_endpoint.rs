@@ -107,6 +107,7 @@ fn endpoint_loop(
     let mut sequence = 0u32;
     let mut next_state_ns = clock.now_ns();
     let mut holding = false;
+    let mut last_command: Option<crate::layout::JointVector> = None;
     let mut outbox: VecDeque<(u64, SocketAddr, Vec<u8>)> = VecDeque::new();
     let mut buf = vec![0u8; 2048];
     while !stop.load(Ordering::Relaxed) {
@@ -120,6 +121,7 @@ fn endpoint_loop(
                     command_seq = cmd.sequence;
                     if cmd.flags & FLAG_NO_COMMAND == 0 {
                         robot.with(|r| r.send_command(&cmd.q, now_ns));
+                        last_command = Some(cmd.q);
                         if holding {
                             holding = false;
                         }
@@ -145,6 +147,10 @@ fn endpoint_loop(
             if !holding && now_ns.saturating_sub(t) > timeout_ns {
                 holding = true;
                 robot.with(|r| {
+                    // Integrate up to now under the old command, then command the pose reached.
+                    if let Some(old) = &last_command {
+                        r.send_command(old, now_ns);
+                    }
                     let here = *r.true_q();
                     r.send_command(&here, now_ns);
                 });
