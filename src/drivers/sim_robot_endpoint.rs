@@ -164,7 +164,9 @@ fn endpoint_loop(
             }
         }
         if now_ns >= next_state_ns {
-            next_state_ns = now_ns + period_ns;
+            // An absolute schedule keeps the rate; after a long stall, restart it from now.
+            next_state_ns =
+                if now_ns - next_state_ns > period_ns { now_ns + period_ns } else { next_state_ns + period_ns };
             if let (Some(to), false) = (peer, f.mute) {
                 if let Some(st) = robot.with(|r| r.state(now_ns)) {
                     let msg = StateMsg {
