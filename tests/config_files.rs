@@ -75,3 +75,27 @@ fn errors_name_file_field_and_reason() {
     let err = parse_toml::<SessionConfig>("[dagger]\nblend = 2.0\n", session_path).unwrap_err().to_string();
     assert!(err.contains("dagger") && err.contains("blend"), "{err}");
 }
+
+fn real_rig_error(edit: impl Fn(&str) -> String) -> String {
+    let path = devices().join("example_real.toml");
+    let text = edit(&std::fs::read_to_string(&path).unwrap());
+    parse_toml::<RigConfig>(&text, &path).unwrap_err().to_string()
+}
+
+#[test]
+fn real_device_errors_name_the_field() {
+    let e = real_rig_error(|t| t.replace("watchdog_s = 0.2", "watchdog_s = 0.05"));
+    assert!(e.contains("robot.watchdog_s") && e.contains("heartbeat_s"), "{e}");
+    let e = real_rig_error(|t| t.replace("addr = \"127.0.0.1:9870\"", "addr = \"localhost\""));
+    assert!(e.contains("robot.addr") && e.contains("host:port"), "{e}");
+    let e = real_rig_error(|t| t.replace("LHR-4E5F6A7B", "LHR-0A1B2C3D"));
+    assert!(e.contains("trackers.roles[1].serial") && e.contains("duplicate"), "{e}");
+    let e = real_rig_error(|t| t.replace("role = \"right_wrist\"", "role = \"left_wrist\""));
+    assert!(e.contains("trackers.roles[1].role"), "{e}");
+    let e = real_rig_error(|t| t.replace("baud = 921600 }\nright", "baud = 0 }\nright"));
+    assert!(e.contains("gloves.left.baud"), "{e}");
+    let e = real_rig_error(|t| t.replace("beta = 0.5", "beta = -1.0"));
+    assert!(e.contains("trackers.one_euro.beta"), "{e}");
+    let e = real_rig_error(|t| t.replace("kind = \"serial\"", "kind = \"usb\""));
+    assert!(e.contains("gloves") && e.contains("usb"), "{e}");
+}

@@ -72,10 +72,10 @@ impl PoseFilter {
             self.position[2].filter(t_ns, p.z),
         );
         let mut q = *pose.rotation.quaternion();
-        if let Some(last) = self.last_q {
-            if q.dot(last.quaternion()) < 0.0 {
-                q = -q;
-            }
+        if let Some(last) = self.last_q
+            && q.dot(last.quaternion()) < 0.0
+        {
+            q = -q;
         }
         let c = q.coords;
         let fq = nalgebra::Quaternion::new(

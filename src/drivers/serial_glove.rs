@@ -62,10 +62,10 @@ impl DriverThread {
 impl Drop for DriverThread {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        if let Some(h) = self.handle.take() {
-            if h.join().is_err() {
-                tracing::error!("a driver thread panicked");
-            }
+        if let Some(h) = self.handle.take()
+            && h.join().is_err()
+        {
+            tracing::error!("a driver thread panicked");
         }
     }
 }

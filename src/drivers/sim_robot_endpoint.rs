@@ -143,51 +143,52 @@ fn endpoint_loop(
         }
         let now_ns = clock.now_ns();
         // The command watchdog: a silent link holds the robot where it is.
-        if let Some(t) = last_cmd_ns {
-            if !holding && now_ns.saturating_sub(t) > timeout_ns {
-                holding = true;
-                robot.with(|r| {
-                    // Integrate up to now under the old command, then command the pose reached.
-                    if let Some(old) = &last_command {
-                        r.send_command(old, now_ns);
-                    }
-                    let here = *r.true_q();
-                    r.send_command(&here, now_ns);
-                });
-                stats.update(|s| {
-                    s.watchdog_trips += 1;
-                    s.last_error = Some(format!("no command for {:.3} s: holding", config.command_timeout_s));
-                });
-                let mut s = status.lock().unwrap_or_else(|p| p.into_inner());
-                s.holding = true;
-                s.holds += 1;
-            }
+        if let Some(t) = last_cmd_ns
+            && !holding
+            && now_ns.saturating_sub(t) > timeout_ns
+        {
+            holding = true;
+            robot.with(|r| {
+                // Integrate up to now under the old command, then command the pose reached.
+                if let Some(old) = &last_command {
+                    r.send_command(old, now_ns);
+                }
+                let here = *r.true_q();
+                r.send_command(&here, now_ns);
+            });
+            stats.update(|s| {
+                s.watchdog_trips += 1;
+                s.last_error = Some(format!("no command for {:.3} s: holding", config.command_timeout_s));
+            });
+            let mut s = status.lock().unwrap_or_else(|p| p.into_inner());
+            s.holding = true;
+            s.holds += 1;
         }
         if now_ns >= next_state_ns {
             // An absolute schedule keeps the rate; after a long stall, restart it from now.
             next_state_ns =
                 if now_ns - next_state_ns > period_ns { now_ns + period_ns } else { next_state_ns + period_ns };
-            if let (Some(to), false) = (peer, f.mute) {
-                if let Some(st) = robot.with(|r| r.state(now_ns)) {
-                    let msg = StateMsg {
-                        estop: st.value.estop,
-                        holding,
-                        sequence,
-                        command_seq,
-                        state_time_ns: st.capture_ns,
-                        q: st.value.q,
-                        fault: st.value.fault,
-                    };
-                    sequence = sequence.wrapping_add(1);
-                    outbox.push_back((now_ns + secs_to_ns(f.state_delay_s), to, msg.encode()));
-                }
+            if let (Some(to), false) = (peer, f.mute)
+                && let Some(st) = robot.with(|r| r.state(now_ns))
+            {
+                let msg = StateMsg {
+                    estop: st.value.estop,
+                    holding,
+                    sequence,
+                    command_seq,
+                    state_time_ns: st.capture_ns,
+                    q: st.value.q,
+                    fault: st.value.fault,
+                };
+                sequence = sequence.wrapping_add(1);
+                outbox.push_back((now_ns + secs_to_ns(f.state_delay_s), to, msg.encode()));
             }
         }
         while outbox.front().is_some_and(|(due, _, _)| *due <= now_ns) {
-            if let Some((_, to, bytes)) = outbox.pop_front() {
-                if let Err(e) = socket.send_to(&bytes, to) {
-                    stats.error(format!("sending state to {to}: {e}"));
-                }
+            if let Some((_, to, bytes)) = outbox.pop_front()
+                && let Err(e) = socket.send_to(&bytes, to)
+            {
+                stats.error(format!("sending state to {to}: {e}"));
             }
         }
     }
