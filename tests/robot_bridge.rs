@@ -203,3 +203,33 @@ fn endpoint_watchdog_holds_the_robot_when_commands_stop() {
     assert_eq!(ep.status().holds, 1);
     eprintln!("endpoint watchdog: hold after {t_hold:.3} s; drift in the next 0.5 s {moved_after:.2e} rad");
 }
+
+#[test]
+fn the_sim_robot_command_serves_the_bridge() {
+    let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_dexloop"))
+        .args(["sim-robot", "--bind", &format!("127.0.0.1:{port}"), "--seconds", "5"])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let r = rig();
+    let mut client = BridgeRobot::connect(
+        BridgeClientConfig { addr: format!("127.0.0.1:{port}"), heartbeat_s: 0.05, watchdog_s: WATCHDOG_S },
+        r.clock.clone(),
+    )
+    .unwrap();
+    let t0 = std::time::Instant::now();
+    let state = loop {
+        let now = r.clock.now_ns();
+        if let Some(s) = client.state(now).filter(|s| s.age_ns(now) < secs_to_ns(0.05)) {
+            break s;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(4), "no state from dexloop sim-robot");
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let start = start_posture(&r.config, &r.retarget.joint_limits());
+    assert!(state.value.q.max_abs_diff(&start) < 0.01, "starts at the rig's rest posture");
+    assert!(!state.value.estop);
+    child.kill().ok();
+    child.wait().unwrap();
+}

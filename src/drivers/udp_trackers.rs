@@ -151,7 +151,7 @@ pub struct UdpTrackers {
     pub left: PoseSlot,
     pub right: PoseSlot,
     pub chest: PoseSlot,
-    /// Socket-level counters (malformed and unbound datagrams).
+    /// Socket-level counters: `samples` counts every datagram heard; malformed and unbound ones.
     pub socket: DriverThread,
     /// Per-role counters, with the role's name and whether it is required.
     pub roles: Vec<(String, bool, StatsHandle)>,
@@ -233,6 +233,8 @@ fn tracker_loop(socket: &UdpSocket, bound: &mut [Bound], clock: &dyn Clock, stop
             }
         };
         let now_ns = clock.now_ns();
+        // The socket's own counters: every datagram heard, good or bad.
+        stats.sample(now_ns);
         let d = match buf.get(..n).map(TrackerDatagram::decode) {
             Some(Ok(d)) => d,
             Some(Err(e)) => {
