@@ -69,6 +69,8 @@ pub struct Station {
     pub control_loop: ControlLoop,
     pub sim: Option<SimHandles>,
     pub clock: Arc<dyn Clock>,
+    /// Health of every real driver (empty for an all-sim rig), for the device panel.
+    pub device_status: Vec<super::rig::DeviceStatus>,
 }
 
 /// How to build a station.
@@ -97,6 +99,7 @@ impl Station {
         let devices = build_devices(&rig.config, &limits, options.seed, clock.clone())
             .with_context(|| format!("starting the devices of rig {}", rig.path.display()))?;
         let sim = devices.sim.clone();
+        let device_status = devices.status.clone();
         let core = ControlCore::new(options.session.clone(), retarget);
         let mut control_loop = ControlLoop::new(core, devices, clock.clone()).with_prompt(&options.prompt);
         control_loop = match policy {
@@ -113,6 +116,6 @@ impl Station {
                     .with_scripted_fault_hook(Box::new(move |f: ScriptedFault| hook_handle.with(|p| p.set_fault(f))))
             }
         };
-        Ok(Station { control_loop, sim, clock })
+        Ok(Station { control_loop, sim, clock, device_status })
     }
 }
