@@ -53,7 +53,12 @@ fn train_steps() {
     let a = arch();
     let config = CodecConfig::default();
     let (h, l) = (a.horizon, a.latent_dim);
-    for (b, iters) in [(256usize, 10usize), (4096, 3)] {
+    let batches: Vec<usize> = std::env::var("CODEC_BENCH_BATCHES")
+        .ok()
+        .map(|v| v.split(',').filter_map(|b| b.parse().ok()).collect())
+        .unwrap_or_else(|| vec![256, 4096]);
+    for b in batches {
+        let iters = if b >= 1024 { 3 } else { 10 };
         let mut trainer = Trainer::new(&a, &config, 0, &Device::flex());
         let mut rng = Init::new(b as u64);
         let x = rng.normal(b * h * HAND_DOF);
@@ -87,6 +92,7 @@ fn peak_rss_mib() -> Option<f64> {
 }
 
 fn main() {
+    dexloop::codec::train::keep_freed_memory();
     let codec = ActionCodec::untrained(arch(), 0).unwrap();
     let mut c = Criterion::default().configure_from_args().warm_up_time(std::time::Duration::from_millis(500));
     latency(&mut c, &codec);

@@ -74,7 +74,7 @@ impl ActionCodec {
             hash: String::new(),
         }
         .seal()?;
-        Ok(ActionCodec { card, hands: [hand(Side::Left), hand(Side::Right)] })
+        Ok(ActionCodec { card, hands: [hand(Side::Left)?, hand(Side::Right)?] })
     }
 
     /// One hand's codec.
@@ -139,7 +139,7 @@ impl ActionCodec {
                 reason: format!("no entry for the {} hand", side.name()),
             })?;
             let vae = import_hand(&mut loaded.tensors, side, &arch, device)?;
-            Ok(HandCodec::new(side, arch, vae, hc.standardization.clone(), hc.latent_envelope.clone(), device.clone()))
+            HandCodec::new(side, arch, vae, hc.standardization.clone(), hc.latent_envelope.clone(), device.clone())
         };
         let left = make(Side::Left)?;
         let right = make(Side::Right)?;
@@ -189,20 +189,23 @@ impl ActionCodec {
     ) -> Result<Vec<[f32; LATENT_DIM]>, CodecError> {
         self.check_interface(commands.len(), q0)?;
         let mut z = vec![[0.0f32; LATENT_DIM]; commands.len()];
-        for side in Side::BOTH {
-            let (arm, hand) = (Block::arm(side), Block::hand(side));
-            for (row, cmd) in z.iter_mut().zip(commands) {
-                for (dst, (c, b)) in row[arm.latent_range()].iter_mut().zip(cmd.block(arm).iter().zip(q0.block(arm))) {
-                    *dst = (c - b) as f32;
-                }
-            }
+        let encode_hand = |side: Side| -> Result<Vec<f32>, CodecError> {
+            let hand = Block::hand(side);
             let q0h: Vec<f32> = q0.block(hand).iter().map(|v| *v as f32).collect();
             let actions: Vec<f32> = commands
                 .iter()
                 .flat_map(|c| c.block(hand).iter().zip(q0.block(hand)).map(|(c, b)| (c - b) as f32))
                 .collect();
-            let mu = self.hand(side).encode(&q0h, &actions)?;
-            for (row, m) in z.iter_mut().zip(mu.chunks_exact(HAND_LATENT_DIM)) {
+            self.hand(side).encode(&q0h, &actions)
+        };
+        // The hands are independent: one per core.
+        let (left, right) = rayon::join(|| encode_hand(Side::Left), || encode_hand(Side::Right));
+        for (side, mu) in [(Side::Left, left?), (Side::Right, right?)] {
+            let (arm, hand) = (Block::arm(side), Block::hand(side));
+            for ((row, cmd), m) in z.iter_mut().zip(commands).zip(mu.chunks_exact(HAND_LATENT_DIM)) {
+                for (dst, (c, b)) in row[arm.latent_range()].iter_mut().zip(cmd.block(arm).iter().zip(q0.block(arm))) {
+                    *dst = (c - b) as f32;
+                }
                 row[hand.latent_range()].copy_from_slice(m);
             }
         }
@@ -216,18 +219,20 @@ impl ActionCodec {
         if latent.iter().flatten().any(|v| !v.is_finite()) {
             return Err(CodecError::Input("latent chunk has a non-finite value".into()));
         }
+        let decode_hand = |side: Side| -> Result<Vec<f32>, CodecError> {
+            let hand = Block::hand(side);
+            let q0h: Vec<f32> = q0.block(hand).iter().map(|v| *v as f32).collect();
+            let zh: Vec<f32> = latent.iter().flat_map(|z| z[hand.latent_range()].iter().copied()).collect();
+            self.hand(side).decode(&q0h, &zh, true)
+        };
+        let (left, right) = rayon::join(|| decode_hand(Side::Left), || decode_hand(Side::Right));
         let mut out = vec![*q0; latent.len()];
-        for side in Side::BOTH {
+        for (side, a) in [(Side::Left, left?), (Side::Right, right?)] {
             let (arm, hand) = (Block::arm(side), Block::hand(side));
-            for (q, z) in out.iter_mut().zip(latent) {
+            for ((q, z), a) in out.iter_mut().zip(latent).zip(a.chunks_exact(HAND_DOF)) {
                 for (dst, dz) in q.block_mut(arm).iter_mut().zip(&z[arm.latent_range()]) {
                     *dst += f64::from(*dz);
                 }
-            }
-            let q0h: Vec<f32> = q0.block(hand).iter().map(|v| *v as f32).collect();
-            let zh: Vec<f32> = latent.iter().flat_map(|z| z[hand.latent_range()].iter().copied()).collect();
-            let a = self.hand(side).decode(&q0h, &zh, true)?;
-            for (q, a) in out.iter_mut().zip(a.chunks_exact(HAND_DOF)) {
                 for (dst, da) in q.block_mut(hand).iter_mut().zip(a) {
                     *dst += f64::from(*da);
                 }

@@ -3,6 +3,7 @@
 
 use super::CodecError;
 use super::data::{HandWindows, Standardizer};
+use super::fast::FastNet;
 use super::model::{tensor2, tensor3};
 use super::vae::{Architecture, HandVae};
 use crate::layout::{HAND_DOF, Side};
@@ -20,6 +21,8 @@ pub struct HandCodec {
     /// b^z per latent dimension.
     pub envelope: Vec<f32>,
     device: Device,
+    fast_encoder: FastNet,
+    fast_decoder: FastNet,
 }
 
 fn values(t: Tensor<3>) -> Result<Vec<f32>, CodecError> {
@@ -35,8 +38,10 @@ impl HandCodec {
         stats: Standardizer,
         envelope: Vec<f32>,
         device: Device,
-    ) -> Self {
-        HandCodec { side, arch, vae, stats, envelope, device }
+    ) -> Result<Self, CodecError> {
+        let fast_encoder = FastNet::from_net(&vae.encoder)?;
+        let fast_decoder = FastNet::from_net(&vae.decoder)?;
+        Ok(HandCodec { side, arch, vae, stats, envelope, device, fast_encoder, fast_decoder })
     }
 
     fn check(&self, q0: &[f32], per_window: &[f32], width: usize, what: &str) -> Result<usize, CodecError> {
@@ -68,9 +73,11 @@ impl HandCodec {
             self.stats.normalize_actions(&mut a);
             let mut c = q0[start * HAND_DOF..(start + b) * HAND_DOF].to_vec();
             self.stats.normalize_q0(&mut c);
-            let (mu, _) =
-                self.vae.encode(tensor3(a, [b, h, HAND_DOF], &self.device), tensor2(c, [b, HAND_DOF], &self.device));
-            out.extend(values(mu)?);
+            let l = self.arch.latent_dim;
+            let post = self.fast_encoder.forward(&a, &c, b);
+            for row in post.chunks_exact(2 * l) {
+                out.extend_from_slice(&row[..l]);
+            }
         }
         Ok(out)
     }
@@ -90,8 +97,7 @@ impl HandCodec {
             }
             let mut c = q0[start * HAND_DOF..(start + b) * HAND_DOF].to_vec();
             self.stats.normalize_q0(&mut c);
-            let a = self.vae.decode(tensor3(z, [b, h, l], &self.device), tensor2(c, [b, HAND_DOF], &self.device));
-            let mut a = values(a)?;
+            let mut a = self.fast_decoder.forward(&z, &c, b);
             self.stats.denormalize_actions(&mut a);
             out.extend(a);
         }
@@ -105,6 +111,21 @@ impl HandCodec {
                 *v = v.clamp(-b, *b);
             }
         }
+    }
+
+    /// Decode through burn instead of the inference path (for cross-checks and GPU devices).
+    pub fn decode_with_backend(&self, q0: &[f32], latents: &[f32]) -> Result<Vec<f32>, CodecError> {
+        let l = self.arch.latent_dim;
+        let n = self.check(q0, latents, l, "decode")?;
+        let mut c = q0.to_vec();
+        self.stats.normalize_q0(&mut c);
+        let h = self.arch.horizon;
+        let a = self
+            .vae
+            .decode(tensor3(latents.to_vec(), [n, h, l], &self.device), tensor2(c, [n, HAND_DOF], &self.device));
+        let mut a = values(a)?;
+        self.stats.denormalize_actions(&mut a);
+        Ok(a)
     }
 
     /// Encode then decode (posterior mean, no clamp): the reconstruction of `windows`.

@@ -15,6 +15,7 @@ pub mod data;
 pub mod episodes;
 mod error;
 pub mod export;
+pub mod fast;
 pub mod hand;
 pub mod init;
 pub mod loss;

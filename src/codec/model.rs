@@ -177,6 +177,16 @@ impl HandNet {
         }
     }
 
+    /// Set the bias of head outputs `range` (the encoder's log sigma^2 half) to `value`.
+    pub fn with_head_bias(mut self, range: std::ops::Range<usize>, value: f32, device: &Device) -> Self {
+        let mut bias = self.head.bias.val().into_data().try_to_vec::<f32>().unwrap_or_default();
+        for b in bias.get_mut(range).into_iter().flatten() {
+            *b = value;
+        }
+        self.head.bias = Param::from_tensor(tensor1(bias, device));
+        self
+    }
+
     /// `x`: `[B, H, in]` standardized frames; `cond`: `[B, cond]` standardized q0.
     /// Returns `[B, H, out]`.
     pub fn forward(&self, x: Tensor<3>, cond: Tensor<2>) -> Tensor<3> {

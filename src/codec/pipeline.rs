@@ -51,33 +51,45 @@ pub fn train_codec(
     episodes: &[Episode],
     config: &CodecConfig,
     options: &TrainOptions,
-    on_progress: &mut dyn FnMut(&Progress),
+    on_progress: &mut (dyn FnMut(&Progress) + Send),
 ) -> Result<ActionCodec, CodecError> {
     let split = split_episodes(episodes.len(), config.val_fraction, config.split_seed)?;
     let arch = Architecture::from_config(config, options.horizon);
-    let mut trained: Vec<TrainedHand> = Vec::new();
+    let mut windows = Vec::new();
     let mut pca_mae = Vec::new();
     for side in Side::BOTH {
-        let windows = hand_split(episodes, &split, side, options.horizon, config.window_stride);
-        if windows.train.is_empty() || windows.val.is_empty() {
+        let w = hand_split(episodes, &split, side, options.horizon, config.window_stride);
+        if w.train.is_empty() || w.val.is_empty() {
             return Err(CodecError::Data(format!(
                 "the {} hand has {} training and {} validation windows; episodes must be longer than H + 1 = {} frames",
                 side.name(),
-                windows.train.len(),
-                windows.val.len(),
+                w.train.len(),
+                w.val.len(),
                 options.horizon + 1
             )));
         }
-        pca_mae.extend(pca_val_mae(&windows, config.pca_components)?);
+        pca_mae.extend(pca_val_mae(&w, config.pca_components)?);
+        windows.push((side, w));
+    }
+    // The hands train side by side: most of a step is single-threaded tensor work, so two
+    // runs on two cores nearly double throughput. Progress reports are serialized.
+    let progress = std::sync::Mutex::new(on_progress);
+    let train_side = |(side, w): &(Side, HandSplit)| {
         let run = TrainRun {
-            side,
+            side: *side,
             arch,
             steps: options.steps,
             batch_size: options.batch_size,
             device: options.device.clone(),
         };
-        trained.push(train_hand(&run, config, &windows.train, &windows.val, on_progress)?);
-    }
+        train_hand(&run, config, &w.train, &w.val, &mut |p| {
+            if let Ok(mut f) = progress.lock() {
+                f(p)
+            }
+        })
+    };
+    let (left, right) = rayon::join(|| train_side(&windows[0]), || train_side(&windows[1]));
+    let trained: Vec<TrainedHand> = vec![left?, right?];
     let hands = trained
         .iter()
         .map(|t| HandCard {

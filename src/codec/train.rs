@@ -21,9 +21,25 @@ use std::time::Instant;
 /// Windows scored at each checkpoint decision (evenly spaced over the validation set).
 const CHECKPOINT_VAL_WINDOWS: usize = 2048;
 /// Windows encoded to measure the latent envelope.
-const ENVELOPE_WINDOWS: usize = 8192;
+const ENVELOPE_WINDOWS: usize = 4096;
 /// Bounds of log sigma^2 inside the reparameterisation (keeps exp finite while KL is off).
 const LOGVAR_RANGE: (f64, f64) = (-12.0, 6.0);
+
+/// Keep freed memory in the process instead of returning it to the OS. burn's CPU backend
+/// allocates a fresh buffer for every op of every step; with glibc's defaults the large ones are
+/// unmapped on free and page-faulted in again on the next step (a third of a step's time,
+/// measured). Process-wide and idempotent; call it before training.
+pub fn keep_freed_memory() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // SAFETY: mallopt only changes allocator tuning parameters; it is thread-safe in glibc.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+            libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+        }
+    });
+}
 
 /// What a training run reports while it runs.
 #[derive(Clone, Debug, PartialEq)]
@@ -154,6 +170,7 @@ pub fn train_hand(
     val: &HandWindows,
     on_progress: &mut dyn FnMut(&Progress),
 ) -> Result<TrainedHand, CodecError> {
+    keep_freed_memory();
     let started = Instant::now();
     let arch = run.arch;
     let (h, l) = (arch.horizon, arch.latent_dim);
@@ -202,7 +219,7 @@ pub fn train_hand(
         let mut val_mae = None;
         if decide {
             let snapshot = trainer.model()?.valid();
-            let codec = HandCodec::new(run.side, arch, snapshot, stats.clone(), vec![f32::MAX; l], run.device.clone());
+            let codec = HandCodec::new(run.side, arch, snapshot, stats.clone(), vec![f32::MAX; l], run.device.clone())?;
             let mae = pooled(&mae_per_joint_deg(&codec.reconstruct(&val_pick)?, &val_pick.actions));
             history.push((done, mae));
             val_mae = Some(mae);
@@ -227,7 +244,7 @@ pub fn train_hand(
         });
     }
     let (_, best_step, vae) = best.ok_or_else(|| CodecError::Data("training ran no steps".into()))?;
-    let mut codec = HandCodec::new(run.side, arch, vae, stats, vec![f32::MAX; l], run.device.clone());
+    let mut codec = HandCodec::new(run.side, arch, vae, stats, vec![f32::MAX; l], run.device.clone())?;
     let env_pick = train.select(&evenly_spaced(train.len(), ENVELOPE_WINDOWS));
     let mu = codec.encode(&env_pick.q0, &env_pick.actions)?;
     codec.envelope = abs_percentile(&mu, l, config.envelope_percentile, 1e-3);

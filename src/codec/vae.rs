@@ -73,6 +73,9 @@ impl Architecture {
     }
 }
 
+/// Initial log sigma^2 of the posterior.
+const INIT_LOGVAR: f32 = -5.0;
+
 /// Encoder and decoder of one hand.
 #[derive(Module, Debug)]
 pub struct HandVae {
@@ -83,8 +86,11 @@ pub struct HandVae {
 impl HandVae {
     /// Freshly initialised weights from `seed`.
     pub fn init(arch: &Architecture, seed: u64, device: &Device) -> Self {
+        let l = arch.latent_dim;
         HandVae {
-            encoder: HandNet::init(&arch.encoder(), seed, device),
+            // Start with a narrow posterior (sigma ~ 0.08): with sigma ~ 1 the decoder first sees
+            // mostly noise and reconstruction learns far slower. The KL term widens it as needed.
+            encoder: HandNet::init(&arch.encoder(), seed, device).with_head_bias(l..2 * l, INIT_LOGVAR, device),
             decoder: HandNet::init(&arch.decoder(), seed.wrapping_add(1), device),
         }
     }
