@@ -158,6 +158,7 @@ impl ActionCodec {
         let bytes = std::fs::read(&weights).map_err(|source| CodecError::Read { file: weights.clone(), source })?;
         card.weights_sha256 = sha256_hex(&bytes);
         let card = card.seal()?;
+        card.check(&card_path)?;
         card.save(&card_path)?;
         Self::load(dir)
     }

@@ -64,12 +64,14 @@ pub struct CodecCard {
 }
 
 impl CodecCard {
-    /// The card's content hash (of the JSON with an empty `hash` field).
+    /// The card's content hash: SHA-256 of its file text (pretty JSON) with `hash` empty.
+    /// Taken over text, not re-serialized values, because serde_json's default float parser may
+    /// land one ULP off and the hash must survive a read.
     pub fn compute_hash(&self) -> Result<String, CodecError> {
         let mut bare = self.clone();
         bare.hash = String::new();
-        let text = serde_json::to_vec(&bare).map_err(|e| CodecError::Data(e.to_string()))?;
-        Ok(hex(&Sha256::digest(&text)))
+        let text = serde_json::to_string_pretty(&bare).map_err(|e| CodecError::Data(e.to_string()))?;
+        Ok(hex(&Sha256::digest(text.as_bytes())))
     }
 
     /// Fill in `hash`.
@@ -99,20 +101,24 @@ impl CodecCard {
         let text = std::fs::read_to_string(path).map_err(|source| CodecError::Read { file: path.into(), source })?;
         let card: CodecCard =
             serde_json::from_str(&text).map_err(|e| CodecError::bad_file(path, format!("not a codec card: {e}")))?;
+        if card.format != CARD_FORMAT {
+            return Err(CodecError::bad_file(
+                path,
+                format!("format `{}`, this build reads `{CARD_FORMAT}`", card.format),
+            ));
+        }
+        if card.hash.is_empty() || text_hash(&text, &card.hash).as_deref() != Some(card.hash.as_str()) {
+            return Err(CodecError::bad_file(
+                path,
+                "hash does not match the card's content (edited, damaged or unsealed)",
+            ));
+        }
         card.check(path)?;
         Ok(card)
     }
 
-    fn check(&self, path: &Path) -> Result<(), CodecError> {
-        if self.format != CARD_FORMAT {
-            return Err(CodecError::bad_file(
-                path,
-                format!("format `{}`, this build reads `{CARD_FORMAT}`", self.format),
-            ));
-        }
-        if self.compute_hash()? != self.hash {
-            return Err(CodecError::bad_file(path, "hash does not match the card's content (edited or damaged)"));
-        }
+    /// Structural checks of a parsed card (also run before sealing a card written elsewhere).
+    pub fn check(&self, path: &Path) -> Result<(), CodecError> {
         self.architecture.validate().map_err(|r| CodecError::bad_file(path, r))?;
         for side in Side::BOTH {
             let n = self.hands.iter().filter(|h| h.side == side).count();
@@ -148,6 +154,65 @@ impl CodecCard {
         let text = serde_json::to_string_pretty(self).map_err(|e| CodecError::Data(e.to_string()))?;
         std::fs::write(path, text).map_err(|source| CodecError::Write { file: path.into(), source })
     }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::codec::vae::Architecture;
+
+    #[test]
+    fn sealed_hash_survives_a_file_round_trip_with_awkward_floats() {
+        let arch = Architecture::from_config(&crate::config::CodecConfig::default(), 32);
+        let stats = Standardizer {
+            action_mean: (0..20).map(|j| 1.234_567_9e-3 * j as f32 + 0.1).collect(),
+            action_std: (0..20).map(|j| 0.017_453_292 * (j + 1) as f32 / 3.0).collect(),
+            q0_mean: vec![0.333_333_34; 20],
+            q0_std: vec![0.123_456_79; 20],
+        };
+        let hand = |side| HandCard {
+            side,
+            standardization: stats.clone(),
+            latent_envelope: (0..9).map(|i| 2.0 / 3.0 + i as f32 * 0.1).collect(),
+            val_mae_deg: (0..20).map(|j| std::f64::consts::PI / (j as f64 + 7.0)).collect(),
+            best_step: 3,
+            encoder_params: 1,
+            decoder_params: 2,
+        };
+        let card = CodecCard {
+            format: CARD_FORMAT.into(),
+            architecture: arch,
+            hands: vec![hand(Side::Left), hand(Side::Right)],
+            training: TrainingInfo {
+                data_hash: "x".into(),
+                episodes_train: 1,
+                episodes_val: 1,
+                steps: 1,
+                batch_size: 1,
+                pca_val_mae_deg: Some(2.103_456_789_012_345_6),
+                trainer: "t".into(),
+            },
+            weights_file: WEIGHTS_FILE.into(),
+            weights_sha256: "y".into(),
+            hash: String::new(),
+        }
+        .seal()
+        .unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(CARD_FILE);
+        card.save(&path).unwrap();
+        let back = CodecCard::load(&path).unwrap();
+        assert_eq!(back.hash, card.hash);
+    }
+}
+
+/// SHA-256 of a card's file text with its top-level `hash` value (the last field) blanked.
+fn text_hash(text: &str, hash: &str) -> Option<String> {
+    let field = format!("\"hash\": \"{hash}\"");
+    let at = text.rfind(&field)?;
+    let blank = format!("{}\"hash\": \"\"{}", &text[..at], &text[at + field.len()..]);
+    Some(hex(&Sha256::digest(blank.as_bytes())))
 }
 
 /// SHA-256 (hex) of bytes.
