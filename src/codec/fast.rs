@@ -1,7 +1,7 @@
 //! The inference path: the same network as [`HandNet`], as plain loops around `gemm` on weights
-//! copied out once. Why: at batch 1 a burn forward is ~100 small dispatched ops behind the
-//! backend's lock (0.64 ms per hand, and the two hands cannot run side by side); this runs one
-//! hand in a fraction of that and both hands truly in parallel. Training keeps using burn; a unit
+//! copied out once. Why: at batch 1 a burn forward is ~100 small dispatched ops (0.64 ms per
+//! hand, and two hands on two threads did not overlap); this runs a hand in 0.44 ms and both
+//! hands in parallel (0.53 ms a chunk). Training keeps using burn; a unit
 //! test pins the two paths to the same numbers.
 
 use super::CodecError;
