@@ -72,7 +72,6 @@ pub fn load_episode_folder(dir: &Path) -> Result<Vec<Episode>, CodecError> {
     files.iter().map(|f| load_episode_file(f)).collect()
 }
 
-
 /// Episodes from a dexloop recordings folder: every `.mcap` in it and in its session subfolders
 /// (sorted by path), cut into the runs of frames where the operator drove the robot with live
 /// gloves (the live operator command, never the blended one), plus any episode files (`*.json`).
@@ -84,12 +83,14 @@ pub fn load_episodes_from_recordings(dir: &Path) -> Result<Vec<Episode>, CodecEr
     for file in &files {
         let frames = crate::record::read_frames(file).map_err(|e| CodecError::Data(e.to_string()))?;
         let mut run: Vec<&crate::record::RecordedFrame> = Vec::new();
-        let mut flush = |run: &mut Vec<&crate::record::RecordedFrame>, episodes: &mut Vec<Episode>| {
+        let flush = |run: &mut Vec<&crate::record::RecordedFrame>, episodes: &mut Vec<Episode>| {
             if !run.is_empty() {
                 episodes.push(Episode {
                     name: format!("{}@{}", file.display(), run[0].tick),
                     commands: run.iter().map(|f| f.operator).collect(),
-                    states: Some(run.iter().map(|f| f.measured.as_ref().map(|m| m.value).unwrap_or(f.executed)).collect()),
+                    states: Some(
+                        run.iter().map(|f| f.measured.as_ref().map(|m| m.value).unwrap_or(f.executed)).collect(),
+                    ),
                 });
             }
             run.clear();
@@ -236,6 +237,11 @@ mod tests {
         let err = load_episode_folder(dir.path()).unwrap_err().to_string();
         assert!(err.contains("b.json") && err.contains("expected 54"), "{err}");
         let empty = tempfile::tempdir().unwrap();
-        assert!(load_episodes_from_recordings(empty.path()).unwrap_err().to_string().contains("no episode files"));
+        assert!(
+            load_episodes_from_recordings(empty.path())
+                .unwrap_err()
+                .to_string()
+                .contains("no recordings (*.mcap) or episode files")
+        );
     }
 }

@@ -129,7 +129,9 @@ pub fn run_headless_with(
         scripted_latency_s: scenario.policy_latency_s,
     };
     let policy = match &options.policy_url {
-        Some(url) => Some(remote_policy(&rig, &station_options.session, url, latent_decoder(options.codec.as_deref())?)?),
+        Some(url) => {
+            Some(remote_policy(&rig, &station_options.session, url, latent_decoder(options.codec.as_deref())?)?)
+        }
         None => None,
     };
     let mut station = Station::build(&rig, station_options, policy)?;
