@@ -3,10 +3,13 @@
 
 pub mod cli;
 pub mod clock;
+#[cfg(feature = "codec")]
+pub mod codec;
 pub mod config;
 pub mod control;
 pub mod dataset;
 pub mod devices;
+pub mod drivers;
 pub mod experiment;
 pub mod layout;
 pub mod policy;
