@@ -183,7 +183,7 @@ pub enum CodecCommand {
     Encode {
         #[arg(long)]
         model: PathBuf,
-        /// Episode files or folders of them.
+        /// Recording folders (sessions), `.mcap` episodes, episode files, or folders of them.
         #[arg(required = true)]
         episodes: Vec<PathBuf>,
         /// Output folder: one `<episode>.latents.safetensors` per episode.
@@ -582,8 +582,8 @@ fn progress_printer(label: String) -> impl FnMut(&crate::codec::Progress) {
 
 #[cfg(feature = "codec")]
 fn codec_command(what: &CodecCommand, session: Option<&Path>) -> anyhow::Result<()> {
+    use crate::codec::ActionCodec;
     use crate::codec::pipeline::{TrainOptions, evaluate, latent_sweep, train_codec};
-    use crate::codec::{ActionCodec, export};
     let session = load_session(session)?;
     let config = &session.codec;
     let horizon = session.chunk.horizon;
@@ -649,22 +649,21 @@ fn codec_command(what: &CodecCommand, session: Option<&Path>) -> anyhow::Result<
             Ok(())
         }
         CodecCommand::Encode { model, episodes, out } => {
-            let codec = ActionCodec::load(model)?;
-            std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-            let mut files = Vec::new();
-            for path in episodes {
-                if path.is_dir() {
-                    files.extend(crate::codec::load_episode_folder(path)?);
-                } else {
-                    files.push(crate::codec::episodes::load_episode_file(path)?);
+            let job = crate::codec::encode_job::EncodeJob::spawn(model.clone(), episodes.clone(), out.clone())?;
+            let mut shown = 0;
+            loop {
+                let p = job.progress();
+                for path in &p.written[shown..] {
+                    eprintln!("codec: [{}/{}] {}", shown + 1, p.total, path.display());
+                    shown += 1;
                 }
+                if p.finished {
+                    break;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(100));
             }
-            for (i, episode) in files.iter().enumerate() {
-                let latents = export::encode_episode(&codec, episode)?;
-                let path = out.join(format!("{}.latents.safetensors", episode.name));
-                export::save_latents(&path, &codec, episode, &latents)?;
-                eprintln!("codec: [{}/{}] {} chunks -> {}", i + 1, files.len(), latents.starts.len(), path.display());
-            }
+            let p = job.join()?;
+            eprintln!("codec: {} episodes, {} latent chunks written to {}", p.done, p.chunks, out.display());
             Ok(())
         }
     }

@@ -241,3 +241,34 @@ fn a_pytorch_exported_codec_loads_and_matches_pytorch() {
         assert!(err < 1e-4, "{side:?} encode differs from PyTorch by {err}");
     }
 }
+
+/// `codec encode` over a recorded session: the background job finds the operator-driven runs of
+/// every episode and writes their latent targets, which decode back through the same codec.
+#[test]
+fn a_recorded_session_encodes_in_the_background() {
+    use dexloop::codec::encode_job::EncodeJob;
+    use dexloop::session::headless::{HeadlessOptions, run_headless};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let mut options =
+        HeadlessOptions::new(root.join("devices/sim.toml"), root.join("tests/scenarios/record_session.toml"));
+    options.out = Some(dir.path().join("rec"));
+    run_headless(&options).unwrap();
+    let model = dir.path().join("codec");
+    saved(&model);
+    let out = dir.path().join("latents");
+    let job = EncodeJob::spawn(model, vec![dir.path().join("rec/record_session")], out.clone()).unwrap();
+    let progress = job.join().unwrap();
+    assert!(progress.finished && progress.total > 0 && progress.done == progress.total, "{progress:?}");
+    assert!(progress.chunks > 0);
+    assert_eq!(progress.written.len(), progress.done);
+    for file in &progress.written {
+        assert!(file.starts_with(&out) && file.exists(), "{}", file.display());
+        let name = file.file_name().unwrap().to_string_lossy().to_string();
+        assert!(name.starts_with("record_session-") && name.ends_with(".latents.safetensors"), "{name}");
+    }
+    let bytes = std::fs::read(&progress.written[0]).unwrap();
+    let tensors = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let shape = tensors.tensor("latents").unwrap().shape().to_vec();
+    assert_eq!((shape[1], shape[2]), (32, LATENT_DIM));
+}

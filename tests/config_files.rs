@@ -96,6 +96,12 @@ fn real_device_errors_name_the_field() {
     assert!(e.contains("gloves.left.baud"), "{e}");
     let e = real_rig_error(|t| t.replace("beta = 0.5", "beta = -1.0"));
     assert!(e.contains("trackers.one_euro.beta"), "{e}");
+    let e = real_rig_error(|t| t.replacen("stall_timeout_s = 0.5", "stall_timeout_s = 0.0", 1));
+    assert!(e.contains("cameras[0].source.stall_timeout_s") && e.contains("> 0"), "{e}");
+    let e = real_rig_error(|t| t.replacen("format = \"mjpeg\"", "format = \"h264\"", 1));
+    assert!(e.contains("cameras") && e.contains("h264"), "{e}");
+    let e = real_rig_error(|t| t.replacen("capture_width = 640", "capture_width = 0", 1));
+    assert!(e.contains("cameras[0].source.capture_width"), "{e}");
     let e = real_rig_error(|t| t.replace("kind = \"serial\"", "kind = \"usb\""));
     assert!(e.contains("gloves") && e.contains("usb"), "{e}");
 }

@@ -48,12 +48,15 @@ fn absent_devices_give_a_clear_report_and_a_failing_exit() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "must fail:\n{stdout}\n{stderr}");
-    for name in ["gloves.left", "gloves.right", "trackers.left_wrist", "trackers.right_wrist", "robot.bridge"] {
+    let required = ["gloves.left", "gloves.right", "trackers.left_wrist", "trackers.right_wrist", "robot.bridge"];
+    for name in required.into_iter().chain(["camera.head", "camera.wrist_left", "camera.wrist_right"]) {
         let line = stdout.lines().find(|l| l.starts_with(name)).unwrap_or_else(|| panic!("{name} missing:\n{stdout}"));
         assert!(line.contains("ABSENT") && line.contains("never"), "{line}");
     }
     let glove = stdout.lines().find(|l| l.starts_with("gloves.left")).unwrap();
     assert!(glove.contains("/nonexistent/glove-left"), "the open error names the path: {glove}");
+    let camera = stdout.lines().find(|l| l.starts_with("camera.head")).unwrap();
+    assert!(camera.contains("/dev/v4l/by-id/usb-Logitech_BRIO_head-video-index0"), "names the device: {camera}");
     let chest = stdout.lines().find(|l| l.starts_with("trackers.chest_reference")).unwrap();
     assert!(chest.contains(" no "), "chest is optional: {chest}");
     assert!(stderr.contains("required device(s) missing") && stderr.contains("gloves.left"), "{stderr}");

@@ -7,11 +7,12 @@
 //! [`train`] (one hand), [`pca`] (the Frame PCA baseline), [`metrics`], [`weights`] (safetensors
 //! layout), [`card`] (model card and hash), [`hand`] (one hand at inference), [`action_codec`]
 //! (E, D and the policy's `LatentDecoder`), [`pipeline`] (train/eval/sweep workflows),
-//! [`export`] (latent targets), [`plot`].
+//! [`export`] (latent targets), [`encode_job`] (encoding a session in the background), [`plot`].
 
 pub mod action_codec;
 pub mod card;
 pub mod data;
+pub mod encode_job;
 pub mod episodes;
 mod error;
 pub mod export;

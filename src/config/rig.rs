@@ -244,6 +244,46 @@ pub struct CameraConfig {
 pub enum CameraSource {
     /// Rendered from the simulated scene, looking from `view`.
     Sim { view: SimCameraView },
+    /// A USB (UVC) camera through V4L2; the frames are cropped and resized to `width` x `height`.
+    V4l2(V4l2CameraConfig),
+}
+
+/// A V4L2 capture device.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct V4l2CameraConfig {
+    /// Stable id: a `/dev/v4l/by-id/...` (or `by-path`) link, or just the name inside
+    /// `/dev/v4l/by-id/`. `/dev/videoN` numbers change across reboots and re-plugs.
+    pub device: String,
+    /// Capture size asked of the camera before cropping and resizing.
+    pub capture_width: u32,
+    pub capture_height: u32,
+    #[serde(default = "default_v4l2_format")]
+    pub format: V4l2PixelFormat,
+    /// No frame for this long: the stream is reported stalled and re-opened.
+    #[serde(default = "default_stall_timeout_s")]
+    pub stall_timeout_s: f64,
+    /// `devices check` fails when a required camera is missing.
+    #[serde(default = "yes")]
+    pub required: bool,
+}
+
+/// The pixel format asked of a V4L2 camera.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum V4l2PixelFormat {
+    /// Motion JPEG: what UVC cameras send at full rate at 640x480 and above.
+    Mjpeg,
+    /// Uncompressed YUYV 4:2:2.
+    Yuyv,
+}
+
+fn default_v4l2_format() -> V4l2PixelFormat {
+    V4l2PixelFormat::Mjpeg
+}
+
+fn default_stall_timeout_s() -> f64 {
+    0.5
 }
 
 /// Viewpoint of a simulated camera.
@@ -410,6 +450,13 @@ impl Validate for RigConfig {
             ensure(names.insert(c.name.clone()), file, &format!("{field}.name"), "duplicate camera name")?;
             ensure(c.width > 0 && c.height > 0, file, &format!("{field}.width"), "size must be > 0")?;
             ensure(positive(c.rate_hz), file, &format!("{field}.rate_hz"), "must be > 0")?;
+            if let CameraSource::V4l2(v) = &c.source {
+                ensure(!v.device.trim().is_empty(), file, &format!("{field}.source.device"), "must not be empty")?;
+                let size_ok = v.capture_width > 0 && v.capture_height > 0;
+                ensure(size_ok, file, &format!("{field}.source.capture_width"), "capture size must be > 0")?;
+                let stall_ok = positive(v.stall_timeout_s);
+                ensure(stall_ok, file, &format!("{field}.source.stall_timeout_s"), "must be > 0")?;
+            }
         }
         let o = &self.operator;
         ensure(o.dropouts_per_min >= 0.0, file, "operator.dropouts_per_min", "must be >= 0")?;

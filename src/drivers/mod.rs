@@ -3,6 +3,7 @@
 //! A device fault is a counter and a `last_error`, never a panic. Wire formats are in
 //! `devices/PROTOCOLS.md`.
 
+pub mod frame_convert;
 pub mod glove_frame;
 pub mod one_euro;
 pub mod robot_bridge;
@@ -11,3 +12,5 @@ pub mod sim_robot_endpoint;
 pub mod stats;
 pub mod udp_glove;
 pub mod udp_trackers;
+pub mod v4l2_camera;
+pub mod v4l2_sys;

@@ -7,6 +7,7 @@ use crate::devices::slot::LatestSlot;
 use crate::devices::{Camera, Gloves, Robot, WristTrackers};
 use crate::drivers::robot_bridge::{BridgeClientConfig, BridgeRobot};
 use crate::drivers::stats::StatsHandle;
+use crate::drivers::v4l2_camera::{CaptureSpec, spawn_v4l2_camera};
 use crate::layout::{Block, JointLimits, JointVector, Side};
 use crate::sim::camera::{SceneState, SimCamera};
 use crate::sim::operator::{SharedOperator, SimOperator};
@@ -135,13 +136,27 @@ pub fn build_devices(
             (Box::new(r), None)
         }
     };
-    let cameras = rig
-        .cameras
-        .iter()
-        .map(|c| {
-            let CameraSource::Sim { view } = c.source;
-            Box::new(SimCamera::new(&c.name, view, c.width, c.height, c.rate_hz, scene.clone())) as Box<dyn Camera>
-        })
-        .collect();
+    let mut cameras: Vec<Box<dyn Camera>> = Vec::new();
+    for c in &rig.cameras {
+        match &c.source {
+            CameraSource::Sim { view } => {
+                cameras.push(Box::new(SimCamera::new(&c.name, *view, c.width, c.height, c.rate_hz, scene.clone())));
+            }
+            CameraSource::V4l2(v) => {
+                let spec = CaptureSpec {
+                    name: c.name.clone(),
+                    config: v.clone(),
+                    out_width: c.width,
+                    out_height: c.height,
+                    rate_hz: c.rate_hz,
+                };
+                let cam = spawn_v4l2_camera(spec, clock.clone())
+                    .with_context(|| format!("starting the V4L2 capture of camera {}", c.name))?;
+                let name = format!("camera.{} ({})", c.name, v.device);
+                status.push(DeviceStatus { name, required: v.required, stats: cam.driver.stats.clone() });
+                cameras.push(Box::new(cam));
+            }
+        }
+    }
     Ok(DeviceSet { trackers, gloves, robot, cameras, sim, status })
 }

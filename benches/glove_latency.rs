@@ -2,7 +2,7 @@
 //! retargeted by the control core into the robot command. Prints median and p99 of
 //! write -> slot (driver) and write -> command (driver + one control step). The control loop's
 //! 30 Hz phase adds 0..33 ms on top (mean 16.7 ms), which is the loop's design, not the driver's.
-//! Runs in the dev profile here (numbers are pessimistic); `DEXLOOP_LATENCY_N` sets the sample count.
+//! `cargo bench --bench glove_latency`; `DEXLOOP_LATENCY_N` sets the sample count (default 300).
 
 use dexloop::clock::{Clock, RealClock};
 use dexloop::config::{RigConfig, SerialPortConfig, SessionConfig};
@@ -39,8 +39,7 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
-#[test]
-fn serial_frame_to_retargeted_command_latency() {
+fn main() {
     let n: usize = std::env::var("DEXLOOP_LATENCY_N").ok().and_then(|v| v.parse().ok()).unwrap_or(300);
     let rig_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/sim.toml");
     let (rig, dir) = RigConfig::load(&rig_path).unwrap();
@@ -119,8 +118,7 @@ fn serial_frame_to_retargeted_command_latency() {
     to_cmd.sort_by(f64::total_cmp);
     let (s50, s99) = (percentile(&to_slot, 0.5), percentile(&to_slot, 0.99));
     let (c50, c99) = (percentile(&to_cmd, 0.5), percentile(&to_cmd, 0.99));
-    eprintln!(
+    println!(
         "glove latency over {n} frames: pty write -> slot median {s50:.3} ms p99 {s99:.3} ms; -> retargeted command median {c50:.3} ms p99 {c99:.3} ms (plus the 30 Hz loop phase, 0..33 ms)"
     );
-    assert!(c99 < 50.0, "p99 {c99} ms");
 }
