@@ -16,5 +16,6 @@ pub mod policy;
 pub mod realtime;
 pub mod record;
 pub mod retarget;
+pub mod rl;
 pub mod session;
 pub mod sim;

@@ -12,7 +12,7 @@ fn values<const D: usize>(t: burn::tensor::Tensor<D>) -> Result<Vec<f32>, CodecE
 }
 
 /// `y = x W + b` with `W` row-major `[in, out]`.
-struct Lin {
+pub(crate) struct Lin {
     w: Vec<f32>,
     b: Vec<f32>,
     d_in: usize,
@@ -20,13 +20,22 @@ struct Lin {
 }
 
 impl Lin {
-    fn from(d: &Dense) -> Result<Self, CodecError> {
+    pub(crate) fn from(d: &Dense) -> Result<Self, CodecError> {
         let [d_in, d_out] = d.weight.dims();
         Ok(Lin { w: values(d.weight.val())?, b: values(d.bias.val())?, d_in, d_out })
     }
 
+    /// Input width.
+    pub(crate) fn d_in(&self) -> usize {
+        self.d_in
+    }
+
+    pub(crate) fn all_finite(&self) -> bool {
+        self.w.iter().chain(&self.b).all(|v| v.is_finite())
+    }
+
     /// `rows x in` -> `rows x out`.
-    fn apply(&self, x: &[f32], rows: usize) -> Vec<f32> {
+    pub(crate) fn apply(&self, x: &[f32], rows: usize) -> Vec<f32> {
         // Big batches (encoding a session) use both cores; a single chunk stays on one.
         let parallelism = if rows * self.d_in * self.d_out >= 1 << 24 {
             gemm::Parallelism::Rayon(0)
@@ -66,17 +75,21 @@ impl Lin {
     }
 }
 
-struct Ln {
+pub(crate) struct Ln {
     g: Vec<f32>,
     b: Vec<f32>,
 }
 
 impl Ln {
-    fn from(n: &Norm) -> Result<Self, CodecError> {
+    pub(crate) fn from(n: &Norm) -> Result<Self, CodecError> {
         Ok(Ln { g: values(n.gamma.val())?, b: values(n.beta.val())? })
     }
 
-    fn apply(&self, x: &[f32]) -> Vec<f32> {
+    pub(crate) fn all_finite(&self) -> bool {
+        self.g.iter().chain(&self.b).all(|v| v.is_finite())
+    }
+
+    pub(crate) fn apply(&self, x: &[f32]) -> Vec<f32> {
         let d = self.g.len();
         let mut out = vec![0.0f32; x.len()];
         for (row, o) in x.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
@@ -95,7 +108,7 @@ impl Ln {
 /// round-to-nearest by the 1.5 * 2^23 trick, Cody-Waite reduction, degree-6 Taylor polynomial.
 /// Relative error below 3e-7 on the clamped range.
 #[inline(always)]
-fn exp_f32(x: f32) -> f32 {
+pub(crate) fn exp_f32(x: f32) -> f32 {
     const MAGIC: f32 = 12_582_912.0;
     let x = x.clamp(-87.0, 88.0);
     let n = (x * std::f32::consts::LOG2_E + MAGIC) - MAGIC;

@@ -65,7 +65,7 @@ pub struct Dense {
 }
 
 impl Dense {
-    fn init(d_in: usize, d_out: usize, init: &mut Init, device: &Device) -> Self {
+    pub(crate) fn init(d_in: usize, d_out: usize, init: &mut Init, device: &Device) -> Self {
         // PyTorch's nn.Linear default: U(-1/sqrt(in), 1/sqrt(in)) for weight and bias.
         let bound = 1.0 / (d_in as f32).sqrt();
         Dense {
@@ -88,7 +88,7 @@ pub struct Norm {
 }
 
 impl Norm {
-    fn init(d: usize, device: &Device) -> Self {
+    pub(crate) fn init(d: usize, device: &Device) -> Self {
         Norm {
             gamma: Param::from_tensor(tensor1(vec![1.0; d], device)),
             beta: Param::from_tensor(tensor1(vec![0.0; d], device)),

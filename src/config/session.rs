@@ -15,6 +15,7 @@ pub struct SessionConfig {
     pub policy: PolicyTimingConfig,
     pub dagger: DaggerConfig,
     pub codec: CodecConfig,
+    pub rl: RlConfig,
 }
 
 /// The control loop.
@@ -302,6 +303,151 @@ impl CodecConfig {
     }
 }
 
+/// Which latent dimensions the residual may change (paper eq. task-residual-mask).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ResidualScope {
+    /// All 32 latent dimensions: both arms and both hand latents (Transfer).
+    Full,
+    /// Only the right hand's 9 latents; arms and the left hand stay at the reference (Rotate).
+    RightHand,
+}
+
+/// Latent residual RL (paper Step 4, Table rl-schedule and Table model_zoo (d)).
+/// The chunk horizon H and executed frames C are [`ChunkConfig`]'s.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RlConfig {
+    /// Width of the RL token h_rl.
+    pub rl_token_dim: usize,
+    /// Hidden width d_h of the actor's and critics' projections and MLP.
+    pub hidden_dim: usize,
+    /// Per-frame arm correction bound b^c_arm (rad per frame, accumulated).
+    pub bound_arm: f64,
+    /// Per-frame hand-latent correction bound b^c_hand (latent units).
+    pub bound_hand: f64,
+    /// Actor loss weights beta_q, beta_dz, beta_s.
+    pub beta_q: f64,
+    pub beta_residual: f64,
+    pub beta_smooth: f64,
+    /// Adam learning rates (no weight decay).
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    /// Transitions per gradient step.
+    pub batch_size: usize,
+    /// Per-frame discount gamma; a chunk transition is discounted by gamma^C.
+    pub gamma: f64,
+    /// Polyak coefficient tau of the target networks.
+    pub polyak: f64,
+    /// Gradient steps after each newly labelled episode.
+    pub updates_per_episode: usize,
+    /// Replay capacity (transitions).
+    pub replay_capacity: usize,
+    /// Sampling weights of the newest episodes, newest first; older episodes weigh 1.
+    pub recency_weights: Vec<f64>,
+    /// Probability that a training sample's reference input to the actor is dropped (zeroed).
+    pub reference_dropout: f64,
+    /// Critics start training once the buffer holds this many transitions.
+    pub warmup_transitions: usize,
+    /// Exploration noise scales sigma^arm (white, on increments) and sigma^hand (Brownian, direct).
+    pub sigma_arm: f64,
+    pub sigma_hand: f64,
+    /// Spectral exponent nu of the hand noise (power ~ 1/f^nu; 2 = Brownian).
+    pub hand_noise_exponent: f64,
+    /// Reward of a failed episode's last chunk; every other chunk gets 0.
+    pub failure_reward: f64,
+    /// Evaluate without noise every this many transitions ...
+    pub eval_every_transitions: usize,
+    /// ... over this many trials.
+    pub eval_trials: usize,
+    /// Online interaction budget per task (transitions).
+    pub budget_transitions: usize,
+    /// Latent dimensions the residual may change.
+    pub scope: ResidualScope,
+}
+
+impl Default for RlConfig {
+    fn default() -> Self {
+        RlConfig {
+            rl_token_dim: 2048,
+            hidden_dim: 256,
+            bound_arm: 0.002,
+            bound_hand: 0.10,
+            beta_q: 0.5,
+            beta_residual: 3.0,
+            beta_smooth: 0.5,
+            actor_lr: 1e-4,
+            critic_lr: 5e-5,
+            batch_size: 128,
+            gamma: 0.99,
+            polyak: 5e-3,
+            updates_per_episode: 200,
+            replay_capacity: 200_000,
+            recency_weights: vec![6.0, 5.0, 4.0, 3.0, 2.0],
+            reference_dropout: 0.5,
+            warmup_transitions: 500,
+            sigma_arm: 0.01,
+            sigma_hand: 0.05,
+            hand_noise_exponent: 2.0,
+            failure_reward: -1.0,
+            eval_every_transitions: 1000,
+            eval_trials: 20,
+            budget_transitions: 3000,
+            scope: ResidualScope::Full,
+        }
+    }
+}
+
+impl RlConfig {
+    /// Check the values; `file` only names the source in the error.
+    pub fn validate(&self, file: &Path) -> Result<(), ConfigError> {
+        ensure(self.rl_token_dim >= 1, file, "rl.rl_token_dim", "must be >= 1")?;
+        ensure(self.hidden_dim >= 1, file, "rl.hidden_dim", "must be >= 1")?;
+        ensure(positive(self.bound_arm), file, "rl.bound_arm", "must be > 0")?;
+        ensure(positive(self.bound_hand), file, "rl.bound_hand", "must be > 0")?;
+        for (v, field) in
+            [(self.beta_q, "rl.beta_q"), (self.beta_residual, "rl.beta_residual"), (self.beta_smooth, "rl.beta_smooth")]
+        {
+            ensure(v.is_finite() && v >= 0.0, file, field, "must be finite and >= 0")?;
+        }
+        ensure(positive(self.actor_lr), file, "rl.actor_lr", "must be > 0")?;
+        ensure(positive(self.critic_lr), file, "rl.critic_lr", "must be > 0")?;
+        ensure(self.batch_size >= 1, file, "rl.batch_size", "must be >= 1")?;
+        ensure(self.gamma > 0.0 && self.gamma <= 1.0, file, "rl.gamma", "must be in (0, 1]")?;
+        ensure(self.polyak > 0.0 && self.polyak <= 1.0, file, "rl.polyak", "must be in (0, 1]")?;
+        ensure(self.replay_capacity >= 1, file, "rl.replay_capacity", "must be >= 1")?;
+        ensure(
+            !self.recency_weights.is_empty() && self.recency_weights.iter().all(|w| positive(*w)),
+            file,
+            "rl.recency_weights",
+            "must be non-empty, each > 0",
+        )?;
+        ensure((0.0..1.0).contains(&self.reference_dropout), file, "rl.reference_dropout", "must be in [0, 1)")?;
+        ensure(self.sigma_arm.is_finite() && self.sigma_arm >= 0.0, file, "rl.sigma_arm", "must be finite and >= 0")?;
+        ensure(
+            self.sigma_hand.is_finite() && self.sigma_hand >= 0.0,
+            file,
+            "rl.sigma_hand",
+            "must be finite and >= 0",
+        )?;
+        ensure(
+            self.hand_noise_exponent.is_finite() && self.hand_noise_exponent >= 0.0,
+            file,
+            "rl.hand_noise_exponent",
+            "must be finite and >= 0",
+        )?;
+        ensure(self.failure_reward.is_finite(), file, "rl.failure_reward", "must be finite")?;
+        ensure(self.eval_every_transitions >= 1, file, "rl.eval_every_transitions", "must be >= 1")?;
+        ensure(self.eval_trials >= 1, file, "rl.eval_trials", "must be >= 1")?;
+        Ok(())
+    }
+
+    /// Discount of one chunk transition of `executed` frames: gamma^C.
+    pub fn chunk_discount(&self, executed: usize) -> f64 {
+        self.gamma.powi(executed as i32)
+    }
+}
+
 fn positive(v: f64) -> bool {
     v.is_finite() && v > 0.0
 }
@@ -336,6 +482,7 @@ impl Validate for SessionConfig {
         ensure(positive(d.align_threshold_rad), file, "dagger.align_threshold_rad", "must be > 0")?;
         ensure((0.0..=1.0).contains(&d.alpha_new), file, "dagger.alpha_new", "must be in [0, 1]")?;
         self.codec.validate(file)?;
+        self.rl.validate(file)?;
         Ok(())
     }
 }

@@ -14,7 +14,7 @@ mod base64;
 pub mod encode;
 pub mod error;
 pub mod fixtures;
-mod fsutil;
+pub(crate) mod fsutil;
 pub mod index;
 pub mod inputs;
 pub mod inspect;

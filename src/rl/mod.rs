@@ -1,0 +1,30 @@
+//! Latent residual RL (paper Step 4): a chunk-level TD3 learner whose bounded residual lives in the
+//! hand codec's latent space, trained from terminal success/failure labels while a frozen
+//! reference policy keeps acting.
+//!
+//! Map: [`residual`] (eqs. actor, accumulate, task-residual-mask, the b^z clamp and the actor-loss
+//! penalties, for the latent and the raw joint-space variant), [`td3`] (critic target, Polyak,
+//! rewards), [`noise`] (white arm and Brownian hand exploration), [`replay`] (the persisted,
+//! recency-weighted buffer). With feature `codec` (burn): [`nets`] (actor and twin critics),
+//! [`update`] (one TD3 step), [`snapshot`] (the actor copied out for serving), [`learner`] (the
+//! background thread), [`serving`] (one call per chunk).
+
+pub mod noise;
+pub mod replay;
+pub mod residual;
+pub mod td3;
+
+#[cfg(feature = "codec")]
+pub mod learner;
+#[cfg(feature = "codec")]
+pub mod nets;
+#[cfg(feature = "codec")]
+pub mod serving;
+#[cfg(feature = "codec")]
+pub mod snapshot;
+#[cfg(feature = "codec")]
+pub mod update;
+
+pub use noise::{ExplorationNoise, powerlaw_noise, spectrum_slope};
+pub use replay::{Episode, LoadReport, ReplayBuffer, ReplayError, Sample, Step, StepDims};
+pub use residual::{DimRole, ResidualSpace, compose_latent, residual_norm_sq, smoothness};

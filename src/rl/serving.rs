@@ -1,0 +1,252 @@
+//! The serving side of paper Algorithm dexlrl, one call per chunk: the actor's bounded correction
+//! (zero in warm-up), exploration noise (none in evaluation), eq. accumulate and the task mask,
+//! `z = z_ref + dz` with hand latents clamped to b^z; the step is kept for the replay buffer
+//! (z_ref and dz separately) until the operator labels the episode.
+//!
+//! It never waits: the actor is whatever snapshot was last offered and checked. A snapshot that
+//! fails its check, or an actor call that fails, leaves the last good actor (or the zero residual:
+//! the reference alone) in charge and is reported as an alarm message.
+
+use super::learner::Phase;
+use super::noise::ExplorationNoise;
+use super::replay::{Episode, Step};
+use super::residual::{ResidualSpace, compose_latent};
+use super::snapshot::ActorSnapshot;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
+
+/// One chunk's observation as the residual sees it.
+pub struct ChunkInput<'a> {
+    /// h_rl.
+    pub token: &'a [f32],
+    /// q at the chunk start.
+    pub state: &'a [f32],
+    /// z_ref (or a_ref for the raw variant), H x width.
+    pub reference: &'a [f32],
+}
+
+/// What to execute for one chunk.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResidualChunk {
+    /// `z_ref + dz`, hand latents clamped: H x width, for the decoder.
+    pub action: Vec<f32>,
+    /// The masked residual that was applied.
+    pub residual: Vec<f32>,
+    /// The actor snapshot that produced it (`None`: actor disabled or unavailable).
+    pub actor_version: Option<u64>,
+    /// An actor fault met on this chunk (the residual fell back to zero + noise).
+    pub alarm: Option<String>,
+}
+
+/// Why an episode could not go to the learner.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum LabelError {
+    #[error("episode of {chunks} chunks ended without a success/failure label; it is kept out of the replay buffer")]
+    Missing { chunks: usize },
+}
+
+/// The per-chunk residual policy of one run.
+pub struct ResidualServing {
+    space: ResidualSpace,
+    noise: ExplorationNoise,
+    /// b^z per hand latent (ignored by the raw variant, whose space is 54-D).
+    envelope: Vec<f32>,
+    phase: Phase,
+    /// Evaluation mode: no exploration noise.
+    evaluating: bool,
+    actor: Option<Arc<ActorSnapshot>>,
+    rng: ChaCha8Rng,
+    steps: Vec<Step>,
+}
+
+impl ResidualServing {
+    pub fn new(space: ResidualSpace, noise: ExplorationNoise, envelope: Vec<f32>, seed: u64) -> Self {
+        ResidualServing {
+            space,
+            noise,
+            envelope,
+            phase: Phase::Warmup,
+            evaluating: false,
+            actor: None,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            steps: Vec::new(),
+        }
+    }
+
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    pub fn set_phase(&mut self, phase: Phase) {
+        self.phase = phase;
+    }
+
+    pub fn set_evaluating(&mut self, evaluating: bool) {
+        self.evaluating = evaluating;
+    }
+
+    /// The version of the actor in charge.
+    pub fn actor_version(&self) -> Option<u64> {
+        self.actor.as_ref().map(|a| a.version)
+    }
+
+    /// Take a new snapshot if it checks out; otherwise keep the last good one.
+    pub fn offer_snapshot(&mut self, snapshot: Arc<ActorSnapshot>) -> Result<(), super::snapshot::SnapshotError> {
+        if self.actor.as_ref().is_some_and(|a| a.version == snapshot.version) {
+            return Ok(());
+        }
+        snapshot.check()?;
+        self.actor = Some(snapshot);
+        Ok(())
+    }
+
+    /// One chunk (Algorithm dexlrl, serving loop body).
+    pub fn act(&mut self, input: &ChunkInput) -> ResidualChunk {
+        let (c, w) = (self.space.executed, self.space.width());
+        let mut alarm = None;
+        let mut actor_version = None;
+        let mut corrections = vec![0.0f32; c * w];
+        if self.phase == Phase::Joint
+            && let Some(actor) = &self.actor
+        {
+            match actor.forward(input.token, input.state, &input.reference[..c * w]) {
+                Ok(pre) => {
+                    corrections = self.space.bound_output(&pre);
+                    actor_version = Some(actor.version);
+                }
+                Err(e) => alarm = Some(format!("residual actor: {e}; using the reference alone")),
+            }
+        }
+        if !self.evaluating {
+            for (v, e) in corrections.iter_mut().zip(self.noise.sample(&self.space, &mut self.rng)) {
+                *v += e;
+            }
+        }
+        let residual = self.space.residual(&corrections);
+        let action = if w == crate::layout::LATENT_DIM {
+            compose_latent(input.reference, &residual, &self.envelope)
+        } else {
+            input.reference.iter().zip(&residual).map(|(a, b)| a + b).collect()
+        };
+        if !self.evaluating {
+            self.steps.push(Step {
+                token: input.token.to_vec(),
+                state: input.state.to_vec(),
+                reference: input.reference.to_vec(),
+                residual: residual.clone(),
+            });
+        }
+        ResidualChunk { action, residual, actor_version, alarm }
+    }
+
+    /// Chunks collected in the current episode.
+    pub fn pending_chunks(&self) -> usize {
+        self.steps.len()
+    }
+
+    /// Close the episode with the operator's label (`None`: no label was given).
+    pub fn finish_episode(&mut self, success: Option<bool>) -> Result<Episode, LabelError> {
+        let steps = std::mem::take(&mut self.steps);
+        match success {
+            Some(success) => Ok(Episode { steps, success }),
+            None => Err(LabelError::Missing { chunks: steps.len() }),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::codec::init::Init;
+    use crate::codec::model::Dense;
+    use crate::config::{ChunkConfig, ResidualScope, RlConfig};
+    use crate::rl::nets::{ChunkActor, NetDims};
+    use burn::module::Param;
+    use burn::tensor::Device;
+
+    const H: usize = 6;
+    const C: usize = 4;
+
+    fn serving(scope: ResidualScope) -> ResidualServing {
+        let rl = RlConfig { scope, ..RlConfig::default() };
+        let space = ResidualSpace::latent(&rl, &ChunkConfig { horizon: H, executed: C });
+        ResidualServing::new(space, ExplorationNoise::from_config(&rl), vec![1.0; 9], 3)
+    }
+
+    fn actor(version: u64, bias: f32) -> Arc<ActorSnapshot> {
+        let dims = NetDims { token: 4, state: 54, chunk: C * 32, hidden: 8, out: C * 32 };
+        let device = Device::flex();
+        let mut a = ChunkActor::init(&dims, 1, &device);
+        a.head = Dense::init(8, dims.out, &mut Init::new(2), &device);
+        a.head.bias = Param::from_tensor(crate::codec::model::tensor1(vec![bias; dims.out], &device));
+        Arc::new(ActorSnapshot::from_actor(&a, version).unwrap())
+    }
+
+    fn input() -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        (vec![0.1; 4], vec![0.0; 54], vec![0.5; H * 32])
+    }
+
+    #[test]
+    fn warmup_explores_around_the_reference_and_evaluation_is_the_reference() {
+        let mut s = serving(ResidualScope::RightHand);
+        s.offer_snapshot(actor(1, 5.0)).unwrap();
+        let (t, q, r) = input();
+        let out = s.act(&ChunkInput { token: &t, state: &q, reference: &r });
+        assert_eq!(out.actor_version, None, "the actor is disabled in warm-up");
+        assert!(out.residual.iter().any(|v| *v != 0.0), "exploration noise");
+        for i in 0..H {
+            for d in 0..23 {
+                assert_eq!(out.action[i * 32 + d], 0.5, "masked dims stay at the reference");
+            }
+        }
+        s.set_evaluating(true);
+        let out = s.act(&ChunkInput { token: &t, state: &q, reference: &r });
+        assert_eq!(out.action, r);
+        assert_eq!(s.pending_chunks(), 1, "evaluation chunks are not training data");
+    }
+
+    #[test]
+    fn the_joint_phase_executes_the_actor_within_its_bounds() {
+        let mut s = serving(ResidualScope::Full);
+        s.set_phase(Phase::Joint);
+        s.set_evaluating(true);
+        s.offer_snapshot(actor(4, 50.0)).unwrap();
+        let (t, q, r) = input();
+        let out = s.act(&ChunkInput { token: &t, state: &q, reference: &r });
+        assert_eq!(out.actor_version, Some(4));
+        // Saturated tanh: hand latents +0.10 per active frame (0.5 + 0.1), arms +0.002 per frame.
+        assert!((out.action[7] - 0.6).abs() < 1e-5);
+        assert!((out.action[(C - 1) * 32] - (0.5 + 0.002 * C as f32)).abs() < 1e-5);
+        assert!((out.action[(H - 1) * 32] - (0.5 + 0.002 * C as f32)).abs() < 1e-5, "arm held after C");
+        assert_eq!(out.action[(H - 1) * 32 + 7], 0.5, "hand residual zero after C");
+    }
+
+    #[test]
+    fn a_bad_snapshot_or_actor_fault_keeps_the_last_good_actor_or_the_reference() {
+        let mut s = serving(ResidualScope::Full);
+        s.set_phase(Phase::Joint);
+        s.set_evaluating(true);
+        s.offer_snapshot(actor(1, 0.0)).unwrap();
+        let (t, q, r) = input();
+        // A wrong-sized token makes the actor call fail: reference alone, with an alarm.
+        let out = s.act(&ChunkInput { token: &t[..3], state: &q, reference: &r });
+        assert_eq!(out.action, r);
+        assert!(out.alarm.as_deref().is_some_and(|a| a.contains("token")), "{:?}", out.alarm);
+        assert_eq!(s.actor_version(), Some(1));
+    }
+
+    #[test]
+    fn episodes_need_a_label() {
+        let mut s = serving(ResidualScope::Full);
+        let (t, q, r) = input();
+        for _ in 0..3 {
+            s.act(&ChunkInput { token: &t, state: &q, reference: &r });
+        }
+        assert_eq!(s.finish_episode(None), Err(LabelError::Missing { chunks: 3 }));
+        s.act(&ChunkInput { token: &t, state: &q, reference: &r });
+        let e = s.finish_episode(Some(false)).unwrap();
+        assert_eq!((e.steps.len(), e.success), (1, false));
+        assert_eq!(e.steps[0].reference, r);
+    }
+}

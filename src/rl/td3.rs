@@ -1,0 +1,62 @@
+//! The scalar rules of chunk-level TD3 (paper eq. critic-target and the target-network update),
+//! shared by the burn learner and its tests.
+
+/// Eq. critic-target: `y = r + (1 - d) gamma^C min(Q1', Q2')`.
+pub fn critic_target(reward: f32, done: bool, chunk_discount: f32, q1_next: f32, q2_next: f32) -> f32 {
+    let bootstrap = if done { 0.0 } else { chunk_discount * q1_next.min(q2_next) };
+    reward + bootstrap
+}
+
+/// Polyak averaging of a target copy: `target <- (1 - tau) target + tau online`.
+pub fn polyak(target: &mut [f32], online: &[f32], tau: f32) {
+    for (t, o) in target.iter_mut().zip(online) {
+        *t = (1.0 - tau) * *t + tau * o;
+    }
+}
+
+/// Rewards of one labelled episode of `chunks` transitions: `failure_reward` on the last chunk
+/// of a failure, 0 everywhere else.
+pub fn episode_rewards(chunks: usize, success: bool, failure_reward: f32) -> Vec<f32> {
+    let mut r = vec![0.0; chunks];
+    if !success && let Some(last) = r.last_mut() {
+        *last = failure_reward;
+    }
+    r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{ChunkConfig, RlConfig};
+
+    #[test]
+    fn chunk_discount_is_point_99_to_the_25th() {
+        let d = RlConfig::default().chunk_discount(ChunkConfig::default().executed);
+        // 0.99^25 = 0.777821359...
+        assert!((d - 0.777_821_359_6).abs() < 1e-9, "{d}");
+    }
+
+    #[test]
+    fn clipped_double_q_takes_the_smaller_target_and_stops_at_the_end() {
+        let g = 0.777_821_4f32;
+        assert!((critic_target(0.0, false, g, -0.4, -0.6) - (-0.6 * g)).abs() < 1e-7);
+        assert!((critic_target(0.0, false, g, -0.9, -0.2) - (-0.9 * g)).abs() < 1e-7);
+        assert_eq!(critic_target(-1.0, true, g, 5.0, 5.0), -1.0);
+        assert_eq!(critic_target(0.0, true, g, -5.0, -5.0), 0.0);
+    }
+
+    #[test]
+    fn polyak_moves_the_target_by_tau() {
+        let mut target = vec![1.0f32, -2.0];
+        polyak(&mut target, &[3.0, 2.0], 5e-3);
+        assert!((target[0] - 1.01).abs() < 1e-6);
+        assert!((target[1] + 1.98).abs() < 1e-6);
+    }
+
+    #[test]
+    fn only_a_failed_episode_s_last_chunk_is_rewarded() {
+        assert_eq!(episode_rewards(3, false, -1.0), vec![0.0, 0.0, -1.0]);
+        assert_eq!(episode_rewards(3, true, -1.0), vec![0.0, 0.0, 0.0]);
+        assert!(episode_rewards(0, false, -1.0).is_empty());
+    }
+}
