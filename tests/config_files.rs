@@ -99,3 +99,15 @@ fn real_device_errors_name_the_field() {
     let e = real_rig_error(|t| t.replace("kind = \"serial\"", "kind = \"usb\""));
     assert!(e.contains("gloves") && e.contains("usb"), "{e}");
 }
+
+#[test]
+fn rl_section_parses_scopes_and_names_bad_fields() {
+    let path = Path::new("session.toml");
+    let cfg = parse_toml::<SessionConfig>("[rl]\nscope = \"right_hand\"\nbatch_size = 64\n", path).unwrap();
+    assert_eq!(cfg.rl.scope, dexloop::config::ResidualScope::RightHand);
+    assert_eq!((cfg.rl.batch_size, cfg.rl.actor_lr, cfg.rl.recency_weights.len()), (64, 1e-4, 5));
+    let err = parse_toml::<SessionConfig>("[rl]\nsigma = 0.1\n", path).unwrap_err().to_string();
+    assert!(err.contains("rl") && err.contains("sigma"), "{err}");
+    let err = parse_toml::<SessionConfig>("[rl]\nreference_dropout = 1.5\n", path).unwrap_err().to_string();
+    assert!(err.contains("rl.reference_dropout") && err.contains("[0, 1)"), "{err}");
+}

@@ -7,7 +7,8 @@
 //! rewards), [`noise`] (white arm and Brownian hand exploration), [`replay`] (the persisted,
 //! recency-weighted buffer). With feature `codec` (burn): [`nets`] (actor and twin critics),
 //! [`update`] (one TD3 step), [`snapshot`] (the actor copied out for serving), [`learner`] (the
-//! background thread), [`serving`] (one call per chunk).
+//! background thread), [`serving`] (one call per chunk), [`policy_source`] (serving as the control
+//! core's `PolicySource` over the reference policy and the codec).
 
 pub mod noise;
 pub mod replay;
@@ -18,6 +19,8 @@ pub mod td3;
 pub mod learner;
 #[cfg(feature = "codec")]
 pub mod nets;
+#[cfg(feature = "codec")]
+pub mod policy_source;
 #[cfg(feature = "codec")]
 pub mod serving;
 #[cfg(feature = "codec")]

@@ -1,0 +1,221 @@
+//! Residual RL as a [`PolicySource`] for the control core: the frozen reference policy (any
+//! source whose chunks carry the latent `z_ref` and the `rl_token`, e.g. the openpi client against
+//! a server speaking our extension) is asked as usual; each reply's latent chunk gets the residual
+//! of [`ResidualServing`] and is decoded again by the codec (`q_cmd = q0 + D(z_ref + dz; q0)`).
+//!
+//! Both calls return at once: the actor is the last snapshot taken from the learner's slot. A
+//! reply without a latent chunk or RL token, a decode failure or an actor fault never reaches the
+//! robot as a made-up chunk: the reference chunk goes through unchanged and the problem is kept as
+//! an alarm message for the engine to raise.
+
+use super::serving::{ChunkInput, ResidualServing};
+use super::snapshot::ActorSnapshot;
+use crate::control::{ChunkReply, ChunkRequest, PolicyChunk, PolicySource};
+use crate::layout::{JointVector, LATENT_DIM};
+use crate::policy::actions::LatentDecoder;
+use std::sync::Arc;
+
+/// Where new actor snapshots come from (the learner's latest-value slot).
+pub type SnapshotFeed = Box<dyn Fn() -> Option<Arc<ActorSnapshot>> + Send>;
+
+/// The residual policy around a reference source.
+pub struct ResidualPolicySource<S: PolicySource> {
+    reference: S,
+    serving: ResidualServing,
+    decoder: Box<dyn LatentDecoder>,
+    snapshots: SnapshotFeed,
+    /// The chunk-start state of the outstanding request.
+    pending: Option<(u64, JointVector)>,
+    alarm: Option<String>,
+}
+
+impl<S: PolicySource> ResidualPolicySource<S> {
+    pub fn new(
+        reference: S,
+        serving: ResidualServing,
+        decoder: Box<dyn LatentDecoder>,
+        snapshots: SnapshotFeed,
+    ) -> Self {
+        ResidualPolicySource { reference, serving, decoder, snapshots, pending: None, alarm: None }
+    }
+
+    /// The serving state (phase, evaluation mode, collected chunks, episode labels).
+    pub fn serving(&mut self) -> &mut ResidualServing {
+        &mut self.serving
+    }
+
+    /// The newest problem met, taken once.
+    pub fn take_alarm(&mut self) -> Option<String> {
+        self.alarm.take()
+    }
+
+    fn apply(&mut self, chunk: PolicyChunk, q0: &JointVector) -> PolicyChunk {
+        if let Some(snapshot) = (self.snapshots)()
+            && let Err(e) = self.serving.offer_snapshot(snapshot)
+        {
+            self.alarm = Some(format!("{e}; keeping the last good actor"));
+        }
+        let (Some(latent), Some(token)) = (&chunk.latent, &chunk.rl_token) else {
+            self.alarm = Some("reference chunk without latent actions or rl_token: executing it unchanged".into());
+            return chunk;
+        };
+        let reference: Vec<f32> = latent.iter().flatten().copied().collect();
+        if reference.len() != latent.len() * LATENT_DIM {
+            self.alarm = Some("reference latent rows are not 32 wide: executing the chunk unchanged".into());
+            return chunk;
+        }
+        let state: Vec<f32> = q0.as_slice().iter().map(|v| *v as f32).collect();
+        let out = self.serving.act(&ChunkInput { token, state: &state, reference: &reference });
+        if let Some(a) = out.alarm {
+            self.alarm = Some(a);
+        }
+        let rows: Vec<[f32; LATENT_DIM]> =
+            out.action.chunks_exact(LATENT_DIM).map(|r| std::array::from_fn(|i| r[i])).collect();
+        match self.decoder.decode(&rows, q0) {
+            Ok(frames) if frames.len() == chunk.frames.len() && frames.iter().all(JointVector::is_finite) => {
+                PolicyChunk { frames, latent: Some(rows.iter().map(|r| r.to_vec()).collect()), ..chunk }
+            }
+            Ok(_) => {
+                self.alarm = Some("decoded residual chunk has the wrong length or a non-finite value".into());
+                chunk
+            }
+            Err(e) => {
+                self.alarm = Some(format!("decoding the residual chunk: {e}"));
+                chunk
+            }
+        }
+    }
+}
+
+impl<S: PolicySource> PolicySource for ResidualPolicySource<S> {
+    fn request(&mut self, request: ChunkRequest) {
+        self.pending = Some((request.id, request.q0));
+        self.reference.request(request);
+    }
+
+    fn poll(&mut self, now_ns: u64) -> Option<ChunkReply> {
+        let reply = self.reference.poll(now_ns)?;
+        Some(self.finish(reply))
+    }
+
+    fn describe(&self) -> String {
+        format!("residual-rl({}) over {}", self.decoder.describe(), self.reference.describe())
+    }
+
+    fn wait_reply(&mut self, now_ns: u64, timeout: std::time::Duration) -> Option<ChunkReply> {
+        let reply = self.reference.wait_reply(now_ns, timeout)?;
+        Some(self.finish(reply))
+    }
+}
+
+impl<S: PolicySource> ResidualPolicySource<S> {
+    fn finish(&mut self, reply: ChunkReply) -> ChunkReply {
+        match reply {
+            ChunkReply::Chunk(chunk) => match self.pending {
+                Some((id, q0)) if id == chunk.request_id => ChunkReply::Chunk(self.apply(chunk, &q0)),
+                // A late reply to an old request: the core discards it; leave it untouched.
+                _ => ChunkReply::Chunk(chunk),
+            },
+            fault => fault,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::codec::{ActionCodec, Architecture};
+    use crate::config::{ChunkConfig, CodecConfig, RlConfig};
+    use crate::rl::learner::Phase;
+    use crate::rl::noise::ExplorationNoise;
+    use crate::rl::residual::ResidualSpace;
+
+    /// A reference policy that answers every request at once with a fixed latent chunk.
+    struct FixedLatent {
+        codec: ActionCodec,
+        latent: Vec<[f32; LATENT_DIM]>,
+        token: bool,
+        reply: Option<ChunkReply>,
+    }
+
+    impl PolicySource for FixedLatent {
+        fn request(&mut self, request: ChunkRequest) {
+            let frames = self.codec.decode_chunk(&self.latent, &request.q0).unwrap();
+            self.reply = Some(ChunkReply::Chunk(PolicyChunk {
+                request_id: request.id,
+                frames,
+                latent: Some(self.latent.iter().map(|r| r.to_vec()).collect()),
+                rl_token: self.token.then(|| Arc::new(vec![0.2; 4])),
+                server_infer_ms: None,
+            }));
+        }
+        fn poll(&mut self, _now_ns: u64) -> Option<ChunkReply> {
+            self.reply.take()
+        }
+        fn describe(&self) -> String {
+            "fixed".into()
+        }
+    }
+
+    fn setup(token: bool) -> ResidualPolicySource<FixedLatent> {
+        let chunk = ChunkConfig::default();
+        let arch =
+            Architecture::from_config(&CodecConfig { d_model: 16, layers: 1, heads: 2, ..CodecConfig::default() }, 32);
+        let latent: Vec<[f32; LATENT_DIM]> =
+            (0..chunk.horizon).map(|t| std::array::from_fn(|i| ((t + i) as f32 * 0.1).sin() * 0.3)).collect();
+        let reference = FixedLatent { codec: ActionCodec::untrained(arch, 1).unwrap(), latent, token, reply: None };
+        let rl = RlConfig::default();
+        let serving = ResidualServing::new(
+            ResidualSpace::latent(&rl, &chunk),
+            ExplorationNoise::from_config(&rl),
+            vec![3.0; 9],
+            5,
+        );
+        let decoder = Box::new(ActionCodec::untrained(arch, 1).unwrap());
+        ResidualPolicySource::new(reference, serving, decoder, Box::new(|| None))
+    }
+
+    fn request(id: u64) -> ChunkRequest {
+        ChunkRequest { id, q0: JointVector([0.2; 54]), issued_ns: 0, images: Vec::new(), prompt: String::new() }
+    }
+
+    fn frames(reply: ChunkReply) -> PolicyChunk {
+        match reply {
+            ChunkReply::Chunk(c) => c,
+            ChunkReply::Fault { fault, .. } => panic!("{fault}"),
+        }
+    }
+
+    #[test]
+    fn evaluation_without_an_actor_reproduces_the_reference_exactly() {
+        let mut source = setup(true);
+        source.serving().set_evaluating(true);
+        source.request(request(1));
+        let reference = source.reference.reply.clone().map(frames).unwrap();
+        let got = frames(source.poll(0).unwrap());
+        assert_eq!(got.frames, reference.frames, "dz = 0 recovers the reference command");
+        assert!(source.take_alarm().is_none());
+    }
+
+    #[test]
+    fn exploration_perturbs_the_decoded_chunk_and_is_recorded() {
+        let mut source = setup(true);
+        source.request(request(2));
+        let reference = source.reference.reply.clone().map(frames).unwrap();
+        let got = frames(source.poll(0).unwrap());
+        assert_eq!(got.request_id, 2);
+        assert!(got.frames[10].max_abs_diff(&reference.frames[10]) > 1e-6);
+        assert_eq!(source.serving().pending_chunks(), 1);
+        assert_eq!(source.serving().phase(), Phase::Warmup);
+    }
+
+    #[test]
+    fn a_reply_without_rl_token_passes_through_with_an_alarm() {
+        let mut source = setup(false);
+        source.request(request(3));
+        let reference = source.reference.reply.clone().map(frames).unwrap();
+        assert_eq!(frames(source.poll(0).unwrap()).frames, reference.frames);
+        assert!(source.take_alarm().is_some_and(|a| a.contains("rl_token")));
+        assert_eq!(source.serving().pending_chunks(), 0);
+    }
+}
