@@ -8,7 +8,8 @@
 //! recency-weighted buffer). With feature `codec` (burn): [`nets`] (actor and twin critics),
 //! [`update`] (one TD3 step), [`snapshot`] (the actor copied out for serving), [`learner`] (the
 //! background thread), [`serving`] (one call per chunk), [`policy_source`] (serving as the control
-//! core's `PolicySource` over the reference policy and the codec).
+//! core's `PolicySource` over the reference policy and the codec), [`matching`] (the raw baseline's
+//! hand noise and bound matched to the latent variant's joint-space scale).
 
 pub mod noise;
 pub mod replay;
@@ -17,6 +18,8 @@ pub mod td3;
 
 #[cfg(feature = "codec")]
 pub mod learner;
+#[cfg(feature = "codec")]
+pub mod matching;
 #[cfg(feature = "codec")]
 pub mod nets;
 #[cfg(feature = "codec")]

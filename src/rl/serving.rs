@@ -104,6 +104,19 @@ impl ResidualServing {
     /// One chunk (Algorithm dexlrl, serving loop body).
     pub fn act(&mut self, input: &ChunkInput) -> ResidualChunk {
         let (c, w) = (self.space.executed, self.space.width());
+        if input.reference.len() != self.space.horizon * w {
+            // Not a chunk of this run's shape: execute the reference alone, keep nothing.
+            return ResidualChunk {
+                action: input.reference.to_vec(),
+                residual: vec![0.0; input.reference.len()],
+                actor_version: None,
+                alarm: Some(format!(
+                    "reference chunk has {} values, the residual needs {} (H x {w}); using the reference alone",
+                    input.reference.len(),
+                    self.space.horizon * w
+                )),
+            };
+        }
         let mut alarm = None;
         let mut actor_version = None;
         let mut corrections = vec![0.0f32; c * w];
@@ -234,6 +247,16 @@ mod tests {
         assert_eq!(out.action, r);
         assert!(out.alarm.as_deref().is_some_and(|a| a.contains("token")), "{:?}", out.alarm);
         assert_eq!(s.actor_version(), Some(1));
+    }
+
+    #[test]
+    fn a_reference_of_the_wrong_shape_is_executed_alone() {
+        let mut s = serving(ResidualScope::Full);
+        let (t, q, r) = input();
+        let out = s.act(&ChunkInput { token: &t, state: &q, reference: &r[..5 * 32] });
+        assert_eq!(out.action, r[..5 * 32].to_vec());
+        assert!(out.alarm.is_some_and(|a| a.contains("160 values")));
+        assert_eq!(s.pending_chunks(), 0);
     }
 
     #[test]
