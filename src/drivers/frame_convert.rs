@@ -149,8 +149,8 @@ mod tests {
         for (x, y) in [(0, 0), (1, 1)] {
             assert_eq!(pixel(&img, x, y), [0, 255, 0]);
         }
-        // A 2x1 checker averaged into one pixel is mid-grey.
-        let img = crop_resize(&[0, 0, 0, 255, 255, 255], 2, 1, 1, 1);
+        // A 2x2 checker averaged into one pixel is mid-grey.
+        let img = crop_resize(&[0, 0, 0, 255, 255, 255, 255, 255, 255, 0, 0, 0], 2, 2, 1, 1);
         assert_eq!(pixel(&img, 0, 0), [128, 128, 128]);
         // Enlarging repeats pixels.
         let img = crop_resize(&[10, 20, 30], 1, 1, 3, 3);
