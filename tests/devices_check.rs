@@ -84,13 +84,12 @@ fn a_present_robot_bridge_passes() {
     let dir = tempfile::tempdir().unwrap();
     let rig = write_rig(dir.path(), |t| {
         let t = t.replace("127.0.0.1:9870", &ep.local_addr.to_string());
-        // Simulated gloves and trackers: only the robot is real here.
+        // Simulated gloves, trackers and camera: only the robot is real here.
         let start = t.find("[trackers]").unwrap();
-        let end = t.find("[[cameras]]").unwrap();
         format!(
             "{}[trackers]\nkind = \"sim\"\nrate_hz = 90.0\n\n[gloves]\nkind = \"sim\"\nrate_hz = 120.0\n\n{}",
             &t[..start],
-            &t[end..]
+            "[[cameras]]\nname = \"head\"\nsource = { kind = \"sim\", view = \"head\" }\nwidth = 224\nheight = 224\nrate_hz = 30.0\n"
         )
     });
     let out = Command::new(env!("CARGO_BIN_EXE_dexloop"))
