@@ -46,6 +46,13 @@ pub struct TrainOptions {
     pub device: Device,
 }
 
+impl TrainOptions {
+    /// The training run of one hand with these options.
+    fn run(&self, side: Side, arch: Architecture) -> TrainRun {
+        TrainRun { side, arch, steps: self.steps, batch_size: self.batch_size, device: self.device.clone() }
+    }
+}
+
 /// Train the codec of both hands on `episodes` and return it with its (unsealed) card.
 pub fn train_codec(
     episodes: &[Episode],
@@ -75,13 +82,7 @@ pub fn train_codec(
     // runs on two cores nearly double throughput. Progress reports are serialized.
     let progress = std::sync::Mutex::new(on_progress);
     let train_side = |(side, w): &(Side, HandSplit)| {
-        let run = TrainRun {
-            side: *side,
-            arch,
-            steps: options.steps,
-            batch_size: options.batch_size,
-            device: options.device.clone(),
-        };
+        let run = options.run(*side, arch);
         train_hand(&run, config, &w.train, &w.val, &mut |p| {
             if let Ok(mut f) = progress.lock() {
                 f(p)
@@ -227,13 +228,7 @@ pub fn latent_sweep(
         let arch = Architecture::from_config(&cfg, options.horizon);
         let (mut codec_all, mut pca_all) = (Vec::new(), Vec::new());
         for (side, w) in &windows {
-            let run = TrainRun {
-                side: *side,
-                arch,
-                steps: options.steps,
-                batch_size: options.batch_size,
-                device: options.device.clone(),
-            };
+            let run = options.run(*side, arch);
             let trained = train_hand(&run, &cfg, &w.train, &w.val, &mut |p| on_progress(width, p))?;
             codec_all.extend(trained.val_mae_deg);
             pca_all.extend(pca_val_mae(w, width)?);
