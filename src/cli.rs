@@ -22,6 +22,9 @@ pub struct Cli {
     /// Session settings (default: built-in paper constants).
     #[arg(long, global = true)]
     pub session: Option<PathBuf>,
+    /// With no command: run the demo scenario headless even where a display is available.
+    #[arg(long)]
+    pub headless: bool,
 }
 
 #[derive(Subcommand, Debug)]
@@ -123,6 +126,12 @@ pub enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// The operator console on the rig (what `dexloop` with no command opens where there is a display).
+    #[cfg(feature = "gui")]
+    Console {
+        #[command(flatten)]
+        console: ConsoleArgs,
+    },
     /// Train, evaluate and apply the hand-action codec.
     #[cfg(feature = "codec")]
     Codec {
@@ -207,6 +216,20 @@ pub struct SimDataArgs {
     pub sim_seed: u64,
 }
 
+/// Where the console records, and for how long it stays open.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct ConsoleArgs {
+    /// Recordings folder (default: recordings/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Session name (default: console-<unix time>).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Close the window after this many seconds (unattended runs, screenshots).
+    #[arg(long)]
+    pub close_after_s: Option<f64>,
+}
+
 #[derive(Subcommand, Debug)]
 pub enum DevicesCommand {
     /// Start the rig's drivers, listen, and list each device: present, rate, last-sample age,
@@ -259,6 +282,13 @@ pub enum BenchCommand {
         #[arg(long)]
         record: bool,
     },
+    /// Console frame time (all panels, live cameras) and loop jitter with the console against without.
+    #[cfg(feature = "gui")]
+    Ui {
+        /// Seconds of each of the two runs (with and without the console).
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+    },
 }
 
 /// The crate root, for finding the default rig and scenarios when run through cargo.
@@ -275,7 +305,11 @@ fn rig_path(cli: &Cli) -> PathBuf {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     let rig = rig_path(&cli);
     match &cli.command {
-        None => run_default(&rig, cli.session.as_deref()),
+        None => run_default(&rig, cli.session.as_deref(), cli.headless),
+        #[cfg(feature = "gui")]
+        Some(Command::Console { console }) => run_console(&rig, cli.session.as_deref(), console),
+        #[cfg(feature = "gui")]
+        Some(Command::Bench { what: BenchCommand::Ui { seconds } }) => bench_ui(&rig, cli.session.as_deref(), *seconds),
         Some(Command::ServePolicy { port, task, seed, competence }) => {
             Ok(crate::policy::run_serve_policy(*port, task, *seed, *competence)?)
         }
@@ -361,10 +395,62 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
+/// The console's live session on `rig`: real clock, recordings under `recordings/<name>`.
+#[cfg(feature = "gui")]
+fn console_options(
+    rig: &Path,
+    session: crate::config::SessionConfig,
+    args: &ConsoleArgs,
+) -> crate::session::live::LiveOptions {
+    let unix_s = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    crate::session::live::LiveOptions {
+        rig: rig.to_path_buf(),
+        session,
+        clock: ClockKind::Real,
+        seed: 0,
+        recordings: args.out.clone().unwrap_or_else(|| PathBuf::from("recordings")),
+        session_name: args.name.clone().unwrap_or_else(|| format!("console-{unix_s}")),
+        episode: Default::default(),
+        calibration_out: None,
+        observers: Vec::new(),
+    }
+}
+
+#[cfg(feature = "gui")]
+fn run_console(rig: &Path, session: Option<&Path>, args: &ConsoleArgs) -> anyhow::Result<()> {
+    let options = console_options(rig, load_session(session)?, args);
+    let close_after = args.close_after_s.map(std::time::Duration::from_secs_f64);
+    crate::ui::run_console(options, close_after)
+}
+
+#[cfg(feature = "gui")]
+fn bench_ui(rig: &Path, session: Option<&Path>, seconds: f64) -> anyhow::Result<()> {
+    let session = load_session(session)?;
+    let dir = std::env::temp_dir().join(format!("dexloop-bench-ui-{}", std::process::id()));
+    let report = crate::ui::frame_bench::bench_ui(seconds, || {
+        let args = ConsoleArgs { out: Some(dir.clone()), ..ConsoleArgs::default() };
+        console_options(rig, session.clone(), &args)
+    });
+    std::fs::remove_dir_all(&dir).ok();
+    println!("{}", serde_json::to_string_pretty(&report?).context("encoding the report")?);
+    Ok(())
+}
+
 /// With no command: the operator console where there is a display, else the demo scenario.
-fn run_default(rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
+fn run_default(rig: &Path, session: Option<&Path>, headless: bool) -> anyhow::Result<()> {
+    #[cfg(feature = "gui")]
+    if !headless && crate::ui::display_available() {
+        return run_console(rig, session, &ConsoleArgs::default());
+    }
     let scenario = project_root().join("tests/scenarios/demo.toml");
-    eprintln!("dexloop: no display console in this build; running the demo scenario {}", scenario.display());
+    let why = if headless {
+        "--headless"
+    } else if cfg!(feature = "gui") {
+        "no display"
+    } else {
+        "no console in this build"
+    };
+    eprintln!("dexloop: {why}; running the demo scenario {} headless", scenario.display());
     let mut options = HeadlessOptions::new(rig.to_path_buf(), scenario);
     options.session = session.map(Path::to_path_buf);
     let summary = run_headless(&options)?;

@@ -18,3 +18,5 @@ pub mod record;
 pub mod retarget;
 pub mod session;
 pub mod sim;
+#[cfg(feature = "gui")]
+pub mod ui;

@@ -64,6 +64,8 @@ pub enum LoopCommand {
 /// What observers see of one tick.
 pub struct TickReport<'a> {
     pub now_ns: u64,
+    /// The core after this tick (mode, alarms, rollback window), for observers that show state.
+    pub core: &'a ControlCore,
     pub output: &'a StepOutput,
     /// Samples that are new since the previous tick.
     pub new_trackers: Vec<(Side, Stamped<TrackerPose>)>,
@@ -304,6 +306,7 @@ impl ControlLoop {
 
         let report = TickReport {
             now_ns,
+            core: &self.core,
             output: &output,
             new_trackers,
             new_gloves,

@@ -57,6 +57,8 @@ struct Book {
     open: Option<(u32, EpisodeMeta)>,
     last_closed: Option<u32>,
     summaries: Vec<EpisodeSummary>,
+    /// Kind of every episode begun, by index (a policy episode with a takeover becomes a correction).
+    kinds: BTreeMap<u32, EpisodeKind>,
     alarms: Vec<(AlarmSource, Option<String>)>,
 }
 
@@ -81,7 +83,11 @@ impl Shared {
     fn begin(&self, meta: EpisodeMeta) {
         self.takeover.store(false, Ordering::SeqCst);
         match self.recorder.begin_episode(meta.clone()) {
-            Ok(index) => self.book().open = Some((index, meta)),
+            Ok(index) => {
+                let mut book = self.book();
+                book.kinds.insert(index, meta.kind);
+                book.open = Some((index, meta));
+            }
             Err(e) => self.fail("start", e),
         }
     }
@@ -91,11 +97,13 @@ impl Shared {
         match self.recorder.end_episode(disposition) {
             Ok(summary) => {
                 if matches!(disposition, Disposition::Keep(_)) {
-                    if meta.kind == EpisodeKind::Policy
-                        && self.takeover.load(Ordering::SeqCst)
-                        && let Err(e) = reclassify(self.recorder.session_dir(), index, EpisodeKind::Correction)
-                    {
-                        self.fail("reclassify", e);
+                    if meta.kind == EpisodeKind::Policy && self.takeover.load(Ordering::SeqCst) {
+                        match reclassify(self.recorder.session_dir(), index, EpisodeKind::Correction) {
+                            Ok(_) => {
+                                self.book().kinds.insert(index, EpisodeKind::Correction);
+                            }
+                            Err(e) => self.fail("reclassify", e),
+                        }
                     }
                     self.book().last_closed = Some(index);
                 }
@@ -131,11 +139,15 @@ impl Shared {
             EpisodeAction::Label { outcome } => {
                 let last = self.book().last_closed;
                 match last {
-                    Some(index) => {
-                        if let Err(e) = label(self.recorder.session_dir(), index, outcome) {
-                            self.fail("label", e);
+                    Some(index) => match label(self.recorder.session_dir(), index, outcome) {
+                        Ok(_) => {
+                            let mut book = self.book();
+                            if let Some(s) = book.summaries.iter_mut().find(|s| s.episode == index) {
+                                s.outcome = outcome;
+                            }
                         }
-                    }
+                        Err(e) => self.fail("label", e),
+                    },
                     None => self.fail("label", "no closed episode to label"),
                 }
             }
@@ -164,6 +176,17 @@ pub struct EpisodeLog(Arc<Shared>);
 impl EpisodeLog {
     pub fn summaries(&self) -> Vec<EpisodeSummary> {
         self.0.book().summaries.clone()
+    }
+
+    /// The episode being recorded, if any: its index and metadata.
+    pub fn open_episode(&self) -> Option<(u32, EpisodeMeta)> {
+        self.0.book().open.clone()
+    }
+
+    /// Every closed episode of this run with its kind, oldest first (labels given later included).
+    pub fn closed_episodes(&self) -> Vec<(EpisodeSummary, Option<EpisodeKind>)> {
+        let book = self.0.book();
+        book.summaries.iter().map(|s| (s.clone(), book.kinds.get(&s.episode).copied())).collect()
     }
 
     pub fn recorder(&self) -> &Arc<Recorder> {

@@ -1,0 +1,87 @@
+//! The glove calibration flow run from the console: flat, fist and spread in turn on its own
+//! named thread (it waits between poses), with its progress in a latest-value slot and the result
+//! saved to the rig's calibration file under `devices/`. The simulated operator obeys the prompts;
+//! real gloves are calibrated with `dexloop calibrate` on their own rig.
+
+use crate::clock::Clock;
+use crate::devices::slot::LatestSlot;
+use crate::retarget::glove::CalibrationPose;
+use crate::session::calibration::{CalibrationTiming, calibrate_gloves};
+use crate::sim::operator::SharedOperator;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Where the flow stands.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub enum CalibrationStatus {
+    #[default]
+    Idle,
+    /// The operator is asked to hold this pose.
+    Holding(CalibrationPose),
+    Saved(PathBuf),
+    Failed(String),
+}
+
+/// Starts the flow and reports on it.
+pub struct CalibrationRun {
+    operator: Option<SharedOperator>,
+    glove_name: String,
+    out: PathBuf,
+    clock: Arc<dyn Clock>,
+    status: LatestSlot<CalibrationStatus>,
+}
+
+impl CalibrationRun {
+    pub(super) fn new(
+        operator: Option<SharedOperator>,
+        glove_name: String,
+        out: PathBuf,
+        clock: Arc<dyn Clock>,
+    ) -> Self {
+        CalibrationRun { operator, glove_name, out, clock, status: LatestSlot::default() }
+    }
+
+    pub fn status(&self) -> CalibrationStatus {
+        self.status.get().unwrap_or_default()
+    }
+
+    /// Start the flow on the `calibration` thread. The poses are timed on the session clock: a
+    /// virtual clock samples them at once, a real one gives the operator time to hold each.
+    pub fn start(&self) -> anyhow::Result<()> {
+        if let CalibrationStatus::Holding(_) = self.status() {
+            anyhow::bail!("a calibration is already running");
+        }
+        let Some(operator) = self.operator.clone() else {
+            anyhow::bail!("this rig's gloves are real: calibrate them with `dexloop calibrate --rig <rig>`");
+        };
+        let (status, clock, out, glove_name) =
+            (self.status.clone(), self.clock.clone(), self.out.clone(), self.glove_name.clone());
+        status.put(CalibrationStatus::Holding(CalibrationPose::Flat));
+        std::thread::Builder::new().name("calibration".into()).spawn(move || {
+            let mut gloves = operator.clone();
+            let start_ns = clock.now_ns();
+            let result = calibrate_gloves(
+                &mut gloves,
+                &glove_name,
+                start_ns,
+                CalibrationTiming::default(),
+                |pose| {
+                    status.put(CalibrationStatus::Holding(pose));
+                    operator.with(|o| o.hold_pose(Some(pose)));
+                },
+                |t| {
+                    if !clock.is_virtual() {
+                        clock.sleep_until_ns(t)
+                    }
+                },
+            );
+            operator.with(|o| o.hold_pose(None));
+            let outcome = result.map_err(|e| e.to_string()).and_then(|c| c.save(&out).map_err(|e| e.to_string()));
+            status.put(match outcome {
+                Ok(()) => CalibrationStatus::Saved(out),
+                Err(e) => CalibrationStatus::Failed(e),
+            });
+        })?;
+        Ok(())
+    }
+}

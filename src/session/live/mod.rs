@@ -1,0 +1,267 @@
+//! An interactive session: a station on the simulated or a real rig whose control loop takes
+//! operator commands from an inbox and publishes a snapshot of its live state every tick. The
+//! console renders the snapshot and sends commands; nothing here depends on the GUI, so a headless
+//! driver or a test can run the same session.
+//!
+//! On the real clock the loop runs on its own thread and never waits for the reader: commands go
+//! through a bounded channel and the snapshot through a latest-value slot. On the virtual clock the
+//! caller steps the loop ([`LiveSession::advance_s`]), which makes a session replayable in tests.
+
+mod actions;
+mod calibration_run;
+mod device_health;
+mod snapshot;
+
+pub use actions::{EpisodeSettings, OperatorAction, commands_for};
+pub use calibration_run::{CalibrationRun, CalibrationStatus};
+pub use device_health::{DeviceRow, DeviceState};
+pub use snapshot::{EpisodeRow, LiveSnapshot, OpenEpisode, RecordingStatus, Thumbnail};
+
+use super::control_loop::{ControlLoop, LoopCommand, TickObserver};
+use super::episodes::{EpisodeDefaults, EpisodeLog, EpisodeRecorder};
+use super::rl_view::RlView;
+use super::station::{ClockKind, LoadedRig, Station, StationOptions};
+use crate::clock::Clock;
+use crate::config::SessionConfig;
+use crate::devices::slot::LatestSlot;
+use crate::record::{Recorder, RecorderOptions};
+use crate::retarget::kinematics::HandModel;
+use anyhow::Context;
+use crossbeam_channel::{Sender, TrySendError};
+use snapshot::SnapshotObserver;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Commands that may wait for the loop; the operator cannot press keys faster than it drains them.
+const INBOX_CAPACITY: usize = 256;
+
+/// How to open a live session.
+pub struct LiveOptions {
+    pub rig: PathBuf,
+    pub session: SessionConfig,
+    pub clock: ClockKind,
+    pub seed: u64,
+    /// Recordings go to `<recordings>/<session_name>/`.
+    pub recordings: PathBuf,
+    pub session_name: String,
+    pub episode: EpisodeSettings,
+    /// Where the calibration flow saves (default: the rig's calibration file).
+    pub calibration_out: Option<PathBuf>,
+    /// More observers of every tick (jitter measurement, learners).
+    pub observers: Vec<Box<dyn TickObserver>>,
+}
+
+enum Driver {
+    /// Real clock: the loop runs on the `control` thread until it is told to stop.
+    Threaded(Option<std::thread::JoinHandle<ControlLoop>>),
+    /// Virtual clock: the caller ticks the loop.
+    Stepped(Box<ControlLoop>),
+}
+
+/// A running interactive session.
+pub struct LiveSession {
+    commands: Sender<LoopCommand>,
+    snapshot: LatestSlot<Arc<LiveSnapshot>>,
+    driver: Driver,
+    episodes: EpisodeLog,
+    clock: Arc<dyn Clock>,
+    period_ns: u64,
+    hand_model: HandModel,
+    settings: EpisodeSettings,
+    rl: Option<LatestSlot<RlView>>,
+    calibration: CalibrationRun,
+    rig_name: String,
+    simulated: bool,
+    start_ns: u64,
+}
+
+impl LiveSession {
+    /// Build the station, open the recording session and start the loop (real clock) or leave it
+    /// ready to step (virtual clock).
+    pub fn open(options: LiveOptions) -> anyhow::Result<LiveSession> {
+        let rig = LoadedRig::load(&options.rig)?;
+        let station_options = StationOptions {
+            session: options.session.clone(),
+            seed: options.seed,
+            clock: options.clock,
+            prompt: options.episode.prompt.clone(),
+            scripted_latency_s: 0.0,
+        };
+        let station = Station::build(&rig, station_options, None)?;
+        let recorder_options = RecorderOptions {
+            rig: rig.config.name.clone(),
+            clock: station.clock.clone(),
+            ..RecorderOptions::default()
+        };
+        let recorder =
+            Recorder::start(&options.recordings, &options.session_name, recorder_options).with_context(|| {
+                format!("opening session {} under {}", options.session_name, options.recordings.display())
+            })?;
+        for partial in recorder.leftover_partials() {
+            tracing::warn!("unfinished recording {} found: run `dexloop recover` on it", partial.display());
+        }
+        let defaults = EpisodeDefaults {
+            rig: rig.config.name.clone(),
+            calibration_id: rig.config.calibration.gloves.display().to_string(),
+            policy_id: "scripted-local".into(),
+            codec_id: String::new(),
+        };
+        let threaded = !station.clock.is_virtual();
+        let (episodes, log) = EpisodeRecorder::new(recorder, defaults, threaded)?;
+        let (tx, rx) = crossbeam_channel::bounded(INBOX_CAPACITY);
+        let snapshot = LatestSlot::default();
+        let observer = SnapshotObserver::new(&rig.config, &station, log.clone(), snapshot.clone());
+        let hand_model = station.control_loop.core.retargeter().hand_model().clone();
+        let period_ns = options.session.control.period_ns();
+        let calibration_out =
+            options.calibration_out.clone().unwrap_or_else(|| rig.dir.join(&rig.config.calibration.gloves));
+        let calibration = CalibrationRun::new(
+            station.sim.as_ref().map(|s| s.operator.clone()),
+            format!("sim-glove-{}", rig.config.operator.glove_serial),
+            calibration_out,
+            station.clock.clone(),
+        );
+        let clock = station.clock.clone();
+        let simulated = station.sim.is_some();
+        let mut control_loop = station.control_loop.with_inbox(rx).with_episodes(episodes);
+        let start_ns = control_loop.start_ns();
+        control_loop.add_observer(Box::new(observer));
+        for extra in options.observers {
+            control_loop.add_observer(extra);
+        }
+        let driver = if threaded {
+            Driver::Threaded(Some(control_loop.spawn(None)?))
+        } else {
+            Driver::Stepped(Box::new(control_loop))
+        };
+        let mut session = LiveSession {
+            commands: tx,
+            snapshot,
+            driver,
+            episodes: log,
+            clock,
+            period_ns,
+            hand_model,
+            settings: options.episode,
+            rl: None,
+            calibration,
+            rig_name: rig.config.name.clone(),
+            simulated,
+            start_ns,
+        };
+        // One tick so there is a first snapshot to show.
+        session.advance_s(0.0);
+        Ok(session)
+    }
+
+    /// The newest published state (`None` only before the loop's first tick on the real clock).
+    pub fn snapshot(&self) -> Option<Arc<LiveSnapshot>> {
+        self.snapshot.get()
+    }
+
+    /// Carry out an operator action against the newest snapshot. Never blocks.
+    pub fn act(&mut self, action: &OperatorAction) -> anyhow::Result<()> {
+        if let OperatorAction::Calibrate = action {
+            return self.calibration.start();
+        }
+        let Some(snapshot) = self.snapshot() else { anyhow::bail!("the control loop has not ticked yet") };
+        for command in commands_for(action, &snapshot, &self.settings) {
+            self.send(command)?;
+        }
+        Ok(())
+    }
+
+    /// Hand one command to the loop's inbox.
+    pub fn send(&self, command: LoopCommand) -> anyhow::Result<()> {
+        match self.commands.try_send(command) {
+            Ok(()) => Ok(()),
+            Err(TrySendError::Full(c)) => anyhow::bail!("the control loop's inbox is full; {c:?} not sent"),
+            Err(TrySendError::Disconnected(c)) => anyhow::bail!("the control loop has stopped; {c:?} not sent"),
+        }
+    }
+
+    /// Virtual clock: run the loop for `seconds` of simulated time (at least one tick). Real clock:
+    /// nothing to do, the loop runs on its own.
+    pub fn advance_s(&mut self, seconds: f64) {
+        let Driver::Stepped(control_loop) = &mut self.driver else { return };
+        let until = self.clock.now_ns() + crate::clock::secs_to_ns(seconds);
+        loop {
+            let deadline = control_loop.start_ns() + control_loop.ticks() * self.period_ns;
+            if control_loop.ticks() > 0 && deadline > until {
+                break;
+            }
+            self.clock.sleep_until_ns(deadline);
+            control_loop.tick();
+        }
+    }
+
+    /// When the loop started (session clock, ns).
+    pub fn start_ns(&self) -> u64 {
+        self.start_ns
+    }
+
+    /// True when the caller steps the loop (virtual clock).
+    pub fn is_stepped(&self) -> bool {
+        matches!(self.driver, Driver::Stepped(_))
+    }
+
+    pub fn episodes(&self) -> &EpisodeLog {
+        &self.episodes
+    }
+
+    pub fn settings(&self) -> &EpisodeSettings {
+        &self.settings
+    }
+
+    pub fn settings_mut(&mut self) -> &mut EpisodeSettings {
+        &mut self.settings
+    }
+
+    /// The hand kinematics of the rig, for drawing skeletons.
+    pub fn hand_model(&self) -> &HandModel {
+        &self.hand_model
+    }
+
+    /// The rig's robot is simulated (the console then offers the simulated operator's buttons).
+    pub fn is_simulated(&self) -> bool {
+        self.simulated
+    }
+
+    pub fn rig_name(&self) -> &str {
+        &self.rig_name
+    }
+
+    /// Show a residual-RL learner's published state in this session.
+    pub fn attach_rl(&mut self, view: LatestSlot<RlView>) {
+        self.rl = Some(view);
+    }
+
+    /// The learner's newest state, or `None` when no learner runs in this session.
+    pub fn rl_view(&self) -> Option<RlView> {
+        self.rl.as_ref().and_then(LatestSlot::get)
+    }
+
+    pub fn calibration(&self) -> CalibrationStatus {
+        self.calibration.status()
+    }
+
+    /// Stop the loop, finish the open episode (kept, unlabelled) and wait for the recorder.
+    pub fn shutdown(&mut self) -> anyhow::Result<()> {
+        if let Driver::Threaded(handle) = &mut self.driver
+            && let Some(handle) = handle.take()
+        {
+            self.commands.send(LoopCommand::Stop).ok();
+            handle.join().map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
+        }
+        self.episodes.close();
+        Ok(())
+    }
+}
+
+impl Drop for LiveSession {
+    fn drop(&mut self) {
+        if let Err(e) = self.shutdown() {
+            tracing::error!("closing the live session: {e:#}");
+        }
+    }
+}

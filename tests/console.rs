@@ -1,0 +1,344 @@
+//! The operator console against the simulated rig: egui_kittest drives the real panels by label
+//! and by key over a live session on the virtual clock, and every test checks the session state
+//! and the recorded episode, not only the widgets. The last test renders the main screen in its
+//! key states with wgpu (Mesa lavapipe in CI) and compares them with the committed snapshots.
+
+use dexloop::control::{AlarmSource, Mode};
+use dexloop::devices::DeviceHealth;
+use dexloop::layout::Side;
+use dexloop::record::{EpisodeKind, FileState, Outcome, SessionIndex, read_frames};
+use dexloop::session::control_loop::{LoopCommand, SimAction};
+use dexloop::session::live::{LiveOptions, LiveSession, LiveSnapshot};
+use dexloop::session::rl_view::{RlPhase, RlView};
+use dexloop::session::station::ClockKind;
+use dexloop::ui::ConsoleApp;
+use dexloop::ui::timeline::TIMELINE_LABEL;
+use egui::Key;
+use egui_kittest::kittest::Queryable;
+use egui_kittest::{Harness, SnapshotOptions};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+const SESSION: &str = "console-test";
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()
+}
+
+fn console(dir: &Path) -> ConsoleApp {
+    let options = LiveOptions {
+        rig: root().join("devices/sim.toml"),
+        session: Default::default(),
+        clock: ClockKind::Virtual,
+        seed: 7,
+        recordings: dir.to_path_buf(),
+        session_name: SESSION.into(),
+        episode: Default::default(),
+        calibration_out: Some(dir.join("calibration.toml")),
+        observers: Vec::new(),
+    };
+    ConsoleApp::new(LiveSession::open(options).unwrap(), &root().join("ui-assets")).unwrap()
+}
+
+fn harness(app: ConsoleApp) -> Harness<'static, ConsoleApp> {
+    Harness::builder()
+        .with_size(egui::vec2(1600.0, 1000.0))
+        .build_ui_state(|ui, app: &mut ConsoleApp| app.console_ui(ui), app)
+}
+
+/// Run the loop for `seconds` of simulated time, then draw.
+fn advance(h: &mut Harness<ConsoleApp>, seconds: f64) {
+    h.state_mut().session_mut().advance_s(seconds);
+    h.run_steps(2);
+}
+
+fn press(h: &mut Harness<ConsoleApp>, key: Key) {
+    h.key_press(key);
+    h.run_steps(1);
+}
+
+fn click(h: &mut Harness<ConsoleApp>, label: &str) {
+    h.get_by_label(label).click();
+    h.run_steps(1);
+}
+
+fn snap(h: &Harness<ConsoleApp>) -> Arc<LiveSnapshot> {
+    h.state().session().snapshot().unwrap()
+}
+
+fn session_dir(dir: &Path) -> PathBuf {
+    dir.join(SESSION)
+}
+
+/// Policy, rollback, alignment and takeover up to a running blend.
+fn policy_rollback_and_takeover(h: &mut Harness<ConsoleApp>) {
+    click(h, "Run policy");
+    advance(h, 0.5);
+    assert_eq!(snap(h).mode, Mode::Policy);
+    press(h, Key::Enter);
+    advance(h, 3.5);
+    let s = snap(h);
+    assert_eq!(s.open_episode.as_ref().map(|e| e.kind), Some(EpisodeKind::Policy));
+    assert!(s.policy_chunks > 0, "the scripted policy ran no chunk");
+
+    // Scrub with the keys: the point starts 1 s back and moves 0.1 s per press.
+    for _ in 0..5 {
+        press(h, Key::ArrowLeft);
+    }
+    let span = snap(h).rollback_span_s;
+    assert!((h.state().rollback_offset_s() - 1.5).abs() < 1e-9, "{} (span {span})", h.state().rollback_offset_s());
+    press(h, Key::ArrowRight);
+    assert!((h.state().rollback_offset_s() - 1.4).abs() < 1e-9);
+    // And with the mouse: the middle of the 5 s strip is 2.5 s back.
+    click(h, TIMELINE_LABEL);
+    assert!((h.state().rollback_offset_s() - 2.5).abs() < 0.05, "{}", h.state().rollback_offset_s());
+    for _ in 0..5 {
+        press(h, Key::ArrowRight);
+    }
+    let offset = h.state().rollback_offset_s();
+    assert!((offset - 2.0).abs() < 0.05);
+
+    let before_ns = snap(h).now_ns;
+    press(h, Key::R);
+    advance(h, 0.1);
+    let s = snap(h);
+    assert_eq!(s.mode, Mode::Rollback);
+    let point = s.rollback_point_ns.unwrap();
+    let back_s = (before_ns - point) as f64 / 1e9;
+    assert!((back_s - offset).abs() < 0.07, "rolled back {back_s} s for a {offset} s point");
+    advance(h, 3.0);
+    assert_eq!(snap(h).mode, Mode::Hold, "the rollback should have reached its point and held");
+
+    click(h, "Sim: align hands");
+    advance(h, 3.0);
+    let s = snap(h);
+    let alignment = s.frame.as_ref().unwrap().alignment;
+    assert!(alignment.aligned, "operator not aligned: max error {}", alignment.max_error_rad);
+    assert!(h.query_by_label_contains("ALIGNED  max").is_some());
+
+    press(h, Key::Space);
+    advance(h, 1.0);
+    let s = snap(h);
+    assert_eq!(s.mode, Mode::Blend);
+    let alpha = s.frame.as_ref().unwrap().blend_alpha.unwrap();
+    assert!((0.3..0.7).contains(&alpha), "alpha {alpha} one second into a 2 s blend");
+}
+
+#[test]
+fn dagger_correction_by_keys_and_clicks_is_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = harness(console(dir.path()));
+    assert!(h.query_by_label("not recording").is_some());
+    policy_rollback_and_takeover(&mut h);
+    advance(&mut h, 1.5);
+    let s = snap(&h);
+    assert_eq!(s.mode, Mode::Teleop, "after the blend the operator drives");
+    assert_eq!(s.last_takeover.map(|t| t.0), Some(true));
+
+    press(&mut h, Key::S);
+    advance(&mut h, 0.2);
+    let s = snap(&h);
+    assert!(s.open_episode.is_none());
+    assert_eq!(s.episodes.len(), 1);
+    assert_eq!((s.episodes[0].kind, s.episodes[0].outcome), (Some(EpisodeKind::Correction), Outcome::Success));
+    assert!(h.query_by_label("correction").is_some() && h.query_by_label("success").is_some());
+
+    let index = SessionIndex::load(&session_dir(dir.path())).unwrap().unwrap();
+    let entry = &index.episodes[0];
+    assert_eq!(
+        (entry.kind, entry.outcome, entry.state),
+        (EpisodeKind::Correction, Outcome::Success, FileState::Complete)
+    );
+    let frames = read_frames(&session_dir(dir.path()).join(&entry.file)).unwrap();
+    let modes: Vec<Mode> = frames.iter().map(|f| f.mode).collect();
+    for mode in [Mode::Policy, Mode::Rollback, Mode::Hold, Mode::Blend, Mode::Teleop] {
+        assert!(modes.contains(&mode), "no {mode:?} frame recorded");
+    }
+    let alphas: Vec<f64> = frames.iter().filter_map(|f| f.blend_alpha).collect();
+    assert!(alphas.windows(2).all(|w| w[1] >= w[0]), "blend alpha must rise");
+    assert!(alphas.first().is_some_and(|a| *a < 0.1) && alphas.last().is_some_and(|a| *a > 0.9), "{alphas:?}");
+    assert!(frames.iter().filter(|f| f.mode == Mode::Blend).all(|f| f.intervention));
+}
+
+#[test]
+fn discard_and_rerecord_ask_first_and_labels_reach_the_index() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = harness(console(dir.path()));
+    click(&mut h, "Teleop");
+    press(&mut h, Key::Enter);
+    advance(&mut h, 1.0);
+    let s = snap(&h);
+    assert_eq!(s.mode, Mode::Teleop);
+    assert_eq!(s.open_episode.as_ref().map(|e| (e.index, e.kind)), Some((0, EpisodeKind::Demonstration)));
+    assert!(s.recording.file.is_some());
+
+    // Backspace asks; N keeps the episode.
+    press(&mut h, Key::Backspace);
+    assert!(h.state().pending_confirmation().is_some());
+    assert!(h.query_by_label("Yes, delete it (Y)").is_some());
+    advance(&mut h, 0.2);
+    assert!(snap(&h).open_episode.is_some(), "nothing is discarded before the operator confirms");
+    press(&mut h, Key::N);
+    advance(&mut h, 0.2);
+    assert!(h.state().pending_confirmation().is_none());
+    assert!(snap(&h).open_episode.is_some());
+
+    // Backspace again, confirmed with the button: the file goes.
+    press(&mut h, Key::Backspace);
+    click(&mut h, "Yes, delete it (Y)");
+    advance(&mut h, 0.2);
+    let s = snap(&h);
+    assert!(s.open_episode.is_none());
+    assert_eq!(s.episodes[0].outcome, Outcome::Discarded);
+    assert!(!session_dir(dir.path()).join("0000.mcap").exists());
+    assert!(!session_dir(dir.path()).join("0000.mcap.partial").exists());
+
+    // Re-record asks too; Y confirms: episode 1 is dropped and episode 2 starts with its settings.
+    press(&mut h, Key::Enter);
+    advance(&mut h, 1.0);
+    click(&mut h, "Re-record");
+    assert!(h.state().pending_confirmation().is_some());
+    press(&mut h, Key::Y);
+    advance(&mut h, 1.0);
+    let s = snap(&h);
+    assert_eq!(s.open_episode.as_ref().map(|e| e.index), Some(2));
+    assert_eq!(s.episodes.last().map(|e| (e.index, e.outcome)), Some((1, Outcome::Discarded)));
+
+    // Enter keeps it unlabelled; F then labels the closed episode.
+    press(&mut h, Key::Enter);
+    advance(&mut h, 0.2);
+    press(&mut h, Key::F);
+    advance(&mut h, 0.2);
+    let s = snap(&h);
+    assert_eq!(s.episodes.last().map(|e| (e.index, e.outcome)), Some((2, Outcome::Failure)));
+    let index = SessionIndex::load(&session_dir(dir.path())).unwrap().unwrap();
+    let got: Vec<(u32, Outcome)> = index.episodes.iter().map(|e| (e.index, e.outcome)).collect();
+    assert_eq!(got, vec![(0, Outcome::Discarded), (1, Outcome::Discarded), (2, Outcome::Failure)]);
+    assert!(read_frames(&session_dir(dir.path()).join("0002.mcap")).unwrap().len() >= 25);
+}
+
+#[test]
+fn escape_holds_then_stops_and_device_faults_show() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = harness(console(dir.path()));
+    advance(&mut h, 1.5);
+    let s = snap(&h);
+    assert!(s.devices.iter().all(|d| d.state == DeviceHealth::Ok), "{:?}", s.devices);
+    let camera = s.devices.iter().find(|d| d.name == "camera head").unwrap();
+    assert!((camera.rate_hz - 30.0).abs() < 2.0, "camera rate {}", camera.rate_hz);
+
+    click(&mut h, "Teleop");
+    advance(&mut h, 0.5);
+    assert_eq!(snap(&h).mode, Mode::Teleop);
+    press(&mut h, Key::Escape);
+    advance(&mut h, 0.1);
+    assert_eq!(snap(&h).mode, Mode::Hold);
+    press(&mut h, Key::Escape);
+    advance(&mut h, 0.1);
+    assert_eq!(snap(&h).mode, Mode::EStop);
+    click(&mut h, "Release e-stop");
+    advance(&mut h, 0.1);
+    assert_eq!(snap(&h).mode, Mode::Hold);
+
+    let dropout = SimAction::GloveDropout { side: Side::Right, duration_s: 2.0 };
+    h.state().session().send(LoopCommand::Sim(dropout)).unwrap();
+    click(&mut h, "Teleop");
+    advance(&mut h, 0.6);
+    let s = snap(&h);
+    let glove = s.devices.iter().find(|d| d.name == "glove right").unwrap();
+    assert!(matches!(glove.state, DeviceHealth::Stale(_)), "{glove:?}");
+    assert!(s.alarms.iter().any(|(source, _)| *source == AlarmSource::GloveRight), "{:?}", s.alarms);
+    assert!(h.query_by_label_contains("ALARM glove_right").is_some());
+}
+
+#[test]
+fn calibration_flow_saves_and_rl_panel_shows_its_learner() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = harness(console(dir.path()));
+    click(&mut h, "Calibrate gloves");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while !matches!(h.state().session().calibration(), dexloop::session::live::CalibrationStatus::Saved(_)) {
+        assert!(std::time::Instant::now() < deadline, "calibration: {:?}", h.state().session().calibration());
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    h.run_steps(1);
+    let calibration = dexloop::retarget::glove::GloveCalibration::load(&dir.path().join("calibration.toml")).unwrap();
+    assert!(calibration.glove.starts_with("sim-glove-"), "{}", calibration.glove);
+    assert!(h.query_by_label_contains("saved").is_some());
+
+    assert!(h.query_by_label("no RL learner in this session").is_some());
+    let slot = dexloop::devices::slot::LatestSlot::default();
+    slot.put(RlView {
+        phase: RlPhase::Joint,
+        transitions: 1200,
+        episodes: 9,
+        critic_values: vec![-0.2, -0.1, -0.05],
+        success_rate: vec![[0.0, 0.4], [5.0, 0.6]],
+        critic_loss: vec![[0.0, 1.0], [200.0, 0.3]],
+    });
+    h.state_mut().session_mut().attach_rl(slot);
+    h.run_steps(1);
+    assert!(h.query_by_label("phase: joint training").is_some());
+    assert!(h.query_by_label("1200 transitions, 9 episodes").is_some());
+}
+
+/// Snapshots of the main screen: idle, recording, rollback selection, blending, alarm.
+#[test]
+fn main_screen_snapshots() {
+    let dir = tempfile::tempdir().unwrap();
+    let app = console(dir.path());
+    let mut h = Harness::builder()
+        .with_size(egui::vec2(1600.0, 1000.0))
+        .wgpu()
+        .build_ui_state(|ui, app: &mut ConsoleApp| app.console_ui(ui), app);
+    // Lavapipe is deterministic run to run; the tolerance absorbs anti-aliasing differences
+    // between Mesa versions, not changes in what is drawn.
+    let options = SnapshotOptions::new().threshold(1.0).max_failed_pixels(40);
+    let mut results = egui_kittest::SnapshotResults::new();
+    let mut shot = |h: &mut Harness<ConsoleApp>, name: &str| {
+        h.run_steps(2);
+        // The recorder thread's byte and frame counts depend on how far it got.
+        let counts = h.query_by_label_contains(" frames, ").map(|n| n.rect());
+        if let Some(rect) = counts {
+            h.mask(rect);
+        }
+        results.add(h.try_snapshot_options(name, &options));
+    };
+    advance(&mut h, 1.0);
+    shot(&mut h, "console_idle");
+    click(&mut h, "Teleop");
+    press(&mut h, Key::Enter);
+    advance(&mut h, 2.0);
+    shot(&mut h, "console_recording");
+    press(&mut h, Key::Enter);
+    policy_rollback_and_takeover_for_snapshots(&mut h, &mut shot);
+    h.state().session().send(LoopCommand::Sim(SimAction::GloveDropout { side: Side::Left, duration_s: 5.0 })).unwrap();
+    advance(&mut h, 0.6);
+    press(&mut h, Key::Escape);
+    advance(&mut h, 0.1);
+    press(&mut h, Key::Escape);
+    advance(&mut h, 0.2);
+    assert_eq!(snap(&h).mode, Mode::EStop);
+    shot(&mut h, "console_alarm");
+    results.unwrap();
+}
+
+fn policy_rollback_and_takeover_for_snapshots(
+    h: &mut Harness<ConsoleApp>,
+    shot: &mut impl FnMut(&mut Harness<ConsoleApp>, &str),
+) {
+    click(h, "Run policy");
+    advance(h, 4.0);
+    for _ in 0..8 {
+        press(h, Key::ArrowLeft);
+    }
+    shot(h, "console_rollback_selection");
+    press(h, Key::R);
+    advance(h, 3.0);
+    click(h, "Sim: align hands");
+    advance(h, 3.0);
+    press(h, Key::Space);
+    advance(h, 1.0);
+    assert_eq!(snap(h).mode, Mode::Blend);
+    shot(h, "console_blending");
+}
