@@ -57,6 +57,11 @@ fn run(seconds: f64, mut options: LiveOptions, draw: bool) -> anyhow::Result<(Ji
     let period_ns = options.session.control.period_ns();
     let mut session = LiveSession::open(options)?;
     let start_ns = session.start_ns();
+    let first_tick_by = Instant::now() + Duration::from_secs(5);
+    while session.snapshot().is_none() {
+        anyhow::ensure!(Instant::now() < first_tick_by, "the control loop did not tick within 5 s");
+        std::thread::sleep(Duration::from_millis(5));
+    }
     session.act(&OperatorAction::EngageTeleop)?;
     std::thread::sleep(Duration::from_secs_f64(WARM_UP_S));
     session.act(&OperatorAction::ToggleEpisode)?;
@@ -75,9 +80,11 @@ fn run(seconds: f64, mut options: LiveOptions, draw: bool) -> anyhow::Result<(Ji
                 ..Default::default()
             };
             let t0 = Instant::now();
-            let output = ctx.run_ui(input, |ui| console.console_ui(ui));
-            let meshes = ctx.tessellate(output.shapes, output.pixels_per_point);
+            let mut output = ctx.run_ui(input, |ui| console.console_ui(ui));
+            let meshes = ctx.tessellate(std::mem::take(&mut output.shapes), output.pixels_per_point);
             std::hint::black_box((meshes.len(), output.textures_delta.set.len()));
+            // No GPU here: the texture uploads are built (that is part of the frame) and dropped.
+            output.textures_delta.clear();
             frame_ms.push(t0.elapsed().as_secs_f64() * 1e3);
             next += FRAME_PERIOD;
             if let Some(wait) = next.checked_duration_since(Instant::now()) {
