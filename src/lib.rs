@@ -19,3 +19,5 @@ pub mod retarget;
 pub mod rl;
 pub mod session;
 pub mod sim;
+#[cfg(feature = "gui")]
+pub mod ui;
