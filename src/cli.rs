@@ -6,6 +6,7 @@ use crate::session::headless::{HeadlessOptions, load_session, run_headless};
 use crate::session::jitter::{JitterObserver, jitter_report};
 use crate::session::scenario::Scenario;
 use crate::session::station::{ClockKind, LoadedRig, Station, StationOptions};
+use crate::viz::{LiveViz, RerunTarget};
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
@@ -50,6 +51,9 @@ pub enum Command {
         /// Decode latent policy actions with this codec model folder.
         #[arg(long)]
         codec: Option<PathBuf>,
+        /// Log the run live to Rerun: spawn, connect=<url> or save=<file.rrd>.
+        #[arg(long)]
+        rerun: Option<RerunTarget>,
     },
     /// Topics, counts, duration, dropped frames and labels of an episode file or a session folder.
     Inspect {
@@ -64,7 +68,12 @@ pub enum Command {
         json: bool,
     },
     /// Feed a recorded episode back through the control core on the virtual clock and compare.
-    Replay { path: PathBuf },
+    Replay {
+        path: PathBuf,
+        /// Also show the recorded episode in Rerun: spawn, connect=<url> or save=<file.rrd>.
+        #[arg(long)]
+        rerun: Option<RerunTarget>,
+    },
     /// Training datasets from recordings.
     Dataset {
         #[command(subcommand)]
@@ -122,6 +131,11 @@ pub enum Command {
         /// Where to write the calibration (default: the rig's calibration file).
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+    /// Export recordings into the formats training and visualisation tools read.
+    Export {
+        #[command(subcommand)]
+        what: ExportCommand,
     },
     /// Train, evaluate and apply the hand-action codec.
     #[cfg(feature = "codec")]
@@ -235,6 +249,28 @@ pub enum DatasetCommand {
 }
 
 #[derive(Subcommand, Debug)]
+pub enum ExportCommand {
+    /// A LeRobotDataset v3.0 folder of the session's demonstrations and corrections. The session
+    /// folder is given with `--session <dir>` (here it names the recorded session, not a settings file).
+    Lerobot {
+        #[arg(long)]
+        out: PathBuf,
+        /// Export up to this DAgger round, weighted as its manifest (default: the newest round).
+        #[arg(long)]
+        round: Option<u32>,
+        /// Add `action.latent` targets encoded with this codec model folder.
+        #[arg(long)]
+        latent: Option<PathBuf>,
+        /// Session settings for alpha_new and the control rate (default: built-in paper constants).
+        #[arg(long)]
+        settings: Option<PathBuf>,
+        /// Store camera frames as images in the parquet even when ffmpeg is available.
+        #[arg(long)]
+        images: bool,
+    },
+}
+
+#[derive(Subcommand, Debug)]
 pub enum ExperimentCommand {
     /// Direct switching against rollback + alignment + blend, over seeded takeovers.
     Takeover {
@@ -258,6 +294,15 @@ pub enum BenchCommand {
         /// Record an episode (three cameras and every stream) to a temporary folder meanwhile.
         #[arg(long)]
         record: bool,
+        /// Log live to Rerun meanwhile: spawn, connect=<url> or save=<file.rrd>.
+        #[arg(long)]
+        rerun: Option<RerunTarget>,
+    },
+    /// LeRobot export throughput (frames/s) with videos and with images, on a recorded scenario.
+    Export {
+        /// The scenario to record first.
+        #[arg(long, default_value = "tests/scenarios/record_session.toml")]
+        scenario: PathBuf,
     },
 }
 
@@ -290,10 +335,22 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Some(Command::Replay { path }) => {
+        Some(Command::Replay { path, rerun }) => {
             let loaded = LoadedRig::load(&rig)?;
+            let shown = match rerun {
+                Some(target) => {
+                    let viz = LiveViz::start(target, &loaded, true)?;
+                    viz.send_recording(path)?;
+                    Some(viz.finish()?)
+                }
+                None => None,
+            };
             let report = crate::session::replay::replay(path, &loaded, &load_session(cli.session.as_deref())?)?;
-            println!("{}", serde_json::to_string_pretty(&report)?);
+            let mut out = serde_json::to_value(&report)?;
+            if let Some(stats) = shown {
+                out["rerun"] = stats;
+            }
+            println!("{}", serde_json::to_string_pretty(&out)?);
             if report.identical { Ok(()) } else { anyhow::bail!("the replay diverged from the recording") }
         }
         Some(Command::Label { session_dir, episode, outcome }) => {
@@ -301,7 +358,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             println!("episode {} ({}) labelled {}", entry.index, entry.kind, entry.outcome);
             Ok(())
         }
-        Some(Command::Headless { scenario, clock, command_log, policy, out, name, progress, codec }) => {
+        Some(Command::Headless { scenario, clock, command_log, policy, out, name, progress, codec, rerun }) => {
             let options = HeadlessOptions {
                 rig,
                 session: cli.session.clone(),
@@ -314,13 +371,29 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 progress: *progress,
                 codec: codec.clone(),
             };
-            let summary = run_headless(&options)?;
-            println!("{}", serde_json::to_string_pretty(&summary)?);
+            // On the virtual clock simulated time waits for the logger, so nothing is dropped.
+            let viz = match rerun {
+                Some(target) => {
+                    Some(LiveViz::start(target, &LoadedRig::load(&options.rig)?, *clock == ClockKind::Virtual)?)
+                }
+                None => None,
+            };
+            let observers = match &viz {
+                Some(v) => vec![v.observer()?],
+                None => Vec::new(),
+            };
+            let summary = crate::session::headless::run_headless_with(&options, observers)?;
+            let mut out = serde_json::to_value(&summary)?;
+            if let Some(v) = viz {
+                out["rerun"] = v.finish()?;
+            }
+            println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(())
         }
-        Some(Command::Bench { what: BenchCommand::Jitter { seconds, load, record } }) => {
-            bench_jitter(&rig, cli.session.as_deref(), *seconds, *load, *record)
+        Some(Command::Bench { what: BenchCommand::Jitter { seconds, load, record, rerun } }) => {
+            bench_jitter(&rig, cli.session.as_deref(), *seconds, *load, *record, rerun.as_ref())
         }
+        Some(Command::Bench { what: BenchCommand::Export { scenario } }) => bench_export(&rig, scenario),
         Some(Command::Calibrate { out }) => calibrate(&rig, out.as_deref()),
         Some(Command::SimRobot { bind, command_timeout_s, seconds }) => {
             sim_robot(&rig, bind, *command_timeout_s, *seconds)
@@ -349,6 +422,27 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             println!("{}", serde_json::to_string_pretty(&report)?);
             Ok(())
         }
+        Some(Command::Export { what: ExportCommand::Lerobot { out, round, latent, settings, images } }) => {
+            let session_dir = cli.session.clone().ok_or_else(|| anyhow::anyhow!("--session <dir> is required"))?;
+            let settings = load_session(settings.as_deref())?;
+            let storage = if *images || !crate::dataset::lerobot::ffmpeg_available() {
+                crate::dataset::lerobot::ImageStorage::Images
+            } else {
+                crate::dataset::lerobot::ImageStorage::Video
+            };
+            let options = crate::dataset::lerobot::ExportOptions {
+                session_dir,
+                out: out.clone(),
+                round: *round,
+                alpha_new: settings.dagger.alpha_new,
+                fps: settings.control.rate_hz.round() as u32,
+                storage,
+                latent: latent.clone(),
+            };
+            let report = crate::dataset::lerobot::export_lerobot(&options)?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            Ok(())
+        }
         #[cfg(feature = "codec")]
         Some(Command::Codec { what }) => codec_command(what, cli.session.as_deref()),
         Some(Command::Config) => {
@@ -372,7 +466,14 @@ fn run_default(rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn bench_jitter(rig: &Path, session: Option<&Path>, seconds: f64, load: bool, record: bool) -> anyhow::Result<()> {
+fn bench_jitter(
+    rig: &Path,
+    session: Option<&Path>,
+    seconds: f64,
+    load: bool,
+    record: bool,
+    rerun: Option<&RerunTarget>,
+) -> anyhow::Result<()> {
     let loaded = LoadedRig::load(rig)?;
     let options = StationOptions {
         session: load_session(session)?,
@@ -385,6 +486,13 @@ fn bench_jitter(rig: &Path, session: Option<&Path>, seconds: f64, load: bool, re
     let mut station = Station::build(&loaded, options, None)?;
     let (observer, starts) = JitterObserver::new();
     station.control_loop.add_observer(Box::new(observer));
+    let viz = match rerun {
+        Some(target) => Some(LiveViz::start(target, &loaded, false)?),
+        None => None,
+    };
+    if let Some(v) = &viz {
+        station.control_loop.add_observer(v.observer()?);
+    }
     station.control_loop.schedule(secs_to_ns(0.2), Scenario::engage_teleop_command());
     let record_dir = std::env::temp_dir().join(format!("dexloop-jitter-{}", std::process::id()));
     let episodes = if record {
@@ -432,9 +540,42 @@ fn bench_jitter(rig: &Path, session: Option<&Path>, seconds: f64, load: bool, re
         }
         std::fs::remove_dir_all(&record_dir).ok();
     }
+    if let Some(v) = viz {
+        eprintln!("rerun: {}", v.finish()?);
+    }
     let starts = starts.lock().map_err(|_| anyhow::anyhow!("jitter log poisoned"))?.clone();
     let report = jitter_report(&starts, start_ns, period_ns);
     println!("{}", serde_json::to_string_pretty(&report).context("encoding the report")?);
+    Ok(())
+}
+
+fn bench_export(rig: &Path, scenario: &Path) -> anyhow::Result<()> {
+    use crate::dataset::lerobot::{ExportOptions, ImageStorage, export_lerobot, ffmpeg_available};
+    let dir = std::env::temp_dir().join(format!("dexloop-export-bench-{}", std::process::id()));
+    let mut options = HeadlessOptions::new(rig.to_path_buf(), project_root().join(scenario));
+    options.out = Some(dir.clone());
+    options.session_name = Some("bench".into());
+    run_headless(&options)?;
+    let session = load_session(None)?;
+    let mut storages = vec![ImageStorage::Images];
+    if ffmpeg_available() {
+        storages.insert(0, ImageStorage::Video);
+    }
+    let mut reports = Vec::new();
+    for storage in storages {
+        let export = ExportOptions {
+            session_dir: dir.join("bench"),
+            out: dir.join(format!("lerobot-{storage:?}")),
+            round: None,
+            alpha_new: session.dagger.alpha_new,
+            fps: session.control.rate_hz.round() as u32,
+            storage,
+            latent: None,
+        };
+        reports.push(export_lerobot(&export)?);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+    println!("{}", serde_json::to_string_pretty(&reports)?);
     Ok(())
 }
 

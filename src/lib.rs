@@ -18,3 +18,4 @@ pub mod record;
 pub mod retarget;
 pub mod session;
 pub mod sim;
+pub mod viz;

@@ -11,6 +11,7 @@
 //! Depends on `control`, `devices`, `layout` and `clock` types only; never on the UI.
 
 mod base64;
+pub mod cameras;
 pub mod encode;
 pub mod error;
 pub mod fixtures;
@@ -18,7 +19,7 @@ mod fsutil;
 pub mod index;
 pub mod inputs;
 pub mod inspect;
-mod jpeg;
+pub(crate) mod jpeg;
 pub mod messages;
 pub mod meta;
 pub mod reader;

@@ -52,6 +52,11 @@ impl ArmChain {
         self.chain.fk(q_rad)
     }
 
+    /// `base_from_joint` of each of the 7 joints at `q_rad` (for drawing the arm).
+    pub fn joint_frames(&self, q_rad: &[f64; ARM_DOF]) -> [Isometry3<f64>; ARM_DOF] {
+        self.chain.joint_frames(q_rad)
+    }
+
     /// Geometric Jacobian of the flange in the base frame: rows 0-2 linear, 3-5 angular velocity.
     pub fn jacobian(&self, q_rad: &[f64; ARM_DOF]) -> Matrix6x7<f64> {
         self.chain.fk_and_jacobian(q_rad).1
