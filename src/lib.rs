@@ -21,3 +21,4 @@ pub mod session;
 pub mod sim;
 #[cfg(feature = "gui")]
 pub mod ui;
+pub mod viz;

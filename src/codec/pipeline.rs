@@ -78,8 +78,8 @@ pub fn train_codec(
         pca_mae.extend(pca_val_mae(&w, config.pca_components)?);
         windows.push((side, w));
     }
-    // The hands train side by side: most of a step is single-threaded tensor work, so two
-    // runs on two cores nearly double throughput. Progress reports are serialized.
+    // The hands are started side by side, but burn's CPU ops already spread over both cores, so this
+    // measured no faster than one after the other (ARCHITECTURE.md). Progress reports are serialized.
     let progress = std::sync::Mutex::new(on_progress);
     let train_side = |(side, w): &(Side, HandSplit)| {
         let run = options.run(*side, arch);
