@@ -123,6 +123,12 @@ pub enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Residual RL (paper Step 4).
+    #[cfg(feature = "codec")]
+    Rl {
+        #[command(subcommand)]
+        what: RlCommand,
+    },
     /// Train, evaluate and apply the hand-action codec.
     #[cfg(feature = "codec")]
     Codec {
@@ -246,6 +252,40 @@ pub enum ExperimentCommand {
     },
 }
 
+/// `dexloop rl ...`
+#[cfg(feature = "codec")]
+#[derive(Subcommand, Debug)]
+pub enum RlCommand {
+    /// The latent or raw residual on a sim task, end to end (codec, policy server, control core,
+    /// learner) on the virtual clock; writes CSV, JSON and the success-curve plot.
+    Experiment {
+        #[arg(long, value_enum)]
+        task: crate::sim::synergy_task::SynergyTaskKind,
+        #[arg(long, value_enum)]
+        variant: crate::experiment::residual_rl::ResidualVariant,
+        /// Seeds 0..N.
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        /// Training transitions per seed (default: session `rl.budget_transitions`).
+        #[arg(long)]
+        transitions: Option<usize>,
+        /// Start the joint phase after this many transitions (the operator's J).
+        #[arg(long, default_value_t = 750)]
+        joint_at: usize,
+        /// Use the session's `[rl]` net sizes as they are instead of the sim scale.
+        #[arg(long)]
+        paper_scale: bool,
+        /// The codec model folder (default: a sim codec trained once into `<out>/codec`).
+        #[arg(long)]
+        codec: Option<PathBuf>,
+        #[arg(long, default_value = "recordings/rl_experiment")]
+        out: PathBuf,
+        /// Print the report as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
 #[derive(Subcommand, Debug)]
 pub enum BenchCommand {
     /// Period jitter of the real-clock control loop during teleop.
@@ -351,6 +391,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         #[cfg(feature = "codec")]
         Some(Command::Codec { what }) => codec_command(what, cli.session.as_deref()),
+        #[cfg(feature = "codec")]
+        Some(Command::Rl { what }) => rl_command(what, &rig, cli.session.as_deref()),
         Some(Command::Config) => {
             let loaded = LoadedRig::load(&rig)?;
             let session = load_session(cli.session.as_deref())?;
@@ -695,4 +737,69 @@ fn print_eval(report: &crate::codec::EvalReport) {
     for p in &report.sweep {
         println!("sweep latent {:>2}: codec {:.3} deg, PCA {:.3} deg", p.width, p.codec_deg, p.pca_deg);
     }
+}
+
+#[cfg(feature = "codec")]
+fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
+    use crate::experiment::residual_rl::{RlExperimentOptions, curve_csv, ensure_sim_codec, run_experiment};
+    let RlCommand::Experiment { task, variant, seeds, transitions, joint_at, paper_scale, codec, out, json } = what;
+    let mut session = load_session(session)?;
+    if !paper_scale {
+        session.rl = session.rl.sim_scale();
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let codec_dir = match codec {
+        Some(dir) => dir.clone(),
+        None => {
+            let dir = out.join("codec");
+            if !dir.join(crate::codec::card::CARD_FILE).exists() {
+                eprintln!("rl: training the sim codec once into {}", dir.display());
+            }
+            ensure_sim_codec(&dir, &session)?;
+            dir
+        }
+    };
+    let options = RlExperimentOptions {
+        task: *task,
+        variant: *variant,
+        seeds: (0..*seeds).collect(),
+        transitions: transitions.unwrap_or(session.rl.budget_transitions),
+        joint_at_transitions: *joint_at,
+        session,
+    };
+    let loaded = LoadedRig::load(rig)?;
+    let report = run_experiment(&loaded, &codec_dir, &options, &mut |p| {
+        eprintln!(
+            "rl {} {:?} seed {}: {} transitions ({} episodes): eval success {:.2} (training {:.2}) [{:.0} s]",
+            task.name(),
+            variant,
+            p.seed,
+            p.transitions,
+            p.episodes,
+            p.success_rate,
+            p.train_success_rate,
+            p.wall_s
+        )
+    })?;
+    let stem = out.join(format!("{}_{}", task.name(), format!("{variant:?}").to_lowercase()));
+    std::fs::write(stem.with_extension("csv"), curve_csv(&report))?;
+    let report_json = serde_json::to_string_pretty(&report)?;
+    std::fs::write(stem.with_extension("json"), &report_json)?;
+    let plot = crate::experiment::residual_rl::plot_task(out, *task)?;
+    eprintln!("rl: wrote {}.csv/.json and {}", stem.display(), plot.display());
+    if *json {
+        println!("{report_json}");
+    } else {
+        println!(
+            "{} {:?}: reference {:.2} -> {:.2} after {} transitions (mean of {} seeds), {:.0} s",
+            task.name(),
+            variant,
+            report.reference_success_rate,
+            report.final_success_rate,
+            report.transitions,
+            report.runs.len(),
+            report.wall_s
+        );
+    }
+    Ok(())
 }

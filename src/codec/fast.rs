@@ -12,6 +12,7 @@ fn values<const D: usize>(t: burn::tensor::Tensor<D>) -> Result<Vec<f32>, CodecE
 }
 
 /// `y = x W + b` with `W` row-major `[in, out]`.
+#[derive(Clone)]
 pub(crate) struct Lin {
     w: Vec<f32>,
     b: Vec<f32>,
@@ -23,6 +24,12 @@ impl Lin {
     pub(crate) fn from(d: &Dense) -> Result<Self, CodecError> {
         let [d_in, d_out] = d.weight.dims();
         Ok(Lin { w: values(d.weight.val())?, b: values(d.bias.val())?, d_in, d_out })
+    }
+
+    /// Damage a weight, as a torn copy would (fault tests).
+    #[cfg(test)]
+    pub(crate) fn poison(&mut self) {
+        self.b[0] = f32::NAN;
     }
 
     /// Input width.
@@ -75,6 +82,7 @@ impl Lin {
     }
 }
 
+#[derive(Clone)]
 pub(crate) struct Ln {
     g: Vec<f32>,
     b: Vec<f32>,

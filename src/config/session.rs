@@ -366,6 +366,15 @@ pub struct RlConfig {
     pub scope: ResidualScope,
 }
 
+impl RlConfig {
+    /// The sim experiments' scale (`dexloop rl experiment`, ARCHITECTURE.md): the paper's nets at
+    /// d_h 64 with a 32-float RL token, so 200 TD3 steps per episode fit a 2-core CPU. Every other
+    /// constant stays the paper's.
+    pub fn sim_scale(&self) -> RlConfig {
+        RlConfig { hidden_dim: 64, rl_token_dim: 32, ..self.clone() }
+    }
+}
+
 impl Default for RlConfig {
     fn default() -> Self {
         RlConfig {

@@ -18,6 +18,8 @@ pub mod protocol;
 pub mod scripted_policy;
 pub mod server;
 pub mod sim_policy;
+#[cfg(feature = "codec")]
+pub mod synergy_task_policy;
 
 pub use actions::{ArmsOnlyDecoder, LatentDecoder, chunk_from_result};
 pub use client::{ChunkTiming, ClientError, ClientMonitor, ClientOptions, ClientStats, OpenpiClient};

@@ -42,10 +42,22 @@ pub struct LearnerStatus {
     pub episodes: usize,
     pub transitions: usize,
     pub updates: u64,
-    /// (updates so far, critic loss, actor loss) after each episode's steps.
-    pub losses: Vec<(u64, f64, Option<f64>)>,
+    /// The last step's losses after each episode's steps.
+    pub losses: Vec<LossPoint>,
     /// Set when the learner stopped on a fault.
     pub failed: Option<String>,
+}
+
+/// The learner's losses after one episode's gradient steps.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct LossPoint {
+    /// Gradient steps so far.
+    pub updates: u64,
+    pub critic: f64,
+    /// `None` in warm-up (critics only).
+    pub actor: Option<f64>,
+    /// Mean Q1 over the batch: the critic's value estimate.
+    pub mean_q: f64,
 }
 
 /// Why the serving side could not hand something to the learner.
@@ -145,6 +157,11 @@ impl Learner {
         self.snapshot.get()
     }
 
+    /// The slot the learner exports snapshots to, for a serving side that polls it.
+    pub fn snapshot_slot(&self) -> LatestSlot<Arc<ActorSnapshot>> {
+        self.snapshot.clone()
+    }
+
     pub fn status(&self) -> Option<LearnerStatus> {
         self.status.get()
     }
@@ -197,7 +214,7 @@ struct Worker {
     phase: Phase,
     updates: u64,
     episodes_seen: usize,
-    losses: Vec<(u64, f64, Option<f64>)>,
+    losses: Vec<LossPoint>,
     faults: LearnerFaultPlan,
     snapshot: LatestSlot<Arc<ActorSnapshot>>,
     status: LatestSlot<LearnerStatus>,
@@ -284,7 +301,12 @@ impl Worker {
                 self.updates += 1;
             }
             if let Some(l) = last {
-                self.losses.push((self.updates, l.critic, l.actor));
+                self.losses.push(LossPoint {
+                    updates: self.updates,
+                    critic: l.critic,
+                    actor: l.actor,
+                    mean_q: l.mean_q,
+                });
             }
             if joint {
                 let snapshot = ActorSnapshot::from_actor(self.td3.actor()?, self.updates)?;
@@ -375,14 +397,14 @@ mod tests {
         assert!(learner.wait_idle(Duration::from_secs(30)));
         let s = learner.status().unwrap();
         assert_eq!(s.updates, 5);
-        assert!(s.losses.last().is_some_and(|l| l.2.is_none()), "critics only in warm-up");
+        assert!(s.losses.last().is_some_and(|l| l.actor.is_none()), "critics only in warm-up");
         assert!(learner.snapshot().is_none(), "no actor exported in warm-up");
         learner.start_joint().unwrap();
         learner.submit(episode(2, true)).unwrap();
         assert!(learner.wait_idle(Duration::from_secs(30)));
         let s = learner.status().unwrap();
         assert_eq!((s.phase, s.updates), (Phase::Joint, 10));
-        assert!(s.losses.last().is_some_and(|l| l.2.is_some()));
+        assert!(s.losses.last().is_some_and(|l| l.actor.is_some()));
         assert_eq!(learner.snapshot().map(|a| a.version), Some(10));
     }
 

@@ -11,7 +11,7 @@
 use super::serving::{ChunkInput, ResidualServing};
 use super::snapshot::ActorSnapshot;
 use crate::control::{ChunkReply, ChunkRequest, PolicyChunk, PolicySource};
-use crate::layout::{JointVector, LATENT_DIM};
+use crate::layout::{JOINT_DIM, JointVector, LATENT_DIM};
 use crate::policy::actions::LatentDecoder;
 use std::sync::Arc;
 
@@ -49,14 +49,28 @@ impl<S: PolicySource> ResidualPolicySource<S> {
         self.alarm.take()
     }
 
+    /// Swap the reference source (e.g. a fresh connection for the next episode) and return the old one.
+    pub fn replace_reference(&mut self, reference: S) -> S {
+        self.pending = None;
+        std::mem::replace(&mut self.reference, reference)
+    }
+
     fn apply(&mut self, chunk: PolicyChunk, q0: &JointVector) -> PolicyChunk {
         if let Some(snapshot) = (self.snapshots)()
             && let Err(e) = self.serving.offer_snapshot(snapshot)
         {
             self.alarm = Some(format!("{e}; keeping the last good actor"));
         }
-        let (Some(latent), Some(token)) = (&chunk.latent, &chunk.rl_token) else {
-            self.alarm = Some("reference chunk without latent actions or rl_token: executing it unchanged".into());
+        let Some(token) = chunk.rl_token.clone() else {
+            self.alarm = Some("reference chunk without rl_token: executing it unchanged".into());
+            return chunk;
+        };
+        let state: Vec<f32> = q0.as_slice().iter().map(|v| *v as f32).collect();
+        if self.serving.width() == JOINT_DIM {
+            return self.apply_raw(chunk, q0, &token, &state);
+        }
+        let Some(latent) = &chunk.latent else {
+            self.alarm = Some("reference chunk without latent actions: executing it unchanged".into());
             return chunk;
         };
         let reference: Vec<f32> = latent.iter().flatten().copied().collect();
@@ -64,8 +78,7 @@ impl<S: PolicySource> ResidualPolicySource<S> {
             self.alarm = Some("reference latent rows are not 32 wide: executing the chunk unchanged".into());
             return chunk;
         }
-        let state: Vec<f32> = q0.as_slice().iter().map(|v| *v as f32).collect();
-        let out = self.serving.act(&ChunkInput { token, state: &state, reference: &reference });
+        let out = self.serving.act(&ChunkInput { token: &token, state: &state, reference: &reference });
         if let Some(a) = out.alarm {
             self.alarm = Some(a);
         }
@@ -84,6 +97,36 @@ impl<S: PolicySource> ResidualPolicySource<S> {
                 chunk
             }
         }
+    }
+
+    /// The raw baseline (eq. raw-residual): the residual is added to the reference's joint actions
+    /// `a_ref = q_cmd - q0` of the decoded chunk; the decoder is not involved.
+    fn apply_raw(&mut self, chunk: PolicyChunk, q0: &JointVector, token: &[f32], state: &[f32]) -> PolicyChunk {
+        let reference: Vec<f32> = chunk
+            .frames
+            .iter()
+            .flat_map(|f| f.as_slice().iter().zip(q0.as_slice()).map(|(q, b)| (q - b) as f32))
+            .collect();
+        let out = self.serving.act(&ChunkInput { token, state, reference: &reference });
+        if let Some(a) = out.alarm {
+            self.alarm = Some(a);
+        }
+        let frames: Vec<JointVector> = out
+            .action
+            .chunks_exact(JOINT_DIM)
+            .map(|a| {
+                let mut q = *q0;
+                for (v, d) in q.0.iter_mut().zip(a) {
+                    *v += f64::from(*d);
+                }
+                q
+            })
+            .collect();
+        if frames.len() != chunk.frames.len() || !frames.iter().all(JointVector::is_finite) {
+            self.alarm = Some("raw residual chunk has the wrong length or a non-finite value".into());
+            return chunk;
+        }
+        PolicyChunk { frames, ..chunk }
     }
 }
 
@@ -158,6 +201,10 @@ mod tests {
     }
 
     fn setup(token: bool) -> ResidualPolicySource<FixedLatent> {
+        setup_with_feed(token, Box::new(|| None))
+    }
+
+    fn setup_with_feed(token: bool, feed: SnapshotFeed) -> ResidualPolicySource<FixedLatent> {
         let chunk = ChunkConfig::default();
         let arch =
             Architecture::from_config(&CodecConfig { d_model: 16, layers: 1, heads: 2, ..CodecConfig::default() }, 32);
@@ -172,7 +219,7 @@ mod tests {
             5,
         );
         let decoder = Box::new(ActionCodec::untrained(arch, 1).unwrap());
-        ResidualPolicySource::new(reference, serving, decoder, Box::new(|| None))
+        ResidualPolicySource::new(reference, serving, decoder, feed)
     }
 
     fn request(id: u64) -> ChunkRequest {
@@ -207,6 +254,44 @@ mod tests {
         assert!(got.frames[10].max_abs_diff(&reference.frames[10]) > 1e-6);
         assert_eq!(source.serving().pending_chunks(), 1);
         assert_eq!(source.serving().phase(), Phase::Warmup);
+    }
+
+    /// An actor whose saturated output moves every hand latent by the bound.
+    fn pushing_actor(version: u64) -> ActorSnapshot {
+        use crate::codec::init::Init;
+        use crate::codec::model::{Dense, tensor1};
+        use crate::rl::nets::{ChunkActor, NetDims};
+        let c = ChunkConfig::default().executed;
+        let dims = NetDims { token: 4, state: 54, chunk: c * 32, hidden: 8, out: c * 32 };
+        let device = burn::tensor::Device::flex();
+        let mut a = ChunkActor::init(&dims, 1, &device);
+        a.head = Dense::init(8, dims.out, &mut Init::new(2), &device);
+        a.head.bias = burn::module::Param::from_tensor(tensor1(vec![20.0; dims.out], &device));
+        ActorSnapshot::from_actor(&a, version).unwrap()
+    }
+
+    #[test]
+    fn a_corrupt_snapshot_keeps_the_last_good_actor_and_raises_an_alarm() {
+        let good = Arc::new(pushing_actor(3));
+        let offers = Arc::new(std::sync::Mutex::new(vec![Arc::new(good.corrupted(4)), good.clone()]));
+        let feed_offers = offers.clone();
+        let feed: SnapshotFeed = Box::new(move || feed_offers.lock().unwrap().pop());
+        let mut source = setup_with_feed(true, feed);
+        source.serving().set_phase(Phase::Joint);
+        source.serving().set_evaluating(true);
+        source.request(request(1));
+        let reference = source.reference.reply.clone().map(frames).unwrap();
+        let first = frames(source.poll(0).unwrap());
+        assert!(source.take_alarm().is_none());
+        assert_eq!(source.serving().actor_version(), Some(3));
+        assert!(first.frames[5].max_abs_diff(&reference.frames[5]) > 1e-4, "the good actor acts");
+        // The corrupt snapshot is refused: the chunk still comes, from the last good actor.
+        source.request(request(2));
+        let second = frames(source.poll(0).unwrap());
+        assert_eq!(second.request_id, 2);
+        assert!(source.take_alarm().is_some_and(|a| a.contains("non-finite") && a.contains("last good actor")));
+        assert_eq!(source.serving().actor_version(), Some(3));
+        assert_eq!(second.frames, first.frames, "same actor, same reference, no noise");
     }
 
     #[test]

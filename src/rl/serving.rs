@@ -74,6 +74,11 @@ impl ResidualServing {
         }
     }
 
+    /// Residual dimensions per frame: 32 (latent) or 54 (the raw baseline).
+    pub fn width(&self) -> usize {
+        self.space.width()
+    }
+
     pub fn phase(&self) -> Phase {
         self.phase
     }

@@ -8,6 +8,7 @@ use crate::codec::CodecError;
 use crate::codec::fast::{Lin, Ln, exp_f32};
 
 /// A frozen copy of the actor.
+#[derive(Clone)]
 pub struct ActorSnapshot {
     /// Learner updates that produced it (0 = the initial, zero-output actor).
     pub version: u64,
@@ -58,6 +59,14 @@ impl ActorSnapshot {
         };
         snapshot.check()?;
         Ok(snapshot)
+    }
+
+    /// A copy with one non-finite weight and a new version (fault tests).
+    #[cfg(test)]
+    pub(crate) fn corrupted(&self, version: u64) -> Self {
+        let mut head = self.head.clone();
+        head.poison();
+        ActorSnapshot { version, head, ..self.clone() }
     }
 
     /// Every weight finite.

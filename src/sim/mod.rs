@@ -8,6 +8,7 @@ pub mod noise;
 pub mod operator;
 pub mod robot;
 pub mod scripted_policy;
+pub mod synergy_task;
 
 use std::sync::{Arc, Mutex};
 

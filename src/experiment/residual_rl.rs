@@ -1,0 +1,560 @@
+//! `dexloop rl experiment`: does the latent residual learn, and does it beat the raw joint-space
+//! residual (paper experiments Transfer and Rotate)? Each episode runs a fresh sim station (robot
+//! at rest, the task's scene reset) on the virtual clock: the control core executes chunks from
+//! [`ResidualPolicySource`] over the openpi client, which talks to the task's frozen reference
+//! policy on a local policy server (latent chunks through the real codec, plus the `rl_token`).
+//! The grasp judge labels each episode; the `rl-learner` thread trains on it (200 steps) before
+//! the next one starts, so the run is a pure function of the seed. Critics start after
+//! `rl.warmup_transitions`, the joint phase (the operator's J) is an automatic event at
+//! `joint_at_transitions`, and every `rl.eval_every_transitions` the residual is evaluated without
+//! noise on `rl.eval_trials` fixed scenes.
+
+use crate::clock::secs_to_ns;
+use crate::codec::ActionCodec;
+use crate::config::SessionConfig;
+use crate::control::{ChunkReply, ChunkRequest, ControlRequest, PolicySource};
+use crate::devices::slot::LatestSlot;
+use crate::layout::{JOINT_DIM, JointVector, LATENT_DIM};
+use crate::policy::protocol::Observation;
+use crate::policy::synergy_task_policy::SynergyTaskPolicy;
+use crate::policy::{ClientOptions, LatentDecoder, OpenpiClient, ServeOptions, ServerHandle, SimPolicy, serve};
+use crate::rl::learner::{Learner, LearnerFaultPlan, LossPoint};
+use crate::rl::matching::{RawMatch, match_raw_to_latent};
+use crate::rl::noise::ExplorationNoise;
+use crate::rl::policy_source::ResidualPolicySource;
+use crate::rl::replay::{ReplayBuffer, StepDims};
+use crate::rl::residual::ResidualSpace;
+use crate::rl::serving::ResidualServing;
+use crate::rl::update::{LearnerDims, Td3};
+use crate::session::control_loop::{LoopCommand, TickObserver, TickReport};
+use crate::session::station::{ClockKind, LoadedRig, Station, StationOptions};
+use crate::sim::synergy_task::{EPISODE_FRAMES, GraspJudge, GraspMiss, SynergyScene, SynergyTaskKind};
+use anyhow::Context;
+use burn::tensor::Device;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Which residual the learner trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ResidualVariant {
+    /// In the codec's latent space (the method).
+    Latent,
+    /// In joint space, noise and bound matched through the decoder (the baseline).
+    Raw,
+}
+
+/// The experiment's settings beyond `[rl]`.
+#[derive(Clone, Debug)]
+pub struct RlExperimentOptions {
+    pub task: SynergyTaskKind,
+    pub variant: ResidualVariant,
+    pub seeds: Vec<u64>,
+    /// Online training transitions per seed (chunks of labelled episodes).
+    pub transitions: usize,
+    /// When the joint phase starts (the operator's J, here automatic).
+    pub joint_at_transitions: usize,
+    pub session: SessionConfig,
+}
+
+/// One evaluation of one seed.
+#[derive(Clone, Copy, Debug, Serialize, PartialEq)]
+pub struct EvalPoint {
+    pub seed: u64,
+    pub transitions: usize,
+    pub episodes: usize,
+    pub success_rate: f64,
+    /// Evaluation trials lost to a grasp of the wrong size / to uneven fingers.
+    pub size_misses: usize,
+    pub uneven_misses: usize,
+    /// Training episodes labelled success since the previous evaluation (with exploration noise).
+    pub train_success_rate: f64,
+    /// Training episodes since the previous evaluation lost to uneven fingers.
+    pub train_uneven_misses: usize,
+    /// The learner's last losses and critic value (None before the first update).
+    pub losses: Option<LossPoint>,
+    pub wall_s: f64,
+}
+
+/// One seed's run.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct SeedRun {
+    pub seed: u64,
+    pub curve: Vec<EvalPoint>,
+    /// Alarms met on the way (residual source, learner), first of each kind.
+    pub alarms: Vec<String>,
+    pub raw_match: Option<MatchReport>,
+    pub wall_s: f64,
+}
+
+/// The raw baseline's matched scales.
+#[derive(Clone, Copy, Debug, Serialize, PartialEq)]
+pub struct MatchReport {
+    pub sigma_hand_rad: f64,
+    pub bound_hand_rad: f64,
+}
+
+/// The experiment's JSON output.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct RlExperimentReport {
+    pub task: SynergyTaskKind,
+    pub variant: ResidualVariant,
+    pub codec_id: String,
+    pub transitions: usize,
+    pub hidden_dim: usize,
+    pub rl_token_dim: usize,
+    /// Mean over seeds of each evaluation point: (transitions, success rate).
+    pub mean_curve: Vec<(usize, f64)>,
+    pub reference_success_rate: f64,
+    pub final_success_rate: f64,
+    pub runs: Vec<SeedRun>,
+    pub wall_s: f64,
+}
+
+/// Eval scenes come from their own stream, the same for every evaluation, seed and variant.
+const EVAL_SEED: u64 = 0xE7A1;
+/// Seeds of the training scenes are offset so no training scene is an evaluation scene.
+const TRAIN_SEED_OFFSET: u64 = 1000;
+
+/// Run every seed.
+pub fn run_experiment(
+    rig: &LoadedRig,
+    codec_dir: &Path,
+    options: &RlExperimentOptions,
+    progress: &mut dyn FnMut(&EvalPoint),
+) -> anyhow::Result<RlExperimentReport> {
+    let started = Instant::now();
+    let codec_id = ActionCodec::load(codec_dir)?.card.codec_id();
+    let mut runs = Vec::new();
+    for &seed in &options.seeds {
+        runs.push(run_seed(rig, codec_dir, options, seed, progress)?);
+    }
+    let points = runs.iter().map(|r| r.curve.len()).min().unwrap_or(0);
+    let mean_curve: Vec<(usize, f64)> = (0..points)
+        .map(|i| {
+            let rate = runs.iter().map(|r| r.curve[i].success_rate).sum::<f64>() / runs.len() as f64;
+            (runs[0].curve[i].transitions, rate)
+        })
+        .collect();
+    let rl = &options.session.rl;
+    Ok(RlExperimentReport {
+        task: options.task,
+        variant: options.variant,
+        codec_id,
+        transitions: options.transitions,
+        hidden_dim: rl.hidden_dim,
+        rl_token_dim: rl.rl_token_dim,
+        reference_success_rate: mean_curve.first().map_or(0.0, |p| p.1),
+        final_success_rate: mean_curve.last().map_or(0.0, |p| p.1),
+        mean_curve,
+        runs,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// The residual source shared by the loop of each episode's station and the experiment.
+#[derive(Clone)]
+struct SharedSource(Arc<Mutex<ResidualPolicySource<OpenpiClient>>>);
+
+impl SharedSource {
+    fn with<R>(&self, f: impl FnOnce(&mut ResidualPolicySource<OpenpiClient>) -> R) -> R {
+        f(&mut self.0.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+}
+
+impl PolicySource for SharedSource {
+    fn request(&mut self, request: ChunkRequest) {
+        self.with(|s| s.request(request))
+    }
+    fn poll(&mut self, now_ns: u64) -> Option<ChunkReply> {
+        self.with(|s| s.poll(now_ns))
+    }
+    fn describe(&self) -> String {
+        self.with(|s| s.describe())
+    }
+    fn wait_reply(&mut self, now_ns: u64, timeout: Duration) -> Option<ChunkReply> {
+        self.with(|s| s.wait_reply(now_ns, timeout))
+    }
+}
+
+/// Feeds the judge the measured state of every frame executed from the first chunk on.
+struct JudgeObserver {
+    judge: Arc<Mutex<GraspJudge>>,
+    running: bool,
+    frames: usize,
+}
+
+impl TickObserver for JudgeObserver {
+    fn observe(&mut self, report: &TickReport) {
+        self.running |= report.policy_reply.is_some();
+        let Some(measured) = report.output.frame.as_ref().and_then(|f| f.measured.as_ref()) else { return };
+        if self.running && self.frames < EPISODE_FRAMES {
+            self.frames += 1;
+            self.judge.lock().unwrap_or_else(|p| p.into_inner()).observe(&measured.value);
+        }
+    }
+}
+
+/// Everything one seed's episodes share.
+struct SeedRig<'a> {
+    rig: &'a LoadedRig,
+    session: SessionConfig,
+    task: SynergyTaskKind,
+    scenes: LatestSlot<SynergyScene>,
+    source: SharedSource,
+    alarms: Vec<String>,
+}
+
+impl SeedRig<'_> {
+    /// One episode on `scene`; returns the judge's verdict.
+    fn episode(&mut self, scene: SynergyScene, station_seed: u64) -> anyhow::Result<Result<(), GraspMiss>> {
+        self.scenes.put(scene);
+        let options = StationOptions {
+            session: self.session.clone(),
+            seed: station_seed,
+            clock: ClockKind::Virtual,
+            prompt: format!("{} the object", self.task.name()),
+            scripted_latency_s: 0.0,
+        };
+        let mut station = Station::build(self.rig, options, Some(Box::new(self.source.clone())))?;
+        let judge = Arc::new(Mutex::new(GraspJudge::new(scene)));
+        station.control_loop.add_observer(Box::new(JudgeObserver { judge: judge.clone(), running: false, frames: 0 }));
+        station.control_loop.schedule(0, LoopCommand::Control(ControlRequest::StartPolicy));
+        // The episode's frames, plus one tick of waiting per chunk and a margin.
+        let chunks = EPISODE_FRAMES.div_ceil(self.session.chunk.executed);
+        let ticks = (EPISODE_FRAMES + chunks + 3) as f64;
+        station.control_loop.run_for(Some(secs_to_ns(ticks / self.session.control.rate_hz)));
+        if let Some(alarm) = self.source.with(|s| s.take_alarm())
+            && !self.alarms.iter().any(|a| a == &alarm)
+        {
+            self.alarms.push(alarm);
+        }
+        let verdict = judge.lock().unwrap_or_else(|p| p.into_inner()).verdict();
+        Ok(verdict)
+    }
+
+    /// Verdicts on the fixed evaluation scenes, without exploration noise.
+    fn evaluate(&mut self, trials: usize) -> anyhow::Result<Vec<Result<(), GraspMiss>>> {
+        self.source.with(|s| s.serving().set_evaluating(true));
+        let mut verdicts = Vec::new();
+        for k in 0..trials as u64 {
+            verdicts.push(self.episode(SynergyScene::draw(self.task, EVAL_SEED, k), EVAL_SEED + k)?);
+        }
+        self.source.with(|s| {
+            s.serving().set_evaluating(false);
+            // Evaluation chunks are not training data; there is nothing to label.
+            let _ = s.serving().finish_episode(None);
+        });
+        Ok(verdicts)
+    }
+}
+
+/// A local reference policy, for measuring the raw baseline's match: the latent chunks of a few
+/// scenes, each from the state the previous decoded chunk ends in.
+fn reference_chunks(
+    codec_dir: &Path,
+    decoder: &dyn LatentDecoder,
+    task: SynergyTaskKind,
+    session: &SessionConfig,
+    start: JointVector,
+) -> anyhow::Result<Vec<(Vec<[f32; LATENT_DIM]>, JointVector)>> {
+    let scenes = LatestSlot::default();
+    let mut policy = SynergyTaskPolicy::new(
+        ActionCodec::load(codec_dir)?,
+        scenes.clone(),
+        session.rl.rl_token_dim,
+        &session.chunk,
+        session.control.rate_hz,
+    );
+    let mut out = Vec::new();
+    for e in 0..4 {
+        scenes.put(SynergyScene::draw(task, EVAL_SEED ^ 0x3A7C, e));
+        let mut q = start;
+        for _ in 0..EPISODE_FRAMES / session.chunk.executed {
+            let obs = Observation { images: Vec::new(), state: q.as_slice().to_vec(), prompt: None };
+            let z: Vec<[f32; LATENT_DIM]> = policy
+                .infer(&obs)
+                .map_err(|e| anyhow::anyhow!(e))?
+                .actions
+                .iter()
+                .map(|r| std::array::from_fn(|i| r[i]))
+                .collect();
+            let frames = decoder.decode(&z, &q).map_err(|e| anyhow::anyhow!(e))?;
+            let next = frames[session.chunk.executed - 1];
+            out.push((z, q));
+            q = next;
+        }
+    }
+    Ok(out)
+}
+
+/// The serving side of one seed: the latent residual, or the raw one with matched noise and bound.
+fn serving_for(
+    codec_dir: &Path,
+    options: &RlExperimentOptions,
+    seed: u64,
+    start: JointVector,
+) -> anyhow::Result<(ResidualServing, ResidualSpace, Option<RawMatch>)> {
+    let (rl, chunk) = (&options.session.rl, &options.session.chunk);
+    let codec = ActionCodec::load(codec_dir)?;
+    let envelope = codec.card.hands[1].latent_envelope.clone();
+    let latent = ResidualSpace::latent(rl, chunk);
+    let noise = ExplorationNoise::from_config(rl);
+    match options.variant {
+        ResidualVariant::Latent => Ok((ResidualServing::new(latent.clone(), noise, envelope, seed), latent, None)),
+        ResidualVariant::Raw => {
+            let refs = reference_chunks(codec_dir, &codec, options.task, &options.session, start)?;
+            let matched = match_raw_to_latent(&codec, &latent, &noise, &refs, 8, &mut ChaCha8Rng::seed_from_u64(seed))
+                .map_err(|e| anyhow::anyhow!("matching the raw residual: {e}"))?;
+            let raw = ResidualSpace::raw(rl, chunk, matched.bound_hand_rad as f32);
+            let noise = ExplorationNoise { sigma_hand: matched.sigma_hand_rad, ..noise };
+            Ok((ResidualServing::new(raw.clone(), noise, envelope, seed), raw, Some(matched)))
+        }
+    }
+}
+
+/// Run one seed: warm-up, joint phase, evaluations.
+pub fn run_seed(
+    rig: &LoadedRig,
+    codec_dir: &Path,
+    options: &RlExperimentOptions,
+    seed: u64,
+    progress: &mut dyn FnMut(&EvalPoint),
+) -> anyhow::Result<SeedRun> {
+    let started = Instant::now();
+    let mut session = options.session.clone();
+    session.rl.scope = options.task.scope();
+    let options = &RlExperimentOptions { session: session.clone(), ..options.clone() };
+    let rl = &session.rl;
+    let start = rest_posture(rig)?;
+    let (serving, space, matched) = serving_for(codec_dir, options, seed, start)?;
+    let width = space.width();
+
+    let scenes = LatestSlot::default();
+    let policy = SynergyTaskPolicy::new(
+        ActionCodec::load(codec_dir)?,
+        scenes.clone(),
+        rl.rl_token_dim,
+        &session.chunk,
+        session.control.rate_hz,
+    );
+    let server: ServerHandle = serve("127.0.0.1:0".parse()?, Box::new(policy), ServeOptions::default())?;
+    let mut endpoint = rig.config.policy.clone();
+    endpoint.url = server.url();
+    let client = OpenpiClient::start(
+        ClientOptions::new(endpoint, &session.chunk, &session.policy),
+        Box::new(ActionCodec::load(codec_dir)?),
+    )?;
+
+    let td3 = Td3::new(space, LearnerDims { token: rl.rl_token_dim, state: JOINT_DIM }, rl, seed, &Device::flex());
+    let dims = StepDims {
+        token: rl.rl_token_dim,
+        state: JOINT_DIM,
+        reference: width,
+        horizon: session.chunk.horizon,
+        residual: width,
+    };
+    let mut learner = Learner::spawn(td3, ReplayBuffer::new(dims, rl), rl, seed, LearnerFaultPlan::default())
+        .context("starting the rl-learner thread")?;
+    let slot = learner.snapshot_slot();
+    let source = ResidualPolicySource::new(
+        client,
+        serving,
+        Box::new(ActionCodec::load(codec_dir)?),
+        Box::new(move || slot.get()),
+    );
+    let mut seed_rig = SeedRig {
+        rig,
+        session: session.clone(),
+        task: options.task,
+        scenes,
+        source: SharedSource(Arc::new(Mutex::new(source))),
+        alarms: Vec::new(),
+    };
+
+    let chunks_per_episode = EPISODE_FRAMES / session.chunk.executed;
+    let (mut transitions, mut episodes, mut joint) = (0usize, 0usize, false);
+    let (mut window_episodes, mut window_successes, mut window_uneven) = (0usize, 0usize, 0usize);
+    let mut curve = Vec::new();
+    let mut next_eval = 0usize;
+    loop {
+        if transitions >= next_eval {
+            let verdicts = seed_rig.evaluate(rl.eval_trials)?;
+            let point = EvalPoint {
+                seed,
+                transitions,
+                episodes,
+                success_rate: verdicts.iter().filter(|v| v.is_ok()).count() as f64 / verdicts.len().max(1) as f64,
+                size_misses: verdicts.iter().filter(|v| matches!(v, Err(GraspMiss::Size { .. }))).count(),
+                uneven_misses: verdicts.iter().filter(|v| matches!(v, Err(GraspMiss::Uneven { .. }))).count(),
+                train_success_rate: window_successes as f64 / window_episodes.max(1) as f64,
+                train_uneven_misses: window_uneven,
+                losses: learner.status().and_then(|s| s.losses.last().copied()),
+                wall_s: started.elapsed().as_secs_f64(),
+            };
+            progress(&point);
+            curve.push(point);
+            (window_episodes, window_successes, window_uneven) = (0, 0, 0);
+            next_eval += rl.eval_every_transitions.max(1);
+        }
+        if transitions >= options.transitions {
+            break;
+        }
+        let scene_seed = seed + TRAIN_SEED_OFFSET;
+        let verdict = seed_rig.episode(
+            SynergyScene::draw(options.task, scene_seed, episodes as u64),
+            scene_seed * 1_000_000 + episodes as u64,
+        )?;
+        let success = verdict.is_ok();
+        window_uneven += usize::from(matches!(verdict, Err(GraspMiss::Uneven { .. })));
+        let mut episode =
+            seed_rig.source.with(|s| s.serving().finish_episode(Some(success))).map_err(|e| anyhow::anyhow!("{e}"))?;
+        // A chunk requested as the episode ended was never executed: the label is the last chunk's.
+        episode.steps.truncate(chunks_per_episode);
+        transitions += episode.steps.len();
+        episodes += 1;
+        window_episodes += 1;
+        window_successes += usize::from(success);
+        learner.submit(episode).map_err(|e| anyhow::anyhow!("{e}"))?;
+        if !joint && transitions >= options.joint_at_transitions {
+            learner.start_joint().map_err(|e| anyhow::anyhow!("{e}"))?;
+            seed_rig.source.with(|s| s.serving().set_phase(crate::rl::learner::Phase::Joint));
+            joint = true;
+        }
+        // Simulated time waits for the learner, so the run does not depend on the machine's speed.
+        learner.wait_idle(Duration::from_secs(3600));
+        if let Some(reason) = learner.stopped() {
+            anyhow::bail!("seed {seed}: the learner stopped: {reason}");
+        }
+    }
+    server.shutdown();
+    Ok(SeedRun {
+        seed,
+        curve,
+        alarms: seed_rig.alarms,
+        raw_match: matched.map(|m| MatchReport { sigma_hand_rad: m.sigma_hand_rad, bound_hand_rad: m.bound_hand_rad }),
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// The sim robot's start posture (arms at rest, hands flat), where every episode begins.
+fn rest_posture(rig: &LoadedRig) -> anyhow::Result<JointVector> {
+    let limits = crate::retarget::Retargeter::from_rig(&rig.config, &rig.dir)?.joint_limits();
+    Ok(crate::session::rig::start_posture(&rig.config, &limits))
+}
+
+/// The CSV of a report: one row per seed and evaluation.
+pub fn curve_csv(report: &RlExperimentReport) -> String {
+    let mut out = String::from(
+        "task,variant,seed,transitions,episodes,success_rate,size_misses,uneven_misses,train_success_rate,train_uneven_misses,updates,critic_loss,actor_loss,mean_q,wall_s\n",
+    );
+    for run in &report.runs {
+        for p in &run.curve {
+            let l = p.losses;
+            out.push_str(&format!(
+                "{},{:?},{},{},{},{:.3},{},{},{:.3},{},{},{},{},{},{:.1}\n",
+                report.task.name(),
+                report.variant,
+                p.seed,
+                p.transitions,
+                p.episodes,
+                p.success_rate,
+                p.size_misses,
+                p.uneven_misses,
+                p.train_success_rate,
+                p.train_uneven_misses,
+                l.map_or(0, |l| l.updates),
+                l.map_or(String::new(), |l| format!("{:.5}", l.critic)),
+                l.and_then(|l| l.actor).map_or(String::new(), |a| format!("{a:.5}")),
+                l.map_or(String::new(), |l| format!("{:.4}", l.mean_q)),
+                p.wall_s,
+            ));
+        }
+    }
+    out.to_lowercase()
+}
+
+/// The codec of the sim tasks: the paper's architecture and loss at the CI size of
+/// `tests/codec_training.rs` (d 64, 2 layers, 600 steps at batch 64), trained once on the simulated
+/// operator's demonstrations and cached in `dir`.
+pub fn ensure_sim_codec(dir: &Path, session: &SessionConfig) -> anyhow::Result<()> {
+    if dir.join(crate::codec::card::CARD_FILE).exists() {
+        return Ok(());
+    }
+    use crate::codec::pipeline::{TrainOptions, train_codec};
+    use crate::codec::{SimDataOptions, sim_episodes};
+    let steps = 600;
+    let config = crate::config::CodecConfig {
+        d_model: 64,
+        layers: 2,
+        steps,
+        batch_size: 64,
+        learning_rate: 3e-3,
+        eval_every: steps / 4,
+        kl_zero_steps: steps / 2,
+        kl_ramp_steps: steps / 4,
+        window_stride: 4,
+        ..session.codec.clone()
+    };
+    let episodes =
+        sim_episodes(&SimDataOptions { episodes: 40, seconds: 20.0, rate_hz: session.control.rate_hz, seed: 3 });
+    let options =
+        TrainOptions { horizon: session.chunk.horizon, steps, batch_size: config.batch_size, device: Device::flex() };
+    let mut codec = train_codec(&episodes, &config, &options, &mut |_| {})?;
+    codec.save(dir).with_context(|| format!("saving the sim codec to {}", dir.display()))?;
+    Ok(())
+}
+
+/// Plot every variant of `task` found in `out` (`<task>_<variant>.csv`) into `<task>.png` and
+/// `.svg`: each seed thin, the mean over seeds thick. Returns the PNG's path.
+pub fn plot_task(out: &Path, task: SynergyTaskKind) -> anyhow::Result<std::path::PathBuf> {
+    use super::curve_plot::{Curve, svg, write_png};
+    let mut curves = Vec::new();
+    for (variant, rgb) in [("latent", [31, 119, 180]), ("raw", [255, 127, 14])] {
+        let path = out.join(format!("{}_{variant}.csv", task.name()));
+        let Ok(text) = std::fs::read_to_string(&path) else { continue };
+        // seed -> [(transitions, success)]
+        let mut seeds: std::collections::BTreeMap<u64, Vec<(f64, f64)>> = Default::default();
+        for (n, line) in text.lines().enumerate().skip(1) {
+            let cols: Vec<&str> = line.split(',').collect();
+            let parse = |i: usize| -> anyhow::Result<f64> {
+                cols.get(i)
+                    .and_then(|v| v.parse().ok())
+                    .ok_or_else(|| anyhow::anyhow!("{}:{}: column {i} is not a number", path.display(), n + 1))
+            };
+            seeds.entry(parse(2)? as u64).or_default().push((parse(3)?, parse(5)?));
+        }
+        let light = rgb.map(|c| (c as u16 + 2 * 255).div_ceil(3) as u8);
+        for (seed, points) in &seeds {
+            curves.push(Curve {
+                name: format!("{variant} seed {seed}"),
+                rgb: light,
+                thick: false,
+                points: points.clone(),
+            });
+        }
+        let n = seeds.values().map(Vec::len).min().unwrap_or(0);
+        let mean = (0..n)
+            .map(|i| {
+                let first = seeds.values().next().map_or(0.0, |p| p[i].0);
+                (first, seeds.values().map(|p| p[i].1).sum::<f64>() / seeds.len() as f64)
+            })
+            .collect();
+        curves.push(Curve {
+            name: format!("{variant} residual (mean of {})", seeds.len()),
+            rgb,
+            thick: true,
+            points: mean,
+        });
+    }
+    anyhow::ensure!(!curves.is_empty(), "no {}_*.csv results in {}", task.name(), out.display());
+    let png = out.join(format!("{}.png", task.name()));
+    write_png(&png, &curves)?;
+    let title = format!("{}: eval success rate vs transitions", task.name());
+    std::fs::write(png.with_extension("svg"), svg(&title, &curves))?;
+    Ok(png)
+}
