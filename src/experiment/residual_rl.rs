@@ -129,6 +129,11 @@ pub fn run_experiment(
 ) -> anyhow::Result<RlExperimentReport> {
     let started = Instant::now();
     let codec_id = ActionCodec::load(codec_dir)?.card.codec_id();
+    // The tasks' reference policy reads state, not images: rendering three cameras would cost
+    // more than the rest of an episode.
+    let mut config = rig.config.clone();
+    config.cameras.clear();
+    let rig = &LoadedRig { config, dir: rig.dir.clone(), path: rig.path.clone() };
     let mut runs = Vec::new();
     for &seed in &options.seeds {
         runs.push(run_seed(rig, codec_dir, options, seed, progress)?);
@@ -382,7 +387,10 @@ pub fn run_seed(
     let mut curve = Vec::new();
     let mut next_eval = 0usize;
     loop {
-        if transitions >= next_eval {
+        let finished = transitions >= options.transitions;
+        if transitions >= next_eval
+            || (finished && curve.last().is_none_or(|p: &EvalPoint| p.transitions < transitions))
+        {
             let verdicts = seed_rig.evaluate(rl.eval_trials)?;
             let point = EvalPoint {
                 seed,
@@ -401,7 +409,7 @@ pub fn run_seed(
             (window_episodes, window_successes, window_uneven) = (0, 0, 0);
             next_eval += rl.eval_every_transitions.max(1);
         }
-        if transitions >= options.transitions {
+        if finished {
             break;
         }
         let scene_seed = seed + TRAIN_SEED_OFFSET;
