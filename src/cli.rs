@@ -284,6 +284,13 @@ pub enum RlCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Redraw `<out>/<task>.png` and `.svg` from the `<task>_<variant>.csv` files in `out`.
+    Plot {
+        #[arg(long, value_enum)]
+        task: crate::sim::synergy_task::SynergyTaskKind,
+        #[arg(long, default_value = "recordings/rl_experiment")]
+        out: PathBuf,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -742,7 +749,16 @@ fn print_eval(report: &crate::codec::EvalReport) {
 #[cfg(feature = "codec")]
 fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
     use crate::experiment::residual_rl::{RlExperimentOptions, curve_csv, ensure_sim_codec, run_experiment};
-    let RlCommand::Experiment { task, variant, seeds, transitions, joint_at, paper_scale, codec, out, json } = what;
+    let (task, variant, seeds, transitions, joint_at, paper_scale, codec, out, json) = match what {
+        RlCommand::Experiment { task, variant, seeds, transitions, joint_at, paper_scale, codec, out, json } => {
+            (task, variant, seeds, transitions, joint_at, paper_scale, codec, out, json)
+        }
+        RlCommand::Plot { task, out } => {
+            let png = crate::experiment::residual_rl::plot_task(out, *task)?;
+            eprintln!("rl: wrote {} and its .svg", png.display());
+            return Ok(());
+        }
+    };
     let mut session = load_session(session)?;
     if !paper_scale {
         session.rl = session.rl.sim_scale();
