@@ -136,3 +136,28 @@ fn a_recorded_episode_replays_into_rerun() {
     assert!(err.contains("junk.mcap"), "{err}");
     viz.finish().unwrap();
 }
+
+#[test]
+fn rl_progress_logs_critic_values_and_success_rates() {
+    let dir = tempfile::tempdir().unwrap();
+    let rrd = dir.path().join("rl.rrd");
+    let logger = dexloop::viz::VizLogger::start(&RerunTarget::Save(rrd.clone()), &rig(), 8, true).unwrap();
+    let sender = logger.sender().unwrap();
+    // A critic value every chunk of an episode, and a success rate after each evaluation.
+    for chunk in 0..5u64 {
+        let success_rate = (chunk % 2 == 1).then_some(0.5 + 0.1 * chunk as f64);
+        let tick = chunk * 25;
+        sender.send_rl(dexloop::viz::message::RlMetrics {
+            tick,
+            time_ns: tick * 33_333_333,
+            critic_value: Some(-0.2 * chunk as f64),
+            success_rate,
+        });
+    }
+    drop(sender);
+    let stats = logger.finish().unwrap();
+    assert_eq!(stats.dropped, 0);
+    assert_eq!(stats.log_errors, 0, "{:?}", stats.first_error);
+    let expect = BTreeMap::from([("rl/critic_value".to_string(), 5), ("rl/success_rate".to_string(), 2)]);
+    check_rrd(&rrd, &expect);
+}

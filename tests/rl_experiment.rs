@@ -1,0 +1,111 @@
+//! The residual learner learns, end to end (sim codec, policy server, control core, rl-learner on
+//! the virtual clock): one seed of the Rotate-like task, a shortened budget, and the latent
+//! residual must clearly beat its own frozen reference on the fixed evaluation scenes.
+//! `dexloop rl experiment` runs the full comparison (ARCHITECTURE.md, residual RL).
+#![cfg(feature = "codec")]
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use dexloop::config::SessionConfig;
+use dexloop::experiment::residual_rl::{ResidualVariant, RlExperimentOptions, ensure_sim_codec, run_experiment};
+use dexloop::session::station::LoadedRig;
+use dexloop::sim::synergy_task::SynergyTaskKind;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+fn env_or(name: &str, default: usize) -> usize {
+    std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
+fn rig() -> LoadedRig {
+    LoadedRig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/sim.toml")).unwrap()
+}
+
+/// The codec is trained once per target directory and reused by later runs.
+fn sim_codec(session: &SessionConfig) -> PathBuf {
+    let codec_dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rl_experiment_codec");
+    ensure_sim_codec(&codec_dir, session).unwrap();
+    codec_dir
+}
+
+/// The whole loop in CI size: both variants go through the codec, the policy server, the control
+/// core and the learner, the learner really updates (warm-up then joint phase), and a run is a
+/// function of its seed. Learning itself is the ignored test below.
+#[test]
+fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
+    let mut session = SessionConfig::default();
+    session.rl = session.rl.sim_scale();
+    session.rl.warmup_transitions = 24;
+    session.rl.updates_per_episode = 20;
+    session.rl.eval_every_transitions = 48;
+    session.rl.eval_trials = 4;
+    let codec_dir = sim_codec(&session);
+    let run = |variant| {
+        let options = RlExperimentOptions {
+            task: SynergyTaskKind::Rotate,
+            variant,
+            seeds: vec![3],
+            transitions: 48,
+            joint_at_transitions: 32,
+            session: session.clone(),
+        };
+        run_experiment(&rig(), &codec_dir, &options, &mut |_| {}).unwrap()
+    };
+    let latent = run(ResidualVariant::Latent);
+    let curve = &latent.runs[0].curve;
+    assert!(latent.runs[0].alarms.is_empty(), "{:?}", latent.runs[0].alarms);
+    assert_eq!(curve.first().map(|p| p.transitions), Some(0), "evaluated before training");
+    let last = curve.last().unwrap();
+    assert!(last.transitions >= 48 && (0.0..=1.0).contains(&last.success_rate));
+    let losses = last.losses.expect("the learner updated");
+    assert!(losses.updates > 0 && losses.actor.is_some(), "joint phase reached: {losses:?}");
+    assert!(losses.critic.is_finite() && losses.mean_q.is_finite(), "{losses:?}");
+
+    let again = run(ResidualVariant::Latent);
+    let strip = |r: &dexloop::experiment::residual_rl::RlExperimentReport| {
+        r.runs[0].curve.iter().map(|p| (p.transitions, p.success_rate, p.losses)).collect::<Vec<_>>()
+    };
+    assert_eq!(strip(&latent), strip(&again), "the same seed replays to the same curve and losses");
+
+    let raw = run(ResidualVariant::Raw);
+    let matched = raw.runs[0].raw_match.expect("the raw baseline reports its matched scales");
+    assert!(matched.sigma_hand_rad > 0.0 && matched.bound_hand_rad > 0.0, "{matched:?}");
+    assert!(raw.runs[0].alarms.is_empty(), "{:?}", raw.runs[0].alarms);
+}
+
+// Ignored until the learner is fast enough for CI: at the sim scale a TD3 step took ~32 ms on the
+// shared 2 cores, and no improvement showed within 1000 transitions (ARCHITECTURE.md, residual RL).
+// Run with `cargo test --test rl_experiment -- --ignored` (`RL_TEST_TRANSITIONS` sets the budget).
+#[test]
+#[ignore = "needs ~30 min of learner time on 2 cores; see ARCHITECTURE.md"]
+fn the_latent_residual_improves_on_the_frozen_reference() {
+    let started = Instant::now();
+    let mut session = SessionConfig::default();
+    let transitions = env_or("RL_TEST_TRANSITIONS", 3000);
+    session.rl = session.rl.sim_scale();
+    session.rl.eval_every_transitions = transitions;
+    let codec_dir = sim_codec(&session);
+    let codec_s = started.elapsed().as_secs_f64();
+    let options = RlExperimentOptions {
+        task: SynergyTaskKind::Rotate,
+        variant: ResidualVariant::Latent,
+        seeds: vec![0],
+        transitions,
+        joint_at_transitions: 750,
+        session,
+    };
+    let report = run_experiment(&rig(), &codec_dir, &options, &mut |p| {
+        eprintln!("{} transitions: eval success {:.2} [{:.0} s]", p.transitions, p.success_rate, p.wall_s)
+    })
+    .unwrap();
+    eprintln!(
+        "reference {:.2} -> {:.2}; codec {codec_s:.0} s, experiment {:.0} s",
+        report.reference_success_rate, report.final_success_rate, report.wall_s
+    );
+    assert!(report.runs[0].alarms.is_empty(), "{:?}", report.runs[0].alarms);
+    assert!(
+        report.final_success_rate >= report.reference_success_rate + 0.2,
+        "no clear improvement: {:.2} -> {:.2}",
+        report.reference_success_rate,
+        report.final_success_rate
+    );
+}
