@@ -16,4 +16,4 @@ pub mod teleop;
 pub use self::core::{ControlCore, ControlInputs, ControlRequest, Frame, StepOutput};
 pub use alignment::Alignment;
 pub use events::{AlarmSource, ControlEvent, EventKind, Mode};
-pub use policy_source::{ChunkReply, ChunkRequest, PolicyChunk, PolicyFault, PolicySource};
+pub use policy_source::{ChunkReply, ChunkRequest, PolicyChunk, PolicyFault, PolicySource, SharedPolicy};

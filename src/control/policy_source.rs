@@ -91,3 +91,39 @@ pub trait PolicySource: Send {
         }
     }
 }
+
+/// A policy source behind a shared handle: the control loop owns one clone, and a scenario or an
+/// experiment keeps another to reach into the source (make it misbehave, label an episode).
+pub struct SharedPolicy<P>(pub Arc<std::sync::Mutex<P>>);
+
+impl<P> SharedPolicy<P> {
+    pub fn new(source: P) -> Self {
+        SharedPolicy(Arc::new(std::sync::Mutex::new(source)))
+    }
+
+    /// Run `f` on the source; a panic elsewhere while it was locked does not make it unusable.
+    pub fn with<R>(&self, f: impl FnOnce(&mut P) -> R) -> R {
+        f(&mut self.0.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+}
+
+impl<P> Clone for SharedPolicy<P> {
+    fn clone(&self) -> Self {
+        SharedPolicy(self.0.clone())
+    }
+}
+
+impl<P: PolicySource> PolicySource for SharedPolicy<P> {
+    fn request(&mut self, request: ChunkRequest) {
+        self.with(|p| p.request(request))
+    }
+    fn poll(&mut self, now_ns: u64) -> Option<ChunkReply> {
+        self.with(|p| p.poll(now_ns))
+    }
+    fn describe(&self) -> String {
+        self.with(|p| p.describe())
+    }
+    fn wait_reply(&mut self, now_ns: u64, timeout: std::time::Duration) -> Option<ChunkReply> {
+        self.with(|p| p.wait_reply(now_ns, timeout))
+    }
+}

@@ -12,7 +12,7 @@
 use crate::clock::secs_to_ns;
 use crate::codec::ActionCodec;
 use crate::config::SessionConfig;
-use crate::control::{ChunkReply, ChunkRequest, ControlRequest, PolicySource};
+use crate::control::ControlRequest;
 use crate::devices::slot::LatestSlot;
 use crate::layout::{JOINT_DIM, JointVector, LATENT_DIM};
 use crate::policy::protocol::Observation;
@@ -162,29 +162,7 @@ pub fn run_experiment(
 }
 
 /// The residual source shared by the loop of each episode's station and the experiment.
-#[derive(Clone)]
-struct SharedSource(Arc<Mutex<ResidualPolicySource<OpenpiClient>>>);
-
-impl SharedSource {
-    fn with<R>(&self, f: impl FnOnce(&mut ResidualPolicySource<OpenpiClient>) -> R) -> R {
-        f(&mut self.0.lock().unwrap_or_else(|p| p.into_inner()))
-    }
-}
-
-impl PolicySource for SharedSource {
-    fn request(&mut self, request: ChunkRequest) {
-        self.with(|s| s.request(request))
-    }
-    fn poll(&mut self, now_ns: u64) -> Option<ChunkReply> {
-        self.with(|s| s.poll(now_ns))
-    }
-    fn describe(&self) -> String {
-        self.with(|s| s.describe())
-    }
-    fn wait_reply(&mut self, now_ns: u64, timeout: Duration) -> Option<ChunkReply> {
-        self.with(|s| s.wait_reply(now_ns, timeout))
-    }
-}
+type SharedSource = crate::control::SharedPolicy<ResidualPolicySource<OpenpiClient>>;
 
 /// Feeds the judge the measured state of every frame executed from the first chunk on.
 struct JudgeObserver {
@@ -377,7 +355,7 @@ pub fn run_seed(
         session: session.clone(),
         task: options.task,
         scenes,
-        source: SharedSource(Arc::new(Mutex::new(source))),
+        source: SharedSource::new(source),
         alarms: Vec::new(),
     };
 

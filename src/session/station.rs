@@ -5,12 +5,12 @@ use super::control_loop::ControlLoop;
 use super::rig::{SimHandles, build_devices};
 use crate::clock::{Clock, RealClock, VirtualClock};
 use crate::config::{RigConfig, SessionConfig};
-use crate::control::{ChunkReply, ChunkRequest, ControlCore, PolicySource};
+use crate::control::{ControlCore, PolicySource};
 use crate::retarget::Retargeter;
 use crate::sim::scripted_policy::{ScriptedFault, ScriptedPolicy};
 use anyhow::Context;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 /// Which clock drives the loop.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -40,29 +40,7 @@ impl LoadedRig {
 }
 
 /// The scripted local policy behind a shared handle, so scenarios can make it misbehave.
-#[derive(Clone)]
-pub struct SharedScriptedPolicy(pub Arc<Mutex<ScriptedPolicy>>);
-
-impl SharedScriptedPolicy {
-    fn with<R>(&self, f: impl FnOnce(&mut ScriptedPolicy) -> R) -> R {
-        f(&mut self.0.lock().unwrap_or_else(|p| p.into_inner()))
-    }
-}
-
-impl PolicySource for SharedScriptedPolicy {
-    fn request(&mut self, request: ChunkRequest) {
-        self.with(|p| p.request(request))
-    }
-    fn poll(&mut self, now_ns: u64) -> Option<ChunkReply> {
-        self.with(|p| p.poll(now_ns))
-    }
-    fn describe(&self) -> String {
-        self.with(|p| p.describe())
-    }
-    fn wait_reply(&mut self, now_ns: u64, timeout: std::time::Duration) -> Option<ChunkReply> {
-        self.with(|p| p.wait_reply(now_ns, timeout))
-    }
-}
+pub type SharedScriptedPolicy = crate::control::SharedPolicy<ScriptedPolicy>;
 
 /// Everything a running station is made of, before its loop starts.
 pub struct Station {
@@ -105,11 +83,11 @@ impl Station {
         control_loop = match policy {
             Some(p) => control_loop.with_policy(p),
             None => {
-                let scripted = SharedScriptedPolicy(Arc::new(Mutex::new(ScriptedPolicy::new(
+                let scripted = SharedScriptedPolicy::new(ScriptedPolicy::new(
                     options.session.chunk.horizon,
                     options.scripted_latency_s,
                     options.session.control.rate_hz,
-                ))));
+                ));
                 let hook_handle = scripted.clone();
                 control_loop
                     .with_policy(Box::new(scripted))
