@@ -456,16 +456,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 codec: codec.clone(),
             };
             // On the virtual clock simulated time waits for the logger, so nothing is dropped.
-            let viz = match rerun {
-                Some(target) => {
-                    Some(LiveViz::start(target, &LoadedRig::load(&options.rig)?, *clock == ClockKind::Virtual)?)
-                }
-                None => None,
-            };
-            let observers = match &viz {
-                Some(v) => vec![v.observer()?],
-                None => Vec::new(),
-            };
+            let viz = start_rerun(rerun.as_ref(), &options.rig, *clock == ClockKind::Virtual)?;
+            let observers: Vec<_> = viz.as_ref().map(LiveViz::observer).transpose()?.into_iter().collect();
             let summary = crate::session::headless::run_headless_with(&options, observers)?;
             let mut out = serde_json::to_value(&summary)?;
             if let Some(v) = viz {
@@ -567,13 +559,8 @@ fn run_console(rig: &Path, session: Option<&Path>, args: &ConsoleArgs) -> anyhow
     let mut options = console_options(rig, load_session(session)?, args);
     let close_after = args.close_after_s.map(std::time::Duration::from_secs_f64);
     // The console runs on the real clock: the logger drops (and counts) rather than wait.
-    let viz = match &args.rerun {
-        Some(target) => Some(LiveViz::start(target, &LoadedRig::load(rig)?, false)?),
-        None => None,
-    };
-    if let Some(v) = &viz {
-        options.observers.push(v.observer()?);
-    }
+    let viz = start_rerun(args.rerun.as_ref(), rig, false)?;
+    options.observers.extend(viz.as_ref().map(LiveViz::observer).transpose()?);
     crate::ui::run_console(options, close_after)?;
     if let Some(v) = viz {
         eprintln!("rerun: {}", v.finish()?);
@@ -592,6 +579,12 @@ fn bench_ui(rig: &Path, session: Option<&Path>, seconds: f64) -> anyhow::Result<
     std::fs::remove_dir_all(&dir).ok();
     println!("{}", serde_json::to_string_pretty(&report?).context("encoding the report")?);
     Ok(())
+}
+
+/// Live Rerun logging when a target was given. `blocking`: wait for the logger (virtual clock)
+/// instead of dropping (real clock).
+fn start_rerun(target: Option<&RerunTarget>, rig: &Path, blocking: bool) -> anyhow::Result<Option<LiveViz>> {
+    target.map(|t| LiveViz::start(t, &LoadedRig::load(rig)?, blocking)).transpose()
 }
 
 /// With no command: the operator console where there is a display, else the demo scenario.
