@@ -251,6 +251,15 @@ pub struct ConsoleArgs {
     /// Log the session live to Rerun meanwhile: spawn, connect=<url> or save=<file.rrd>.
     #[arg(long)]
     pub rerun: Option<RerunTarget>,
+    /// Train a latent residual on this sim grasp task in the session (J starts joint training,
+    /// S / F label each episode); the policy becomes the residual over the task's reference.
+    #[cfg(feature = "codec")]
+    #[arg(long, value_enum)]
+    pub rl: Option<crate::sim::synergy_task::SynergyTaskKind>,
+    /// The codec for `--rl` (default: the sim codec in recordings/rl_experiment/codec, trained once).
+    #[cfg(feature = "codec")]
+    #[arg(long)]
+    pub rl_codec: Option<PathBuf>,
 }
 
 #[derive(Subcommand, Debug)]
@@ -346,6 +355,17 @@ pub enum RlCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Check a sim task's premises through the codec: the bound can make up the reference's
+    /// deficit, latent residuals keep the grasp even, matched per-joint noise does not.
+    Reach {
+        #[arg(long, value_enum)]
+        task: crate::sim::synergy_task::SynergyTaskKind,
+        /// The codec model folder (default: the sim codec in `<out>/codec`, trained if missing).
+        #[arg(long)]
+        codec: Option<PathBuf>,
+        #[arg(long, default_value = "recordings/rl_experiment")]
+        out: PathBuf,
+    },
     /// Redraw `<out>/<task>.png` and `.svg` from the `<task>_<variant>.csv` files in `out`.
     Plot {
         #[arg(long, value_enum)]
@@ -370,6 +390,11 @@ pub enum BenchCommand {
         /// Log live to Rerun meanwhile: spawn, connect=<url> or save=<file.rrd>.
         #[arg(long)]
         rerun: Option<RerunTarget>,
+        /// Keep an `rl-learner` thread training meanwhile (the session's `[rl]` nets, paper size by
+        /// default, on synthetic labelled episodes), as during residual RL at the robot.
+        #[cfg(feature = "codec")]
+        #[arg(long)]
+        learner: bool,
     },
     /// LeRobot export throughput (frames/s) with videos and with images, on a recorded scenario.
     Export {
@@ -466,6 +491,13 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(())
         }
+        #[cfg(feature = "codec")]
+        Some(Command::Bench { what: BenchCommand::Jitter { seconds, load, record, rerun, learner } }) => {
+            let _learner =
+                if *learner { Some(TrainingLearner::start(&load_session(cli.session.as_deref())?)?) } else { None };
+            bench_jitter(&rig, cli.session.as_deref(), *seconds, *load, *record, rerun.as_ref())
+        }
+        #[cfg(not(feature = "codec"))]
         Some(Command::Bench { what: BenchCommand::Jitter { seconds, load, record, rerun } }) => {
             bench_jitter(&rig, cli.session.as_deref(), *seconds, *load, *record, rerun.as_ref())
         }
@@ -551,12 +583,24 @@ fn console_options(
         episode: Default::default(),
         calibration_out: None,
         observers: Vec::new(),
+        #[cfg(feature = "codec")]
+        rl: None,
     }
 }
 
 #[cfg(feature = "gui")]
 fn run_console(rig: &Path, session: Option<&Path>, args: &ConsoleArgs) -> anyhow::Result<()> {
     let mut options = console_options(rig, load_session(session)?, args);
+    #[cfg(feature = "codec")]
+    if let Some(task) = args.rl {
+        options.session.rl = options.session.rl.sim_scale();
+        let codec = sim_codec_dir(args.rl_codec.as_deref(), Path::new("recordings/rl_experiment"), &options.session)?;
+        options.rl = Some(crate::session::live::rl::LiveRlOptions {
+            task,
+            variant: crate::experiment::residual_rl::ResidualVariant::Latent,
+            codec,
+        });
+    }
     let close_after = args.close_after_s.map(std::time::Duration::from_secs_f64);
     // The console runs on the real clock: the logger drops (and counts) rather than wait.
     let viz = start_rerun(args.rerun.as_ref(), rig, false)?;
@@ -690,6 +734,75 @@ fn bench_jitter(
     let report = jitter_report(&starts, start_ns, period_ns);
     println!("{}", serde_json::to_string_pretty(&report).context("encoding the report")?);
     Ok(())
+}
+
+/// An `rl-learner` kept busy for `bench jitter --learner`: a feeder thread submits a synthetic
+/// labelled episode whenever the learner is idle, so it runs its 200 TD3 steps back to back.
+#[cfg(feature = "codec")]
+struct TrainingLearner {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    feeder: Option<std::thread::JoinHandle<()>>,
+}
+
+#[cfg(feature = "codec")]
+impl TrainingLearner {
+    fn start(session: &crate::config::SessionConfig) -> anyhow::Result<Self> {
+        use crate::rl::learner::{Learner, LearnerFaultPlan};
+        use crate::rl::replay::{Episode, ReplayBuffer, Step, StepDims};
+        use crate::rl::residual::ResidualSpace;
+        use crate::rl::update::{LearnerDims, Td3};
+        use rand::{RngExt, SeedableRng};
+        let rl = crate::config::RlConfig { warmup_transitions: 0, ..session.rl.clone() };
+        let space = ResidualSpace::latent(&rl, &session.chunk);
+        let (h, w) = (session.chunk.horizon, space.width());
+        let dims =
+            StepDims { token: rl.rl_token_dim, state: crate::layout::JOINT_DIM, reference: w, horizon: h, residual: w };
+        let td3 = Td3::new(
+            space,
+            LearnerDims { token: dims.token, state: dims.state },
+            &rl,
+            1,
+            &burn::tensor::Device::flex(),
+        );
+        let mut learner = Learner::spawn(td3, ReplayBuffer::new(dims, &rl), &rl, 1, LearnerFaultPlan::default())?;
+        learner.start_joint().map_err(|e| anyhow::anyhow!("{e}"))?;
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let halt = stop.clone();
+        let feeder = std::thread::Builder::new().name("learner-feed".into()).spawn(move || {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+            let mut random = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
+            let mut episodes = 0usize;
+            while !halt.load(std::sync::atomic::Ordering::Relaxed) {
+                if learner.idle() {
+                    let steps = (0..8)
+                        .map(|_| Step {
+                            token: random(dims.token),
+                            state: random(dims.state),
+                            reference: random(h * w),
+                            residual: random(h * w),
+                        })
+                        .collect();
+                    if learner.submit(Episode { steps, success: episodes % 2 == 0 }).is_err() {
+                        return;
+                    }
+                    episodes += 1;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(5));
+            }
+            eprintln!("learner: {episodes} episodes submitted, status {:?}", learner.status().map(|s| s.updates));
+        })?;
+        Ok(TrainingLearner { stop, feeder: Some(feeder) })
+    }
+}
+
+#[cfg(feature = "codec")]
+impl Drop for TrainingLearner {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(f) = self.feeder.take() {
+            let _ = f.join();
+        }
+    }
 }
 
 fn bench_export(rig: &Path, scenario: &Path) -> anyhow::Result<()> {
@@ -981,9 +1094,24 @@ fn print_eval(report: &crate::codec::EvalReport) {
     }
 }
 
+/// `codec`, or the sim codec in `<out>/codec`, trained there once.
+#[cfg(feature = "codec")]
+fn sim_codec_dir(codec: Option<&Path>, out: &Path, session: &crate::config::SessionConfig) -> anyhow::Result<PathBuf> {
+    if let Some(dir) = codec {
+        return Ok(dir.to_path_buf());
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let dir = out.join("codec");
+    if !dir.join(crate::codec::card::CARD_FILE).exists() {
+        eprintln!("rl: training the sim codec once into {}", dir.display());
+    }
+    crate::experiment::residual_rl::ensure_sim_codec(&dir, session)?;
+    Ok(dir)
+}
+
 #[cfg(feature = "codec")]
 fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
-    use crate::experiment::residual_rl::{RlExperimentOptions, curve_csv, ensure_sim_codec, run_experiment};
+    use crate::experiment::residual_rl::{RlExperimentOptions, curve_csv, run_experiment};
     let (task, variant, seeds, transitions, joint_at, paper_scale, codec, out, json) = match what {
         RlCommand::Experiment { task, variant, seeds, transitions, joint_at, paper_scale, codec, out, json } => {
             (task, variant, seeds, transitions, joint_at, paper_scale, codec, out, json)
@@ -993,23 +1121,26 @@ fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::R
             eprintln!("rl: wrote {} and its .svg", png.display());
             return Ok(());
         }
+        RlCommand::Reach { task, codec, out } => {
+            let session = load_session(session)?;
+            let codec = crate::codec::ActionCodec::load(&sim_codec_dir(codec.as_deref(), out, &session)?)?;
+            let report = crate::experiment::task_reach::measure_reach(&codec, *task, &session.rl, &session.chunk)?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            let violations = report.violations();
+            anyhow::ensure!(
+                violations.is_empty(),
+                "{} task premises do not hold: {}",
+                task.name(),
+                violations.join("; ")
+            );
+            return Ok(());
+        }
     };
     let mut session = load_session(session)?;
     if !paper_scale {
         session.rl = session.rl.sim_scale();
     }
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let codec_dir = match codec {
-        Some(dir) => dir.clone(),
-        None => {
-            let dir = out.join("codec");
-            if !dir.join(crate::codec::card::CARD_FILE).exists() {
-                eprintln!("rl: training the sim codec once into {}", dir.display());
-            }
-            ensure_sim_codec(&dir, &session)?;
-            dir
-        }
-    };
+    let codec_dir = sim_codec_dir(codec.as_deref(), out, &session)?;
     let options = RlExperimentOptions {
         task: *task,
         variant: *variant,
@@ -1021,7 +1152,7 @@ fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::R
     let loaded = LoadedRig::load(rig)?;
     let report = run_experiment(&loaded, &codec_dir, &options, &mut |p| {
         eprintln!(
-            "rl {} {:?} seed {}: {} transitions ({} episodes): eval success {:.2} (training {:.2}) [{:.0} s]",
+            "rl {} {:?} seed {}: {} transitions ({} episodes): eval success {:.2} (training {:.2}), eval residual rms {:.4} [{:.0} s]",
             task.name(),
             variant,
             p.seed,
@@ -1029,9 +1160,11 @@ fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::R
             p.episodes,
             p.success_rate,
             p.train_success_rate,
+            p.eval_residual_rms,
             p.wall_s
         )
     })?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let stem = out.join(format!("{}_{}", task.name(), format!("{variant:?}").to_lowercase()));
     std::fs::write(stem.with_extension("csv"), curve_csv(&report))?;
     let report_json = serde_json::to_string_pretty(&report)?;

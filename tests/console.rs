@@ -36,6 +36,7 @@ fn console(dir: &Path) -> ConsoleApp {
         episode: Default::default(),
         calibration_out: Some(dir.join("calibration.toml")),
         observers: Vec::new(),
+        rl: None,
     };
     ConsoleApp::new(LiveSession::open(options).unwrap(), &root().join("ui-assets")).unwrap()
 }
@@ -275,6 +276,9 @@ fn calibration_flow_saves_and_rl_panel_shows_its_learner() {
         critic_values: vec![-0.2, -0.1, -0.05],
         success_rate: vec![[0.0, 0.4], [5.0, 0.6]],
         critic_loss: vec![[0.0, 1.0], [200.0, 0.3]],
+        actor_loss: vec![[200.0, 0.1]],
+        alarm: None,
+        eval_trial: None,
     });
     h.state_mut().session_mut().attach_rl(slot);
     h.run_steps(1);

@@ -72,15 +72,14 @@ fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
     assert!(raw.runs[0].alarms.is_empty(), "{:?}", raw.runs[0].alarms);
 }
 
-// Ignored until the learner is fast enough for CI: at the sim scale a TD3 step took ~32 ms on the
-// shared 2 cores, and no improvement showed within 1000 transitions (ARCHITECTURE.md, residual RL).
-// Run with `cargo test --test rl_experiment -- --ignored` (`RL_TEST_TRANSITIONS` sets the budget).
+// Ignored in the debug `cargo test` (a debug TD3 step is ~4x slower); `.ci/run` runs it in release:
+// `cargo test --release --test rl_experiment -- --ignored` (`RL_TEST_TRANSITIONS` sets the budget).
 #[test]
-#[ignore = "needs ~30 min of learner time on 2 cores; see ARCHITECTURE.md"]
+#[ignore = "run in release by .ci/run: about 3 min of learner time on 2 cores"]
 fn the_latent_residual_improves_on_the_frozen_reference() {
     let started = Instant::now();
     let mut session = SessionConfig::default();
-    let transitions = env_or("RL_TEST_TRANSITIONS", 3000);
+    let transitions = env_or("RL_TEST_TRANSITIONS", 1000);
     session.rl = session.rl.sim_scale();
     session.rl.eval_every_transitions = transitions;
     let codec_dir = sim_codec(&session);
@@ -90,7 +89,7 @@ fn the_latent_residual_improves_on_the_frozen_reference() {
         variant: ResidualVariant::Latent,
         seeds: vec![0],
         transitions,
-        joint_at_transitions: 750,
+        joint_at_transitions: transitions * 3 / 4,
         session,
     };
     let report = run_experiment(&rig(), &codec_dir, &options, &mut |p| {

@@ -368,10 +368,15 @@ pub struct RlConfig {
 
 impl RlConfig {
     /// The sim experiments' scale (`dexloop rl experiment`, ARCHITECTURE.md): the paper's nets at
-    /// d_h 64 with a 32-float RL token, so 200 TD3 steps per episode fit a 2-core CPU. Every other
-    /// constant stays the paper's.
+    /// d_h 64 with a 32-float RL token, so 200 TD3 steps per episode fit a 2-core CPU, and no
+    /// residual-magnitude regulariser. Its weight is tied to the paper codec's latent units: through
+    /// the CI-sized sim codec a grasp correction needs about 0.05 latent units on each of the 225
+    /// active hand values of a chunk, which costs 3.0 x 225 x 0.05^2 = 1.7 against a critic gain
+    /// of at most beta_q x 1 = 0.5. At beta_dz 3.0 (or 0.3) the evaluated residual stayed at 2%
+    /// (11%) of the bound and success at the reference's (bench/rl_experiment/README.md). Every
+    /// other constant stays the paper's, the smoothness penalty and the bound b^c included.
     pub fn sim_scale(&self) -> RlConfig {
-        RlConfig { hidden_dim: 64, rl_token_dim: 32, ..self.clone() }
+        RlConfig { hidden_dim: 64, rl_token_dim: 32, beta_residual: 0.0, ..self.clone() }
     }
 }
 

@@ -5,3 +5,5 @@ pub mod curve_plot;
 #[cfg(feature = "codec")]
 pub mod residual_rl;
 pub mod takeover;
+#[cfg(feature = "codec")]
+pub mod task_reach;

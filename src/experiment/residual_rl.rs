@@ -24,7 +24,7 @@ use crate::rl::noise::ExplorationNoise;
 use crate::rl::policy_source::ResidualPolicySource;
 use crate::rl::replay::{ReplayBuffer, StepDims};
 use crate::rl::residual::ResidualSpace;
-use crate::rl::serving::ResidualServing;
+use crate::rl::serving::{ResidualServing, ServingStats};
 use crate::rl::update::{LearnerDims, Td3};
 use crate::session::control_loop::{LoopCommand, TickObserver, TickReport};
 use crate::session::station::{ClockKind, LoadedRig, Station, StationOptions};
@@ -71,6 +71,12 @@ pub struct EvalPoint {
     /// Evaluation trials lost to a grasp of the wrong size / to uneven fingers.
     pub size_misses: usize,
     pub uneven_misses: usize,
+    /// RMS of the residual applied in the evaluation (latent units, or rad for raw), and the share
+    /// of its chunks corrected by an actor snapshot.
+    pub eval_residual_rms: f64,
+    pub eval_actor_share: f64,
+    /// Median over the trials of the episode's peak unevenness in the hold window (rad).
+    pub eval_peak_uneven_rad: f64,
     /// Training episodes labelled success since the previous evaluation (with exploration noise).
     pub train_success_rate: f64,
     /// Training episodes since the previous evaluation lost to uneven fingers.
@@ -162,7 +168,7 @@ pub fn run_experiment(
 }
 
 /// The residual source shared by the loop of each episode's station and the experiment.
-type SharedSource = crate::control::SharedPolicy<ResidualPolicySource<OpenpiClient>>;
+pub type SharedSource = crate::control::SharedPolicy<ResidualPolicySource<OpenpiClient>>;
 
 /// Feeds the judge the measured state of every frame executed from the first chunk on.
 struct JudgeObserver {
@@ -193,8 +199,8 @@ struct SeedRig<'a> {
 }
 
 impl SeedRig<'_> {
-    /// One episode on `scene`; returns the judge's verdict.
-    fn episode(&mut self, scene: SynergyScene, station_seed: u64) -> anyhow::Result<Result<(), GraspMiss>> {
+    /// One episode on `scene`; returns the judge's verdict and the episode's peak unevenness.
+    fn episode(&mut self, scene: SynergyScene, station_seed: u64) -> anyhow::Result<(Result<(), GraspMiss>, f64)> {
         self.scenes.put(scene);
         let options = StationOptions {
             session: self.session.clone(),
@@ -216,24 +222,38 @@ impl SeedRig<'_> {
         {
             self.alarms.push(alarm);
         }
-        let verdict = judge.lock().unwrap_or_else(|p| p.into_inner()).verdict();
-        Ok(verdict)
+        let judge = judge.lock().unwrap_or_else(|p| p.into_inner());
+        Ok((judge.verdict(), judge.peak_uneven_rad.into_iter().fold(0.0, f64::max)))
     }
 
     /// Verdicts on the fixed evaluation scenes, without exploration noise.
-    fn evaluate(&mut self, trials: usize) -> anyhow::Result<Vec<Result<(), GraspMiss>>> {
-        self.source.with(|s| s.serving().set_evaluating(true));
-        let mut verdicts = Vec::new();
-        for k in 0..trials as u64 {
-            verdicts.push(self.episode(SynergyScene::draw(self.task, EVAL_SEED, k), EVAL_SEED + k)?);
-        }
+    fn evaluate(&mut self, trials: usize) -> anyhow::Result<Evaluation> {
         self.source.with(|s| {
+            s.serving().set_evaluating(true);
+            s.serving().take_stats()
+        });
+        let (mut verdicts, mut peaks) = (Vec::new(), Vec::new());
+        for k in 0..trials as u64 {
+            let (verdict, peak) = self.episode(SynergyScene::draw(self.task, EVAL_SEED, k), EVAL_SEED + k)?;
+            verdicts.push(verdict);
+            peaks.push(peak);
+        }
+        peaks.sort_by(f64::total_cmp);
+        let stats = self.source.with(|s| {
             s.serving().set_evaluating(false);
             // Evaluation chunks are not training data; there is nothing to label.
             let _ = s.serving().finish_episode(None);
+            s.serving().take_stats()
         });
-        Ok(verdicts)
+        Ok(Evaluation { verdicts, stats, median_peak_uneven_rad: peaks.get(peaks.len() / 2).copied().unwrap_or(0.0) })
     }
+}
+
+/// One evaluation's verdicts and what the serving loop executed in it.
+struct Evaluation {
+    verdicts: Vec<Result<(), GraspMiss>>,
+    stats: ServingStats,
+    median_peak_uneven_rad: f64,
 }
 
 /// A local reference policy, for measuring the raw baseline's match: the latent chunks of a few
@@ -278,25 +298,98 @@ fn reference_chunks(
 /// The serving side of one seed: the latent residual, or the raw one with matched noise and bound.
 fn serving_for(
     codec_dir: &Path,
-    options: &RlExperimentOptions,
+    task: SynergyTaskKind,
+    variant: ResidualVariant,
+    session: &SessionConfig,
     seed: u64,
     start: JointVector,
 ) -> anyhow::Result<(ResidualServing, ResidualSpace, Option<RawMatch>)> {
-    let (rl, chunk) = (&options.session.rl, &options.session.chunk);
+    let (rl, chunk) = (&session.rl, &session.chunk);
     let codec = ActionCodec::load(codec_dir)?;
     let envelope = codec.card.hands[1].latent_envelope.clone();
     let latent = ResidualSpace::latent(rl, chunk);
     let noise = ExplorationNoise::from_config(rl);
-    match options.variant {
+    match variant {
         ResidualVariant::Latent => Ok((ResidualServing::new(latent.clone(), noise, envelope, seed), latent, None)),
         ResidualVariant::Raw => {
-            let refs = reference_chunks(codec_dir, &codec, options.task, &options.session, start)?;
+            let refs = reference_chunks(codec_dir, &codec, task, session, start)?;
             let matched = match_raw_to_latent(&codec, &latent, &noise, &refs, 8, &mut ChaCha8Rng::seed_from_u64(seed))
                 .map_err(|e| anyhow::anyhow!("matching the raw residual: {e}"))?;
             let raw = ResidualSpace::raw(rl, chunk, matched.bound_hand_rad as f32);
             let noise = ExplorationNoise { sigma_hand: matched.sigma_hand_rad, ..noise };
             Ok((ResidualServing::new(raw.clone(), noise, envelope, seed), raw, Some(matched)))
         }
+    }
+}
+
+/// What one residual-RL run trains: the task, the residual's space, the codec (the reference's
+/// latent space).
+#[derive(Clone, Debug)]
+pub struct ResidualRun {
+    pub task: SynergyTaskKind,
+    pub variant: ResidualVariant,
+    pub codec: std::path::PathBuf,
+}
+
+/// The residual-RL stack of one run on a sim task: the task's frozen reference on a local policy
+/// server, the openpi client to it, the residual serving step around the client as a
+/// `PolicySource`, and the `rl-learner` thread feeding it actor and critic snapshots. The scene of
+/// each episode goes into `scenes` before it starts.
+pub struct ResidualStack {
+    pub scenes: LatestSlot<SynergyScene>,
+    pub source: SharedSource,
+    pub learner: Learner,
+    pub server: ServerHandle,
+    pub matched: Option<RawMatch>,
+}
+
+impl ResidualStack {
+    /// Start everything; `session.rl.scope` should be the task's.
+    pub fn start(
+        rig: &LoadedRig,
+        run: &ResidualRun,
+        session: &SessionConfig,
+        seed: u64,
+        faults: LearnerFaultPlan,
+    ) -> anyhow::Result<Self> {
+        let (rl, codec_dir) = (&session.rl, run.codec.as_path());
+        let start = rest_posture(rig)?;
+        let (serving, space, matched) = serving_for(codec_dir, run.task, run.variant, session, seed, start)?;
+        let width = space.width();
+        let scenes = LatestSlot::default();
+        let policy = SynergyTaskPolicy::new(
+            ActionCodec::load(codec_dir)?,
+            scenes.clone(),
+            rl.rl_token_dim,
+            &session.chunk,
+            session.control.rate_hz,
+        );
+        let server: ServerHandle = serve("127.0.0.1:0".parse()?, Box::new(policy), ServeOptions::default())?;
+        let mut endpoint = rig.config.policy.clone();
+        endpoint.url = server.url();
+        let client = OpenpiClient::start(
+            ClientOptions::new(endpoint, &session.chunk, &session.policy),
+            Box::new(ActionCodec::load(codec_dir)?),
+        )?;
+        let td3 = Td3::new(space, LearnerDims { token: rl.rl_token_dim, state: JOINT_DIM }, rl, seed, &Device::flex());
+        let dims = StepDims {
+            token: rl.rl_token_dim,
+            state: JOINT_DIM,
+            reference: width,
+            horizon: session.chunk.horizon,
+            residual: width,
+        };
+        let learner = Learner::spawn(td3, ReplayBuffer::new(dims, rl), rl, seed, faults)
+            .context("starting the rl-learner thread")?;
+        let (actors, critics) = (learner.snapshot_slot(), learner.critic_slot());
+        let source = ResidualPolicySource::new(
+            client,
+            serving,
+            Box::new(ActionCodec::load(codec_dir)?),
+            Box::new(move || actors.get()),
+        )
+        .with_critic(Box::new(move || critics.get()));
+        Ok(ResidualStack { scenes, source: SharedSource::new(source), learner, server, matched })
     }
 }
 
@@ -313,51 +406,11 @@ pub fn run_seed(
     session.rl.scope = options.task.scope();
     let options = &RlExperimentOptions { session: session.clone(), ..options.clone() };
     let rl = &session.rl;
-    let start = rest_posture(rig)?;
-    let (serving, space, matched) = serving_for(codec_dir, options, seed, start)?;
-    let width = space.width();
-
-    let scenes = LatestSlot::default();
-    let policy = SynergyTaskPolicy::new(
-        ActionCodec::load(codec_dir)?,
-        scenes.clone(),
-        rl.rl_token_dim,
-        &session.chunk,
-        session.control.rate_hz,
-    );
-    let server: ServerHandle = serve("127.0.0.1:0".parse()?, Box::new(policy), ServeOptions::default())?;
-    let mut endpoint = rig.config.policy.clone();
-    endpoint.url = server.url();
-    let client = OpenpiClient::start(
-        ClientOptions::new(endpoint, &session.chunk, &session.policy),
-        Box::new(ActionCodec::load(codec_dir)?),
-    )?;
-
-    let td3 = Td3::new(space, LearnerDims { token: rl.rl_token_dim, state: JOINT_DIM }, rl, seed, &Device::flex());
-    let dims = StepDims {
-        token: rl.rl_token_dim,
-        state: JOINT_DIM,
-        reference: width,
-        horizon: session.chunk.horizon,
-        residual: width,
-    };
-    let mut learner = Learner::spawn(td3, ReplayBuffer::new(dims, rl), rl, seed, LearnerFaultPlan::default())
-        .context("starting the rl-learner thread")?;
-    let slot = learner.snapshot_slot();
-    let source = ResidualPolicySource::new(
-        client,
-        serving,
-        Box::new(ActionCodec::load(codec_dir)?),
-        Box::new(move || slot.get()),
-    );
-    let mut seed_rig = SeedRig {
-        rig,
-        session: session.clone(),
-        task: options.task,
-        scenes,
-        source: SharedSource::new(source),
-        alarms: Vec::new(),
-    };
+    let run = ResidualRun { task: options.task, variant: options.variant, codec: codec_dir.to_path_buf() };
+    let stack = ResidualStack::start(rig, &run, &session, seed, LearnerFaultPlan::default())?;
+    let ResidualStack { scenes, source, mut learner, server, matched } = stack;
+    let mut seed_rig =
+        SeedRig { rig, session: session.clone(), task: options.task, scenes, source, alarms: Vec::new() };
 
     let chunks_per_episode = EPISODE_FRAMES / session.chunk.executed;
     let (mut transitions, mut episodes, mut joint) = (0usize, 0usize, false);
@@ -369,7 +422,7 @@ pub fn run_seed(
         if transitions >= next_eval
             || (finished && curve.last().is_none_or(|p: &EvalPoint| p.transitions < transitions))
         {
-            let verdicts = seed_rig.evaluate(rl.eval_trials)?;
+            let Evaluation { verdicts, stats, median_peak_uneven_rad } = seed_rig.evaluate(rl.eval_trials)?;
             let point = EvalPoint {
                 seed,
                 transitions,
@@ -377,6 +430,9 @@ pub fn run_seed(
                 success_rate: verdicts.iter().filter(|v| v.is_ok()).count() as f64 / verdicts.len().max(1) as f64,
                 size_misses: verdicts.iter().filter(|v| matches!(v, Err(GraspMiss::Size { .. }))).count(),
                 uneven_misses: verdicts.iter().filter(|v| matches!(v, Err(GraspMiss::Uneven { .. }))).count(),
+                eval_residual_rms: stats.residual_rms(),
+                eval_peak_uneven_rad: median_peak_uneven_rad,
+                eval_actor_share: stats.actor_chunks as f64 / stats.chunks.max(1) as f64,
                 train_success_rate: window_successes as f64 / window_episodes.max(1) as f64,
                 train_uneven_misses: window_uneven,
                 losses: learner.status().and_then(|s| s.losses.last().copied()),
@@ -391,7 +447,7 @@ pub fn run_seed(
             break;
         }
         let scene_seed = seed + TRAIN_SEED_OFFSET;
-        let verdict = seed_rig.episode(
+        let (verdict, _) = seed_rig.episode(
             SynergyScene::draw(options.task, scene_seed, episodes as u64),
             scene_seed * 1_000_000 + episodes as u64,
         )?;
@@ -436,13 +492,13 @@ fn rest_posture(rig: &LoadedRig) -> anyhow::Result<JointVector> {
 /// The CSV of a report: one row per seed and evaluation.
 pub fn curve_csv(report: &RlExperimentReport) -> String {
     let mut out = String::from(
-        "task,variant,seed,transitions,episodes,success_rate,size_misses,uneven_misses,train_success_rate,train_uneven_misses,updates,critic_loss,actor_loss,mean_q,wall_s\n",
+        "task,variant,seed,transitions,episodes,success_rate,size_misses,uneven_misses,eval_residual_rms,eval_actor_share,eval_peak_uneven_rad,train_success_rate,train_uneven_misses,updates,critic_loss,actor_loss,mean_q,wall_s\n",
     );
     for run in &report.runs {
         for p in &run.curve {
             let l = p.losses;
             out.push_str(&format!(
-                "{},{:?},{},{},{},{:.3},{},{},{:.3},{},{},{},{},{},{:.1}\n",
+                "{},{:?},{},{},{},{:.3},{},{},{:.4},{:.2},{:.4},{:.3},{},{},{},{},{},{:.1}\n",
                 report.task.name(),
                 report.variant,
                 p.seed,
@@ -451,6 +507,9 @@ pub fn curve_csv(report: &RlExperimentReport) -> String {
                 p.success_rate,
                 p.size_misses,
                 p.uneven_misses,
+                p.eval_residual_rms,
+                p.eval_actor_share,
+                p.eval_peak_uneven_rad,
                 p.train_success_rate,
                 p.train_uneven_misses,
                 l.map_or(0, |l| l.updates),

@@ -87,6 +87,7 @@ enum Command {
 pub struct Learner {
     commands: Option<Sender<Command>>,
     snapshot: LatestSlot<Arc<ActorSnapshot>>,
+    critic: LatestSlot<Arc<ActorSnapshot>>,
     status: LatestSlot<LearnerStatus>,
     processed: Arc<AtomicU64>,
     submitted: u64,
@@ -106,6 +107,7 @@ impl Learner {
     ) -> std::io::Result<Self> {
         let (tx, rx) = crossbeam_channel::bounded(QUEUE_EPISODES);
         let snapshot = LatestSlot::default();
+        let critic = LatestSlot::default();
         let status = LatestSlot::default();
         let processed = Arc::new(AtomicU64::new(0));
         let stop = Arc::new(AtomicBool::new(false));
@@ -121,12 +123,22 @@ impl Learner {
             losses: Vec::new(),
             faults,
             snapshot: snapshot.clone(),
+            critic: critic.clone(),
             status: status.clone(),
             processed: Arc::clone(&processed),
         };
         worker.publish_status(None);
         let thread = std::thread::Builder::new().name("rl-learner".into()).spawn(move || worker.run(rx))?;
-        Ok(Learner { commands: Some(tx), snapshot, status, processed, submitted: 0, stop, thread: Some(thread) })
+        Ok(Learner {
+            commands: Some(tx),
+            snapshot,
+            critic,
+            status,
+            processed,
+            submitted: 0,
+            stop,
+            thread: Some(thread),
+        })
     }
 
     /// Queue a labelled episode; never blocks.
@@ -160,6 +172,11 @@ impl Learner {
     /// The slot the learner exports snapshots to, for a serving side that polls it.
     pub fn snapshot_slot(&self) -> LatestSlot<Arc<ActorSnapshot>> {
         self.snapshot.clone()
+    }
+
+    /// The slot of critic Q1 snapshots (after every episode's updates), for the live critic value.
+    pub fn critic_slot(&self) -> LatestSlot<Arc<ActorSnapshot>> {
+        self.critic.clone()
     }
 
     pub fn status(&self) -> Option<LearnerStatus> {
@@ -217,6 +234,7 @@ struct Worker {
     losses: Vec<LossPoint>,
     faults: LearnerFaultPlan,
     snapshot: LatestSlot<Arc<ActorSnapshot>>,
+    critic: LatestSlot<Arc<ActorSnapshot>>,
     status: LatestSlot<LearnerStatus>,
     processed: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
@@ -308,6 +326,7 @@ impl Worker {
                     mean_q: l.mean_q,
                 });
             }
+            self.critic.put(Arc::new(ActorSnapshot::from_critic(&self.td3.critics()?.q1, self.updates)?));
             if joint {
                 let snapshot = ActorSnapshot::from_actor(self.td3.actor()?, self.updates)?;
                 self.snapshot.put(Arc::new(snapshot));

@@ -13,7 +13,7 @@ use rand::{Rng, RngExt};
 /// Joint-space scales of the latent variant's hand residual, for the raw variant.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RawMatch {
-    /// Per-joint standard deviation of the hand exploration noise, in rad.
+    /// The raw hand noise's sigma, in rad: its draws have the per-joint RMS of the latent noise's.
     pub sigma_hand_rad: f64,
     /// Per-joint size of a hand correction at the bound b^c_hand, in rad.
     pub bound_hand_rad: f64,
@@ -33,24 +33,38 @@ pub fn match_raw_to_latent<R: Rng + ?Sized>(
         let w = space.width();
         c.iter().enumerate().map(|(k, v)| if space.role(k % w) == DimRole::Hand { *v } else { 0.0 }).collect()
     };
+    // Only the hands the task mask lets move: a masked hand's zero change would dilute the RMS.
+    let sides: Vec<Side> =
+        Side::BOTH.into_iter().filter(|s| Block::hand(*s).latent_range().any(|d| space.active(d))).collect();
     let mut noise_sq = (0.0, 0usize);
+    let mut latent_sq = (0.0, 0usize);
     let mut bound_sq = (0.0, 0usize);
     for (z_ref, q0) in references {
         let base = decoder.decode(z_ref, q0)?;
         for _ in 0..draws {
             let explore = space.residual(&hand_only(noise.sample(space, rng)));
-            accumulate(&mut noise_sq, decoder, z_ref, q0, &base, &explore, space.executed)?;
+            for (k, v) in explore.iter().enumerate().take(space.executed * space.width()) {
+                if space.role(k % space.width()) == DimRole::Hand && space.active(k % space.width()) {
+                    latent_sq.0 += f64::from(*v).powi(2);
+                    latent_sq.1 += 1;
+                }
+            }
+            accumulate(&mut noise_sq, decoder, z_ref, q0, &base, &explore, space.executed, &sides)?;
             let at_bound: Vec<f32> = (0..space.executed * space.width())
                 .map(|k| {
                     if rng.random_bool(0.5) { space.bound(k % space.width()) } else { -space.bound(k % space.width()) }
                 })
                 .collect();
             let at_bound = space.residual(&hand_only(at_bound));
-            accumulate(&mut bound_sq, decoder, z_ref, q0, &base, &at_bound, space.executed)?;
+            accumulate(&mut bound_sq, decoder, z_ref, q0, &base, &at_bound, space.executed, &sides)?;
         }
     }
     let rms = |(sum, n): (f64, usize)| if n == 0 { 0.0 } else { (sum / n as f64).sqrt() };
-    Ok(RawMatch { sigma_hand_rad: rms(noise_sq), bound_hand_rad: rms(bound_sq) })
+    // The raw noise is drawn by the same recipe, whose series are not exactly of unit variance:
+    // scale sigma so the raw draws, not the recipe's nominal sigma, have the measured size.
+    let recipe_gain = if noise.sigma_hand > 0.0 { rms(latent_sq) / noise.sigma_hand } else { 1.0 };
+    let sigma_hand_rad = if recipe_gain > 0.0 { rms(noise_sq) / recipe_gain } else { 0.0 };
+    Ok(RawMatch { sigma_hand_rad, bound_hand_rad: rms(bound_sq) })
 }
 
 fn accumulate(
@@ -61,13 +75,14 @@ fn accumulate(
     base: &[JointVector],
     dz: &[f32],
     executed: usize,
+    sides: &[Side],
 ) -> Result<(), String> {
     let z: Vec<[f32; LATENT_DIM]> =
         z_ref.iter().enumerate().map(|(i, row)| std::array::from_fn(|d| row[d] + dz[i * LATENT_DIM + d])).collect();
     let moved = decoder.decode(&z, q0)?;
     for (a, b) in moved.iter().zip(base).take(executed) {
-        for side in Side::BOTH {
-            for j in Block::hand(side).joint_range() {
+        for side in sides {
+            for j in Block::hand(*side).joint_range() {
                 total.0 += (a.0[j] - b.0[j]).powi(2);
                 total.1 += 1;
             }

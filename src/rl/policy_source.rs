@@ -24,6 +24,7 @@ pub struct ResidualPolicySource<S: PolicySource> {
     serving: ResidualServing,
     decoder: Box<dyn LatentDecoder>,
     snapshots: SnapshotFeed,
+    critics: Option<SnapshotFeed>,
     /// The chunk-start state of the outstanding request.
     pending: Option<(u64, JointVector)>,
     alarm: Option<String>,
@@ -36,7 +37,13 @@ impl<S: PolicySource> ResidualPolicySource<S> {
         decoder: Box<dyn LatentDecoder>,
         snapshots: SnapshotFeed,
     ) -> Self {
-        ResidualPolicySource { reference, serving, decoder, snapshots, pending: None, alarm: None }
+        ResidualPolicySource { reference, serving, decoder, snapshots, critics: None, pending: None, alarm: None }
+    }
+
+    /// Also value every executed chunk with the learner's newest critic Q1.
+    pub fn with_critic(mut self, critics: SnapshotFeed) -> Self {
+        self.critics = Some(critics);
+        self
     }
 
     /// The serving state (phase, evaluation mode, collected chunks, episode labels).
@@ -60,6 +67,11 @@ impl<S: PolicySource> ResidualPolicySource<S> {
             && let Err(e) = self.serving.offer_snapshot(snapshot)
         {
             self.alarm = Some(format!("{e}; keeping the last good actor"));
+        }
+        if let Some(snapshot) = self.critics.as_ref().and_then(|feed| feed())
+            && let Err(e) = self.serving.offer_critic(snapshot)
+        {
+            self.alarm = Some(format!("critic {e}; keeping the last good one"));
         }
         let Some(token) = chunk.rl_token.clone() else {
             self.alarm = Some("reference chunk without rl_token: executing it unchanged".into());

@@ -39,6 +39,24 @@ pub struct ResidualChunk {
     pub alarm: Option<String>,
 }
 
+/// What the serving loop executed since the last [`ResidualServing::take_stats`].
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ServingStats {
+    pub chunks: usize,
+    /// Chunks whose correction came from an actor snapshot.
+    pub actor_chunks: usize,
+    /// Sum of squares and count of the applied residual's active values over the executed frames.
+    pub residual_sq: f64,
+    pub residual_values: usize,
+}
+
+impl ServingStats {
+    /// RMS of the applied residual (latent units, or rad for the raw variant).
+    pub fn residual_rms(&self) -> f64 {
+        if self.residual_values == 0 { 0.0 } else { (self.residual_sq / self.residual_values as f64).sqrt() }
+    }
+}
+
 /// Why an episode could not go to the learner.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum LabelError {
@@ -56,8 +74,13 @@ pub struct ResidualServing {
     /// Evaluation mode: no exploration noise.
     evaluating: bool,
     actor: Option<Arc<ActorSnapshot>>,
+    /// Critic Q1, for the value of each executed chunk (shown live; never used to act).
+    critic: Option<Arc<ActorSnapshot>>,
+    /// Q1 of the current episode's chunks, oldest first.
+    values: Vec<f64>,
     rng: ChaCha8Rng,
     steps: Vec<Step>,
+    stats: ServingStats,
 }
 
 impl ResidualServing {
@@ -69,9 +92,17 @@ impl ResidualServing {
             phase: Phase::Warmup,
             evaluating: false,
             actor: None,
+            critic: None,
+            values: Vec::new(),
             rng: ChaCha8Rng::seed_from_u64(seed),
             steps: Vec::new(),
+            stats: ServingStats::default(),
         }
+    }
+
+    /// What was executed since the last call.
+    pub fn take_stats(&mut self) -> ServingStats {
+        std::mem::take(&mut self.stats)
     }
 
     /// Residual dimensions per frame: 32 (latent) or 54 (the raw baseline).
@@ -104,6 +135,21 @@ impl ResidualServing {
         snapshot.check()?;
         self.actor = Some(snapshot);
         Ok(())
+    }
+
+    /// Take a new critic snapshot if it checks out (a bad one leaves the last good one).
+    pub fn offer_critic(&mut self, snapshot: Arc<ActorSnapshot>) -> Result<(), super::snapshot::SnapshotError> {
+        if self.critic.as_ref().is_some_and(|c| c.version == snapshot.version) {
+            return Ok(());
+        }
+        snapshot.check()?;
+        self.critic = Some(snapshot);
+        Ok(())
+    }
+
+    /// The critic's value of each chunk executed in the current episode, oldest first.
+    pub fn episode_values(&self) -> &[f64] {
+        &self.values
     }
 
     /// One chunk (Algorithm dexlrl, serving loop body).
@@ -142,11 +188,25 @@ impl ResidualServing {
             }
         }
         let residual = self.space.residual(&corrections);
+        self.stats.chunks += 1;
+        self.stats.actor_chunks += usize::from(actor_version.is_some());
+        for (k, v) in residual.iter().enumerate().take(c * w) {
+            if self.space.active(k % w) {
+                self.stats.residual_sq += f64::from(*v).powi(2);
+                self.stats.residual_values += 1;
+            }
+        }
         let action = if w == crate::layout::LATENT_DIM {
             compose_latent(input.reference, &residual, &self.envelope)
         } else {
             input.reference.iter().zip(&residual).map(|(a, b)| a + b).collect()
         };
+        if let Some(critic) = &self.critic {
+            let executed: Vec<f32> = input.reference[..c * w].iter().zip(&residual).map(|(a, b)| a + b).collect();
+            if let Ok(q) = critic.forward(input.token, input.state, &executed) {
+                self.values.push(f64::from(q[0]));
+            }
+        }
         if !self.evaluating {
             self.steps.push(Step {
                 token: input.token.to_vec(),
@@ -166,6 +226,7 @@ impl ResidualServing {
     /// Close the episode with the operator's label (`None`: no label was given).
     pub fn finish_episode(&mut self, success: Option<bool>) -> Result<Episode, LabelError> {
         let steps = std::mem::take(&mut self.steps);
+        self.values.clear();
         match success {
             Some(success) => Ok(Episode { steps, success }),
             None => Err(LabelError::Missing { chunks: steps.len() }),

@@ -3,7 +3,7 @@
 //! ([`crate::codec::fast`]), so one chunk's actor call never dispatches burn ops. A snapshot
 //! that is not finite is refused when made and again when used.
 
-use super::nets::{ChunkActor, Trunk};
+use super::nets::{ChunkActor, Critic, Trunk};
 use crate::codec::CodecError;
 use crate::codec::fast::{Lin, Ln, exp_f32};
 
@@ -44,8 +44,18 @@ fn silu(x: &mut [f32]) {
 impl ActorSnapshot {
     /// Copy `actor`'s weights (from any device).
     pub fn from_actor(actor: &ChunkActor, version: u64) -> Result<Self, SnapshotError> {
+        Self::from_parts(&actor.trunk, &actor.head, version)
+    }
+
+    /// Copy critic Q1 (the same trunk with one output), for the serving side's live value of the
+    /// executed chunks; its `forward` then takes the executed action in place of the reference.
+    pub fn from_critic(critic: &Critic, version: u64) -> Result<Self, SnapshotError> {
+        Self::from_parts(&critic.trunk, &critic.head, version)
+    }
+
+    fn from_parts(trunk: &Trunk, head: &crate::codec::model::Dense, version: u64) -> Result<Self, SnapshotError> {
         let copy = |e: CodecError| SnapshotError::Copy(e.to_string());
-        let Trunk { token, state, chunk, fc1, norm1, fc2, norm2 } = &actor.trunk;
+        let Trunk { token, state, chunk, fc1, norm1, fc2, norm2 } = trunk;
         let snapshot = ActorSnapshot {
             version,
             token: Lin::from(token).map_err(copy)?,
@@ -55,7 +65,7 @@ impl ActorSnapshot {
             norm1: Ln::from(norm1).map_err(copy)?,
             fc2: Lin::from(fc2).map_err(copy)?,
             norm2: Ln::from(norm2).map_err(copy)?,
-            head: Lin::from(&actor.head).map_err(copy)?,
+            head: Lin::from(head).map_err(copy)?,
         };
         snapshot.check()?;
         Ok(snapshot)

@@ -41,4 +41,13 @@ pub struct RlView {
     pub success_rate: Vec<[f64; 2]>,
     /// (gradient step, critic loss) points.
     pub critic_loss: Vec<[f64; 2]>,
+    /// (gradient step, actor loss) points, from the joint phase on.
+    #[serde(default)]
+    pub actor_loss: Vec<[f64; 2]>,
+    /// The newest problem (learner fault, unlabelled or refused episode, residual alarm).
+    #[serde(default)]
+    pub alarm: Option<String>,
+    /// While evaluating: the trial being run and how many there are.
+    #[serde(default)]
+    pub eval_trial: Option<[usize; 2]>,
 }

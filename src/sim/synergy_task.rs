@@ -9,8 +9,8 @@
 //! synergistic hand motion) keeps.
 //!
 //! The frozen reference policy of each task under-shoots the goal on a seeded share of episodes
-//! (a mis-estimated object): by `DEFICIT` on one synergy coefficient, which a bounded residual can
-//! make up. Everything is a pure function of (seed, episode).
+//! (a mis-estimated object): by [`SynergyTaskKind::deficit`] on one synergy coefficient, which a
+//! bounded residual can make up. Everything is a pure function of (seed, episode).
 
 use super::noise;
 use super::operator::synergy_posture;
@@ -25,8 +25,6 @@ pub type Synergy = [f64; 3];
 pub const GOAL_TOLERANCE: f64 = 0.05;
 /// The largest unevenness (posture RMS off the synergy plane) a holding grasp tolerates, in rad.
 pub const UNEVEN_TOLERANCE_RAD: f64 = 0.03;
-/// How far a failing reference under-shoots its goal coefficient (uniform in this range).
-pub const DEFICIT: (f64, f64) = (0.08, 0.12);
 /// Control frames of one episode (8 chunks of 25 at 30 Hz).
 pub const EPISODE_FRAMES: usize = 200;
 /// The hold is judged over the frames from this one to the end.
@@ -78,8 +76,21 @@ impl SynergyTaskKind {
         }
     }
 
+    /// How far a failing reference under-shoots its goal coefficient (uniform in this range):
+    /// beyond `GOAL_TOLERANCE`, so the episode fails, by at most what the hand exploration noise
+    /// moves the coefficient (about 0.008 on opposition, 0.006 on closure, measured through the sim
+    /// codec with `dexloop rl reach`). A residual the size of the noise makes it up, well inside
+    /// the bound b^c (0.039 / 0.027 with every hand latent at the bound), and cheap enough under
+    /// the paper's regulariser weight that the critic's gain outweighs it.
+    pub fn deficit(self) -> (f64, f64) {
+        match self {
+            SynergyTaskKind::Transfer => (0.051, 0.057),
+            SynergyTaskKind::Rotate => (0.052, 0.06),
+        }
+    }
+
     /// The synergy coefficient a failing reference under-shoots.
-    fn deficit_axis(self) -> usize {
+    pub fn deficit_axis(self) -> usize {
         match self {
             SynergyTaskKind::Transfer => 0,
             SynergyTaskKind::Rotate => 2,
@@ -115,7 +126,8 @@ impl SynergyScene {
                 SynergyTaskKind::Transfer if u(5) < 0.5 => Side::Left,
                 _ => Side::Right,
             };
-            let deficit = DEFICIT.0 + (DEFICIT.1 - DEFICIT.0) * u(6);
+            let (low, high) = kind.deficit();
+            let deficit = low + (high - low) * u(6);
             reference_plan[side.index()][kind.deficit_axis()] -= deficit;
         }
         SynergyScene { kind, goal, reference_plan }

@@ -113,6 +113,13 @@ impl ConsoleApp {
                 self.confirm(yes);
             }
         }
+        // J only means something when the session trains a residual (so it is not in the key map).
+        if self.pending.is_none()
+            && ctx.input(|i| i.key_pressed(rl_panel::JOINT_KEY))
+            && self.session.rl_view().is_some()
+        {
+            self.request(OperatorAction::StartJointTraining);
+        }
         for key in ctx.input(pressed) {
             if self.pending.is_some() && key != ConsoleKey::HoldOrEStop {
                 continue;
@@ -167,7 +174,7 @@ impl ConsoleApp {
             egui::ScrollArea::vertical().show(ui, |ui| {
                 actions.extend(episode_panel::episode_ui(ui, &snapshot, self.session.settings_mut()));
                 ui.separator();
-                rl_panel::rl_ui(ui, self.session.rl_view().as_ref());
+                actions.extend(rl_panel::rl_ui(ui, self.session.rl_view().as_ref()));
             });
         });
         egui::Panel::bottom("timeline").show(ui, |ui| {

@@ -1,23 +1,43 @@
 //! Where the residual-RL panel sits: the learner's phase, counts, critic values and the
 //! success-rate curve, from the view model the learner publishes ([`RlView`]).
 
-use crate::session::rl_view::RlView;
+use crate::session::live::OperatorAction;
+use crate::session::rl_view::{RlPhase, RlView};
 
 /// Height of the small plots (points).
 const PLOT_HEIGHT: f32 = 48.0;
 
-pub fn rl_ui(ui: &mut egui::Ui, view: Option<&RlView>) {
+/// Starts joint training; shown in the panel, not in the main key map.
+pub const JOINT_KEY: egui::Key = egui::Key::J;
+
+/// The panel; returns the operator's request to start joint training.
+pub fn rl_ui(ui: &mut egui::Ui, view: Option<&RlView>) -> Option<OperatorAction> {
     ui.heading("Residual RL");
     let Some(view) = view else {
         ui.label("no RL learner in this session");
-        return;
+        return None;
     };
-    ui.label(format!("phase: {}", view.phase.name()));
+    let mut action = None;
+    match view.eval_trial {
+        Some([trial, of]) => ui.label(format!("phase: {} (trial {trial} of {of}, no noise)", view.phase.name())),
+        None => ui.label(format!("phase: {}", view.phase.name())),
+    };
     ui.label(format!("{} transitions, {} episodes", view.transitions, view.episodes));
+    if let Some(alarm) = &view.alarm {
+        ui.colored_label(ui.visuals().error_fg_color, alarm);
+    }
+    if !matches!(view.phase, RlPhase::Joint)
+        && ui.button(format!("Start joint training ({})", JOINT_KEY.name())).clicked()
+    {
+        action = Some(OperatorAction::StartJointTraining);
+    }
+    ui.small("S / F: label the episode success / failure");
     let critic: Vec<[f64; 2]> = view.critic_values.iter().enumerate().map(|(i, q)| [i as f64, *q]).collect();
-    sparkline_ui(ui, "critic Q1", &critic);
+    sparkline_ui(ui, "critic Q1 this episode", &critic);
     sparkline_ui(ui, "success rate", &view.success_rate);
     sparkline_ui(ui, "critic loss", &view.critic_loss);
+    sparkline_ui(ui, "actor loss", &view.actor_loss);
+    action
 }
 
 /// A line through `points` scaled to its own range, with the newest value as text.

@@ -52,6 +52,8 @@ pub enum OperatorAction {
     SimFreeOperator,
     /// Run the glove calibration flow (flat, fist, spread).
     Calibrate,
+    /// Residual RL: start the joint phase (actor and critics train together).
+    StartJointTraining,
 }
 
 impl OperatorAction {
@@ -100,8 +102,8 @@ pub fn commands_for(action: &OperatorAction, snapshot: &LiveSnapshot, settings: 
             vec![LoopCommand::Sim(SimAction::OperatorAlign { speed_rad_per_s: *speed_rad_per_s })]
         }
         OperatorAction::SimFreeOperator => vec![LoopCommand::Sim(SimAction::OperatorFree)],
-        // Not a loop command: the session runs the flow itself.
-        OperatorAction::Calibrate => Vec::new(),
+        // Not loop commands: the session runs the flow, or tells its learner.
+        OperatorAction::Calibrate | OperatorAction::StartJointTraining => Vec::new(),
     }
 }
 

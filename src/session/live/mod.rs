@@ -10,6 +10,8 @@
 mod actions;
 mod calibration_run;
 mod device_health;
+#[cfg(feature = "codec")]
+pub mod rl;
 mod snapshot;
 
 pub use actions::{EpisodeSettings, OperatorAction, commands_for};
@@ -49,6 +51,9 @@ pub struct LiveOptions {
     pub calibration_out: Option<PathBuf>,
     /// More observers of every tick (jitter measurement, learners).
     pub observers: Vec<Box<dyn TickObserver>>,
+    /// Train a residual on a sim task in this session (the policy becomes the residual policy).
+    #[cfg(feature = "codec")]
+    pub rl: Option<rl::LiveRlOptions>,
 }
 
 enum Driver {
@@ -69,6 +74,8 @@ pub struct LiveSession {
     hand_model: HandModel,
     settings: EpisodeSettings,
     rl: Option<LatestSlot<RlView>>,
+    #[cfg(feature = "codec")]
+    live_rl: Option<rl::LiveRl>,
     calibration: CalibrationRun,
     rig_name: String,
     simulated: bool,
@@ -87,7 +94,16 @@ impl LiveSession {
             prompt: options.episode.prompt.clone(),
             scripted_latency_s: 0.0,
         };
-        let station = Station::build(&rig, station_options, None)?;
+        #[cfg(feature = "codec")]
+        let live_rl = match &options.rl {
+            Some(rl_options) => Some(rl::LiveRl::start(&rig, rl_options, &options.session, options.seed)?),
+            None => None,
+        };
+        #[cfg(feature = "codec")]
+        let policy = live_rl.as_ref().map(rl::LiveRl::policy_source);
+        #[cfg(not(feature = "codec"))]
+        let policy = None;
+        let station = Station::build(&rig, station_options, policy)?;
         let recorder_options = RecorderOptions {
             rig: rig.config.name.clone(),
             clock: station.clock.clone(),
@@ -144,6 +160,8 @@ impl LiveSession {
             hand_model,
             settings: options.episode,
             rl: None,
+            #[cfg(feature = "codec")]
+            live_rl,
             calibration,
             rig_name: rig.config.name.clone(),
             simulated,
@@ -168,7 +186,25 @@ impl LiveSession {
         for command in commands_for(action, &snapshot, &self.settings) {
             self.send(command)?;
         }
+        #[cfg(feature = "codec")]
+        if let Some(rl) = &mut self.live_rl {
+            let recording = snapshot.open_episode.is_some();
+            match action {
+                OperatorAction::StartJointTraining => rl.start_joint()?,
+                OperatorAction::ToggleEpisode if !recording => rl.begin_episode(),
+                OperatorAction::Rerecord => rl.begin_episode(),
+                OperatorAction::Label(outcome) => rl.label(*outcome == crate::record::Outcome::Success),
+                OperatorAction::Discard => rl.discard_episode(),
+                _ => {}
+            }
+        }
         Ok(())
+    }
+
+    /// The session's residual-RL learner, if it runs one.
+    #[cfg(feature = "codec")]
+    pub fn live_rl(&mut self) -> Option<&mut rl::LiveRl> {
+        self.live_rl.as_mut()
     }
 
     /// Hand one command to the loop's inbox.
@@ -237,7 +273,11 @@ impl LiveSession {
     }
 
     /// The learner's newest state, or `None` when no learner runs in this session.
-    pub fn rl_view(&self) -> Option<RlView> {
+    pub fn rl_view(&mut self) -> Option<RlView> {
+        #[cfg(feature = "codec")]
+        if let Some(rl) = &mut self.live_rl {
+            return Some(rl.view());
+        }
         self.rl.as_ref().and_then(LatestSlot::get)
     }
 

@@ -1,0 +1,182 @@
+//! Residual RL in an interactive session (paper "Online post-training protocol"): the residual
+//! policy drives the robot as the session's `PolicySource`, the operator starts each episode, labels
+//! it success or failure with one key (the label goes to the `rl-learner`, which runs its 200 steps
+//! in the background), and starts the joint phase with J once the critic's values on live
+//! rollouts look right. Every `rl.eval_every_transitions` the next `rl.eval_trials` labelled
+//! episodes are evaluation trials: no exploration noise, not training data.
+//!
+//! On the simulated rig the frozen reference is the sim grasp task's latent policy on a local
+//! policy server ([`ResidualStack`]); each new episode draws the task's next scene.
+
+use crate::config::SessionConfig;
+use crate::control::PolicySource;
+use crate::experiment::residual_rl::{ResidualRun, ResidualStack};
+use crate::rl::learner::{LearnerFaultPlan, Phase};
+use crate::rl::serving::LabelError;
+use crate::session::rl_view::{RlPhase, RlView};
+use crate::session::station::LoadedRig;
+use crate::sim::synergy_task::{SynergyScene, SynergyTaskKind};
+
+/// Which residual to train in the session.
+pub type LiveRlOptions = ResidualRun;
+
+/// An evaluation in progress.
+#[derive(Clone, Copy, Debug, Default)]
+struct EvalRun {
+    trials: usize,
+    successes: usize,
+}
+
+/// The RL side of a live session.
+pub struct LiveRl {
+    stack: ResidualStack,
+    task: SynergyTaskKind,
+    session: SessionConfig,
+    seed: u64,
+    scenes_drawn: u64,
+    transitions: u64,
+    episodes: u64,
+    next_eval: u64,
+    evaluation: Option<EvalRun>,
+    success_rate: Vec<[f64; 2]>,
+    /// The newest problem (a missing label, a refused episode, the learner's fault).
+    alarm: Option<String>,
+}
+
+impl LiveRl {
+    /// Start the reference server, the residual source and the learner. `session.rl` is used as
+    /// given (the caller picks the sim scale); the task's mask replaces `rl.scope`.
+    pub fn start(rig: &LoadedRig, options: &LiveRlOptions, session: &SessionConfig, seed: u64) -> anyhow::Result<Self> {
+        let mut session = session.clone();
+        session.rl.scope = options.task.scope();
+        let stack = ResidualStack::start(rig, options, &session, seed, LearnerFaultPlan::default())?;
+        let mut live = LiveRl {
+            stack,
+            task: options.task,
+            session,
+            seed,
+            scenes_drawn: 0,
+            transitions: 0,
+            episodes: 0,
+            next_eval: 0,
+            evaluation: None,
+            success_rate: Vec::new(),
+            alarm: None,
+        };
+        live.begin_episode();
+        Ok(live)
+    }
+
+    /// The residual policy, for the session's station.
+    pub fn policy_source(&self) -> Box<dyn PolicySource> {
+        Box::new(self.stack.source.clone())
+    }
+
+    /// A new episode: the next scene, nothing collected yet. An evaluation starts here when due.
+    /// Chunks of an earlier episode that was never labelled are dropped, with an alarm.
+    pub fn begin_episode(&mut self) {
+        if let Err(e) = self.stack.source.with(|s| s.serving().finish_episode(None))
+            && !matches!(e, LabelError::Missing { chunks: 0 })
+        {
+            self.alarm = Some(e.to_string());
+        }
+        self.stack.scenes.put(SynergyScene::draw(self.task, self.seed, self.scenes_drawn));
+        self.scenes_drawn += 1;
+        if self.evaluation.is_none() && self.transitions >= self.next_eval {
+            self.evaluation = Some(EvalRun::default());
+        }
+        let evaluating = self.evaluation.is_some();
+        self.stack.source.with(|s| s.serving().set_evaluating(evaluating));
+    }
+
+    /// The episode was discarded: its chunks are not training data, and no alarm.
+    pub fn discard_episode(&mut self) {
+        let _ = self.stack.source.with(|s| s.serving().finish_episode(None));
+    }
+
+    /// The operator's J: actor and critics train together from now on.
+    pub fn start_joint(&mut self) -> anyhow::Result<()> {
+        self.stack.learner.start_joint().map_err(|e| anyhow::anyhow!("starting joint training: {e}"))?;
+        self.stack.source.with(|s| s.serving().set_phase(Phase::Joint));
+        Ok(())
+    }
+
+    /// The operator's S / F for the episode just run: a training episode goes to the learner, an
+    /// evaluation trial is counted.
+    pub fn label(&mut self, success: bool) {
+        if let Some(run) = &mut self.evaluation {
+            let _ = self.stack.source.with(|s| s.serving().finish_episode(None));
+            run.trials += 1;
+            run.successes += usize::from(success);
+            if run.trials >= self.session.rl.eval_trials {
+                let rate = run.successes as f64 / run.trials as f64;
+                self.success_rate.push([self.transitions as f64, rate]);
+                self.evaluation = None;
+                self.next_eval = self.transitions + self.session.rl.eval_every_transitions.max(1) as u64;
+            }
+            return;
+        }
+        let episode = match self.stack.source.with(|s| s.serving().finish_episode(Some(success))) {
+            Ok(episode) => episode,
+            Err(e) => {
+                self.alarm = Some(e.to_string());
+                return;
+            }
+        };
+        let chunks = episode.steps.len() as u64;
+        match self.stack.learner.submit(episode) {
+            Ok(()) => {
+                self.transitions += chunks;
+                self.episodes += 1;
+            }
+            Err(e) => self.alarm = Some(format!("labelled episode not learned from: {e}")),
+        }
+    }
+
+    /// Wait until the learner has learned from every labelled episode (virtual-clock drivers only).
+    pub fn wait_for_learner(&self, timeout: std::time::Duration) -> bool {
+        self.stack.learner.wait_idle(timeout)
+    }
+
+    /// The newest problem: the learner's fault, else a refused or unlabelled episode, else the
+    /// residual source's last alarm.
+    fn alarm(&self) -> Option<String> {
+        if let Some(reason) = self.stack.learner.stopped() {
+            return Some(format!("rl-learner stopped: {reason}; the robot runs on the last good actor"));
+        }
+        self.alarm.clone()
+    }
+
+    /// What the RL panel shows now.
+    pub fn view(&mut self) -> RlView {
+        if let Some(a) = self.stack.source.with(|s| s.take_alarm()) {
+            self.alarm = Some(a);
+        }
+        let status = self.stack.learner.status();
+        let (joint, critic_values) = self.stack.source.with(|s| {
+            let serving = s.serving();
+            (serving.phase() == Phase::Joint, serving.episode_values().to_vec())
+        });
+        let phase = if self.evaluation.is_some() {
+            RlPhase::Evaluating
+        } else if joint {
+            RlPhase::Joint
+        } else if (self.transitions as usize) < self.session.rl.warmup_transitions {
+            RlPhase::Collecting
+        } else {
+            RlPhase::CriticWarmup
+        };
+        let losses = status.map(|s| s.losses).unwrap_or_default();
+        RlView {
+            phase,
+            transitions: self.transitions,
+            episodes: self.episodes,
+            critic_values,
+            success_rate: self.success_rate.clone(),
+            critic_loss: losses.iter().map(|l| [l.updates as f64, l.critic]).collect(),
+            alarm: self.alarm(),
+            eval_trial: self.evaluation.map(|run| [run.trials + 1, self.session.rl.eval_trials]),
+            actor_loss: losses.iter().filter_map(|l| l.actor.map(|a| [l.updates as f64, a])).collect(),
+        }
+    }
+}
