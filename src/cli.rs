@@ -343,7 +343,8 @@ pub enum RlCommand {
         /// Start the joint phase after this many transitions (the operator's J).
         #[arg(long, default_value_t = 750)]
         joint_at: usize,
-        /// Use the session's `[rl]` net sizes as they are instead of the sim scale.
+        /// Use the session's `[rl]` as it is instead of the sim scale (which sets d_h 64, a 32-float
+        /// token and beta_residual 0 over whatever the session says).
         #[arg(long)]
         paper_scale: bool,
         /// The codec model folder (default: a sim codec trained once into `<out>/codec`).
