@@ -1153,7 +1153,7 @@ fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::R
     let loaded = LoadedRig::load(rig)?;
     let report = run_experiment(&loaded, &codec_dir, &options, &mut |p| {
         eprintln!(
-            "rl {} {:?} seed {}: {} transitions ({} episodes): eval success {:.2} (training {:.2}), eval residual rms {:.4} [{:.0} s]",
+            "rl {} {:?} seed {}: {} transitions ({} episodes): eval success {:.2} (training {:.2}, size misses by axis {:?}), eval residual rms {:.4}, deficit left {:.3}, error elsewhere {:.3?} [{:.0} s]",
             task.name(),
             variant,
             p.seed,
@@ -1161,7 +1161,10 @@ fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::R
             p.episodes,
             p.success_rate,
             p.train_success_rate,
+            p.train_size_misses,
             p.eval_residual_rms,
+            p.eval_remaining_deficit,
+            p.eval_error_elsewhere,
             p.wall_s
         )
     })?;
@@ -1176,13 +1179,15 @@ fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::R
         println!("{report_json}");
     } else {
         println!(
-            "{} {:?}: reference {:.2} -> {:.2} after {} transitions (mean of {} seeds), {:.0} s",
+            "{} {:?}: reference {:.2} -> {:.2} after {} transitions (mean of {} seeds; best of the mean curve {:.2}, mean of each seed's best {:.2}), {:.0} s",
             task.name(),
             variant,
             report.reference_success_rate,
             report.final_success_rate,
             report.transitions,
             report.runs.len(),
+            report.best_mean_curve_rate,
+            report.best_success_rate,
             report.wall_s
         );
     }

@@ -5,11 +5,14 @@
 #![cfg(feature = "codec")]
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+
+use common::rl::{shortened_session, sim_codec};
 use dexloop::config::SessionConfig;
-use dexloop::experiment::residual_rl::{ResidualVariant, RlExperimentOptions, ensure_sim_codec, run_experiment};
+use dexloop::experiment::residual_rl::{ResidualVariant, RlExperimentOptions, run_experiment};
+use dexloop::experiment::task_reach::measure_reach;
 use dexloop::session::station::LoadedRig;
 use dexloop::sim::synergy_task::SynergyTaskKind;
-use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 fn env_or(name: &str, default: usize) -> usize {
@@ -17,14 +20,7 @@ fn env_or(name: &str, default: usize) -> usize {
 }
 
 fn rig() -> LoadedRig {
-    LoadedRig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/sim.toml")).unwrap()
-}
-
-/// The codec is trained once per target directory and reused by later runs.
-fn sim_codec(session: &SessionConfig) -> PathBuf {
-    let codec_dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rl_experiment_codec");
-    ensure_sim_codec(&codec_dir, session).unwrap();
-    codec_dir
+    LoadedRig::load(&common::root().join("devices/sim.toml")).unwrap()
 }
 
 /// The whole loop in CI size: both variants go through the codec, the policy server, the control
@@ -32,12 +28,7 @@ fn sim_codec(session: &SessionConfig) -> PathBuf {
 /// function of its seed. Learning itself is the ignored test below.
 #[test]
 fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
-    let mut session = SessionConfig::default();
-    session.rl = session.rl.sim_scale();
-    session.rl.warmup_transitions = 24;
-    session.rl.updates_per_episode = 20;
-    session.rl.eval_every_transitions = 48;
-    session.rl.eval_trials = 4;
+    let session = shortened_session(24, 20, 4);
     let codec_dir = sim_codec(&session);
     let run = |variant| {
         let options = RlExperimentOptions {
@@ -70,6 +61,20 @@ fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
     let matched = raw.runs[0].raw_match.expect("the raw baseline reports its matched scales");
     assert!(matched.sigma_hand_rad > 0.0 && matched.bound_hand_rad > 0.0, "{matched:?}");
     assert!(raw.runs[0].alarms.is_empty(), "{:?}", raw.runs[0].alarms);
+}
+
+/// Both tasks are fair tests of the method through the codec the experiment uses: the bound makes
+/// up the worst deficit, exploration noise moves the deficit axis about that far, and neither the
+/// residual at the bound nor the latent noise makes the grasp uneven (`dexloop rl reach`).
+#[test]
+fn both_sim_tasks_meet_their_premises_through_the_sim_codec() {
+    let session = shortened_session(24, 20, 4);
+    let codec = dexloop::codec::ActionCodec::load(&sim_codec(&session)).unwrap();
+    for task in [SynergyTaskKind::Rotate, SynergyTaskKind::Transfer] {
+        let reach = measure_reach(&codec, task, &session.rl, &session.chunk).unwrap();
+        assert_eq!(reach.violations(), Vec::<String>::new(), "{reach:?}");
+        assert!(reach.needed_shift > 0.0 && reach.noise_shift > 0.0, "{reach:?}");
+    }
 }
 
 // Ignored in the debug `cargo test` (a debug TD3 step is ~4x slower); `.ci/run` runs it in release:

@@ -7,8 +7,11 @@
 #![cfg(all(feature = "codec", feature = "gui"))]
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use dexloop::config::SessionConfig;
-use dexloop::experiment::residual_rl::{ResidualVariant, ensure_sim_codec};
+mod common;
+
+use common::rl::{shortened_session, sim_codec};
+use common::root;
+use dexloop::experiment::residual_rl::ResidualVariant;
 use dexloop::record::{Outcome, SessionIndex};
 use dexloop::session::live::rl::LiveRlOptions;
 use dexloop::session::live::{LiveOptions, LiveSession, OperatorAction};
@@ -18,27 +21,12 @@ use dexloop::sim::synergy_task::SynergyTaskKind;
 use dexloop::ui::ConsoleApp;
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()
-}
-
-fn session_config() -> SessionConfig {
-    let mut session = SessionConfig::default();
-    session.rl = session.rl.sim_scale();
-    session.rl.warmup_transitions = 16;
-    session.rl.updates_per_episode = 10;
-    session.rl.eval_every_transitions = 48;
-    session.rl.eval_trials = 2;
-    session
-}
-
 fn open(dir: &Path) -> LiveSession {
-    let session = session_config();
-    let codec = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rl_experiment_codec");
-    ensure_sim_codec(&codec, &session).unwrap();
+    let session = shortened_session(16, 10, 2);
+    let codec = sim_codec(&session);
     LiveSession::open(LiveOptions {
         rig: root().join("devices/sim.toml"),
         session,

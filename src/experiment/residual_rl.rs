@@ -77,10 +77,19 @@ pub struct EvalPoint {
     pub eval_actor_share: f64,
     /// Median over the trials of the episode's peak unevenness in the hold window (rad).
     pub eval_peak_uneven_rad: f64,
+    /// Mean over the trials whose reference under-shoots of the deficit left in the hold window
+    /// (its peak; the reference leaves [`SynergyTaskKind::deficit`], success needs it within
+    /// the tolerance).
+    pub eval_remaining_deficit: f64,
+    /// Mean over the other trials of their peak coefficient error per axis (what the residual
+    /// spoils where nothing needed correcting).
+    pub eval_error_elsewhere: [f64; 3],
     /// Training episodes labelled success since the previous evaluation (with exploration noise).
     pub train_success_rate: f64,
     /// Training episodes since the previous evaluation lost to uneven fingers.
     pub train_uneven_misses: usize,
+    /// Training episodes since the previous evaluation lost to a grasp off the goal, per axis.
+    pub train_size_misses: [usize; 3],
     /// The learner's last losses and critic value (None before the first update).
     pub losses: Option<LossPoint>,
     pub wall_s: f64,
@@ -117,6 +126,11 @@ pub struct RlExperimentReport {
     pub mean_curve: Vec<(usize, f64)>,
     pub reference_success_rate: f64,
     pub final_success_rate: f64,
+    /// Mean over seeds of each seed's best evaluation within the budget: what the run reached, and
+    /// what an operator who keeps the best evaluated actor would deploy.
+    pub best_success_rate: f64,
+    /// The highest point of the mean curve (all seeds at the same budget).
+    pub best_mean_curve_rate: f64,
     pub runs: Vec<SeedRun>,
     pub wall_s: f64,
 }
@@ -161,6 +175,9 @@ pub fn run_experiment(
         rl_token_dim: rl.rl_token_dim,
         reference_success_rate: mean_curve.first().map_or(0.0, |p| p.1),
         final_success_rate: mean_curve.last().map_or(0.0, |p| p.1),
+        best_success_rate: runs.iter().map(|r| r.curve.iter().map(|p| p.success_rate).fold(0.0, f64::max)).sum::<f64>()
+            / runs.len().max(1) as f64,
+        best_mean_curve_rate: mean_curve.iter().map(|p| p.1).fold(0.0, f64::max),
         mean_curve,
         runs,
         wall_s: started.elapsed().as_secs_f64(),
@@ -199,8 +216,8 @@ struct SeedRig<'a> {
 }
 
 impl SeedRig<'_> {
-    /// One episode on `scene`; returns the judge's verdict and the episode's peak unevenness.
-    fn episode(&mut self, scene: SynergyScene, station_seed: u64) -> anyhow::Result<(Result<(), GraspMiss>, f64)> {
+    /// One episode on `scene`; returns its judge.
+    fn episode(&mut self, scene: SynergyScene, station_seed: u64) -> anyhow::Result<GraspJudge> {
         self.scenes.put(scene);
         let options = StationOptions {
             session: self.session.clone(),
@@ -222,8 +239,7 @@ impl SeedRig<'_> {
         {
             self.alarms.push(alarm);
         }
-        let judge = judge.lock().unwrap_or_else(|p| p.into_inner());
-        Ok((judge.verdict(), judge.peak_uneven_rad.into_iter().fold(0.0, f64::max)))
+        Ok(judge.lock().unwrap_or_else(|p| p.into_inner()).clone())
     }
 
     /// Verdicts on the fixed evaluation scenes, without exploration noise.
@@ -232,20 +248,33 @@ impl SeedRig<'_> {
             s.serving().set_evaluating(true);
             s.serving().take_stats()
         });
-        let (mut verdicts, mut peaks) = (Vec::new(), Vec::new());
+        let (mut verdicts, mut peaks, mut remaining, mut elsewhere) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for k in 0..trials as u64 {
-            let (verdict, peak) = self.episode(SynergyScene::draw(self.task, EVAL_SEED, k), EVAL_SEED + k)?;
-            verdicts.push(verdict);
-            peaks.push(peak);
+            let judge = self.episode(SynergyScene::draw(self.task, EVAL_SEED, k), EVAL_SEED + k)?;
+            verdicts.push(judge.verdict());
+            peaks.push(judge.peak_uneven_rad.into_iter().fold(0.0, f64::max));
+            match judge.remaining_deficit() {
+                Some(deficit) => remaining.push(deficit),
+                None => elsewhere.push(judge.peak_error_by_axis()),
+            }
         }
         peaks.sort_by(f64::total_cmp);
+        let n = |len: usize| len.max(1) as f64;
+        let error_elsewhere =
+            std::array::from_fn(|a| elsewhere.iter().map(|e: &[f64; 3]| e[a]).sum::<f64>() / n(elsewhere.len()));
         let stats = self.source.with(|s| {
             s.serving().set_evaluating(false);
             // Evaluation chunks are not training data; there is nothing to label.
             let _ = s.serving().finish_episode(None);
             s.serving().take_stats()
         });
-        Ok(Evaluation { verdicts, stats, median_peak_uneven_rad: peaks.get(peaks.len() / 2).copied().unwrap_or(0.0) })
+        Ok(Evaluation {
+            verdicts,
+            stats,
+            median_peak_uneven_rad: peaks.get(peaks.len() / 2).copied().unwrap_or(0.0),
+            remaining_deficit: remaining.iter().sum::<f64>() / n(remaining.len()),
+            error_elsewhere,
+        })
     }
 }
 
@@ -254,6 +283,8 @@ struct Evaluation {
     verdicts: Vec<Result<(), GraspMiss>>,
     stats: ServingStats,
     median_peak_uneven_rad: f64,
+    remaining_deficit: f64,
+    error_elsewhere: [f64; 3],
 }
 
 /// A local reference policy, for measuring the raw baseline's match: the latent chunks of a few
@@ -415,6 +446,7 @@ pub fn run_seed(
     let chunks_per_episode = EPISODE_FRAMES / session.chunk.executed;
     let (mut transitions, mut episodes, mut joint) = (0usize, 0usize, false);
     let (mut window_episodes, mut window_successes, mut window_uneven) = (0usize, 0usize, 0usize);
+    let mut window_size = [0usize; 3];
     let mut curve = Vec::new();
     let mut next_eval = 0usize;
     loop {
@@ -422,7 +454,8 @@ pub fn run_seed(
         if transitions >= next_eval
             || (finished && curve.last().is_none_or(|p: &EvalPoint| p.transitions < transitions))
         {
-            let Evaluation { verdicts, stats, median_peak_uneven_rad } = seed_rig.evaluate(rl.eval_trials)?;
+            let Evaluation { verdicts, stats, median_peak_uneven_rad, remaining_deficit, error_elsewhere } =
+                seed_rig.evaluate(rl.eval_trials)?;
             let point = EvalPoint {
                 seed,
                 transitions,
@@ -432,27 +465,36 @@ pub fn run_seed(
                 uneven_misses: verdicts.iter().filter(|v| matches!(v, Err(GraspMiss::Uneven { .. }))).count(),
                 eval_residual_rms: stats.residual_rms(),
                 eval_peak_uneven_rad: median_peak_uneven_rad,
+                eval_remaining_deficit: remaining_deficit,
+                eval_error_elsewhere: error_elsewhere,
                 eval_actor_share: stats.actor_chunks as f64 / stats.chunks.max(1) as f64,
                 train_success_rate: window_successes as f64 / window_episodes.max(1) as f64,
                 train_uneven_misses: window_uneven,
+                train_size_misses: window_size,
                 losses: learner.status().and_then(|s| s.losses.last().copied()),
                 wall_s: started.elapsed().as_secs_f64(),
             };
             progress(&point);
             curve.push(point);
-            (window_episodes, window_successes, window_uneven) = (0, 0, 0);
+            (window_episodes, window_successes, window_uneven, window_size) = (0, 0, 0, [0; 3]);
             next_eval += rl.eval_every_transitions.max(1);
         }
         if finished {
             break;
         }
         let scene_seed = seed + TRAIN_SEED_OFFSET;
-        let (verdict, _) = seed_rig.episode(
-            SynergyScene::draw(options.task, scene_seed, episodes as u64),
-            scene_seed * 1_000_000 + episodes as u64,
-        )?;
+        let verdict = seed_rig
+            .episode(
+                SynergyScene::draw(options.task, scene_seed, episodes as u64),
+                scene_seed * 1_000_000 + episodes as u64,
+            )?
+            .verdict();
         let success = verdict.is_ok();
-        window_uneven += usize::from(matches!(verdict, Err(GraspMiss::Uneven { .. })));
+        match verdict {
+            Err(GraspMiss::Uneven { .. }) => window_uneven += 1,
+            Err(GraspMiss::Size { axis, .. }) => window_size[axis] += 1,
+            _ => {}
+        }
         let mut episode =
             seed_rig.source.with(|s| s.serving().finish_episode(Some(success))).map_err(|e| anyhow::anyhow!("{e}"))?;
         // A chunk requested as the episode ended was never executed: the label is the last chunk's.
@@ -492,13 +534,13 @@ fn rest_posture(rig: &LoadedRig) -> anyhow::Result<JointVector> {
 /// The CSV of a report: one row per seed and evaluation.
 pub fn curve_csv(report: &RlExperimentReport) -> String {
     let mut out = String::from(
-        "task,variant,seed,transitions,episodes,success_rate,size_misses,uneven_misses,eval_residual_rms,eval_actor_share,eval_peak_uneven_rad,train_success_rate,train_uneven_misses,updates,critic_loss,actor_loss,mean_q,wall_s\n",
+        "task,variant,seed,transitions,episodes,success_rate,size_misses,uneven_misses,eval_residual_rms,eval_actor_share,eval_peak_uneven_rad,eval_remaining_deficit,eval_error_elsewhere_closure,eval_error_elsewhere_spread,eval_error_elsewhere_opposition,train_success_rate,train_uneven_misses,train_size_misses,updates,critic_loss,actor_loss,mean_q,wall_s\n",
     );
     for run in &report.runs {
         for p in &run.curve {
             let l = p.losses;
             out.push_str(&format!(
-                "{},{:?},{},{},{},{:.3},{},{},{:.4},{:.2},{:.4},{:.3},{},{},{},{},{},{:.1}\n",
+                "{},{:?},{},{},{},{:.3},{},{},{:.4},{:.2},{:.4},{:.4},{:.4},{:.4},{:.4},{:.3},{},{},{},{},{},{},{:.1}\n",
                 report.task.name(),
                 report.variant,
                 p.seed,
@@ -510,8 +552,13 @@ pub fn curve_csv(report: &RlExperimentReport) -> String {
                 p.eval_residual_rms,
                 p.eval_actor_share,
                 p.eval_peak_uneven_rad,
+                p.eval_remaining_deficit,
+                p.eval_error_elsewhere[0],
+                p.eval_error_elsewhere[1],
+                p.eval_error_elsewhere[2],
                 p.train_success_rate,
                 p.train_uneven_misses,
+                p.train_size_misses.map(|m| m.to_string()).join(":"),
                 l.map_or(0, |l| l.updates),
                 l.map_or(String::new(), |l| format!("{:.5}", l.critic)),
                 l.and_then(|l| l.actor).map_or(String::new(), |a| format!("{a:.5}")),

@@ -104,12 +104,12 @@ pub fn measure_reach(
     let noise = ExplorationNoise::from_config(&rl);
     let (c, h) = (chunk.executed, chunk.horizon);
     let axis = task.deficit_axis();
-    let side = Side::Right;
-    let hand = Block::hand(side);
-    let fit_frames =
-        |z: &[[f32; LATENT_DIM]], q0: &JointVector| -> anyhow::Result<Vec<crate::sim::synergy_task::SynergyFit>> {
-            Ok(codec.decode_chunk(z, q0)?[..c].iter().map(|f| fit_synergy(f.block(hand))).collect())
-        };
+    let fit_frames = |z: &[[f32; LATENT_DIM]],
+                      q0: &JointVector,
+                      hand: Block|
+     -> anyhow::Result<Vec<crate::sim::synergy_task::SynergyFit>> {
+        Ok(codec.decode_chunk(z, q0)?[..c].iter().map(|f| fit_synergy(f.block(hand))).collect())
+    };
     let probes: Vec<_> =
         (0..4u64).map(|e| hold_probe(codec, &SynergyScene::draw(task, 0x2EAC, e), h)).collect::<anyhow::Result<_>>()?;
     let mut rng = ChaCha8Rng::seed_from_u64(0x2EAC);
@@ -121,8 +121,10 @@ pub fn measure_reach(
     let (mut reachable, mut uneven_at_bound, mut latent_uneven) = (f64::INFINITY, 0.0f64, 0.0f64);
     let mut noise_shift_sq = (0.0f64, 0usize);
     let mut raw_peaks = Vec::new();
-    for (z, q0) in &probes {
-        let base = fit_frames(z, q0)?[c - 1].coefficients[axis];
+    // Each judged hand may be the one whose reference under-shoots (Transfer: either).
+    for ((z, q0), &side) in probes.iter().flat_map(|p| task.judged().iter().map(move |s| (p, s))) {
+        let hand = Block::hand(side);
+        let base = fit_frames(z, q0, hand)?[c - 1].coefficients[axis];
         // The gradient's sign per hand latent, by finite differences at the bound.
         let mut signed = vec![0.0f32; h * LATENT_DIM];
         for d in hand.latent_range() {
@@ -130,17 +132,17 @@ pub fn measure_reach(
             for i in 0..c {
                 step[i * LATENT_DIM + d] = space.bound(d);
             }
-            let moved = fit_frames(&add(z, &step), q0)?[c - 1].coefficients[axis];
+            let moved = fit_frames(&add(z, &step), q0, hand)?[c - 1].coefficients[axis];
             for i in 0..c {
                 signed[i * LATENT_DIM + d] = space.bound(d) * (moved - base).signum() as f32;
             }
         }
-        let at_bound = fit_frames(&add(z, &signed), q0)?;
+        let at_bound = fit_frames(&add(z, &signed), q0, hand)?;
         reachable = reachable.min(at_bound[c - 1].coefficients[axis] - base);
         uneven_at_bound = at_bound.iter().fold(uneven_at_bound, |m, f| m.max(f.uneven_rad));
         for _ in 0..16 {
             let dz = space.residual(&noise.sample(&space, &mut rng));
-            let fits = fit_frames(&add(z, &dz), q0)?;
+            let fits = fit_frames(&add(z, &dz), q0, hand)?;
             latent_uneven = fits.iter().fold(latent_uneven, |m, f| m.max(f.uneven_rad));
             noise_shift_sq.0 += (fits[c - 1].coefficients[axis] - base).powi(2);
             noise_shift_sq.1 += 1;
@@ -168,7 +170,7 @@ pub fn measure_reach(
     let hold_chunks = (EPISODE_FRAMES - HOLD_FROM_FRAME).div_ceil(c) * task.judged().len();
     Ok(ReachReport {
         task,
-        needed_shift: task.deficit().1 - GOAL_TOLERANCE,
+        needed_shift: task.deficit().1 - GOAL_TOLERANCE[task.deficit_axis()],
         reachable_shift: reachable,
         noise_shift: (noise_shift_sq.0 / noise_shift_sq.1.max(1) as f64).sqrt(),
         uneven_at_bound_rad: uneven_at_bound,

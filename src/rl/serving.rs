@@ -129,22 +129,12 @@ impl ResidualServing {
 
     /// Take a new snapshot if it checks out; otherwise keep the last good one.
     pub fn offer_snapshot(&mut self, snapshot: Arc<ActorSnapshot>) -> Result<(), super::snapshot::SnapshotError> {
-        if self.actor.as_ref().is_some_and(|a| a.version == snapshot.version) {
-            return Ok(());
-        }
-        snapshot.check()?;
-        self.actor = Some(snapshot);
-        Ok(())
+        adopt_if_good(&mut self.actor, snapshot)
     }
 
     /// Take a new critic snapshot if it checks out (a bad one leaves the last good one).
     pub fn offer_critic(&mut self, snapshot: Arc<ActorSnapshot>) -> Result<(), super::snapshot::SnapshotError> {
-        if self.critic.as_ref().is_some_and(|c| c.version == snapshot.version) {
-            return Ok(());
-        }
-        snapshot.check()?;
-        self.critic = Some(snapshot);
-        Ok(())
+        adopt_if_good(&mut self.critic, snapshot)
     }
 
     /// The critic's value of each chunk executed in the current episode, oldest first.
@@ -232,6 +222,19 @@ impl ResidualServing {
             None => Err(LabelError::Missing { chunks: steps.len() }),
         }
     }
+}
+
+/// Put a new snapshot version into `slot` once it checks out; a bad one leaves the last good one.
+fn adopt_if_good(
+    slot: &mut Option<Arc<ActorSnapshot>>,
+    snapshot: Arc<ActorSnapshot>,
+) -> Result<(), super::snapshot::SnapshotError> {
+    if slot.as_ref().is_some_and(|held| held.version == snapshot.version) {
+        return Ok(());
+    }
+    snapshot.check()?;
+    *slot = Some(snapshot);
+    Ok(())
 }
 
 #[cfg(test)]

@@ -21,8 +21,13 @@ use nalgebra::{Matrix3, Vector3};
 /// Synergy coefficients of a hand posture: closure, spread, opposition.
 pub type Synergy = [f64; 3];
 
-/// How far each fitted synergy coefficient may be from the object's.
-pub const GOAL_TOLERANCE: f64 = 0.05;
+/// How far each fitted synergy coefficient (closure, spread, opposition) may be from the
+/// object's. Spread moves the joints about six times less per unit than closure (its synergy
+/// direction is short: only the abduction joints), so the same posture error is a six times larger
+/// spread coefficient error; it gets twice the others' tolerance. At 0.05 the sim codec's own
+/// closed-loop spread error (0.034 on Transfer's flat-spread grasp) left so little margin that the
+/// latent exploration noise alone broke four in five of the reference's good Transfer grasps.
+pub const GOAL_TOLERANCE: Synergy = [0.05, 0.1, 0.05];
 /// The largest unevenness (posture RMS off the synergy plane) a holding grasp tolerates, in rad.
 pub const UNEVEN_TOLERANCE_RAD: f64 = 0.03;
 /// Control frames of one episode (8 chunks of 25 at 30 Hz).
@@ -77,7 +82,7 @@ impl SynergyTaskKind {
     }
 
     /// How far a failing reference under-shoots its goal coefficient (uniform in this range):
-    /// beyond `GOAL_TOLERANCE`, so the episode fails, by at most what the hand exploration noise
+    /// beyond its `GOAL_TOLERANCE`, so the episode fails, by at most what the hand exploration noise
     /// moves the coefficient (about 0.008 on opposition, 0.006 on closure, measured through the sim
     /// codec with `dexloop rl reach`). A residual the size of the noise makes it up, well inside
     /// the bound b^c (0.039 / 0.027 with every hand latent at the bound), and cheap enough under
@@ -194,11 +199,23 @@ pub struct GraspJudge {
     miss: Option<GraspMiss>,
     /// Largest unevenness seen in the hold window, per hand.
     pub peak_uneven_rad: [f64; 2],
+    /// Largest shortfall of the fitted coefficient below the goal's over the hold window, per hand
+    /// and axis (negative when it stayed above).
+    peak_shortfall: [Synergy; 2],
+    /// Largest |fitted coefficient - goal| over the hold window, per hand and axis.
+    peak_error: [Synergy; 2],
 }
 
 impl GraspJudge {
     pub fn new(scene: SynergyScene) -> Self {
-        GraspJudge { scene, frames: 0, miss: None, peak_uneven_rad: [0.0; 2] }
+        GraspJudge {
+            scene,
+            frames: 0,
+            miss: None,
+            peak_uneven_rad: [0.0; 2],
+            peak_shortfall: [[f64::NEG_INFINITY; 3]; 2],
+            peak_error: [[0.0; 3]; 2],
+        }
     }
 
     /// Take one frame's measured state.
@@ -211,6 +228,11 @@ impl GraspJudge {
             let fit = fit_synergy(q.block(Block::hand(side)));
             let i = side.index();
             self.peak_uneven_rad[i] = self.peak_uneven_rad[i].max(fit.uneven_rad);
+            for axis in 0..3 {
+                let shortfall = self.scene.goal[i][axis] - fit.coefficients[axis];
+                self.peak_shortfall[i][axis] = self.peak_shortfall[i][axis].max(shortfall);
+                self.peak_error[i][axis] = self.peak_error[i][axis].max(shortfall.abs());
+            }
             if self.miss.is_some() {
                 continue;
             }
@@ -220,11 +242,27 @@ impl GraspJudge {
             }
             for axis in 0..3 {
                 let error = fit.coefficients[axis] - self.scene.goal[i][axis];
-                if error.abs() > GOAL_TOLERANCE && self.miss.is_none() {
+                if error.abs() > GOAL_TOLERANCE[axis] && self.miss.is_none() {
                     self.miss = Some(GraspMiss::Size { side, axis, error });
                 }
             }
         }
+    }
+
+    /// The largest shortfall on the axis the reference under-shoots, on the hand it under-shoots,
+    /// over the hold window (None when the reference does not fail). Success needs it within
+    /// `GOAL_TOLERANCE`.
+    pub fn remaining_deficit(&self) -> Option<f64> {
+        let side =
+            Side::BOTH.into_iter().find(|s| self.scene.goal[s.index()] != self.scene.reference_plan[s.index()])?;
+        Some(self.peak_shortfall[side.index()][self.scene.kind.deficit_axis()])
+    }
+
+    /// The largest |coefficient error| over the hold window, per axis, over the judged hands.
+    pub fn peak_error_by_axis(&self) -> Synergy {
+        std::array::from_fn(|axis| {
+            self.scene.kind.judged().iter().fold(0.0f64, |m, s| m.max(self.peak_error[s.index()][axis]))
+        })
     }
 
     /// The verdict: `Ok(())` when the grasp held over the whole window.
@@ -282,7 +320,7 @@ mod tests {
         }
     }
 
-    fn judge_plan(scene: SynergyScene, plan: [Synergy; 2], wobble_rad: f64) -> Result<(), GraspMiss> {
+    fn judge_plan(scene: SynergyScene, plan: [Synergy; 2], wobble_rad: f64) -> GraspJudge {
         let mut judge = GraspJudge::new(scene);
         for k in 0..EPISODE_FRAMES {
             let mut q = JointVector::zeros();
@@ -297,7 +335,7 @@ mod tests {
             }
             judge.observe(&q);
         }
-        judge.verdict()
+        judge
     }
 
     #[test]
@@ -306,9 +344,16 @@ mod tests {
             .map(|e| SynergyScene::draw(SynergyTaskKind::Rotate, 1, e))
             .find(SynergyScene::reference_fails)
             .unwrap();
-        assert_eq!(judge_plan(scene, scene.goal, 0.0), Ok(()));
-        assert!(matches!(judge_plan(scene, scene.reference_plan, 0.0), Err(GraspMiss::Size { axis: 2, .. })));
-        assert!(matches!(judge_plan(scene, scene.goal, 0.05), Err(GraspMiss::Uneven { .. })));
+        let on_goal = judge_plan(scene, scene.goal, 0.0);
+        assert_eq!(on_goal.verdict(), Ok(()));
+        assert!(on_goal.remaining_deficit().unwrap().abs() < 1e-9);
+        assert!(on_goal.peak_error_by_axis().iter().all(|e| *e < 1e-9));
+        let reference = judge_plan(scene, scene.reference_plan, 0.0);
+        assert!(matches!(reference.verdict(), Err(GraspMiss::Size { axis: 2, .. })));
+        let deficit = scene.goal[Side::Right.index()][2] - scene.reference_plan[Side::Right.index()][2];
+        assert!((reference.remaining_deficit().unwrap() - deficit).abs() < 1e-9, "{deficit}");
+        assert!((reference.peak_error_by_axis()[2] - deficit).abs() < 1e-9);
+        assert!(matches!(judge_plan(scene, scene.goal, 0.05).verdict(), Err(GraspMiss::Uneven { .. })));
         let mut judge = GraspJudge::new(scene);
         judge.observe(&JointVector::zeros());
         assert_eq!(judge.verdict(), Err(GraspMiss::TooShort));

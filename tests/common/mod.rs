@@ -27,3 +27,6 @@ pub fn run_collected(options: &HeadlessOptions) -> (RunSummary, Collected) {
 pub fn run(scenario: &str) -> (RunSummary, Collected) {
     run_collected(&options(scenario))
 }
+
+#[cfg(feature = "codec")]
+pub mod rl;

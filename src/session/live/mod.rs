@@ -102,7 +102,9 @@ impl LiveSession {
         #[cfg(feature = "codec")]
         let policy = live_rl.as_ref().map(rl::LiveRl::policy_source);
         #[cfg(not(feature = "codec"))]
-        let policy = None;
+        let policy: Option<Box<dyn crate::control::PolicySource>> = None;
+        // Recordings name the policy that drives: the residual over its reference, when RL runs.
+        let policy_id = policy.as_ref().map_or_else(|| "scripted-local".to_string(), |p| p.describe());
         let station = Station::build(&rig, station_options, policy)?;
         let recorder_options = RecorderOptions {
             rig: rig.config.name.clone(),
@@ -119,7 +121,7 @@ impl LiveSession {
         let defaults = EpisodeDefaults {
             rig: rig.config.name.clone(),
             calibration_id: rig.config.calibration.gloves.display().to_string(),
-            policy_id: "scripted-local".into(),
+            policy_id,
             codec_id: String::new(),
         };
         let threaded = !station.clock.is_virtual();
