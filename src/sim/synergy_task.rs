@@ -83,10 +83,9 @@ impl SynergyTaskKind {
 
     /// How far a failing reference under-shoots its goal coefficient (uniform in this range):
     /// beyond its `GOAL_TOLERANCE`, so the episode fails, by at most what the hand exploration noise
-    /// moves the coefficient (about 0.008 on opposition, 0.006 on closure, measured through the sim
+    /// moves the coefficient (about 0.009 on opposition, 0.005 on closure, measured through the sim
     /// codec with `dexloop rl reach`). A residual the size of the noise makes it up, well inside
-    /// the bound b^c (0.039 / 0.027 with every hand latent at the bound), and cheap enough under
-    /// the paper's regulariser weight that the critic's gain outweighs it.
+    /// the bound b^c (0.039 / 0.023 with every hand latent at the bound).
     pub fn deficit(self) -> (f64, f64) {
         match self {
             SynergyTaskKind::Transfer => (0.051, 0.057),
