@@ -24,6 +24,7 @@ TOKEN, STATE, WIDTH, H, C, HIDDEN = 2048, 54, 32, 32, 25, 256
 BOUND_ARM, BOUND_HAND = 0.002, 0.10
 BETA_Q, BETA_DZ, BETA_S = 0.5, 3.0, 0.5
 GAMMA_C, TAU = 0.99 ** 25, 5e-3
+FAILURE_REWARD = -1.0
 
 
 class Trunk(nn.Module):
@@ -62,7 +63,8 @@ class Critic(nn.Module):
         self.head = nn.Linear(HIDDEN, 1)
 
     def forward(self, t, q, a):
-        return self.head(self.trunk(t, q, a))
+        # The value within the reachable returns [FAILURE_REWARD, 0] (src/rl/td3.rs, ValueRange).
+        return FAILURE_REWARD * (1.0 - torch.sigmoid(self.head(self.trunk(t, q, a))))
 
 
 is_hand = torch.zeros(WIDTH, dtype=torch.bool)

@@ -334,9 +334,12 @@ pub enum RlCommand {
         task: crate::sim::synergy_task::SynergyTaskKind,
         #[arg(long, value_enum)]
         variant: crate::experiment::residual_rl::ResidualVariant,
-        /// Seeds 0..N.
+        /// Seeds `first_seed..first_seed + N`.
         #[arg(long, default_value_t = 3)]
         seeds: u64,
+        /// The first seed (to split one comparison over several processes or machines).
+        #[arg(long, default_value_t = 0)]
+        first_seed: u64,
         /// Training transitions per seed (default: session `rl.budget_transitions`).
         #[arg(long)]
         transitions: Option<usize>,
@@ -364,6 +367,15 @@ pub enum RlCommand {
         /// The codec model folder (default: the sim codec in `<out>/codec`, trained if missing).
         #[arg(long)]
         codec: Option<PathBuf>,
+        #[arg(long, default_value = "recordings/rl_experiment")]
+        out: PathBuf,
+    },
+    /// Merge the JSON reports of one comparison run in parts (`--first-seed`) into
+    /// `<out>/<task>_<variant>.csv` and `.json`, and redraw the task's plot.
+    Merge {
+        /// The parts' `<task>_<variant>.json` files.
+        #[arg(required = true)]
+        reports: Vec<PathBuf>,
         #[arg(long, default_value = "recordings/rl_experiment")]
         out: PathBuf,
     },
@@ -1112,10 +1124,33 @@ fn sim_codec_dir(codec: Option<&Path>, out: &Path, session: &crate::config::Sess
 
 #[cfg(feature = "codec")]
 fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
-    use crate::experiment::residual_rl::{RlExperimentOptions, curve_csv, run_experiment};
+    use crate::experiment::residual_rl::{RlExperimentOptions, run_experiment};
     let (task, variant, seeds, transitions, joint_at, paper_scale, codec, out, json) = match what {
-        RlCommand::Experiment { task, variant, seeds, transitions, joint_at, paper_scale, codec, out, json } => {
-            (task, variant, seeds, transitions, joint_at, paper_scale, codec, out, json)
+        RlCommand::Experiment {
+            task,
+            variant,
+            seeds,
+            first_seed,
+            transitions,
+            joint_at,
+            paper_scale,
+            codec,
+            out,
+            json,
+        } => (task, variant, *first_seed..*first_seed + *seeds, transitions, joint_at, paper_scale, codec, out, json),
+        RlCommand::Merge { reports, out } => {
+            let mut parts = Vec::new();
+            for path in reports {
+                let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+                parts.push(
+                    serde_json::from_str(&text)
+                        .with_context(|| format!("{}: not an rl experiment report", path.display()))?,
+                );
+            }
+            let report = crate::experiment::residual_rl::RlExperimentReport::merge(parts)?;
+            write_rl_report(&report, out)?;
+            print_rl_summary(&report);
+            return Ok(());
         }
         RlCommand::Plot { task, out } => {
             let png = crate::experiment::residual_rl::plot_task(out, *task)?;
@@ -1145,7 +1180,7 @@ fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::R
     let options = RlExperimentOptions {
         task: *task,
         variant: *variant,
-        seeds: (0..*seeds).collect(),
+        seeds: seeds.collect(),
         transitions: transitions.unwrap_or(session.rl.budget_transitions),
         joint_at_transitions: *joint_at,
         session,
@@ -1168,28 +1203,39 @@ fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::R
             p.wall_s
         )
     })?;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let stem = out.join(format!("{}_{}", task.name(), format!("{variant:?}").to_lowercase()));
-    std::fs::write(stem.with_extension("csv"), curve_csv(&report))?;
-    let report_json = serde_json::to_string_pretty(&report)?;
-    std::fs::write(stem.with_extension("json"), &report_json)?;
-    let plot = crate::experiment::residual_rl::plot_task(out, *task)?;
-    eprintln!("rl: wrote {}.csv/.json and {}", stem.display(), plot.display());
+    write_rl_report(&report, out)?;
     if *json {
-        println!("{report_json}");
+        println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!(
-            "{} {:?}: reference {:.2} -> {:.2} after {} transitions (mean of {} seeds; best of the mean curve {:.2}, mean of each seed's best {:.2}), {:.0} s",
-            task.name(),
-            variant,
-            report.reference_success_rate,
-            report.final_success_rate,
-            report.transitions,
-            report.runs.len(),
-            report.best_mean_curve_rate,
-            report.best_success_rate,
-            report.wall_s
-        );
+        print_rl_summary(&report);
     }
     Ok(())
+}
+
+/// `<out>/<task>_<variant>.csv` and `.json`, and the task's plot over every variant in `out`.
+#[cfg(feature = "codec")]
+fn write_rl_report(report: &crate::experiment::residual_rl::RlExperimentReport, out: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let stem = out.join(format!("{}_{}", report.task.name(), format!("{:?}", report.variant).to_lowercase()));
+    std::fs::write(stem.with_extension("csv"), crate::experiment::residual_rl::curve_csv(report))?;
+    std::fs::write(stem.with_extension("json"), serde_json::to_string_pretty(report)?)?;
+    let plot = crate::experiment::residual_rl::plot_task(out, report.task)?;
+    eprintln!("rl: wrote {}.csv/.json and {}", stem.display(), plot.display());
+    Ok(())
+}
+
+#[cfg(feature = "codec")]
+fn print_rl_summary(report: &crate::experiment::residual_rl::RlExperimentReport) {
+    println!(
+        "{} {:?}: reference {:.2} -> {:.2} after {} transitions (mean of {} seeds; best of the mean curve {:.2}, mean of each seed's best {:.2}), {:.0} s",
+        report.task.name(),
+        report.variant,
+        report.reference_success_rate,
+        report.final_success_rate,
+        report.transitions,
+        report.runs.len(),
+        report.best_mean_curve_rate,
+        report.best_success_rate,
+        report.wall_s
+    );
 }

@@ -450,7 +450,12 @@ impl RlConfig {
             "rl.hand_noise_exponent",
             "must be finite and >= 0",
         )?;
-        ensure(self.failure_reward.is_finite(), file, "rl.failure_reward", "must be finite")?;
+        ensure(
+            self.failure_reward.is_finite() && self.failure_reward != 0.0,
+            file,
+            "rl.failure_reward",
+            "must be finite and non-zero (it is the only reward, and bounds the critics' values)",
+        )?;
         ensure(self.eval_every_transitions >= 1, file, "rl.eval_every_transitions", "must be >= 1")?;
         ensure(self.eval_trials >= 1, file, "rl.eval_trials", "must be >= 1")?;
         Ok(())

@@ -33,13 +33,13 @@ use anyhow::Context;
 use burn::tensor::Device;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// Which residual the learner trains.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum ResidualVariant {
     /// In the codec's latent space (the method).
@@ -62,7 +62,7 @@ pub struct RlExperimentOptions {
 }
 
 /// One evaluation of one seed.
-#[derive(Clone, Copy, Debug, Serialize, PartialEq)]
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
 pub struct EvalPoint {
     pub seed: u64,
     pub transitions: usize,
@@ -96,7 +96,7 @@ pub struct EvalPoint {
 }
 
 /// One seed's run.
-#[derive(Clone, Debug, Serialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct SeedRun {
     pub seed: u64,
     pub curve: Vec<EvalPoint>,
@@ -107,14 +107,14 @@ pub struct SeedRun {
 }
 
 /// The raw baseline's matched scales.
-#[derive(Clone, Copy, Debug, Serialize, PartialEq)]
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
 pub struct MatchReport {
     pub sigma_hand_rad: f64,
     pub bound_hand_rad: f64,
 }
 
 /// The experiment's JSON output.
-#[derive(Clone, Debug, Serialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct RlExperimentReport {
     pub task: SynergyTaskKind,
     pub variant: ResidualVariant,
@@ -158,30 +158,87 @@ pub fn run_experiment(
     for &seed in &options.seeds {
         runs.push(run_seed(rig, codec_dir, options, seed, progress)?);
     }
-    let points = runs.iter().map(|r| r.curve.len()).min().unwrap_or(0);
-    let mean_curve: Vec<(usize, f64)> = (0..points)
-        .map(|i| {
-            let rate = runs.iter().map(|r| r.curve[i].success_rate).sum::<f64>() / runs.len() as f64;
-            (runs[0].curve[i].transitions, rate)
-        })
-        .collect();
     let rl = &options.session.rl;
-    Ok(RlExperimentReport {
+    let report = RlExperimentReport {
         task: options.task,
         variant: options.variant,
         codec_id,
         transitions: options.transitions,
         hidden_dim: rl.hidden_dim,
         rl_token_dim: rl.rl_token_dim,
-        reference_success_rate: mean_curve.first().map_or(0.0, |p| p.1),
-        final_success_rate: mean_curve.last().map_or(0.0, |p| p.1),
-        best_success_rate: runs.iter().map(|r| r.curve.iter().map(|p| p.success_rate).fold(0.0, f64::max)).sum::<f64>()
-            / runs.len().max(1) as f64,
-        best_mean_curve_rate: mean_curve.iter().map(|p| p.1).fold(0.0, f64::max),
-        mean_curve,
+        mean_curve: Vec::new(),
+        reference_success_rate: 0.0,
+        final_success_rate: 0.0,
+        best_success_rate: 0.0,
+        best_mean_curve_rate: 0.0,
         runs,
         wall_s: started.elapsed().as_secs_f64(),
-    })
+    };
+    Ok(report.summarised())
+}
+
+impl RlExperimentReport {
+    /// The summary fields recomputed from `runs`.
+    fn summarised(self) -> Self {
+        let runs = &self.runs;
+        let points = runs.iter().map(|r| r.curve.len()).min().unwrap_or(0);
+        let mean_curve: Vec<(usize, f64)> = (0..points)
+            .map(|i| {
+                let rate = runs.iter().map(|r| r.curve[i].success_rate).sum::<f64>() / runs.len() as f64;
+                (runs[0].curve[i].transitions, rate)
+            })
+            .collect();
+        let best_of = |r: &SeedRun| r.curve.iter().map(|p| p.success_rate).fold(0.0, f64::max);
+        RlExperimentReport {
+            reference_success_rate: mean_curve.first().map_or(0.0, |p| p.1),
+            final_success_rate: mean_curve.last().map_or(0.0, |p| p.1),
+            best_success_rate: runs.iter().map(best_of).sum::<f64>() / runs.len().max(1) as f64,
+            best_mean_curve_rate: mean_curve.iter().map(|p| p.1).fold(0.0, f64::max),
+            mean_curve,
+            ..self
+        }
+    }
+
+    /// One report of the seeds of `parts`, runs of the same comparison (task, variant, codec,
+    /// budget and net sizes) split over processes or machines with `--first-seed`.
+    pub fn merge(parts: Vec<RlExperimentReport>) -> anyhow::Result<RlExperimentReport> {
+        let mut parts = parts.into_iter();
+        let mut merged = parts.next().context("no reports to merge")?;
+        for part in parts {
+            let same = (part.task, part.variant, &part.codec_id, part.transitions, part.hidden_dim, part.rl_token_dim)
+                == (
+                    merged.task,
+                    merged.variant,
+                    &merged.codec_id,
+                    merged.transitions,
+                    merged.hidden_dim,
+                    merged.rl_token_dim,
+                );
+            anyhow::ensure!(
+                same,
+                "cannot merge {} {:?} ({} transitions, codec {}) into {} {:?} ({} transitions, codec {})",
+                part.task.name(),
+                part.variant,
+                part.transitions,
+                part.codec_id,
+                merged.task.name(),
+                merged.variant,
+                merged.transitions,
+                merged.codec_id
+            );
+            for run in part.runs {
+                anyhow::ensure!(
+                    merged.runs.iter().all(|r| r.seed != run.seed),
+                    "seed {} is in more than one report",
+                    run.seed
+                );
+                merged.runs.push(run);
+            }
+            merged.wall_s += part.wall_s;
+        }
+        merged.runs.sort_by_key(|r| r.seed);
+        Ok(merged.summarised())
+    }
 }
 
 /// The residual source shared by the loop of each episode's station and the experiment.
@@ -649,4 +706,76 @@ pub fn plot_task(out: &Path, task: SynergyTaskKind) -> anyhow::Result<std::path:
     let title = format!("{}: eval success rate vs transitions", task.name());
     std::fs::write(png.with_extension("svg"), svg(&title, &curves))?;
     Ok(png)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn point(seed: u64, transitions: usize, success_rate: f64) -> EvalPoint {
+        EvalPoint {
+            seed,
+            transitions,
+            episodes: transitions / 8,
+            success_rate,
+            size_misses: 0,
+            uneven_misses: 0,
+            eval_residual_rms: 0.0,
+            eval_actor_share: 0.0,
+            eval_peak_uneven_rad: 0.0,
+            eval_remaining_deficit: 0.0,
+            eval_error_elsewhere: [0.0; 3],
+            train_success_rate: 0.0,
+            train_uneven_misses: 0,
+            train_size_misses: [0; 3],
+            losses: None,
+            wall_s: 1.0,
+        }
+    }
+
+    fn report(seed: u64, rates: [f64; 3]) -> RlExperimentReport {
+        let curve = rates.iter().enumerate().map(|(i, r)| point(seed, i * 1000, *r)).collect();
+        RlExperimentReport {
+            task: SynergyTaskKind::Rotate,
+            variant: ResidualVariant::Latent,
+            codec_id: "hand-codec-test".into(),
+            transitions: 2000,
+            hidden_dim: 64,
+            rl_token_dim: 32,
+            mean_curve: Vec::new(),
+            reference_success_rate: 0.0,
+            final_success_rate: 0.0,
+            best_success_rate: 0.0,
+            best_mean_curve_rate: 0.0,
+            runs: vec![SeedRun { seed, curve, alarms: Vec::new(), raw_match: None, wall_s: 10.0 }],
+            wall_s: 10.0,
+        }
+        .summarised()
+    }
+
+    #[test]
+    fn reports_of_one_comparison_merge_into_the_summary_of_all_seeds() {
+        // Through JSON, as `dexloop rl merge` reads them.
+        let parts: Vec<RlExperimentReport> = [report(1, [0.5, 1.0, 0.5]), report(0, [0.5, 0.75, 1.0])]
+            .iter()
+            .map(|r| serde_json::from_str(&serde_json::to_string(r).unwrap()).unwrap())
+            .collect();
+        let merged = RlExperimentReport::merge(parts).unwrap();
+        assert_eq!(merged.runs.iter().map(|r| r.seed).collect::<Vec<_>>(), vec![0, 1]);
+        assert_eq!(merged.mean_curve, vec![(0, 0.5), (1000, 0.875), (2000, 0.75)]);
+        assert_eq!((merged.reference_success_rate, merged.final_success_rate), (0.5, 0.75));
+        assert_eq!((merged.best_mean_curve_rate, merged.best_success_rate), (0.875, 1.0));
+        assert_eq!(merged.wall_s, 20.0);
+    }
+
+    #[test]
+    fn reports_of_different_comparisons_or_the_same_seed_do_not_merge() {
+        let mut other = report(1, [0.5; 3]);
+        other.variant = ResidualVariant::Raw;
+        let err = RlExperimentReport::merge(vec![report(0, [0.5; 3]), other]).unwrap_err().to_string();
+        assert!(err.contains("cannot merge rotate Raw"), "{err}");
+        let err = RlExperimentReport::merge(vec![report(0, [0.5; 3]), report(0, [0.5; 3])]).unwrap_err().to_string();
+        assert!(err.contains("seed 0 is in more than one report"), "{err}");
+        assert!(RlExperimentReport::merge(Vec::new()).is_err());
+    }
 }

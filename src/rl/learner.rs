@@ -11,6 +11,7 @@
 
 use super::replay::{Episode, ReplayBuffer, ReplayError};
 use super::snapshot::ActorSnapshot;
+use super::td3::ValueRange;
 use super::update::{Batch, StepLosses, Td3};
 use crate::config::RlConfig;
 use crate::devices::slot::LatestSlot;
@@ -49,7 +50,7 @@ pub struct LearnerStatus {
 }
 
 /// The learner's losses after one episode's gradient steps.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LossPoint {
     /// Gradient steps so far.
     pub updates: u64,
@@ -326,7 +327,11 @@ impl Worker {
                     mean_q: l.mean_q,
                 });
             }
-            self.critic.put(Arc::new(ActorSnapshot::from_critic(&self.td3.critics()?.q1, self.updates)?));
+            self.critic.put(Arc::new(ActorSnapshot::from_critic(
+                &self.td3.critics()?.q1,
+                ValueRange::of_rewards(self.rl.failure_reward),
+                self.updates,
+            )?));
             if joint {
                 let snapshot = ActorSnapshot::from_actor(self.td3.actor()?, self.updates)?;
                 self.snapshot.put(Arc::new(snapshot));

@@ -192,9 +192,8 @@ impl ResidualServing {
             input.reference.iter().zip(&residual).map(|(a, b)| a + b).collect()
         };
         if let Some(critic) = &self.critic {
-            let executed: Vec<f32> = input.reference[..c * w].iter().zip(&residual).map(|(a, b)| a + b).collect();
-            if let Ok(q) = critic.forward(input.token, input.state, &executed) {
-                self.values.push(f64::from(q[0]));
+            if let Some(Ok(q)) = critic.value(input.token, input.state, &input.reference[..c * w], &residual[..c * w]) {
+                self.values.push(f64::from(q));
             }
         }
         if !self.evaluating {

@@ -4,6 +4,7 @@
 //! that is not finite is refused when made and again when used.
 
 use super::nets::{ChunkActor, Critic, Trunk};
+use super::td3::ValueRange;
 use crate::codec::CodecError;
 use crate::codec::fast::{Lin, Ln, exp_f32};
 
@@ -20,6 +21,8 @@ pub struct ActorSnapshot {
     fc2: Lin,
     norm2: Ln,
     head: Lin,
+    /// A critic's copy maps its head output into this range (`None` for an actor).
+    value_range: Option<ValueRange>,
 }
 
 /// Why a snapshot cannot be used.
@@ -44,16 +47,21 @@ fn silu(x: &mut [f32]) {
 impl ActorSnapshot {
     /// Copy `actor`'s weights (from any device).
     pub fn from_actor(actor: &ChunkActor, version: u64) -> Result<Self, SnapshotError> {
-        Self::from_parts(&actor.trunk, &actor.head, version)
+        Self::from_parts(&actor.trunk, &actor.head, version, None)
     }
 
     /// Copy critic Q1 (the same trunk with one output), for the serving side's live value of the
-    /// executed chunks; its `forward` then takes the executed action in place of the reference.
-    pub fn from_critic(critic: &Critic, version: u64) -> Result<Self, SnapshotError> {
-        Self::from_parts(&critic.trunk, &critic.head, version)
+    /// executed chunks (see [`Self::value`]).
+    pub fn from_critic(critic: &Critic, range: ValueRange, version: u64) -> Result<Self, SnapshotError> {
+        Self::from_parts(&critic.trunk, &critic.head, version, Some(range))
     }
 
-    fn from_parts(trunk: &Trunk, head: &crate::codec::model::Dense, version: u64) -> Result<Self, SnapshotError> {
+    fn from_parts(
+        trunk: &Trunk,
+        head: &crate::codec::model::Dense,
+        version: u64,
+        value_range: Option<ValueRange>,
+    ) -> Result<Self, SnapshotError> {
         let copy = |e: CodecError| SnapshotError::Copy(e.to_string());
         let Trunk { token, state, chunk, fc1, norm1, fc2, norm2 } = trunk;
         let snapshot = ActorSnapshot {
@@ -66,6 +74,7 @@ impl ActorSnapshot {
             fc2: Lin::from(fc2).map_err(copy)?,
             norm2: Ln::from(norm2).map_err(copy)?,
             head: Lin::from(head).map_err(copy)?,
+            value_range,
         };
         snapshot.check()?;
         Ok(snapshot)
@@ -87,6 +96,19 @@ impl ActorSnapshot {
         } else {
             Err(SnapshotError::NonFinite { version: self.version })
         }
+    }
+
+    /// A critic copy's Q of the executed frames of `reference` and `residual`; `None` for an actor.
+    pub fn value(
+        &self,
+        token: &[f32],
+        state: &[f32],
+        reference: &[f32],
+        residual: &[f32],
+    ) -> Option<Result<f32, SnapshotError>> {
+        let range = self.value_range?;
+        let action: Vec<f32> = reference.iter().zip(residual).map(|(a, b)| a + b).collect();
+        Some(self.forward(token, state, &action).map(|out| range.value(out[0])))
     }
 
     /// The pre-tanh corrections f(h_rl, q, executed reference), `C * width` values.

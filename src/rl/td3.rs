@@ -24,6 +24,29 @@ pub fn episode_rewards(chunks: usize, success: bool, failure_reward: f32) -> Vec
     r
 }
 
+/// The returns a chunk can have: every reward is 0 or `failure_reward` on a terminal chunk, and
+/// discounting only shrinks it, so Q lies between the two. A critic's head output is mapped into
+/// this range by a sigmoid: an unbounded head extrapolates above every label away from the data,
+/// and the actor chases that extrapolation; bounded, the value's gradient fades where the data
+/// says success.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ValueRange {
+    pub low: f64,
+    pub high: f64,
+}
+
+impl ValueRange {
+    pub fn of_rewards(failure_reward: f64) -> Self {
+        ValueRange { low: failure_reward.min(0.0), high: failure_reward.max(0.0) }
+    }
+
+    /// The value of one head output.
+    pub fn value(&self, head: f32) -> f32 {
+        let sigmoid = 1.0 / (1.0 + (-f64::from(head)).exp());
+        (self.low + (self.high - self.low) * sigmoid) as f32
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -43,6 +66,17 @@ mod tests {
         assert!((critic_target(0.0, false, g, -0.9, -0.2) - (-0.9 * g)).abs() < 1e-7);
         assert_eq!(critic_target(-1.0, true, g, 5.0, 5.0), -1.0);
         assert_eq!(critic_target(0.0, true, g, -5.0, -5.0), 0.0);
+    }
+
+    #[test]
+    fn values_stay_between_the_failure_reward_and_zero() {
+        let range = ValueRange::of_rewards(-1.0);
+        assert_eq!(range.value(0.0), -0.5);
+        assert!((range.value(40.0) - 0.0).abs() < 1e-6);
+        assert!((range.value(-40.0) + 1.0).abs() < 1e-6);
+        // ln 3: sigmoid = 0.75.
+        assert!((range.value(3f32.ln()) + 0.25).abs() < 1e-6);
+        assert_eq!(ValueRange::of_rewards(2.0), ValueRange { low: 0.0, high: 2.0 });
     }
 
     #[test]

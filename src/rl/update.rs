@@ -9,6 +9,7 @@
 
 use super::nets::{ChunkActor, NetDims, SoftUpdate, TwinCritic};
 use super::residual::{DimRole, ResidualSpace};
+use super::td3::ValueRange;
 use crate::codec::model::{tensor2, tensor3};
 use crate::config::RlConfig;
 use burn::module::Module;
@@ -138,6 +139,12 @@ impl Td3 {
         self.critics.as_ref().ok_or(UpdateError::Lost)
     }
 
+    /// A critic head's output as a value (the tensor form of [`ValueRange::value`]).
+    fn value(&self, head: Tensor<2>) -> Tensor<2> {
+        let range = ValueRange::of_rewards(self.rl.failure_reward);
+        burn::tensor::activation::sigmoid(head).mul_scalar(range.high - range.low).add_scalar(range.low)
+    }
+
     /// Eq. actor + accumulate + task-residual-mask on `[b, C * width]` pre-tanh outputs.
     fn residual(&self, pre: Tensor<2>) -> Tensor<3> {
         let (h, c, w) = (self.space.horizon, self.space.executed, self.space.width());
@@ -153,6 +160,11 @@ impl Td3 {
         // Hand: the corrections themselves, zero after C.
         let hand = if h > c { Tensor::cat(vec![corr, Tensor::zeros([b, h - c, w], &self.device)], 1) } else { corr };
         arm * self.arm_mask.clone() + hand * self.hand_mask.clone()
+    }
+
+    /// A critic's chunk input: the executed frames of z_ref + dz.
+    fn critic_action(&self, reference: Tensor<3>, residual: Tensor<3>) -> Tensor<2> {
+        self.executed(reference + residual)
     }
 
     /// The executed frames of a `[b, H, width]` chunk as `[b, C * width]`.
@@ -208,17 +220,17 @@ impl Td3 {
         } else {
             Tensor::zeros([b, h, w], dev)
         };
-        let next_action = self.executed(next_reference + next_dz);
-        let q1n = target_critics.q1.forward(next_token.clone(), next_state.clone(), next_action.clone());
-        let q2n = target_critics.q2.forward(next_token, next_state, next_action);
+        let next_action = self.critic_action(next_reference, next_dz);
+        let q1n = self.value(target_critics.q1.forward(next_token.clone(), next_state.clone(), next_action.clone()));
+        let q2n = self.value(target_critics.q2.forward(next_token, next_state, next_action));
         let not_done = tensor2(batch.done.iter().map(|d| 1.0 - d).collect(), [b, 1], dev);
         let reward = tensor2(batch.reward.clone(), [b, 1], dev);
         let y = (reward + not_done * q1n.min_pair(q2n).mul_scalar(self.discount)).detach();
 
         let critics = self.critics.take().ok_or(UpdateError::Lost)?;
-        let action = self.executed(reference.clone() + t3(&batch.residual));
-        let q1 = critics.q1.forward(token.clone(), state.clone(), action.clone());
-        let q2 = critics.q2.forward(token.clone(), state.clone(), action);
+        let action = self.critic_action(reference.clone(), t3(&batch.residual));
+        let q1 = self.value(critics.q1.forward(token.clone(), state.clone(), action.clone()));
+        let q2 = self.value(critics.q2.forward(token.clone(), state.clone(), action));
         let critic_loss = (q1.clone() - y.clone()).square().mean() + (q2 - y).square().mean();
         let grads = GradientsParams::from_grads(critic_loss.backward(), &critics);
         let critics = self.critic_optim.step(self.rl.critic_lr, critics, grads);
@@ -230,8 +242,8 @@ impl Td3 {
             let keep = tensor2(batch.keep_reference.clone(), [b, 1], dev);
             let pre = actor.forward(token.clone(), state.clone(), self.executed(reference.clone()) * keep);
             let dz = self.residual(pre);
-            let z = reference + dz.clone();
-            let q = critics.q1.forward(token, state, self.executed(z.clone()));
+            let z = reference.clone() + dz.clone();
+            let q = self.value(critics.q1.forward(token, state, self.critic_action(reference, dz.clone())));
             let residual_penalty = dz.square().sum_dims(&[1, 2]).mean();
             let second =
                 z.clone().narrow(1, 2, h - 2) - z.clone().narrow(1, 1, h - 2).mul_scalar(2.0) + z.narrow(1, 0, h - 2);
@@ -283,10 +295,10 @@ impl Td3 {
         let dev = &self.device;
         let tok = tensor2(token.to_vec(), [1, self.dims.token], dev);
         let st = tensor2(state.to_vec(), [1, self.dims.state], dev);
-        let z: Vec<f32> = reference.iter().zip(residual).map(|(a, b)| a + b).collect();
-        let action = self.executed(tensor3(z, [1, h, w], dev));
-        let q1 = critics.q1.forward(tok.clone(), st.clone(), action.clone());
-        let q2 = critics.q2.forward(tok, st, action);
+        let action =
+            self.critic_action(tensor3(reference.to_vec(), [1, h, w], dev), tensor3(residual.to_vec(), [1, h, w], dev));
+        let q1 = self.value(critics.q1.forward(tok.clone(), st.clone(), action.clone()));
+        let q2 = self.value(critics.q2.forward(tok, st, action));
         Ok((scalar(q1.reshape([1]))?, scalar(q2.reshape([1]))?))
     }
 }
@@ -410,6 +422,27 @@ mod tests {
         let dz = space.residual(&space.bound_output(&pre));
         assert!(dz[dim] > 0.02, "actor residual on the rewarded dim: {}", dz[dim]);
         assert!(residual_norm_sq(&dz).is_finite());
+    }
+
+    /// The serving side's critic copy maps its output into the reachable returns as the learner does.
+    #[test]
+    fn the_critic_snapshot_gives_the_learner_s_value() {
+        use crate::rl::snapshot::ActorSnapshot;
+        let (rl, space, dims) = small();
+        let (h, c, w) = (6, 4, 32);
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let (token, state, reference, residual) = (draw(8), draw(54), draw(h * w), draw(h * w));
+        let td3 = Td3::new(space, dims, &rl, 4, &Device::flex());
+        let (want, _) = td3.critic_values(&token, &state, &reference, &residual).unwrap();
+        assert!((-1.0..=0.0).contains(&want), "Q {want} outside the reachable returns");
+        let range = ValueRange::of_rewards(rl.failure_reward);
+        let snapshot = ActorSnapshot::from_critic(&td3.critics().unwrap().q1, range, 1).unwrap();
+        let got = snapshot.value(&token, &state, &reference[..c * w], &residual[..c * w]).unwrap().unwrap();
+        assert!((f64::from(got) - want).abs() < 1e-5, "snapshot {got} vs learner {want}");
+        // An actor's copy has no value.
+        let actor = ActorSnapshot::from_actor(td3.actor().unwrap(), 1).unwrap();
+        assert!(actor.value(&token, &state, &reference[..c * w], &residual[..c * w]).is_none());
     }
 
     #[test]

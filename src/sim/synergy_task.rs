@@ -40,7 +40,7 @@ const CLOSE_START_S: f64 = 0.2;
 const CLOSE_S: f64 = 1.6;
 
 /// The two tasks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum SynergyTaskKind {
     /// Bimanual carry-and-transfer: both hands close on the object; full residual mask.
