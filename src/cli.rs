@@ -1203,9 +1203,9 @@ fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::R
             p.wall_s
         )
     })?;
-    write_rl_report(&report, out)?;
+    let report_json = write_rl_report(&report, out)?;
     if *json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        println!("{report_json}");
     } else {
         print_rl_summary(&report);
     }
@@ -1213,15 +1213,19 @@ fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -> anyhow::R
 }
 
 /// `<out>/<task>_<variant>.csv` and `.json`, and the task's plot over every variant in `out`.
+/// Returns the JSON.
 #[cfg(feature = "codec")]
-fn write_rl_report(report: &crate::experiment::residual_rl::RlExperimentReport, out: &Path) -> anyhow::Result<()> {
+fn write_rl_report(report: &crate::experiment::residual_rl::RlExperimentReport, out: &Path) -> anyhow::Result<String> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let stem = out.join(format!("{}_{}", report.task.name(), format!("{:?}", report.variant).to_lowercase()));
-    std::fs::write(stem.with_extension("csv"), crate::experiment::residual_rl::curve_csv(report))?;
-    std::fs::write(stem.with_extension("json"), serde_json::to_string_pretty(report)?)?;
+    let json = serde_json::to_string_pretty(report)?;
+    for (ext, text) in [("csv", crate::experiment::residual_rl::curve_csv(report)), ("json", json.clone())] {
+        let path = stem.with_extension(ext);
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+    }
     let plot = crate::experiment::residual_rl::plot_task(out, report.task)?;
     eprintln!("rl: wrote {}.csv/.json and {}", stem.display(), plot.display());
-    Ok(())
+    Ok(json)
 }
 
 #[cfg(feature = "codec")]

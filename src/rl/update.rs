@@ -162,11 +162,6 @@ impl Td3 {
         arm * self.arm_mask.clone() + hand * self.hand_mask.clone()
     }
 
-    /// A critic's chunk input: the executed frames of z_ref + dz.
-    fn critic_action(&self, reference: Tensor<3>, residual: Tensor<3>) -> Tensor<2> {
-        self.executed(reference + residual)
-    }
-
     /// The executed frames of a `[b, H, width]` chunk as `[b, C * width]`.
     fn executed(&self, chunk: Tensor<3>) -> Tensor<2> {
         let b = chunk.dims()[0];
@@ -220,7 +215,7 @@ impl Td3 {
         } else {
             Tensor::zeros([b, h, w], dev)
         };
-        let next_action = self.critic_action(next_reference, next_dz);
+        let next_action = self.executed(next_reference + next_dz);
         let q1n = self.value(target_critics.q1.forward(next_token.clone(), next_state.clone(), next_action.clone()));
         let q2n = self.value(target_critics.q2.forward(next_token, next_state, next_action));
         let not_done = tensor2(batch.done.iter().map(|d| 1.0 - d).collect(), [b, 1], dev);
@@ -228,7 +223,7 @@ impl Td3 {
         let y = (reward + not_done * q1n.min_pair(q2n).mul_scalar(self.discount)).detach();
 
         let critics = self.critics.take().ok_or(UpdateError::Lost)?;
-        let action = self.critic_action(reference.clone(), t3(&batch.residual));
+        let action = self.executed(reference.clone() + t3(&batch.residual));
         let q1 = self.value(critics.q1.forward(token.clone(), state.clone(), action.clone()));
         let q2 = self.value(critics.q2.forward(token.clone(), state.clone(), action));
         let critic_loss = (q1.clone() - y.clone()).square().mean() + (q2 - y).square().mean();
@@ -242,8 +237,8 @@ impl Td3 {
             let keep = tensor2(batch.keep_reference.clone(), [b, 1], dev);
             let pre = actor.forward(token.clone(), state.clone(), self.executed(reference.clone()) * keep);
             let dz = self.residual(pre);
-            let z = reference.clone() + dz.clone();
-            let q = self.value(critics.q1.forward(token, state, self.critic_action(reference, dz.clone())));
+            let z = reference + dz.clone();
+            let q = self.value(critics.q1.forward(token, state, self.executed(z.clone())));
             let residual_penalty = dz.square().sum_dims(&[1, 2]).mean();
             let second =
                 z.clone().narrow(1, 2, h - 2) - z.clone().narrow(1, 1, h - 2).mul_scalar(2.0) + z.narrow(1, 0, h - 2);
@@ -295,8 +290,8 @@ impl Td3 {
         let dev = &self.device;
         let tok = tensor2(token.to_vec(), [1, self.dims.token], dev);
         let st = tensor2(state.to_vec(), [1, self.dims.state], dev);
-        let action =
-            self.critic_action(tensor3(reference.to_vec(), [1, h, w], dev), tensor3(residual.to_vec(), [1, h, w], dev));
+        let z: Vec<f32> = reference.iter().zip(residual).map(|(a, b)| a + b).collect();
+        let action = self.executed(tensor3(z, [1, h, w], dev));
         let q1 = self.value(critics.q1.forward(tok.clone(), st.clone(), action.clone()));
         let q2 = self.value(critics.q2.forward(tok, st, action));
         Ok((scalar(q1.reshape([1]))?, scalar(q2.reshape([1]))?))
