@@ -118,4 +118,6 @@ fn rl_section_parses_scopes_and_names_bad_fields() {
     assert!(err.contains("rl.reference_dropout") && err.contains("[0, 1)"), "{err}");
     let err = parse_toml::<SessionConfig>("[rl]\nfailure_reward = 0.0\n", path).unwrap_err().to_string();
     assert!(err.contains("rl.failure_reward") && err.contains("non-zero"), "{err}");
+    let err = parse_toml::<SessionConfig>("[rl]\nactor_adam_epsilon = 0.0\n", path).unwrap_err().to_string();
+    assert!(err.contains("rl.actor_adam_epsilon") && err.contains("> 0"), "{err}");
 }

@@ -333,6 +333,9 @@ pub struct RlConfig {
     /// Adam learning rates (no weight decay).
     pub actor_lr: f64,
     pub critic_lr: f64,
+    /// Adam's epsilon for the actor. Above the actor gradient's typical magnitude it turns
+    /// Adam's step from sign-like (full lr whatever the gradient) into one proportional to it.
+    pub actor_adam_epsilon: f64,
     /// Transitions per gradient step.
     pub batch_size: usize,
     /// Per-frame discount gamma; a chunk transition is discounted by gamma^C.
@@ -375,8 +378,13 @@ impl RlConfig {
     /// of at most beta_q x 1 = 0.5. At beta_dz 3.0 (or 0.3) the evaluated residual stayed at 2%
     /// (11%) of the bound and success at the reference's (bench/rl_experiment/README.md). Every
     /// other constant stays the paper's, the smoothness penalty and the bound b^c included.
+    ///
+    /// The actor's Adam epsilon is 1e-4, not 1e-8. At 1e-8 Adam steps by about lr in every
+    /// weight however small and noisy its gradient; at 1e-4 gradients below it take smaller
+    /// steps. Over 3 seeds x 3000 transitions the end success rose from 0.77 to 0.87 on Rotate and
+    /// from 0.92 to 0.97 on Transfer (bench/rl_experiment/README.md).
     pub fn sim_scale(&self) -> RlConfig {
-        RlConfig { hidden_dim: 64, rl_token_dim: 32, beta_residual: 0.0, ..self.clone() }
+        RlConfig { hidden_dim: 64, rl_token_dim: 32, beta_residual: 0.0, actor_adam_epsilon: 1e-4, ..self.clone() }
     }
 }
 
@@ -392,6 +400,7 @@ impl Default for RlConfig {
             beta_smooth: 0.5,
             actor_lr: 1e-4,
             critic_lr: 5e-5,
+            actor_adam_epsilon: 1e-8,
             batch_size: 128,
             gamma: 0.99,
             polyak: 5e-3,
@@ -426,6 +435,7 @@ impl RlConfig {
         }
         ensure(positive(self.actor_lr), file, "rl.actor_lr", "must be > 0")?;
         ensure(positive(self.critic_lr), file, "rl.critic_lr", "must be > 0")?;
+        ensure(positive(self.actor_adam_epsilon), file, "rl.actor_adam_epsilon", "must be > 0")?;
         ensure(self.batch_size >= 1, file, "rl.batch_size", "must be >= 1")?;
         ensure(self.gamma > 0.0 && self.gamma <= 1.0, file, "rl.gamma", "must be in (0, 1]")?;
         ensure(self.polyak > 0.0 && self.polyak <= 1.0, file, "rl.polyak", "must be in (0, 1]")?;

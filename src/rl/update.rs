@@ -106,7 +106,7 @@ impl Td3 {
             tensor3(m, [1, 1, w], &device)
         };
         let bounds: Vec<f32> = (0..c * w).map(|k| space.bound(k % w)).collect();
-        let adam = AdamConfig::new().with_epsilon(1e-8);
+        let adam = |epsilon: f64| AdamConfig::new().with_epsilon(epsilon as f32);
         Td3 {
             accumulate_t: tensor2(acc, [c, h], &device),
             arm_mask: role_mask(DimRole::Arm),
@@ -116,8 +116,9 @@ impl Td3 {
             target_critics: Some(critics.clone().no_grad()),
             actor: Some(actor),
             critics: Some(critics),
-            actor_optim: adam.init(),
-            critic_optim: adam.init(),
+            actor_optim: adam(rl.actor_adam_epsilon).init(),
+            // PyTorch's default, as in bench/pytorch_rl.py; only the actor's is tuned.
+            critic_optim: adam(1e-8).init(),
             discount: rl.chunk_discount(c),
             rl: rl.clone(),
             space,

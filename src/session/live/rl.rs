@@ -149,14 +149,16 @@ impl LiveRl {
 
     /// What the RL panel shows now.
     pub fn view(&mut self) -> RlView {
-        if let Some(a) = self.stack.source.with(|s| s.take_alarm()) {
+        // One short lock per frame: the control loop shares this source.
+        let (source_alarm, joint, critic_values) = self.stack.source.with(|s| {
+            let alarm = s.take_alarm();
+            let serving = s.serving();
+            (alarm, serving.phase() == Phase::Joint, serving.episode_values().to_vec())
+        });
+        if let Some(a) = source_alarm {
             self.alarm = Some(a);
         }
         let status = self.stack.learner.status();
-        let (joint, critic_values) = self.stack.source.with(|s| {
-            let serving = s.serving();
-            (serving.phase() == Phase::Joint, serving.episode_values().to_vec())
-        });
         let phase = if self.evaluation.is_some() {
             RlPhase::Evaluating
         } else if joint {
