@@ -333,8 +333,8 @@ pub struct RlConfig {
     /// Adam learning rates (no weight decay).
     pub actor_lr: f64,
     pub critic_lr: f64,
-    /// Adam's epsilon for the actor. Above the actor gradient's typical magnitude it turns
-    /// Adam's step from sign-like (full lr whatever the gradient) into one proportional to it.
+    /// Adam's epsilon for the actor: weights whose gradient is well above it step by about the
+    /// learning rate, those below it by proportionally less.
     pub actor_adam_epsilon: f64,
     /// Transitions per gradient step.
     pub batch_size: usize,
