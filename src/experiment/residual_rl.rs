@@ -199,23 +199,19 @@ impl RlExperimentReport {
         }
     }
 
+    /// What must agree for two reports to be seeds of one comparison.
+    fn comparison(&self) -> (SynergyTaskKind, ResidualVariant, &str, usize, usize, usize) {
+        (self.task, self.variant, &self.codec_id, self.transitions, self.hidden_dim, self.rl_token_dim)
+    }
+
     /// One report of the seeds of `parts`, runs of the same comparison (task, variant, codec,
     /// budget and net sizes) split over processes or machines with `--first-seed`.
     pub fn merge(parts: Vec<RlExperimentReport>) -> anyhow::Result<RlExperimentReport> {
         let mut parts = parts.into_iter();
         let mut merged = parts.next().context("no reports to merge")?;
         for part in parts {
-            let same = (part.task, part.variant, &part.codec_id, part.transitions, part.hidden_dim, part.rl_token_dim)
-                == (
-                    merged.task,
-                    merged.variant,
-                    &merged.codec_id,
-                    merged.transitions,
-                    merged.hidden_dim,
-                    merged.rl_token_dim,
-                );
             anyhow::ensure!(
-                same,
+                part.comparison() == merged.comparison(),
                 "cannot merge {} {:?} ({} transitions, codec {}) into {} {:?} ({} transitions, codec {})",
                 part.task.name(),
                 part.variant,

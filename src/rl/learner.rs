@@ -11,7 +11,6 @@
 
 use super::replay::{Episode, ReplayBuffer, ReplayError};
 use super::snapshot::ActorSnapshot;
-use super::td3::ValueRange;
 use super::update::{Batch, StepLosses, Td3};
 use crate::config::RlConfig;
 use crate::devices::slot::LatestSlot;
@@ -329,7 +328,7 @@ impl Worker {
             }
             self.critic.put(Arc::new(ActorSnapshot::from_critic(
                 &self.td3.critics()?.q1,
-                ValueRange::of_rewards(self.rl.failure_reward),
+                self.td3.value_range(),
                 self.updates,
             )?));
             if joint {

@@ -74,6 +74,8 @@ pub struct Td3 {
     actor_optim: burn::optim::ModuleOptimizer,
     critic_optim: burn::optim::ModuleOptimizer,
     rl: RlConfig,
+    /// The critics' values lie in this range (from `rl.failure_reward`).
+    value_range: ValueRange,
     discount: f64,
     device: Device,
     /// `[C, H]`: frame j's increment counts towards frame i while j <= min(i, C - 1).
@@ -120,11 +122,17 @@ impl Td3 {
             // PyTorch's default, as in bench/pytorch_rl.py; only the actor's is tuned.
             critic_optim: adam(1e-8).init(),
             discount: rl.chunk_discount(c),
+            value_range: ValueRange::of_rewards(rl.failure_reward),
             rl: rl.clone(),
             space,
             dims,
             device,
         }
+    }
+
+    /// The range the critics' values are mapped into (serving copies map theirs the same way).
+    pub fn value_range(&self) -> ValueRange {
+        self.value_range
     }
 
     pub fn space(&self) -> &ResidualSpace {
@@ -142,7 +150,7 @@ impl Td3 {
 
     /// A critic head's output as a value (the tensor form of [`ValueRange::value`]).
     fn value(&self, head: Tensor<2>) -> Tensor<2> {
-        let range = ValueRange::of_rewards(self.rl.failure_reward);
+        let range = self.value_range;
         burn::tensor::activation::sigmoid(head).mul_scalar(range.high - range.low).add_scalar(range.low)
     }
 
@@ -432,8 +440,7 @@ mod tests {
         let td3 = Td3::new(space, dims, &rl, 4, &Device::flex());
         let (want, _) = td3.critic_values(&token, &state, &reference, &residual).unwrap();
         assert!((-1.0..=0.0).contains(&want), "Q {want} outside the reachable returns");
-        let range = ValueRange::of_rewards(rl.failure_reward);
-        let snapshot = ActorSnapshot::from_critic(&td3.critics().unwrap().q1, range, 1).unwrap();
+        let snapshot = ActorSnapshot::from_critic(&td3.critics().unwrap().q1, td3.value_range(), 1).unwrap();
         let got = snapshot.value(&token, &state, &reference[..c * w], &residual[..c * w]).unwrap().unwrap();
         assert!((f64::from(got) - want).abs() < 1e-5, "snapshot {got} vs learner {want}");
         // An actor's copy has no value.
