@@ -138,9 +138,31 @@ pub trait SoftUpdate: Sized {
 }
 
 fn lerp<const D: usize>(target: Param<Tensor<D>>, online: &Param<Tensor<D>>, tau: f64) -> Param<Tensor<D>> {
-    let online = online.val().detach();
+    let online = online.val().inner().into_data();
+    let (keep, take) = ((1.0 - tau) as f32, tau as f32);
     // `map` keeps the target's id and its no-grad state (the result is not a graph leaf).
-    target.map(|t| (t.detach().mul_scalar(1.0 - tau) + online.mul_scalar(tau)).detach())
+    target.map(|t| {
+        let t = t.inner();
+        let device = t.device();
+        let mut values = t.into_data();
+        // One pass over the values, with the arithmetic of the tensor form below (which makes a
+        // new buffer per term).
+        let fused = match (values.as_mut_slice::<f32>(), online.as_slice::<f32>()) {
+            (Ok(values), Ok(online)) if values.len() == online.len() => {
+                for (t, o) in values.iter_mut().zip(online) {
+                    *t = *t * keep + *o * take;
+                }
+                true
+            }
+            _ => false,
+        };
+        let t = Tensor::from_data(values, &device);
+        if fused {
+            Tensor::from_inner(t)
+        } else {
+            Tensor::from_inner(t.mul_scalar(1.0 - tau) + Tensor::from_data(online.clone(), &device).mul_scalar(tau))
+        }
+    })
 }
 
 impl SoftUpdate for Dense {

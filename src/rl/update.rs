@@ -7,13 +7,14 @@
 //! The residual rules (eq. actor, accumulate, task-residual-mask) are the ones of
 //! [`super::residual::ResidualSpace`], written as tensor ops so gradients reach the actor.
 
+use super::adam::FusedAdam;
 use super::nets::{ChunkActor, NetDims, SoftUpdate, TwinCritic};
 use super::residual::{DimRole, ResidualSpace};
 use super::td3::ValueRange;
 use crate::codec::model::{tensor2, tensor3};
 use crate::config::RlConfig;
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 
 /// A training batch, row-major, `b` transitions. Chunks are `b x H x width`.
@@ -71,8 +72,8 @@ pub struct Td3 {
     critics: Option<TwinCritic>,
     target_actor: Option<ChunkActor>,
     target_critics: Option<TwinCritic>,
-    actor_optim: burn::optim::ModuleOptimizer,
-    critic_optim: burn::optim::ModuleOptimizer,
+    actor_optim: FusedAdam,
+    critic_optim: FusedAdam,
     rl: RlConfig,
     /// The critics' values lie in this range (from `rl.failure_reward`).
     value_range: ValueRange,
@@ -108,7 +109,6 @@ impl Td3 {
             tensor3(m, [1, 1, w], &device)
         };
         let bounds: Vec<f32> = (0..c * w).map(|k| space.bound(k % w)).collect();
-        let adam = |epsilon: f64| AdamConfig::new().with_epsilon(epsilon as f32);
         Td3 {
             accumulate_t: tensor2(acc, [c, h], &device),
             arm_mask: role_mask(DimRole::Arm),
@@ -118,9 +118,9 @@ impl Td3 {
             target_critics: Some(critics.clone().no_grad()),
             actor: Some(actor),
             critics: Some(critics),
-            actor_optim: adam(rl.actor_adam_epsilon).init(),
+            actor_optim: FusedAdam::new(rl.actor_adam_epsilon),
             // PyTorch's default, as in bench/pytorch_rl.py; only the actor's is tuned.
-            critic_optim: adam(1e-8).init(),
+            critic_optim: FusedAdam::new(1e-8),
             discount: rl.chunk_discount(c),
             value_range: ValueRange::of_rewards(rl.failure_reward),
             rl: rl.clone(),
@@ -237,7 +237,7 @@ impl Td3 {
         let q2 = self.value(critics.q2.forward(token.clone(), state.clone(), action));
         let critic_loss = (q1.clone() - y.clone()).square().mean() + (q2 - y).square().mean();
         let grads = GradientsParams::from_grads(critic_loss.backward(), &critics);
-        let critics = self.critic_optim.step(self.rl.critic_lr, critics, grads);
+        let critics = self.critic_optim.step(self.rl.critic_lr, critics, grads).map_err(UpdateError::Backend)?;
         let mean_q = scalar(q1.mean())?;
         let critic = scalar(critic_loss)?;
 
@@ -247,7 +247,10 @@ impl Td3 {
             let pre = actor.forward(token.clone(), state.clone(), self.executed(reference.clone()) * keep);
             let dz = self.residual(pre);
             let z = reference + dz.clone();
-            let q = self.value(critics.q1.forward(token, state, self.executed(z.clone())));
+            // A constant copy of Q1: the actor loss needs gradients through Q1's input only, not
+            // for its weights (skipping those is a third of the backward pass through Q1).
+            let q1 = critics.q1.clone().no_grad();
+            let q = self.value(q1.forward(token, state, self.executed(z.clone())));
             let residual_penalty = dz.square().sum_dims(&[1, 2]).mean();
             let second =
                 z.clone().narrow(1, 2, h - 2) - z.clone().narrow(1, 1, h - 2).mul_scalar(2.0) + z.narrow(1, 0, h - 2);
@@ -257,7 +260,7 @@ impl Td3 {
                 + smooth_penalty.mul_scalar(self.rl.beta_smooth);
             let mut all = loss.backward();
             let grads = GradientsParams::from_module(&mut all, &actor);
-            let actor = self.actor_optim.step(self.rl.actor_lr, actor, grads);
+            let actor = self.actor_optim.step(self.rl.actor_lr, actor, grads).map_err(UpdateError::Backend)?;
             let value = scalar(loss)?;
             let target = self.target_actor.take().ok_or(UpdateError::Lost)?;
             self.target_actor = Some(target.soft_update(&actor, self.rl.polyak));
