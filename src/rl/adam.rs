@@ -110,9 +110,9 @@ mod tests {
     use burn::tensor::Device;
 
     fn params(critic: &Critic) -> Vec<f32> {
-        let mut out = critic.trunk.token.weight.val().into_data().into_vec::<f32>().unwrap();
-        out.extend(critic.trunk.norm1.gamma.val().into_data().into_vec::<f32>().unwrap());
-        out.extend(critic.head.bias.val().into_data().into_vec::<f32>().unwrap());
+        let mut out = critic.trunk.token.weight.val().into_data().try_into_vec::<f32>().unwrap();
+        out.extend(critic.trunk.norm1.gamma.val().into_data().try_into_vec::<f32>().unwrap());
+        out.extend(critic.head.bias.val().into_data().try_into_vec::<f32>().unwrap());
         out
     }
 
