@@ -82,24 +82,36 @@ impl ModuleMapper for StepMapper<'_> {
             return Param::from_mapped_value(id, tensor, mapper);
         };
         let require_grad = tensor.is_require_grad();
-        let inner = tensor.inner();
-        let device = inner.device();
-        let mut values: TensorData = inner.into_data();
         let grad = grad.into_data();
-        let dtypes = (values.dtype(), grad.dtype());
-        let result = match (values.as_mut_slice::<f32>(), grad.as_slice::<f32>()) {
-            (Ok(values), Ok(grad)) => self.adam.update(id, values, grad, self.lr),
-            _ => Err(format!("a parameter of {:?} with a gradient of {:?}: this Adam is f32 only", dtypes.0, dtypes.1)),
-        };
+        let (mut updated, result) = edit_values(tensor, |values| match grad.as_slice::<f32>() {
+            Ok(grad) => self.adam.update(id, values, grad, self.lr),
+            Err(_) => Err(format!("a gradient of {:?}: this Adam is f32 only", grad.dtype())),
+        });
         if let Err(error) = result {
             self.error.get_or_insert(error);
         }
-        let mut updated = Tensor::from_inner(Tensor::from_data(values, &device));
         if require_grad {
             updated = updated.require_grad();
         }
         Param::from_mapped_value(id, updated, mapper)
     }
+}
+
+/// `tensor`'s values edited in place on the host, as an untracked tensor on its device. When the
+/// values are not f32 or `edit` fails, they are left as they were and the error is returned beside.
+pub fn edit_values<const D: usize>(
+    tensor: Tensor<D>,
+    edit: impl FnOnce(&mut [f32]) -> Result<(), String>,
+) -> (Tensor<D>, Result<(), String>) {
+    let inner = tensor.inner();
+    let device = inner.device();
+    let mut values: TensorData = inner.into_data();
+    let dtype = values.dtype();
+    let result = match values.as_mut_slice::<f32>() {
+        Ok(values) => edit(values),
+        Err(_) => Err(format!("a parameter of {dtype:?}: only f32 is edited in place")),
+    };
+    (Tensor::from_inner(Tensor::from_data(values, &device)), result)
 }
 
 #[cfg(test)]

@@ -8,6 +8,7 @@
 //! (Table model_zoo (d): 1.21 M, 1.01 M each, 3.23 M in all), which is how the chunk input is
 //! known to be the C executed frames rather than all H.
 
+use super::adam::edit_values;
 use crate::codec::init::Init;
 use crate::codec::model::{Dense, Norm, tensor1, tensor2};
 use burn::module::{Module, Param};
@@ -142,25 +143,23 @@ fn lerp<const D: usize>(target: Param<Tensor<D>>, online: &Param<Tensor<D>>, tau
     let (keep, take) = ((1.0 - tau) as f32, tau as f32);
     // `map` keeps the target's id and its no-grad state (the result is not a graph leaf).
     target.map(|t| {
-        let t = t.inner();
-        let device = t.device();
-        let mut values = t.into_data();
         // One pass over the values, with the arithmetic of the tensor form below (which makes a
         // new buffer per term).
-        let fused = match (values.as_mut_slice::<f32>(), online.as_slice::<f32>()) {
-            (Ok(values), Ok(online)) if values.len() == online.len() => {
+        let (t, fused) = edit_values(t, |values| match online.as_slice::<f32>() {
+            Ok(online) if online.len() == values.len() => {
                 for (t, o) in values.iter_mut().zip(online) {
                     *t = *t * keep + *o * take;
                 }
-                true
+                Ok(())
             }
-            _ => false,
-        };
-        let t = Tensor::from_data(values, &device);
-        if fused {
-            Tensor::from_inner(t)
-        } else {
-            Tensor::from_inner(t.mul_scalar(1.0 - tau) + Tensor::from_data(online.clone(), &device).mul_scalar(tau))
+            _ => Err("online values differ".into()),
+        });
+        match fused {
+            Ok(()) => t,
+            Err(_) => {
+                let device = t.device();
+                t.mul_scalar(1.0 - tau) + Tensor::from_data(online.clone(), &device).mul_scalar(tau)
+            }
         }
     })
 }
