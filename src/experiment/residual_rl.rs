@@ -624,7 +624,7 @@ pub fn curve_csv(report: &RlExperimentReport) -> String {
 }
 
 /// The codec of the sim tasks: the paper's architecture and loss at the CI size of
-/// `tests/codec_training.rs` (d 64, 2 layers, 600 steps at batch 64), trained once on the simulated
+/// `tests/learning/codec_training.rs` (d 64, 2 layers, 600 steps at batch 64), trained once on the simulated
 /// operator's demonstrations and cached in `dir`.
 pub fn ensure_sim_codec(dir: &Path, session: &SessionConfig) -> anyhow::Result<()> {
     if dir.join(crate::codec::card::CARD_FILE).exists() {

@@ -30,3 +30,35 @@ pub fn run(scenario: &str) -> (RunSummary, Collected) {
 
 #[cfg(feature = "codec")]
 pub mod rl;
+
+/// The Python interpreter that has the conformance peers (the official readers and reference
+/// clients of `.ci/python-peers.txt`), when `DEXLOOP_PY_CONFORMANCE=1`; `DEXLOOP_PYTHON` names
+/// it (default `python3`). Without the flag the check is skipped and says so, naming `check`.
+pub fn python_peers(check: &str) -> Option<String> {
+    if std::env::var("DEXLOOP_PY_CONFORMANCE").as_deref() == Ok("1") {
+        return Some(std::env::var("DEXLOOP_PYTHON").unwrap_or_else(|_| "python3".into()));
+    }
+    skipped(check, "DEXLOOP_PY_CONFORMANCE=1 DEXLOOP_PYTHON=<python>, from `source .ci/python-peers.sh`");
+    None
+}
+
+/// The Python interpreter with `lerobot` (`DEXLOOP_LEROBOT_PYTHON`), or a skip naming `check`.
+pub fn lerobot_python(check: &str) -> Option<String> {
+    match std::env::var("DEXLOOP_LEROBOT_PYTHON") {
+        Ok(python) if !python.is_empty() => Some(python),
+        _ => {
+            skipped(check, "DEXLOOP_LEROBOT_PYTHON=<python with lerobot>, from `source .ci/python-peers.sh`");
+            None
+        }
+    }
+}
+
+/// Says on the terminal which check did not run and what it needs. Written to stderr directly:
+/// libtest swallows `println!` and `eprintln!` of a passing test, and a skip must show. Under
+/// `DEXLOOP_REQUIRE_ALL_CHECKS=1` (`.ci/run`) a skip is a failure instead.
+pub fn skipped(check: &str, needs: &str) {
+    use std::io::Write;
+    let message = format!("check skipped: {check} (needs {needs}; `.ci/run` sets up every peer)");
+    assert!(std::env::var("DEXLOOP_REQUIRE_ALL_CHECKS").as_deref() != Ok("1"), "{message}");
+    let _ = writeln!(std::io::stderr(), "{message}");
+}

@@ -3,7 +3,7 @@
 
 Usage: check_lerobot.py pyarrow|lerobot DATASET_DIR EXPECT_JSON
 
-EXPECT_JSON is written by tests/lerobot_export.rs from the MCAP files: per episode its frame
+EXPECT_JSON is written by tests/station/lerobot_export.rs from the MCAP files: per episode its frame
 count, first and last live-operator action, first and last log time; the cameras and their size.
 
 - `pyarrow`: the files LeRobot 0.4.x reads (meta/info.json, meta/tasks.parquet with its pandas

@@ -1,4 +1,4 @@
-"""Reference power-law noise from the `colorednoise` package for tests/rl_noise_conformance.rs.
+"""Reference power-law noise from the `colorednoise` package for tests/learning/rl_noise_conformance.rs.
 
 Prints JSON: `series` (COUNT series of LENGTH samples, exponent 2) and `chunk_variance`, the
 sample variance of many chunk-length (25) Brownian series.

@@ -1,7 +1,7 @@
 //! Scenario tests of the foundation: dropouts in teleop, policy faults, robot faults and e-stops.
 //! Each must give a hold plus an alarm, and control must resume without a jump.
 
-mod common;
+use crate::common;
 use common::run;
 
 use dexloop::control::{AlarmSource, EventKind, Frame, Mode};

@@ -46,15 +46,13 @@ fn session_lifecycle_index_resume_and_replay() {
     assert!(!session_dir.join("0002.mcap").exists() && !session_dir.join("0003.mcap").exists());
 
     // The official reader validates every file and the per-topic counts.
-    if std::env::var("DEXLOOP_PY_CONFORMANCE").as_deref() == Ok("1") {
-        let status = std::process::Command::new("python3")
+    if let Some(python) = crate::common::python_peers("the recorded session read by the official mcap reader") {
+        let status = std::process::Command::new(python)
             .arg(root().join("tests/conformance/check_mcap.py"))
             .arg(&session_dir)
             .status()
             .unwrap();
         assert!(status.success(), "official mcap reader rejected the session");
-    } else {
-        eprintln!("skipped the python mcap check (set DEXLOOP_PY_CONFORMANCE=1)");
     }
 
     // Record-then-replay: the demonstration, replayed through the core, executes the same commands.

@@ -69,12 +69,11 @@ fn official_python_reader_accepts_our_files() {
     std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).expect("write");
     recover(&cut).expect("recover");
 
-    if std::env::var("DEXLOOP_PY_CONFORMANCE").ok().as_deref() != Some("1") {
-        println!("skipped: set DEXLOOP_PY_CONFORMANCE=1 (and pip install mcap) to validate with the official reader");
+    let Some(python) = crate::common::python_peers("MCAP files read by the official mcap reader") else {
         return;
-    }
+    };
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/conformance/check_mcap.py");
-    let out = Command::new("python3").arg(&script).arg(dir.path()).output().expect("run python3");
+    let out = Command::new(python).arg(&script).arg(dir.path()).output().expect("run python3");
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     println!("{stdout}{stderr}");

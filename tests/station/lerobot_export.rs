@@ -4,7 +4,7 @@
 //! and with DEXLOOP_LEROBOT_PYTHON=<python with lerobot 0.4.4> loaded by `LeRobotDataset`.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
+use crate::common;
 
 use dexloop::dataset::lerobot::{ExportOptions, ImageStorage, LATENT_KEY, export_lerobot, ffmpeg_available};
 use dexloop::record::{EpisodeKind, Outcome, SessionIndex, read_frames};
@@ -63,20 +63,21 @@ fn expectations(session_dir: &Path, storage: ImageStorage) -> serde_json::Value 
     })
 }
 
-fn read_data(out: &Path) -> Vec<arrow::array::RecordBatch> {
+fn read_data(out: &Path) -> Vec<arrow_array::RecordBatch> {
     let file = std::fs::File::open(out.join("data/chunk-000/file-000.parquet")).unwrap();
     ParquetRecordBatchReaderBuilder::try_new(file).unwrap().build().unwrap().map(|b| b.unwrap()).collect()
 }
 
-fn f32_rows(batch: &arrow::array::RecordBatch, column: &str) -> Vec<Vec<f32>> {
-    use arrow::array::{Array, AsArray};
+fn f32_rows(batch: &arrow_array::RecordBatch, column: &str) -> Vec<Vec<f32>> {
+    use arrow_array::Array;
+    use arrow_array::cast::AsArray;
     let list = batch.column_by_name(column).unwrap().as_fixed_size_list();
-    (0..list.len()).map(|i| list.value(i).as_primitive::<arrow::datatypes::Float32Type>().values().to_vec()).collect()
+    (0..list.len()).map(|i| list.value(i).as_primitive::<arrow_array::types::Float32Type>().values().to_vec()).collect()
 }
 
-fn i64_col(batch: &arrow::array::RecordBatch, column: &str) -> Vec<i64> {
-    use arrow::array::AsArray;
-    batch.column_by_name(column).unwrap().as_primitive::<arrow::datatypes::Int64Type>().values().to_vec()
+fn i64_col(batch: &arrow_array::RecordBatch, column: &str) -> Vec<i64> {
+    use arrow_array::cast::AsArray;
+    batch.column_by_name(column).unwrap().as_primitive::<arrow_array::types::Int64Type>().values().to_vec()
 }
 
 /// Run the Python checks when the environment asks for them.
@@ -84,26 +85,20 @@ fn python_checks(out: &Path, expect: &serde_json::Value) {
     let expect_file = out.with_extension("expect.json");
     std::fs::write(&expect_file, serde_json::to_vec_pretty(expect).unwrap()).unwrap();
     let script = common::root().join("tests/conformance/check_lerobot.py");
-    if std::env::var("DEXLOOP_PY_CONFORMANCE").as_deref() == Ok("1") {
-        let status =
-            std::process::Command::new("python3").arg(&script).arg("pyarrow").arg(out).arg(&expect_file).status();
+    if let Some(python) = common::python_peers("the LeRobot export read by pyarrow") {
+        let status = std::process::Command::new(python).arg(&script).arg("pyarrow").arg(out).arg(&expect_file).status();
         assert!(status.unwrap().success(), "pyarrow rejected the export {}", out.display());
-    } else {
-        eprintln!("skipped the pyarrow check (set DEXLOOP_PY_CONFORMANCE=1)");
     }
-    match std::env::var("DEXLOOP_LEROBOT_PYTHON") {
-        Ok(python) if !python.is_empty() => {
-            let status = std::process::Command::new(python)
-                .arg(&script)
-                .arg("lerobot")
-                .arg(out)
-                .arg(&expect_file)
-                .env("HF_HUB_OFFLINE", "1")
-                .status()
-                .unwrap();
-            assert!(status.success(), "LeRobotDataset rejected the export {}", out.display());
-        }
-        _ => eprintln!("skipped the LeRobotDataset check (set DEXLOOP_LEROBOT_PYTHON to a python with lerobot)"),
+    if let Some(python) = common::lerobot_python("the LeRobot export loaded by LeRobotDataset") {
+        let status = std::process::Command::new(python)
+            .arg(&script)
+            .arg("lerobot")
+            .arg(out)
+            .arg(&expect_file)
+            .env("HF_HUB_OFFLINE", "1")
+            .status()
+            .unwrap();
+        assert!(status.success(), "LeRobotDataset rejected the export {}", out.display());
     }
 }
 
@@ -165,8 +160,8 @@ fn export_holds_the_operator_actions_timestamps_and_dagger_weights() {
     // alpha_new: the round-1 correction carries alpha_new of the sampling weight, the rest 1 - alpha_new.
     let (mut new_weight, mut prior_weight) = (0.0f64, 0.0f64);
     for b in &batches {
-        use arrow::array::AsArray;
-        let w = b.column_by_name("sample_weight").unwrap().as_primitive::<arrow::datatypes::Float32Type>();
+        use arrow_array::cast::AsArray;
+        let w = b.column_by_name("sample_weight").unwrap().as_primitive::<arrow_array::types::Float32Type>();
         let round = i64_col(b, "dagger_round");
         for (w, r) in w.values().iter().zip(round) {
             if r == 1 { new_weight += f64::from(*w) } else { prior_weight += f64::from(*w) }
@@ -193,7 +188,7 @@ fn image_fallback_and_round_filter() {
     assert!(info["video_path"].is_null());
     assert!(!out.join("videos").exists());
     let batches = read_data(&out);
-    use arrow::array::AsArray;
+    use arrow_array::cast::AsArray;
     let images = batches[0].column_by_name("observation.images.head").unwrap().as_struct();
     let bytes = images.column_by_name("bytes").unwrap().as_binary::<i32>();
     assert_eq!(&bytes.value(0)[..2], &[0xFF, 0xD8], "JPEG bytes");

@@ -7,7 +7,7 @@
 #![cfg(all(feature = "codec", feature = "gui"))]
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
+use crate::common;
 
 use common::rl::{shortened_session, sim_codec};
 use common::root;

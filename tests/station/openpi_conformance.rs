@@ -20,11 +20,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 fn enabled(test: &str) -> bool {
-    let on = std::env::var("DEXLOOP_PY_CONFORMANCE").is_ok_and(|v| v == "1");
-    if !on {
-        println!("{test}: skipped (set DEXLOOP_PY_CONFORMANCE=1 with openpi-client installed)");
-    }
-    on
+    crate::common::python_peers(&format!("{test} (openpi-client)")).is_some()
 }
 
 fn python() -> String {

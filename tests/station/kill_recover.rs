@@ -17,6 +17,7 @@ fn kill_point(k: u64) -> (u64, u64) {
 #[test]
 fn sigkill_then_recover_loses_at_most_the_last_second() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let python = crate::common::python_peers("the recovered files read by the official mcap reader");
     for k in 0..20u64 {
         let dir = tempfile::tempdir().unwrap();
         let mut child = Command::new(env!("CARGO_BIN_EXE_dexloop"))
@@ -58,8 +59,8 @@ fn sigkill_then_recover_loses_at_most_the_last_second() {
         let last = frames.last().map(|f| f.tick).unwrap_or(0);
         // The loop had produced at least `last_tick` frames; at most one second (30 frames) may be lost.
         assert!(last + 30 >= last_tick, "run {k}: recovered up to tick {last}, child had reached {last_tick}");
-        if std::env::var("DEXLOOP_PY_CONFORMANCE").as_deref() == Ok("1") {
-            let ok = Command::new("python3")
+        if let Some(python) = &python {
+            let ok = Command::new(python)
                 .arg(root.join("tests/conformance/check_mcap.py"))
                 .arg(dir.path().join("kill_long"))
                 .status()

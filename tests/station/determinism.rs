@@ -1,6 +1,6 @@
 //! The same scenario and seed give a byte-identical executed-command log, run after run.
 
-mod common;
+use crate::common;
 use dexloop::session::headless::run_headless;
 use std::path::Path;
 

@@ -2,7 +2,7 @@
 //! about C of them succeed on the simulated marker-holding task, run through the real websocket,
 //! control core and sim robot.
 
-mod common;
+use crate::common;
 use dexloop::control::Frame;
 use dexloop::policy::{ServeOptions, serve, sim_policy_for};
 use dexloop::sim::hold_task::{HoldTask, HoldTaskSpec};

@@ -289,6 +289,9 @@ fn calibration_flow_saves_and_rl_panel_shows_its_learner() {
 /// Snapshots of the main screen: idle, recording, rollback selection, blending, alarm.
 #[test]
 fn main_screen_snapshots() {
+    if !crate::wgpu_adapter("the console's snapshots, rendered by wgpu") {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let app = console(dir.path());
     let mut h = Harness::builder()

@@ -5,7 +5,7 @@
 #![cfg(feature = "codec")]
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
+use crate::common;
 
 use common::rl::{shortened_session, sim_codec};
 use dexloop::config::SessionConfig;
@@ -77,10 +77,11 @@ fn both_sim_tasks_meet_their_premises_through_the_sim_codec() {
     }
 }
 
-// Ignored in the debug `cargo test` (a debug TD3 step is ~4x slower); `.ci/run` runs it in release:
-// `cargo test --release --test rl_experiment -- --ignored` (`RL_TEST_TRANSITIONS` sets the budget).
+// Ignored in the README's test command, which a newcomer runs (three minutes of learner time);
+// `.ci/run` runs it: `cargo test --release --test learning -- --ignored` (`RL_TEST_TRANSITIONS` sets
+// the budget).
 #[test]
-#[ignore = "run in release by .ci/run: about 3 min of learner time on 2 cores"]
+#[ignore = "run by .ci/run: about 3 min of learner time on 2 cores"]
 fn the_latent_residual_improves_on_the_frozen_reference() {
     let started = Instant::now();
     let mut session = SessionConfig::default();

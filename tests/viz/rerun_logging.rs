@@ -4,7 +4,7 @@
 #![cfg(feature = "viz")]
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
+use crate::common;
 
 use dexloop::layout::Block;
 use dexloop::session::headless::run_headless_with;
@@ -19,13 +19,12 @@ fn rig() -> LoadedRig {
 
 /// Read the file back with rerun-sdk and compare rows per entity with `expect`.
 fn check_rrd(rrd: &Path, expect: &BTreeMap<String, u64>) {
-    if std::env::var("DEXLOOP_PY_CONFORMANCE").as_deref() != Ok("1") {
-        eprintln!("skipped the rerun-sdk read-back (set DEXLOOP_PY_CONFORMANCE=1)");
+    let Some(python) = common::python_peers("the .rrd read back by rerun-sdk") else {
         return;
-    }
+    };
     let expect_file = rrd.with_extension("expect.json");
     std::fs::write(&expect_file, serde_json::to_vec_pretty(expect).unwrap()).unwrap();
-    let status = std::process::Command::new("python3")
+    let status = std::process::Command::new(python)
         .arg(common::root().join("tests/conformance/check_rerun.py"))
         .arg(rrd)
         .arg(&expect_file)

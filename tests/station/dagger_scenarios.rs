@@ -1,7 +1,7 @@
 //! DAgger scenarios on the simulated rig: rollback, alignment, takeover blend, and the faults that
 //! can hit them. Each must give defined, safe behaviour and a clear event.
 
-mod common;
+use crate::common;
 use common::run;
 
 use dexloop::control::{AlarmSource, ControlEvent, EventKind, Frame, Mode};

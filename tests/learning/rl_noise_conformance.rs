@@ -24,12 +24,11 @@ fn brownian_hand_noise_matches_colorednoise() {
     let chunks = ours(8000, 25, 12);
     let our_var: f64 = chunks.iter().flatten().map(|v| v * v).sum::<f64>() / (8000.0 * 25.0);
 
-    if std::env::var("DEXLOOP_PY_CONFORMANCE").ok().as_deref() != Some("1") {
-        println!("skipped: set DEXLOOP_PY_CONFORMANCE=1 (and pip install colorednoise) to compare with colorednoise");
+    let Some(python) = crate::common::python_peers("the hand noise against colorednoise") else {
         return;
-    }
+    };
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/conformance/colorednoise_reference.py");
-    let out = Command::new("python3").arg(&script).arg("3").output().expect("run python3");
+    let out = Command::new(python).arg(&script).arg("3").output().expect("run python3");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let reference: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
     let series: Vec<Vec<f64>> = serde_json::from_value(reference["series"].clone()).expect("series");

@@ -3,7 +3,7 @@
 //! and a hang. Each gives a hold, an alarm and a recorded fault; nothing bad is executed; chunks
 //! flow again afterwards (the client reconnects after the dropped connection).
 
-mod common;
+use crate::common;
 use dexloop::control::{AlarmSource, EventKind};
 use dexloop::policy::{FaultPlan, InjectedFault, ScriptedSimPolicy, ServeOptions, serve};
 use std::net::SocketAddr;

@@ -1,0 +1,13 @@
+//! The learning side's integration tests in one binary (feature `codec`): the hand-action codec's
+//! files, model and training, and residual RL (the release learning run is the ignored test,
+//! `cargo test --release --test learning -- --ignored`).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+#[path = "../common/mod.rs"]
+mod common;
+
+mod codec_files;
+mod codec_model;
+mod codec_training;
+mod rl_experiment;
+mod rl_noise_conformance;
