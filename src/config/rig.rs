@@ -347,7 +347,14 @@ pub struct PolicyEndpointConfig {
     pub image_keys: Vec<(String, String)>,
     pub state_key: String,
     pub prompt_key: String,
+    /// Largest websocket frame and message accepted from the server (bytes). A header announcing
+    /// more ends the connection with a fault before anything is allocated for it.
+    pub max_message_bytes: usize,
 }
+
+/// Default websocket frame and message bound: three 224x224 RGB images are 0.45 MB, a chunk with
+/// its RL token a few KB; 16 MiB leaves room for larger cameras and stays far from exhausting memory.
+pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 16 << 20;
 
 impl Default for PolicyEndpointConfig {
     fn default() -> Self {
@@ -361,6 +368,7 @@ impl Default for PolicyEndpointConfig {
             ],
             state_key: "observation/state".into(),
             prompt_key: "prompt".into(),
+            max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
         }
     }
 }
@@ -466,6 +474,12 @@ impl Validate for RigConfig {
             file,
             "policy.url",
             "must start with ws:// or wss://",
+        )?;
+        ensure(
+            (64 << 10..=1 << 30).contains(&self.policy.max_message_bytes),
+            file,
+            "policy.max_message_bytes",
+            "must be between 65536 and 1073741824",
         )?;
         Ok(())
     }

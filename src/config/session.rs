@@ -76,11 +76,17 @@ impl Default for ChunkConfig {
 pub struct SafetyConfig {
     /// Largest change of any joint command in one control frame (rad); pi/18 in the paper.
     pub max_step_rad: f64,
+    /// `max_step_rad` above the method's rate limit is refused unless this names the override.
+    pub allow_max_step_above_rate_limit: bool,
 }
+
+/// The method's per-frame rate limit (rad): the default step bound and the largest one accepted
+/// without `safety.allow_max_step_above_rate_limit`.
+pub const RATE_LIMIT_RAD: f64 = std::f64::consts::PI / 18.0;
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        SafetyConfig { max_step_rad: std::f64::consts::PI / 18.0 }
+        SafetyConfig { max_step_rad: RATE_LIMIT_RAD, allow_max_step_above_rate_limit: false }
     }
 }
 
@@ -503,7 +509,14 @@ impl Validate for SessionConfig {
             "chunk.executed",
             "must be between 1 and chunk.horizon",
         )?;
-        ensure(positive(self.safety.max_step_rad), file, "safety.max_step_rad", "must be > 0")?;
+        let s = &self.safety;
+        ensure(positive(s.max_step_rad), file, "safety.max_step_rad", "must be > 0")?;
+        ensure(
+            s.max_step_rad <= RATE_LIMIT_RAD || s.allow_max_step_above_rate_limit,
+            file,
+            "safety.max_step_rad",
+            "must be <= 0.1745 (pi/18, the method's rate limit); set safety.allow_max_step_above_rate_limit = true to go above",
+        )?;
         ensure(positive(self.policy.chunk_timeout_s), file, "policy.chunk_timeout_s", "must be > 0")?;
         let d = &self.dagger;
         ensure(positive(d.rollback_window_s), file, "dagger.rollback_window_s", "must be > 0")?;

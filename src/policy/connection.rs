@@ -378,8 +378,10 @@ async fn connect(options: &ClientOptions) -> Result<Connection, String> {
     if let Some(key) = &endpoint.api_key {
         request.headers_mut().insert("Authorization", api_key_header(key)?);
     }
-    // openpi: no compression (tungstenite never negotiates it), no size limit.
-    let config = WebSocketConfig::default().max_message_size(None).max_frame_size(None);
+    // openpi: no compression (tungstenite never negotiates it). The size bound is ours: tungstenite
+    // checks a frame header against it before reserving the payload.
+    let limit = Some(endpoint.max_message_bytes);
+    let config = WebSocketConfig::default().max_message_size(limit).max_frame_size(limit);
     let (mut ws, _response) = open(request, config, endpoint.url.starts_with("wss://")).await?;
     let metadata = loop {
         match ws.next().await {

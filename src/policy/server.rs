@@ -35,6 +35,9 @@ pub struct ServeOptions {
     pub faults: FaultPlan,
     /// Bound on reading a connection's HTTP request and websocket handshake.
     pub handshake_timeout: Duration,
+    /// Largest websocket frame and message accepted from a client (bytes); a larger one ends that
+    /// connection before anything is allocated for it.
+    pub max_message_bytes: usize,
 }
 
 impl ServeOptions {
@@ -46,6 +49,7 @@ impl ServeOptions {
             api_key: None,
             faults: FaultPlan::none(),
             handshake_timeout: Duration::from_secs(5),
+            max_message_bytes: endpoint.max_message_bytes,
         }
     }
 }
@@ -284,7 +288,8 @@ async fn handle_connection(
             Err(reject)
         }
     };
-    let config = WebSocketConfig::default().max_message_size(None).max_frame_size(None);
+    let limit = Some(shared.options.max_message_bytes);
+    let config = WebSocketConfig::default().max_message_size(limit).max_frame_size(limit);
     let handshake = tokio_tungstenite::accept_hdr_async_with_config(stream, check_key, Some(config));
     let ws = match tokio::time::timeout_at(deadline, handshake).await {
         Ok(Ok(ws)) => ws,

@@ -76,6 +76,23 @@ fn errors_name_file_field_and_reason() {
     assert!(err.contains("dagger") && err.contains("blend"), "{err}");
 }
 
+#[test]
+fn a_step_bound_above_the_rate_limit_needs_the_named_override() {
+    let session_path = Path::new("session.toml");
+    let err = parse_toml::<SessionConfig>("[safety]\nmax_step_rad = 100.0\n", session_path).unwrap_err().to_string();
+    assert!(err.contains("safety.max_step_rad") && err.contains("pi/18"), "{err}");
+    let at_limit = parse_toml::<SessionConfig>("[safety]\nmax_step_rad = 0.17453292519943295\n", session_path);
+    assert!(at_limit.is_ok(), "{at_limit:?}");
+    let overridden = "[safety]\nmax_step_rad = 0.3\nallow_max_step_above_rate_limit = true\n";
+    assert_eq!(parse_toml::<SessionConfig>(overridden, session_path).unwrap().safety.max_step_rad, 0.3);
+}
+
+#[test]
+fn the_websocket_size_bound_is_checked() {
+    let e = rig_error(|t| format!("{t}\n[policy]\nmax_message_bytes = 10\n"));
+    assert!(e.contains("policy.max_message_bytes") && e.contains("between"), "{e}");
+}
+
 fn real_rig_error(edit: impl Fn(&str) -> String) -> String {
     let path = devices().join("example_real.toml");
     let text = edit(&std::fs::read_to_string(&path).unwrap());

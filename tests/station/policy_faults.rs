@@ -339,3 +339,95 @@ fn invalid_urls_are_rejected_at_start() {
     assert!(err.to_string().contains("ws://"), "{err}");
     let _ = JOINT_DIM;
 }
+
+/// A frame header announcing 2^43 bytes (8 TiB): the length field alone, no payload. A reader
+/// without a size bound reserves it and the process aborts.
+fn huge_frame_header(masked: bool) -> Vec<u8> {
+    let mut header = vec![0x82, if masked { 0xff } else { 0x7f }];
+    header.extend_from_slice(&(1u64 << 43).to_be_bytes());
+    if masked {
+        header.extend_from_slice(&[1, 2, 3, 4]);
+    }
+    header
+}
+
+/// Read an HTTP head (up to the blank line) from a raw stream.
+fn read_head(stream: &mut std::net::TcpStream) -> String {
+    let mut head = Vec::new();
+    let mut byte = [0u8; 1];
+    while !head.ends_with(b"\r\n\r\n") {
+        assert_eq!(stream.read(&mut byte).unwrap(), 1, "closed in the HTTP head: {}", String::from_utf8_lossy(&head));
+        head.push(byte[0]);
+    }
+    String::from_utf8(head).unwrap()
+}
+
+/// A hostile server: completes the websocket handshake, optionally sends real metadata and reads
+/// the first request, then announces a huge frame. Serves `connections` clients, then stops.
+fn hostile_server(after_metadata: bool, connections: usize) -> (String, std::thread::JoinHandle<()>) {
+    let listener = std::net::TcpListener::bind(loopback(0)).unwrap();
+    let url = format!("ws://{}/", listener.local_addr().unwrap());
+    let thread = std::thread::spawn(move || {
+        for _ in 0..connections {
+            let (mut stream, _) = listener.accept().unwrap();
+            stream.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+            let head = read_head(&mut stream);
+            let key = head
+                .lines()
+                .find_map(|l| l.strip_prefix("Sec-WebSocket-Key: ").or_else(|| l.strip_prefix("sec-websocket-key: ")))
+                .unwrap();
+            let accept = tokio_tungstenite::tungstenite::handshake::derive_accept_key(key.trim().as_bytes());
+            let response = format!(
+                "HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Accept: {accept}\r\n\r\n"
+            );
+            stream.write_all(response.as_bytes()).unwrap();
+            if after_metadata {
+                let metadata = ServerMetadata::default().encode();
+                let mut frame = vec![0x82, 0x7e];
+                frame.extend_from_slice(&(metadata.len() as u16).to_be_bytes());
+                frame.extend_from_slice(&metadata);
+                stream.write_all(&frame).unwrap();
+                // Take the whole request (0.45 MB of images) so the client is not stuck sending it.
+                let mut request = vec![0u8; 1 << 16];
+                assert!(stream.read(&mut request).unwrap() > 0, "no request from the client");
+                stream.set_read_timeout(Some(Duration::from_millis(100))).unwrap();
+                while let Ok(1..) = stream.read(&mut request) {}
+            }
+            let _ = stream.write_all(&huge_frame_header(false));
+            std::thread::sleep(Duration::from_millis(300));
+        }
+    });
+    (url, thread)
+}
+
+#[test]
+fn a_server_announcing_a_huge_frame_is_a_fault_not_an_abort() {
+    for after_metadata in [false, true] {
+        let (url, server) = hostile_server(after_metadata, 1);
+        let mut client = OpenpiClient::start(options_for(url), Box::new(ArmsOnlyDecoder)).unwrap();
+        let fault = fault_of(ask(&mut client, 1)).to_string();
+        assert!(fault.contains("too long"), "after metadata {after_metadata}: {fault}");
+        server.join().unwrap();
+        // The client thread lives on: with the server gone the next request is a plain fault.
+        let fault = fault_of(ask(&mut client, 2)).to_string();
+        assert!(!fault.contains("too long"), "{fault}");
+    }
+}
+
+#[test]
+fn a_client_announcing_a_huge_frame_leaves_serve_policy_serving() {
+    let server = start_server(0, FaultPlan::none());
+    let mut stream = std::net::TcpStream::connect(server.local_addr()).unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let upgrade = "GET / HTTP/1.1\r\nHost: localhost\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+                   Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n";
+    stream.write_all(upgrade.as_bytes()).unwrap();
+    assert!(read_head(&mut stream).starts_with("HTTP/1.1 101"));
+    stream.write_all(&huge_frame_header(true)).unwrap();
+    // The server ends that connection (metadata, maybe a close frame, then EOF) within the bound.
+    let mut rest = Vec::new();
+    stream.read_to_end(&mut rest).expect("the server neither closed nor answered");
+    // ... and goes on serving everyone else.
+    let mut client = client_for(&server);
+    assert_chunk(ask(&mut client, 1));
+}

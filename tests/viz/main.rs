@@ -1,4 +1,4 @@
-//! Live Rerun logging (feature `viz`, off by default: `cargo test --release --features viz --test viz`).
+//! Live Rerun logging (feature `viz`, on by default).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 #[path = "../common/mod.rs"]
