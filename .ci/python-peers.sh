@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The Python peers of the conformance checks, in venvs outside the clone. Each venv is built once
 # per lock file (its folder is named after the lock's hash, so a changed pin builds a new one) and
-# reused after; pip's wheel cache (~/.cache/pip) keeps the downloads.
+# reused after: the venvs are the cache (pip keeps no wheels here, so a new venv downloads again).
 #
 #   bash .ci/python-peers.sh install   # build what is missing (both venvs; lerobot takes ~4 min, 8 GB)
 #   bash .ci/python-peers.sh env       # print the exports the tests read
