@@ -1,7 +1,7 @@
 //! Conformance with openpi's reference implementation (python `openpi-client`):
 //! its client against our server, and our client against a server built on its msgpack_numpy.
 //! Runs only with `DEXLOOP_PY_CONFORMANCE=1` (CI sets it after `pip install openpi-client
-//! typing_extensions websockets`); `DEXLOOP_PYTHON` picks the interpreter (default `python3`).
+//! typing_extensions websockets`); `DEXLOOP_PYTHON` picks the interpreter (`common::python_peers`).
 //! Every wait on a subprocess is bounded.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -19,12 +19,9 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-fn enabled(test: &str) -> bool {
-    crate::common::python_peers(&format!("{test} (openpi-client)")).is_some()
-}
-
-fn python() -> String {
-    std::env::var("DEXLOOP_PYTHON").unwrap_or_else(|_| "python3".into())
+/// The interpreter with openpi-client, or None after saying the test was skipped.
+fn python(test: &str) -> Option<String> {
+    crate::common::python_peers(&format!("{test} (openpi-client)"))
 }
 
 fn script(name: &str) -> PathBuf {
@@ -63,16 +60,16 @@ fn wait_bounded(child: &mut Reaper, bound: Duration) -> (std::process::ExitStatu
 
 #[test]
 fn openpi_client_runs_an_episode_against_our_server() {
-    if !enabled("openpi_client_runs_an_episode_against_our_server") {
+    let Some(python) = python("openpi_client_runs_an_episode_against_our_server") else {
         return;
-    }
+    };
     let server = serve(
         "127.0.0.1:0".parse().unwrap(),
         Box::new(ScriptedSimPolicy::new("pick_cube", 1)),
         ServeOptions::default(),
     )
     .unwrap();
-    let child = Command::new(python())
+    let child = Command::new(python)
         .arg(script("openpi_client_against_dexloop.py"))
         .arg(server.port().to_string())
         .stdout(Stdio::piped())
@@ -89,8 +86,8 @@ fn openpi_client_runs_an_episode_against_our_server() {
 }
 
 /// Start the python server and read the port it printed.
-fn start_python_server(extra: &[&str]) -> (Reaper, u16) {
-    let child = Command::new(python())
+fn start_python_server(python: &str, extra: &[&str]) -> (Reaper, u16) {
+    let child = Command::new(python)
         .arg(script("openpi_style_server.py"))
         .arg("0")
         .args(extra)
@@ -137,8 +134,8 @@ fn ask(client: &mut OpenpiClient, id: u64, q0: &JointVector, prompt: &str) -> Ch
     reply
 }
 
-fn run_episode_against_python_server(extra: &[&str]) {
-    let (_child, port) = start_python_server(extra);
+fn run_episode_against_python_server(python: &str, extra: &[&str]) {
+    let (_child, port) = start_python_server(python, extra);
     // healthz from the python side, as our client's peers will see it.
     let mut tcp = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
     tcp.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
@@ -193,14 +190,14 @@ fn run_episode_against_python_server(extra: &[&str]) {
 
 #[test]
 fn our_client_runs_against_an_openpi_style_server() {
-    if enabled("our_client_runs_against_an_openpi_style_server") {
-        run_episode_against_python_server(&[]);
+    if let Some(python) = python("our_client_runs_against_an_openpi_style_server") {
+        run_episode_against_python_server(&python, &[]);
     }
 }
 
 #[test]
 fn our_client_infers_raw_actions_from_a_stock_empty_metadata_server() {
-    if enabled("our_client_infers_raw_actions_from_a_stock_empty_metadata_server") {
-        run_episode_against_python_server(&["--empty-metadata"]);
+    if let Some(python) = python("our_client_infers_raw_actions_from_a_stock_empty_metadata_server") {
+        run_episode_against_python_server(&python, &["--empty-metadata"]);
     }
 }
