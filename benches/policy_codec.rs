@@ -7,13 +7,14 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use dexloop::config::{ChunkConfig, PolicyEndpointConfig, PolicyTimingConfig};
 use dexloop::control::{ChunkRequest, PolicySource};
 use dexloop::devices::Image;
+use dexloop::latent::ArmsOnlyDecoder;
 use dexloop::layout::{JOINT_DIM, JointVector};
 use dexloop::policy::protocol::{
     ResultExpectation, ResultTiming, decode_observation, decode_result, encode_observation, encode_result,
 };
 use dexloop::policy::{
-    ActionFrame, ActionSpace, ArmsOnlyDecoder, ClientOptions, HoldSimPolicy, OpenpiClient, ServeOptions, StateDtype,
-    chunk_from_result, serve,
+    ActionFrame, ActionSpace, ClientOptions, HoldSimPolicy, OpenpiClient, ServeOptions, StateDtype, chunk_from_result,
+    serve,
 };
 use std::hint::black_box;
 use std::sync::Arc;

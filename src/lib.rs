@@ -11,6 +11,7 @@ pub mod dataset;
 pub mod devices;
 pub mod drivers;
 pub mod experiment;
+pub mod latent;
 pub mod layout;
 pub mod policy;
 pub mod realtime;

@@ -243,7 +243,7 @@ impl ActionCodec {
     }
 }
 
-impl crate::policy::actions::LatentDecoder for ActionCodec {
+impl crate::latent::LatentDecoder for ActionCodec {
     fn decode(&self, latent: &[[f32; LATENT_DIM]], q0: &JointVector) -> Result<Vec<JointVector>, String> {
         self.decode_chunk(latent, q0).map_err(|e| e.to_string())
     }

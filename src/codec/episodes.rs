@@ -149,6 +149,12 @@ pub fn sim_episodes(options: &SimDataOptions) -> Vec<Episode> {
     (0..options.episodes).map(|e| sim_episode(options, e as u64)).collect()
 }
 
+/// The training data a command names: `sim` for simulated operator episodes, else a folder of
+/// recordings or episode files.
+pub fn training_episodes(data: &str, sim: &SimDataOptions) -> Result<Vec<Episode>, CodecError> {
+    if data == "sim" { Ok(sim_episodes(sim)) } else { load_episodes_from_recordings(Path::new(data)) }
+}
+
 fn sim_episode(options: &SimDataOptions, index: u64) -> Episode {
     let seed = options.seed.wrapping_mul(1_000_003).wrapping_add(index);
     let mut op = SimOperator::new(SimOperatorConfig::default(), seed, 90.0, 120.0);

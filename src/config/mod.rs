@@ -2,6 +2,7 @@
 //! ([`SessionConfig`]), both TOML with unknown fields refused. The paper's constants live here, once,
 //! as the defaults of [`SessionConfig`].
 
+pub mod paths;
 mod rig;
 mod session;
 

@@ -120,7 +120,7 @@ pub enum EventKind {
     BlendComplete,
     /// An operator request reached the core (handled or refused, see the events after it).
     Requested {
-        request: crate::control::ControlRequest,
+        request: super::request::ControlRequest,
     },
 }
 

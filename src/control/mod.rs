@@ -9,11 +9,13 @@ pub mod chunks;
 pub mod core;
 pub mod events;
 pub mod policy_source;
+pub mod request;
 pub mod rollback;
 pub mod safety;
 pub mod teleop;
 
-pub use self::core::{ControlCore, ControlInputs, ControlRequest, Frame, StepOutput};
+pub use self::core::{ControlCore, ControlInputs, Frame, StepOutput};
 pub use alignment::Alignment;
 pub use events::{AlarmSource, ControlEvent, EventKind, Mode};
 pub use policy_source::{ChunkReply, ChunkRequest, PolicyChunk, PolicyFault, PolicySource, SharedPolicy};
+pub use request::ControlRequest;

@@ -5,11 +5,13 @@
 
 pub mod frame_convert;
 pub mod glove_frame;
+pub mod glove_sink;
 pub mod one_euro;
 pub mod robot_bridge;
 pub mod serial_glove;
 pub mod sim_robot_endpoint;
 pub mod stats;
+pub mod thread;
 pub mod udp_glove;
 pub mod udp_trackers;
 pub mod v4l2_camera;

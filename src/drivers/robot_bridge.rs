@@ -41,8 +41,8 @@
 //! carries a fault. No clock synchronisation between the hosts is needed. The endpoint holds the robot when
 //! no command or heartbeat arrived within its own timeout.
 
-use super::serial_glove::{DriverError, DriverThread, sleep_unless_stopped};
 use super::stats::StatsHandle;
+use super::thread::{DriverError, DriverThread, sleep_unless_stopped};
 use crate::clock::{Clock, ns_to_secs, secs_to_ns};
 use crate::devices::slot::LatestSlot;
 use crate::devices::{Robot, RobotState, Stamped};

@@ -7,8 +7,8 @@
 //! traffic (a dead link) or delay every state datagram.
 
 use super::robot_bridge::{CommandMsg, FLAG_NO_COMMAND, StateMsg};
-use super::serial_glove::{DriverError, DriverThread};
 use super::stats::StatsHandle;
+use super::thread::{DriverError, DriverThread};
 use super::udp_glove::bind_udp;
 use crate::clock::{Clock, secs_to_ns};
 use crate::devices::Robot;

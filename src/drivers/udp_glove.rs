@@ -4,8 +4,9 @@
 //! not exactly one valid frame is counted as a CRC error or malformed.
 
 use super::glove_frame::{FRAME_LEN, FrameError, decode};
-use super::serial_glove::{DriverError, DriverThread, GloveSink, GloveSlot, SlotGloves};
+use super::glove_sink::{GloveSink, GloveSlot, SlotGloves};
 use super::stats::{SequenceTracker, StatsHandle};
+use super::thread::{DriverError, DriverThread};
 use crate::clock::Clock;
 use crate::layout::Side;
 use std::net::UdpSocket;
@@ -74,7 +75,7 @@ fn udp_loop(socket: &UdpSocket, slots: [&GloveSlot; 2], clock: &dyn Clock, stop:
             }
             Err(e) => {
                 stats.error(format!("receiving glove datagrams: {e}"));
-                super::serial_glove::sleep_unless_stopped(stop, RECV_TIMEOUT);
+                super::thread::sleep_unless_stopped(stop, RECV_TIMEOUT);
             }
         }
     }

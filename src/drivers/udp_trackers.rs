@@ -20,8 +20,8 @@
 //! One-Euro filtered on device time. The sample's `capture_ns` is the station time of arrival.
 
 use super::one_euro::PoseFilter;
-use super::serial_glove::{DriverError, DriverThread};
 use super::stats::StatsHandle;
+use super::thread::{DriverError, DriverThread};
 use super::udp_glove::bind_udp;
 use crate::clock::Clock;
 use crate::config::{OneEuroConfig, TrackerRole, TrackerRoleConfig};
@@ -228,7 +228,7 @@ fn tracker_loop(socket: &UdpSocket, bound: &mut [Bound], clock: &dyn Clock, stop
             Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => continue,
             Err(e) => {
                 stats.error(format!("receiving tracker datagrams: {e}"));
-                super::serial_glove::sleep_unless_stopped(stop, RECV_TIMEOUT);
+                super::thread::sleep_unless_stopped(stop, RECV_TIMEOUT);
                 continue;
             }
         };

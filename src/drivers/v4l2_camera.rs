@@ -8,8 +8,8 @@
 //! never a stop of the station.
 
 use super::frame_convert::{PixelLayout, frame_to_image};
-use super::serial_glove::{DriverError, DriverThread, REOPEN_PERIOD, sleep_unless_stopped};
 use super::stats::StatsHandle;
+use super::thread::{DriverError, DriverThread, REOPEN_PERIOD, sleep_unless_stopped};
 use super::v4l2_sys as sys;
 use crate::clock::Clock;
 use crate::config::V4l2CameraConfig;

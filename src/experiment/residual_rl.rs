@@ -14,39 +14,19 @@ use crate::codec::ActionCodec;
 use crate::config::SessionConfig;
 use crate::control::ControlRequest;
 use crate::devices::slot::LatestSlot;
-use crate::layout::{JOINT_DIM, JointVector, LATENT_DIM};
-use crate::policy::protocol::Observation;
-use crate::policy::synergy_task_policy::SynergyTaskPolicy;
-use crate::policy::{ClientOptions, LatentDecoder, OpenpiClient, ServeOptions, ServerHandle, SimPolicy, serve};
-use crate::rl::learner::{Learner, LearnerFaultPlan, LossPoint};
-use crate::rl::matching::{RawMatch, match_raw_to_latent};
-use crate::rl::noise::ExplorationNoise;
-use crate::rl::policy_source::ResidualPolicySource;
-use crate::rl::replay::{ReplayBuffer, StepDims};
-use crate::rl::residual::ResidualSpace;
-use crate::rl::serving::{ResidualServing, ServingStats};
-use crate::rl::update::{LearnerDims, Td3};
-use crate::session::control_loop::{LoopCommand, TickObserver, TickReport};
+use crate::rl::learner::{LearnerFaultPlan, LossPoint};
+use crate::rl::serving::ServingStats;
+use crate::session::control_loop::LoopCommand;
+use crate::session::observer::{TickObserver, TickReport};
+use crate::session::rl_stack::{ResidualRun, ResidualStack, ResidualVariant, SharedSource};
 use crate::session::station::{ClockKind, LoadedRig, Station, StationOptions};
 use crate::sim::synergy_task::{EPISODE_FRAMES, GraspJudge, GraspMiss, SynergyScene, SynergyTaskKind};
 use anyhow::Context;
 use burn::tensor::Device;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-
-/// Which residual the learner trains.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum ResidualVariant {
-    /// In the codec's latent space (the method).
-    Latent,
-    /// In joint space, noise and bound matched through the decoder (the baseline).
-    Raw,
-}
 
 /// The experiment's settings beyond `[rl]`.
 #[derive(Clone, Debug)]
@@ -148,7 +128,8 @@ pub fn run_experiment(
     progress: &mut dyn FnMut(&EvalPoint),
 ) -> anyhow::Result<RlExperimentReport> {
     let started = Instant::now();
-    let codec_id = ActionCodec::load(codec_dir)?.card.codec_id();
+    let codec = Arc::new(ActionCodec::load(codec_dir)?);
+    let codec_id = codec.card.codec_id();
     // The tasks' reference policy reads state, not images: rendering three cameras would cost
     // more than the rest of an episode.
     let mut config = rig.config.clone();
@@ -156,7 +137,7 @@ pub fn run_experiment(
     let rig = &LoadedRig { config, dir: rig.dir.clone(), path: rig.path.clone() };
     let mut runs = Vec::new();
     for &seed in &options.seeds {
-        runs.push(run_seed(rig, codec_dir, options, seed, progress)?);
+        runs.push(run_seed(rig, codec_dir, &codec, options, seed, progress)?);
     }
     let rl = &options.session.rl;
     let report = RlExperimentReport {
@@ -236,9 +217,6 @@ impl RlExperimentReport {
         Ok(merged.summarised())
     }
 }
-
-/// The residual source shared by the loop of each episode's station and the experiment.
-pub type SharedSource = crate::control::SharedPolicy<ResidualPolicySource<OpenpiClient>>;
 
 /// Feeds the judge the measured state of every frame executed from the first chunk on.
 struct JudgeObserver {
@@ -340,147 +318,11 @@ struct Evaluation {
     error_elsewhere: [f64; 3],
 }
 
-/// A local reference policy, for measuring the raw baseline's match: the latent chunks of a few
-/// scenes, each from the state the previous decoded chunk ends in.
-fn reference_chunks(
-    codec_dir: &Path,
-    decoder: &dyn LatentDecoder,
-    task: SynergyTaskKind,
-    session: &SessionConfig,
-    start: JointVector,
-) -> anyhow::Result<Vec<(Vec<[f32; LATENT_DIM]>, JointVector)>> {
-    let scenes = LatestSlot::default();
-    let mut policy = SynergyTaskPolicy::new(
-        ActionCodec::load(codec_dir)?,
-        scenes.clone(),
-        session.rl.rl_token_dim,
-        &session.chunk,
-        session.control.rate_hz,
-    );
-    let mut out = Vec::new();
-    for e in 0..4 {
-        scenes.put(SynergyScene::draw(task, EVAL_SEED ^ 0x3A7C, e));
-        let mut q = start;
-        for _ in 0..EPISODE_FRAMES / session.chunk.executed {
-            let obs = Observation { images: Vec::new(), state: q.as_slice().to_vec(), prompt: None };
-            let z: Vec<[f32; LATENT_DIM]> = policy
-                .infer(&obs)
-                .map_err(|e| anyhow::anyhow!(e))?
-                .actions
-                .iter()
-                .map(|r| std::array::from_fn(|i| r[i]))
-                .collect();
-            let frames = decoder.decode(&z, &q).map_err(|e| anyhow::anyhow!(e))?;
-            let next = frames[session.chunk.executed - 1];
-            out.push((z, q));
-            q = next;
-        }
-    }
-    Ok(out)
-}
-
-/// The serving side of one seed: the latent residual, or the raw one with matched noise and bound.
-fn serving_for(
-    codec_dir: &Path,
-    task: SynergyTaskKind,
-    variant: ResidualVariant,
-    session: &SessionConfig,
-    seed: u64,
-    start: JointVector,
-) -> anyhow::Result<(ResidualServing, ResidualSpace, Option<RawMatch>)> {
-    let (rl, chunk) = (&session.rl, &session.chunk);
-    let codec = ActionCodec::load(codec_dir)?;
-    let envelope = codec.card.hands[1].latent_envelope.clone();
-    let latent = ResidualSpace::latent(rl, chunk);
-    let noise = ExplorationNoise::from_config(rl);
-    match variant {
-        ResidualVariant::Latent => Ok((ResidualServing::new(latent.clone(), noise, envelope, seed), latent, None)),
-        ResidualVariant::Raw => {
-            let refs = reference_chunks(codec_dir, &codec, task, session, start)?;
-            let matched = match_raw_to_latent(&codec, &latent, &noise, &refs, 8, &mut ChaCha8Rng::seed_from_u64(seed))
-                .map_err(|e| anyhow::anyhow!("matching the raw residual: {e}"))?;
-            let raw = ResidualSpace::raw(rl, chunk, matched.bound_hand_rad as f32);
-            let noise = ExplorationNoise { sigma_hand: matched.sigma_hand_rad, ..noise };
-            Ok((ResidualServing::new(raw.clone(), noise, envelope, seed), raw, Some(matched)))
-        }
-    }
-}
-
-/// What one residual-RL run trains: the task, the residual's space, the codec (the reference's
-/// latent space).
-#[derive(Clone, Debug)]
-pub struct ResidualRun {
-    pub task: SynergyTaskKind,
-    pub variant: ResidualVariant,
-    pub codec: std::path::PathBuf,
-}
-
-/// The residual-RL stack of one run on a sim task: the task's frozen reference on a local policy
-/// server, the openpi client to it, the residual serving step around the client as a
-/// `PolicySource`, and the `rl-learner` thread feeding it actor and critic snapshots. The scene of
-/// each episode goes into `scenes` before it starts.
-pub struct ResidualStack {
-    pub scenes: LatestSlot<SynergyScene>,
-    pub source: SharedSource,
-    pub learner: Learner,
-    pub server: ServerHandle,
-    pub matched: Option<RawMatch>,
-}
-
-impl ResidualStack {
-    /// Start everything; `session.rl.scope` should be the task's.
-    pub fn start(
-        rig: &LoadedRig,
-        run: &ResidualRun,
-        session: &SessionConfig,
-        seed: u64,
-        faults: LearnerFaultPlan,
-    ) -> anyhow::Result<Self> {
-        let (rl, codec_dir) = (&session.rl, run.codec.as_path());
-        let start = rest_posture(rig)?;
-        let (serving, space, matched) = serving_for(codec_dir, run.task, run.variant, session, seed, start)?;
-        let width = space.width();
-        let scenes = LatestSlot::default();
-        let policy = SynergyTaskPolicy::new(
-            ActionCodec::load(codec_dir)?,
-            scenes.clone(),
-            rl.rl_token_dim,
-            &session.chunk,
-            session.control.rate_hz,
-        );
-        let server: ServerHandle = serve("127.0.0.1:0".parse()?, Box::new(policy), ServeOptions::default())?;
-        let mut endpoint = rig.config.policy.clone();
-        endpoint.url = server.url();
-        let client = OpenpiClient::start(
-            ClientOptions::new(endpoint, &session.chunk, &session.policy),
-            Box::new(ActionCodec::load(codec_dir)?),
-        )?;
-        let td3 = Td3::new(space, LearnerDims { token: rl.rl_token_dim, state: JOINT_DIM }, rl, seed, &Device::flex());
-        let dims = StepDims {
-            token: rl.rl_token_dim,
-            state: JOINT_DIM,
-            reference: width,
-            horizon: session.chunk.horizon,
-            residual: width,
-        };
-        let learner = Learner::spawn(td3, ReplayBuffer::new(dims, rl), rl, seed, faults)
-            .context("starting the rl-learner thread")?;
-        let (actors, critics) = (learner.snapshot_slot(), learner.critic_slot());
-        let source = ResidualPolicySource::new(
-            client,
-            serving,
-            Box::new(ActionCodec::load(codec_dir)?),
-            Box::new(move || actors.get()),
-        )
-        .with_critic(Box::new(move || critics.get()));
-        Ok(ResidualStack { scenes, source: SharedSource::new(source), learner, server, matched })
-    }
-}
-
 /// Run one seed: warm-up, joint phase, evaluations.
-pub fn run_seed(
+fn run_seed(
     rig: &LoadedRig,
     codec_dir: &Path,
+    codec: &Arc<ActionCodec>,
     options: &RlExperimentOptions,
     seed: u64,
     progress: &mut dyn FnMut(&EvalPoint),
@@ -491,7 +333,7 @@ pub fn run_seed(
     let options = &RlExperimentOptions { session: session.clone(), ..options.clone() };
     let rl = &session.rl;
     let run = ResidualRun { task: options.task, variant: options.variant, codec: codec_dir.to_path_buf() };
-    let stack = ResidualStack::start(rig, &run, &session, seed, LearnerFaultPlan::default())?;
+    let stack = ResidualStack::start_with(rig, &run, codec.clone(), &session, seed, LearnerFaultPlan::default())?;
     let ResidualStack { scenes, source, mut learner, server, matched } = stack;
     let mut seed_rig =
         SeedRig { rig, session: session.clone(), task: options.task, scenes, source, alarms: Vec::new() };
@@ -578,12 +420,6 @@ pub fn run_seed(
     })
 }
 
-/// The sim robot's start posture (arms at rest, hands flat), where every episode begins.
-fn rest_posture(rig: &LoadedRig) -> anyhow::Result<JointVector> {
-    let limits = crate::retarget::Retargeter::from_rig(&rig.config, &rig.dir)?.joint_limits();
-    Ok(crate::session::rig::start_posture(&rig.config, &limits))
-}
-
 /// The CSV of a report: one row per seed and evaluation.
 pub fn curve_csv(report: &RlExperimentReport) -> String {
     let mut out = String::from(
@@ -652,6 +488,54 @@ pub fn ensure_sim_codec(dir: &Path, session: &SessionConfig) -> anyhow::Result<(
     let mut codec = train_codec(&episodes, &config, &options, &mut |_| {})?;
     codec.save(dir).with_context(|| format!("saving the sim codec to {}", dir.display()))?;
     Ok(())
+}
+
+/// `codec`, or the sim codec in `<out>/codec`, trained there once (`on_train` hears when).
+pub fn sim_codec_dir(
+    codec: Option<&Path>,
+    out: &Path,
+    session: &SessionConfig,
+    on_train: impl FnOnce(&Path),
+) -> anyhow::Result<std::path::PathBuf> {
+    if let Some(dir) = codec {
+        return Ok(dir.to_path_buf());
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let dir = out.join("codec");
+    if !dir.join(crate::codec::card::CARD_FILE).exists() {
+        on_train(&dir);
+    }
+    ensure_sim_codec(&dir, session)?;
+    Ok(dir)
+}
+
+/// Write `<out>/<task>_<variant>.csv` and `.json`, and redraw the task's plot over every variant
+/// in `out`. Returns the JSON and the paths written (stem, plot).
+pub fn write_report(
+    report: &RlExperimentReport,
+    out: &Path,
+) -> anyhow::Result<(String, std::path::PathBuf, std::path::PathBuf)> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let stem = out.join(format!("{}_{}", report.task.name(), format!("{:?}", report.variant).to_lowercase()));
+    let json = serde_json::to_string_pretty(report)?;
+    for (ext, text) in [("csv", curve_csv(report)), ("json", json.clone())] {
+        let path = stem.with_extension(ext);
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+    }
+    let plot = plot_task(out, report.task)?;
+    Ok((json, stem, plot))
+}
+
+/// Read the JSON reports of one comparison run in parts and merge them.
+pub fn merge_report_files(paths: &[std::path::PathBuf]) -> anyhow::Result<RlExperimentReport> {
+    let mut parts = Vec::new();
+    for path in paths {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        parts.push(
+            serde_json::from_str(&text).with_context(|| format!("{}: not an rl experiment report", path.display()))?,
+        );
+    }
+    RlExperimentReport::merge(parts)
 }
 
 /// Plot every variant of `task` found in `out` (`<task>_<variant>.csv`) into `<task>.png` and

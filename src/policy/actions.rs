@@ -3,33 +3,9 @@
 
 use super::protocol::{ActionFrame, ActionSpace, InferResult};
 use crate::control::{PolicyChunk, PolicyFault};
+use crate::latent::LatentDecoder;
 use crate::layout::{JointVector, LATENT_DIM};
 use std::sync::Arc;
-
-/// Decodes a latent chunk into executable commands. Implemented by the hand codec.
-pub trait LatentDecoder: Send {
-    /// `latent` has H rows `arm_left[7], zhand_left[9], arm_right[7], zhand_right[9]`; `q0` is the
-    /// measured chunk-start state. Returns H absolute joint commands, `q_cmd_t = q0 + D(z; q0)_t`.
-    fn decode(&self, latent: &[[f32; LATENT_DIM]], q0: &JointVector) -> Result<Vec<JointVector>, String>;
-
-    /// A short identifier for recordings (codec name and version).
-    fn describe(&self) -> String;
-}
-
-/// The decoder to use until a trained codec is loaded. It refuses every latent chunk, so a latent
-/// server without a codec produces a fault the operator sees, never made-up hand commands.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct ArmsOnlyDecoder;
-
-impl LatentDecoder for ArmsOnlyDecoder {
-    fn decode(&self, _latent: &[[f32; LATENT_DIM]], _q0: &JointVector) -> Result<Vec<JointVector>, String> {
-        Err("no codec loaded: cannot decode latent actions".into())
-    }
-
-    fn describe(&self) -> String {
-        "none".into()
-    }
-}
 
 /// Build the executable chunk for request `request_id` started at `q0`.
 pub fn chunk_from_result(
@@ -95,6 +71,7 @@ pub fn chunk_from_result(
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
+    use crate::latent::ArmsOnlyDecoder;
     use crate::layout::{Block, JOINT_DIM};
     use crate::policy::protocol::ResultTiming;
 

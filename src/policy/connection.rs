@@ -5,10 +5,11 @@
 //! its exchange fails; it is never silently dropped. After a timeout the connection is closed,
 //! because a late reply would otherwise be read as the answer to the next observation.
 
-use super::actions::{LatentDecoder, chunk_from_result};
-use super::client::{ChunkTiming, ClientMonitor, ClientOptions};
+use super::actions::chunk_from_result;
+use super::client_shared::{ChunkTiming, ClientMonitor, ClientOptions};
 use super::protocol::{self, ActionFrame, DEFAULT_RL_TOKEN_DIM, ResultExpectation, ServerMetadata};
 use crate::control::{ChunkReply, ChunkRequest, PolicyFault};
+use crate::latent::LatentDecoder;
 use futures_util::{SinkExt, StreamExt};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};

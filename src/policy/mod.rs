@@ -4,12 +4,13 @@
 //! websocket)".
 //!
 //! Files: `msgpack_numpy` (the numpy-in-msgpack encoding), `protocol` (metadata, observation,
-//! result), `actions` (results to executable commands, the latent decoder seam), `client` and
-//! `connection` (the client), `server`, `fault_plan`, `sim_policy` and `scripted_policy` (the sim
+//! result), `actions` (results to executable commands, the latent decoder seam), `client`,
+//! `client_shared` and `connection` (the client), `server`, `fault_plan`, `sim_policy` and `scripted_policy` (the sim
 //! server).
 
 pub mod actions;
 pub mod client;
+pub mod client_shared;
 mod connection;
 pub mod fault_plan;
 pub mod marker_hold_policy;
@@ -21,8 +22,9 @@ pub mod sim_policy;
 #[cfg(feature = "codec")]
 pub mod synergy_task_policy;
 
-pub use actions::{ArmsOnlyDecoder, LatentDecoder, chunk_from_result};
-pub use client::{ChunkTiming, ClientError, ClientMonitor, ClientOptions, ClientStats, OpenpiClient};
+pub use actions::chunk_from_result;
+pub use client::OpenpiClient;
+pub use client_shared::{ChunkTiming, ClientError, ClientMonitor, ClientOptions, ClientStats};
 pub use fault_plan::{FaultPlan, InjectedFault};
 pub use msgpack_numpy::{DType, NdArray, NdArrayError};
 pub use protocol::{ActionFrame, ActionSpace, Observation, ProtocolError, ServerMetadata, StateDtype};

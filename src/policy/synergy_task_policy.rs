@@ -13,10 +13,11 @@ use crate::codec::ActionCodec;
 use crate::devices::slot::LatestSlot;
 use crate::layout::{Block, JOINT_DIM, JointVector, Side};
 use crate::sim::synergy_task::{SynergyScene, token_features};
+use std::sync::Arc;
 
 /// Served by the residual-RL experiment.
 pub struct SynergyTaskPolicy {
-    codec: ActionCodec,
+    codec: Arc<ActionCodec>,
     scenes: LatestSlot<SynergyScene>,
     /// The slot count of the scene being served.
     scene_count: u64,
@@ -31,7 +32,7 @@ pub struct SynergyTaskPolicy {
 
 impl SynergyTaskPolicy {
     pub fn new(
-        codec: ActionCodec,
+        codec: Arc<ActionCodec>,
         scenes: LatestSlot<SynergyScene>,
         token_dim: usize,
         chunk: &crate::config::ChunkConfig,

@@ -5,9 +5,10 @@
 //! for bit those of `burn::optim::Adam` with the same betas and epsilon (tested below), and the
 //! committed experiment results stay reproducible.
 
+use super::host_values::edit_values;
 use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::optim::GradientsParams;
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::Tensor;
 use std::collections::HashMap;
 
 /// burn's `AdamConfig` defaults, which the learner has always used.
@@ -95,23 +96,6 @@ impl ModuleMapper for StepMapper<'_> {
         }
         Param::from_mapped_value(id, updated, mapper)
     }
-}
-
-/// `tensor`'s values edited in place on the host, as an untracked tensor on its device. When the
-/// values are not f32 or `edit` fails, they are left as they were and the error is returned beside.
-pub fn edit_values<const D: usize>(
-    tensor: Tensor<D>,
-    edit: impl FnOnce(&mut [f32]) -> Result<(), String>,
-) -> (Tensor<D>, Result<(), String>) {
-    let inner = tensor.inner();
-    let device = inner.device();
-    let mut values: TensorData = inner.into_data();
-    let dtype = values.dtype();
-    let result = match values.as_mut_slice::<f32>() {
-        Ok(values) => edit(values),
-        Err(_) => Err(format!("a parameter of {dtype:?}: only f32 is edited in place")),
-    };
-    (Tensor::from_inner(Tensor::from_data(values, &device)), result)
 }
 
 #[cfg(test)]

@@ -6,8 +6,8 @@
 
 use super::noise::ExplorationNoise;
 use super::residual::{DimRole, ResidualSpace};
+use crate::latent::LatentDecoder;
 use crate::layout::{Block, JointVector, LATENT_DIM, Side};
-use crate::policy::actions::LatentDecoder;
 use rand::{Rng, RngExt};
 
 /// Joint-space scales of the latent variant's hand residual, for the raw variant.

@@ -6,8 +6,9 @@
 //! penalties, for the latent and the raw joint-space variant), [`td3`] (critic target, Polyak,
 //! rewards), [`noise`] (white arm and Brownian hand exploration), [`replay`] (the persisted,
 //! recency-weighted buffer). With feature `codec` (burn): [`nets`] (actor and twin critics),
-//! [`adam`] (their optimizer, one pass per parameter), [`update`] (one TD3 step), [`snapshot`] (the actor copied out for serving), [`learner`] (the
-//! background thread), [`serving`] (one call per chunk), [`policy_source`] (serving as the control
+//! [`adam`] (their optimizer, one pass per parameter), [`update`] (one TD3 step), [`snapshot`]
+//! (the actor copied out for serving), [`learner`] (the background thread), [`busy_learner`] (one
+//! kept training on synthetic episodes, for load benches), [`serving`] (one call per chunk), [`policy_source`] (serving as the control
 //! core's `PolicySource` over the reference policy and the codec), [`matching`] (the raw baseline's
 //! hand noise and bound matched to the latent variant's joint-space scale).
 
@@ -18,6 +19,10 @@ pub mod td3;
 
 #[cfg(feature = "codec")]
 pub mod adam;
+#[cfg(feature = "codec")]
+pub mod busy_learner;
+#[cfg(feature = "codec")]
+pub mod host_values;
 #[cfg(feature = "codec")]
 pub mod learner;
 #[cfg(feature = "codec")]

@@ -8,7 +8,7 @@
 //! (Table model_zoo (d): 1.21 M, 1.01 M each, 3.23 M in all), which is how the chunk input is
 //! known to be the C executed frames rather than all H.
 
-use super::adam::edit_values;
+use super::host_values::edit_values;
 use crate::codec::init::Init;
 use crate::codec::model::{Dense, Norm, tensor1, tensor2};
 use burn::module::{Module, Param};

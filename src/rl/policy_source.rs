@@ -11,8 +11,8 @@
 use super::serving::{ChunkInput, ResidualServing};
 use super::snapshot::ActorSnapshot;
 use crate::control::{ChunkReply, ChunkRequest, PolicyChunk, PolicySource};
+use crate::latent::LatentDecoder;
 use crate::layout::{JOINT_DIM, JointVector, LATENT_DIM};
-use crate::policy::actions::LatentDecoder;
 use std::sync::Arc;
 
 /// Where new actor snapshots come from (the learner's latest-value slot).

@@ -64,6 +64,45 @@ pub fn calibrate_gloves(
     })
 }
 
+/// `dexloop calibrate`: the three poses on the rig's simulated operator, saved to `out` (default:
+/// the rig's calibration file). `prompt` hears each pose as it begins. Returns where it saved.
+pub fn calibrate_sim_gloves(
+    rig: &super::station::LoadedRig,
+    out: Option<&std::path::Path>,
+    mut prompt: impl FnMut(CalibrationPose),
+) -> anyhow::Result<std::path::PathBuf> {
+    use crate::config::{GlovesConfig, TrackersConfig};
+    use crate::sim::operator::{SharedOperator, SimOperator};
+    let GlovesConfig::Sim { rate_hz: glove_hz } = rig.config.gloves else {
+        anyhow::bail!(
+            "dexloop calibrate drives the simulated gloves; rig {} has real ones (gloves.kind)",
+            rig.path.display()
+        );
+    };
+    let TrackersConfig::Sim { rate_hz: tracker_hz } = rig.config.trackers else {
+        anyhow::bail!(
+            "dexloop calibrate needs simulated trackers; rig {} has real ones (trackers.kind)",
+            rig.path.display()
+        );
+    };
+    let operator = SharedOperator::new(SimOperator::new(rig.config.operator.clone(), 0, tracker_hz, glove_hz));
+    let mut gloves = operator.clone();
+    let calibration = calibrate_gloves(
+        &mut gloves,
+        &format!("sim-glove-{}", rig.config.operator.glove_serial),
+        0,
+        CalibrationTiming::default(),
+        |pose| {
+            prompt(pose);
+            operator.with(|o| o.hold_pose(Some(pose)));
+        },
+        |_| {},
+    )?;
+    let path = out.map(std::path::Path::to_path_buf).unwrap_or_else(|| rig.dir.join(&rig.config.calibration.gloves));
+    calibration.save(&path)?;
+    Ok(path)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,6 +1,6 @@
 //! Keeps every frame and event of a run in memory: for replay comparisons, experiments and tests.
 
-use super::control_loop::{TickObserver, TickReport};
+use super::observer::{TickObserver, TickReport};
 use crate::control::{ControlEvent, Frame};
 use std::sync::{Arc, Mutex};
 

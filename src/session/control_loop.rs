@@ -5,12 +5,12 @@
 
 use super::cameras::CameraHub;
 use super::episodes::{EpisodeAction, EpisodeRecorder};
+use super::observer::{TickObserver, TickReport};
 use super::rig::DeviceSet;
 use crate::clock::Clock;
 use crate::control::PolicySource;
 use crate::control::teleop::block_array;
-use crate::control::{ChunkReply, ControlCore, ControlInputs, ControlRequest, StepOutput};
-use crate::devices::{GloveSample, Image, Stamped, TrackerPose};
+use crate::control::{ControlCore, ControlInputs, ControlRequest};
 use crate::layout::Side;
 use crate::layout::{Block, HAND_DOF};
 use crate::sim::camera::SceneState;
@@ -59,25 +59,6 @@ pub enum LoopCommand {
     /// Start, stop, discard, re-record or label an episode (ignored when nothing records).
     Episode(EpisodeAction),
     Stop,
-}
-
-/// What observers see of one tick.
-pub struct TickReport<'a> {
-    pub now_ns: u64,
-    /// The core after this tick (mode, alarms, rollback window), for observers that show state.
-    pub core: &'a ControlCore,
-    pub output: &'a StepOutput,
-    /// Samples that are new since the previous tick.
-    pub new_trackers: Vec<(Side, Stamped<TrackerPose>)>,
-    pub new_gloves: Vec<(Side, Stamped<GloveSample>)>,
-    pub new_images: Vec<(String, Stamped<Image>)>,
-    /// The policy reply handed to the core this tick.
-    pub policy_reply: Option<&'a ChunkReply>,
-}
-
-/// Receives every tick. Must return quickly: it runs on the control thread.
-pub trait TickObserver: Send {
-    fn observe(&mut self, report: &TickReport);
 }
 
 /// How long the virtual-clock runner waits in real time for a remote policy before it counts as

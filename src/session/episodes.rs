@@ -6,7 +6,7 @@
 //! run inline on the virtual clock, where simulated time simply waits, and on a named worker thread
 //! on the real clock, so the control loop never waits on the disk.
 
-use super::control_loop::{TickObserver, TickReport};
+use super::observer::{TickObserver, TickReport};
 use crate::control::{AlarmSource, ChunkReply, EventKind};
 use crate::layout::JointVector;
 use crate::record::{

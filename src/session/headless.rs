@@ -1,14 +1,15 @@
 //! `dexloop headless`: run a scenario on the simulated rig and report a JSON summary.
 
-use super::control_loop::{TickObserver, TickReport};
 use super::episodes::{EpisodeDefaults, EpisodeRecorder};
+use super::observer::{TickObserver, TickReport};
 use super::scenario::Scenario;
 use super::station::{ClockKind, LoadedRig, Station, StationOptions};
 use super::summary::{RunSummary, SummaryObserver};
 use crate::clock::secs_to_ns;
 use crate::config::SessionConfig;
 use crate::control::PolicySource;
-use crate::policy::{ArmsOnlyDecoder, ClientOptions, LatentDecoder, OpenpiClient};
+use crate::latent::{ArmsOnlyDecoder, LatentDecoder};
+use crate::policy::{ClientOptions, OpenpiClient};
 use crate::record::{Recorder, RecorderOptions};
 use anyhow::Context;
 use std::path::{Path, PathBuf};
@@ -149,7 +150,7 @@ pub fn run_headless_with(
         station.control_loop.schedule(secs_to_ns(event.at_s), event.action.to_loop_command(&scenario));
     }
     let episode_log = if options.out.is_some() || scenario.records_episodes() {
-        let root = options.out.clone().unwrap_or_else(|| PathBuf::from("recordings"));
+        let root = options.out.clone().unwrap_or_else(|| PathBuf::from(crate::config::paths::RECORDINGS_DIR));
         let name = options.session_name.clone().unwrap_or_else(|| scenario.name.clone());
         let recorder_options = RecorderOptions {
             rig: rig.config.name.clone(),

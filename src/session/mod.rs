@@ -7,12 +7,17 @@ pub mod collector;
 pub mod control_loop;
 pub mod devices_check;
 pub mod episodes;
+pub mod export_bench;
 pub mod headless;
 pub mod jitter;
 pub mod live;
+pub mod observer;
 pub mod replay;
 pub mod rig;
+#[cfg(feature = "codec")]
+pub mod rl_stack;
 pub mod rl_view;
 pub mod scenario;
+pub mod sim_robot;
 pub mod station;
 pub mod summary;

@@ -1,7 +1,7 @@
 //! The headless run summary: frames, mode changes, alarms, the largest per-frame command step and a
 //! fingerprint of the executed-command stream (for replay and determinism checks).
 
-use super::control_loop::{TickObserver, TickReport};
+use super::observer::{TickObserver, TickReport};
 use crate::clock::ns_to_secs;
 use crate::control::{EventKind, Mode};
 use crate::layout::JointVector;

@@ -33,7 +33,7 @@ impl SkeletonStyle {
 
 /// The `ui-assets/` folder of the checkout (or next to the working directory when installed).
 pub fn assets_dir() -> PathBuf {
-    crate::cli::project_root().join("ui-assets")
+    crate::config::paths::project_root().join(crate::config::paths::UI_ASSETS_DIR)
 }
 
 impl crate::config::Validate for SkeletonStyle {

@@ -6,7 +6,7 @@
 //! - [`session`]: [`LiveViz`], the entry point (refuses to start without the feature).
 //! - [`target`]: `--rerun spawn|connect=<url>|save=<file.rrd>` (parsed in every build).
 //! - [`logger`]: the `rerun` thread and its bounded channel; drops are counted.
-//! - [`observer`]: the control loop's [`crate::session::control_loop::TickObserver`].
+//! - [`observer`]: the control loop's [`crate::session::observer::TickObserver`].
 //! - [`replay`]: a recorded episode through the same logger.
 
 pub mod session;

@@ -4,7 +4,7 @@
 use super::logger::VizSender;
 use super::message::{TickSnapshot, VizImage, VizMessage};
 use crate::record::messages::LogMsg;
-use crate::session::control_loop::{TickObserver, TickReport};
+use crate::session::observer::{TickObserver, TickReport};
 
 pub struct VizObserver {
     sender: VizSender,

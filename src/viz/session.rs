@@ -3,7 +3,7 @@
 //! the `viz` feature refuse to start, naming the feature.
 
 use super::target::RerunTarget;
-use crate::session::control_loop::TickObserver;
+use crate::session::observer::TickObserver;
 use crate::session::station::LoadedRig;
 use std::path::Path;
 

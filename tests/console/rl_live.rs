@@ -11,10 +11,10 @@ use crate::common;
 
 use common::rl::{shortened_session, sim_codec};
 use common::root;
-use dexloop::experiment::residual_rl::ResidualVariant;
 use dexloop::record::{Outcome, SessionIndex};
 use dexloop::session::live::rl::LiveRlOptions;
 use dexloop::session::live::{LiveOptions, LiveSession, OperatorAction};
+use dexloop::session::rl_stack::ResidualVariant;
 use dexloop::session::rl_view::RlPhase;
 use dexloop::session::station::ClockKind;
 use dexloop::sim::synergy_task::SynergyTaskKind;

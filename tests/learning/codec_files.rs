@@ -6,8 +6,8 @@
 use dexloop::codec::card::{CARD_FILE, WEIGHTS_FILE};
 use dexloop::codec::{ActionCodec, Architecture};
 use dexloop::config::CodecConfig;
+use dexloop::latent::LatentDecoder;
 use dexloop::layout::{Block, HAND_DOF, JOINT_DIM, JointVector, LATENT_DIM, Side};
-use dexloop::policy::actions::LatentDecoder;
 use std::path::{Path, PathBuf};
 
 /// A small architecture keeps these tests fast; the format does not depend on the size.

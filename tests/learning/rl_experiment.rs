@@ -9,8 +9,9 @@ use crate::common;
 
 use common::rl::{shortened_session, sim_codec};
 use dexloop::config::SessionConfig;
-use dexloop::experiment::residual_rl::{ResidualVariant, RlExperimentOptions, run_experiment};
+use dexloop::experiment::residual_rl::{RlExperimentOptions, run_experiment};
 use dexloop::experiment::task_reach::measure_reach;
+use dexloop::session::rl_stack::ResidualVariant;
 use dexloop::session::station::LoadedRig;
 use dexloop::sim::synergy_task::SynergyTaskKind;
 use std::time::Instant;

@@ -9,10 +9,9 @@
 use dexloop::config::{ChunkConfig, PolicyEndpointConfig, PolicyTimingConfig};
 use dexloop::control::{ChunkReply, ChunkRequest, PolicyFault, PolicySource};
 use dexloop::devices::Image;
+use dexloop::latent::ArmsOnlyDecoder;
 use dexloop::layout::JointVector;
-use dexloop::policy::{
-    ActionSpace, ArmsOnlyDecoder, ClientOptions, OpenpiClient, ScriptedSimPolicy, ServeOptions, serve,
-};
+use dexloop::policy::{ActionSpace, ClientOptions, OpenpiClient, ScriptedSimPolicy, ServeOptions, serve};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};

@@ -7,10 +7,11 @@
 use dexloop::config::{ChunkConfig, PolicyEndpointConfig, PolicyTimingConfig};
 use dexloop::control::{ChunkReply, ChunkRequest, PolicyFault, PolicySource};
 use dexloop::devices::Image;
+use dexloop::latent::ArmsOnlyDecoder;
 use dexloop::layout::{JOINT_DIM, JointVector, LATENT_DIM};
 use dexloop::policy::{
-    ActionFrame, ActionSpace, ArmsOnlyDecoder, ClientOptions, FaultPlan, InferOutput, InjectedFault, Observation,
-    OpenpiClient, ScriptedSimPolicy, ServeOptions, ServerHandle, ServerMetadata, SimPolicy, serve,
+    ActionFrame, ActionSpace, ClientOptions, FaultPlan, InferOutput, InjectedFault, Observation, OpenpiClient,
+    ScriptedSimPolicy, ServeOptions, ServerHandle, ServerMetadata, SimPolicy, serve,
 };
 use std::io::{Read, Write};
 use std::net::SocketAddr;

@@ -4,8 +4,10 @@
 use dexloop::clock::{Clock, RealClock};
 use dexloop::config::SerialPortConfig;
 use dexloop::drivers::glove_frame::{FRAME_LEN, FrameParser, GloveFrame};
-use dexloop::drivers::serial_glove::{DriverThread, GloveSlot, spawn_serial_glove};
+use dexloop::drivers::glove_sink::GloveSlot;
+use dexloop::drivers::serial_glove::spawn_serial_glove;
 use dexloop::drivers::stats::DriverStats;
+use dexloop::drivers::thread::DriverThread;
 use dexloop::layout::Side;
 use proptest::prelude::*;
 use std::fs::File;

@@ -79,6 +79,11 @@ fn exported(entry: &EpisodeEntry, round: u32) -> bool {
         && entry.dagger_round <= round
 }
 
+/// Videos where ffmpeg is installed, unless images are asked for; images otherwise.
+pub fn storage_for(images_asked: bool) -> ImageStorage {
+    if images_asked || !ffmpeg_available() { ImageStorage::Images } else { ImageStorage::Video }
+}
+
 /// Export a session. Fails, naming the cause, without touching `out` if anything goes wrong.
 pub fn export_lerobot(options: &ExportOptions) -> anyhow::Result<ExportReport> {
     let started = std::time::Instant::now();

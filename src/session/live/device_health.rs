@@ -7,7 +7,7 @@ use crate::config::{ControlConfig, RigConfig};
 use crate::control::AlarmSource;
 use crate::devices::DeviceHealth;
 use crate::layout::Side;
-use crate::session::control_loop::TickReport;
+use crate::session::observer::TickReport;
 use crate::session::rig::DeviceStatus;
 use std::collections::BTreeMap;
 

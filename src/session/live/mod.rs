@@ -19,8 +19,9 @@ pub use calibration_run::{CalibrationRun, CalibrationStatus};
 pub use device_health::{DeviceRow, DeviceState};
 pub use snapshot::{EpisodeRow, LiveSnapshot, OpenEpisode, RecordingStatus, Thumbnail};
 
-use super::control_loop::{ControlLoop, LoopCommand, TickObserver};
+use super::control_loop::{ControlLoop, LoopCommand};
 use super::episodes::{EpisodeDefaults, EpisodeLog, EpisodeRecorder};
+use super::observer::TickObserver;
 use super::rl_view::RlView;
 use super::station::{ClockKind, LoadedRig, Station, StationOptions};
 use crate::clock::Clock;
@@ -31,7 +32,7 @@ use crate::retarget::kinematics::HandModel;
 use anyhow::Context;
 use crossbeam_channel::{Sender, TrySendError};
 use snapshot::SnapshotObserver;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// Commands that may wait for the loop; the operator cannot press keys faster than it drains them.
@@ -54,6 +55,28 @@ pub struct LiveOptions {
     /// Train a residual on a sim task in this session (the policy becomes the residual policy).
     #[cfg(feature = "codec")]
     pub rl: Option<rl::LiveRlOptions>,
+}
+
+impl LiveOptions {
+    /// The operator console's session on `rig`: real clock, recordings under
+    /// `<recordings>/<name>` (default `recordings/console-<unix time>`).
+    pub fn console(rig: &Path, session: SessionConfig, recordings: Option<PathBuf>, name: Option<String>) -> Self {
+        let unix_s =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+        LiveOptions {
+            rig: rig.to_path_buf(),
+            session,
+            clock: ClockKind::Real,
+            seed: 0,
+            recordings: recordings.unwrap_or_else(|| PathBuf::from(crate::config::paths::RECORDINGS_DIR)),
+            session_name: name.unwrap_or_else(|| format!("console-{unix_s}")),
+            episode: Default::default(),
+            calibration_out: None,
+            observers: Vec::new(),
+            #[cfg(feature = "codec")]
+            rl: None,
+        }
+    }
 }
 
 enum Driver {

@@ -10,9 +10,9 @@
 
 use crate::config::SessionConfig;
 use crate::control::PolicySource;
-use crate::experiment::residual_rl::{ResidualRun, ResidualStack};
 use crate::rl::learner::{LearnerFaultPlan, Phase};
 use crate::rl::serving::LabelError;
+use crate::session::rl_stack::{ResidualRun, ResidualStack};
 use crate::session::rl_view::{RlPhase, RlView};
 use crate::session::station::LoadedRig;
 use crate::sim::synergy_task::{SynergyScene, SynergyTaskKind};

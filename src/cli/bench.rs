@@ -1,0 +1,118 @@
+//! `dexloop bench ...` (measurements that need a running loop) and `dexloop experiment ...`.
+
+use super::print_json;
+use crate::config::paths;
+use crate::session::headless::load_session;
+use crate::session::station::LoadedRig;
+use crate::viz::RerunTarget;
+use clap::Subcommand;
+use std::path::{Path, PathBuf};
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Period jitter of the real-clock control loop during teleop.
+    Jitter {
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        /// Keep the other core busy with a spinning thread while measuring.
+        #[arg(long)]
+        load: bool,
+        /// Record an episode (three cameras and every stream) to a temporary folder meanwhile.
+        #[arg(long)]
+        record: bool,
+        /// Log live to Rerun meanwhile: spawn, connect=<url> or save=<file.rrd>.
+        #[arg(long)]
+        rerun: Option<RerunTarget>,
+        /// Keep an `rl-learner` thread training meanwhile (the session's `[rl]` nets, paper size by
+        /// default, on synthetic labelled episodes), as during residual RL at the robot.
+        #[cfg(feature = "codec")]
+        #[arg(long)]
+        learner: bool,
+    },
+    /// LeRobot export throughput (frames/s) with videos and with images, on a recorded scenario.
+    Export {
+        /// The scenario to record first.
+        #[arg(long, default_value = paths::EXPORT_BENCH_SCENARIO)]
+        scenario: PathBuf,
+    },
+    /// Console frame time (all panels, live cameras) and loop jitter with the console against without.
+    #[cfg(feature = "gui")]
+    Ui {
+        /// Seconds of each of the two runs (with and without the console).
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ExperimentCommand {
+    /// Direct switching against rollback + alignment + blend, over seeded takeovers.
+    Takeover {
+        #[arg(long, default_value_t = 50)]
+        seeds: u64,
+        /// Also list every run.
+        #[arg(long)]
+        runs: bool,
+    },
+}
+
+pub(super) fn bench(what: &BenchCommand, rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
+    match what {
+        #[cfg(feature = "codec")]
+        BenchCommand::Jitter { seconds, load, record, rerun, learner } => {
+            let settings = load_session(session)?;
+            let _learner = if *learner { Some(crate::rl::busy_learner::BusyLearner::start(&settings)?) } else { None };
+            jitter(rig, settings, *seconds, *load, *record, rerun.as_ref())
+        }
+        #[cfg(not(feature = "codec"))]
+        BenchCommand::Jitter { seconds, load, record, rerun } => {
+            jitter(rig, load_session(session)?, *seconds, *load, *record, rerun.as_ref())
+        }
+        BenchCommand::Export { scenario } => {
+            print_json(&crate::session::export_bench::bench_export(rig, scenario, &load_session(None)?)?)
+        }
+        #[cfg(feature = "gui")]
+        BenchCommand::Ui { seconds } => {
+            let settings = load_session(session)?;
+            let dir = std::env::temp_dir().join(format!("dexloop-bench-ui-{}", std::process::id()));
+            let report = crate::ui::frame_bench::bench_ui(*seconds, || {
+                let args = super::ConsoleArgs { out: Some(dir.clone()), ..super::ConsoleArgs::default() };
+                super::station::console_options(rig, settings.clone(), &args)
+            });
+            std::fs::remove_dir_all(&dir).ok();
+            print_json(&report?)
+        }
+    }
+}
+
+fn jitter(
+    rig: &Path,
+    settings: crate::config::SessionConfig,
+    seconds: f64,
+    load: bool,
+    record: bool,
+    rerun: Option<&RerunTarget>,
+) -> anyhow::Result<()> {
+    use crate::session::jitter::{JitterBench, run_jitter_bench};
+    let loaded = LoadedRig::load(rig)?;
+    let viz = match rerun {
+        Some(target) => Some(crate::viz::LiveViz::start(target, &loaded, false)?),
+        None => None,
+    };
+    let observers = viz.as_ref().map(crate::viz::LiveViz::observer).transpose()?.into_iter().collect();
+    let report = run_jitter_bench(&loaded, settings, JitterBench { seconds, load, record, observers })?;
+    if let Some(v) = viz {
+        eprintln!("rerun: {}", v.finish()?);
+    }
+    print_json(&report)
+}
+
+pub(super) fn experiment(what: &ExperimentCommand, rig: &Path) -> anyhow::Result<()> {
+    let ExperimentCommand::Takeover { seeds, runs } = what;
+    let loaded = LoadedRig::load(rig)?;
+    let mut report = crate::experiment::takeover::run_experiment(&loaded, *seeds)?;
+    if !runs {
+        report.runs.clear();
+    }
+    print_json(&report)
+}

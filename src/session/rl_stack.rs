@@ -1,0 +1,196 @@
+//! The residual-RL runtime of one run on a sim grasp task, shared by the live console
+//! (`session::live::rl`) and the headless experiment (`experiment::residual_rl`): the task's frozen
+//! reference on a local policy server, the openpi client to it, the residual serving step around
+//! the client as a `PolicySource`, and the `rl-learner` thread feeding it snapshots. The codec is
+//! loaded once and shared by every part that encodes or decodes.
+
+use crate::codec::ActionCodec;
+use crate::config::SessionConfig;
+use crate::devices::slot::LatestSlot;
+use crate::latent::LatentDecoder;
+use crate::layout::{JOINT_DIM, JointVector, LATENT_DIM};
+use crate::policy::protocol::Observation;
+use crate::policy::synergy_task_policy::SynergyTaskPolicy;
+use crate::policy::{ClientOptions, OpenpiClient, ServeOptions, ServerHandle, SimPolicy, serve};
+use crate::rl::learner::{Learner, LearnerFaultPlan};
+use crate::rl::matching::{RawMatch, match_raw_to_latent};
+use crate::rl::noise::ExplorationNoise;
+use crate::rl::policy_source::ResidualPolicySource;
+use crate::rl::replay::{ReplayBuffer, StepDims};
+use crate::rl::residual::ResidualSpace;
+use crate::rl::serving::ResidualServing;
+use crate::rl::update::{LearnerDims, Td3};
+use crate::session::station::LoadedRig;
+use crate::sim::synergy_task::{EPISODE_FRAMES, SynergyScene, SynergyTaskKind};
+use anyhow::Context;
+use burn::tensor::Device;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Scenes of the raw baseline's matching run (their own stream, apart from training and eval).
+const MATCH_SCENE_SEED: u64 = 0xE7A1 ^ 0x3A7C;
+
+/// Which residual the learner trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ResidualVariant {
+    /// In the codec's latent space (the method).
+    Latent,
+    /// In joint space, noise and bound matched through the decoder (the baseline).
+    Raw,
+}
+
+/// What one residual-RL run trains: the task, the residual's space, the codec folder (the
+/// reference's latent space).
+#[derive(Clone, Debug)]
+pub struct ResidualRun {
+    pub task: SynergyTaskKind,
+    pub variant: ResidualVariant,
+    pub codec: PathBuf,
+}
+
+/// The residual source shared by the loop of each episode's station and its driver.
+pub type SharedSource = crate::control::SharedPolicy<ResidualPolicySource<OpenpiClient>>;
+
+/// The running stack of one run. The scene of each episode goes into `scenes` before it starts.
+pub struct ResidualStack {
+    pub scenes: LatestSlot<SynergyScene>,
+    pub source: SharedSource,
+    pub learner: Learner,
+    pub server: ServerHandle,
+    pub matched: Option<RawMatch>,
+}
+
+impl ResidualStack {
+    /// Load the run's codec and start everything; `session.rl.scope` should be the task's.
+    pub fn start(
+        rig: &LoadedRig,
+        run: &ResidualRun,
+        session: &SessionConfig,
+        seed: u64,
+        faults: LearnerFaultPlan,
+    ) -> anyhow::Result<Self> {
+        let codec = Arc::new(
+            ActionCodec::load(&run.codec).with_context(|| format!("loading the codec in {}", run.codec.display()))?,
+        );
+        Self::start_with(rig, run, codec, session, seed, faults)
+    }
+
+    /// Start everything over a codec already loaded (one load serves every seed of a run).
+    pub fn start_with(
+        rig: &LoadedRig,
+        run: &ResidualRun,
+        codec: Arc<ActionCodec>,
+        session: &SessionConfig,
+        seed: u64,
+        faults: LearnerFaultPlan,
+    ) -> anyhow::Result<Self> {
+        let rl = &session.rl;
+        let start = rest_posture(rig)?;
+        let (serving, space, matched) = serving_for(&codec, run.task, run.variant, session, seed, start)?;
+        let width = space.width();
+        let scenes = LatestSlot::default();
+        let policy = SynergyTaskPolicy::new(
+            codec.clone(),
+            scenes.clone(),
+            rl.rl_token_dim,
+            &session.chunk,
+            session.control.rate_hz,
+        );
+        let server: ServerHandle = serve("127.0.0.1:0".parse()?, Box::new(policy), ServeOptions::default())?;
+        let mut endpoint = rig.config.policy.clone();
+        endpoint.url = server.url();
+        let client = OpenpiClient::start(
+            ClientOptions::new(endpoint, &session.chunk, &session.policy),
+            Box::new(codec.clone()),
+        )?;
+        let td3 = Td3::new(space, LearnerDims { token: rl.rl_token_dim, state: JOINT_DIM }, rl, seed, &Device::flex());
+        let dims = StepDims {
+            token: rl.rl_token_dim,
+            state: JOINT_DIM,
+            reference: width,
+            horizon: session.chunk.horizon,
+            residual: width,
+        };
+        let learner = Learner::spawn(td3, ReplayBuffer::new(dims, rl), rl, seed, faults)
+            .context("starting the rl-learner thread")?;
+        let (actors, critics) = (learner.snapshot_slot(), learner.critic_slot());
+        let source = ResidualPolicySource::new(client, serving, Box::new(codec), Box::new(move || actors.get()))
+            .with_critic(Box::new(move || critics.get()));
+        Ok(ResidualStack { scenes, source: SharedSource::new(source), learner, server, matched })
+    }
+}
+
+/// A local reference policy, for measuring the raw baseline's match: the latent chunks of a few
+/// scenes, each from the state the previous decoded chunk ends in.
+fn reference_chunks(
+    codec: &Arc<ActionCodec>,
+    task: SynergyTaskKind,
+    session: &SessionConfig,
+    start: JointVector,
+) -> anyhow::Result<Vec<(Vec<[f32; LATENT_DIM]>, JointVector)>> {
+    let scenes = LatestSlot::default();
+    let mut policy = SynergyTaskPolicy::new(
+        codec.clone(),
+        scenes.clone(),
+        session.rl.rl_token_dim,
+        &session.chunk,
+        session.control.rate_hz,
+    );
+    let mut out = Vec::new();
+    for e in 0..4 {
+        scenes.put(SynergyScene::draw(task, MATCH_SCENE_SEED, e));
+        let mut q = start;
+        for _ in 0..EPISODE_FRAMES / session.chunk.executed {
+            let obs = Observation { images: Vec::new(), state: q.as_slice().to_vec(), prompt: None };
+            let z: Vec<[f32; LATENT_DIM]> = policy
+                .infer(&obs)
+                .map_err(|e| anyhow::anyhow!(e))?
+                .actions
+                .iter()
+                .map(|r| std::array::from_fn(|i| r[i]))
+                .collect();
+            let frames = codec.decode(&z, &q).map_err(|e| anyhow::anyhow!(e))?;
+            let next = frames[session.chunk.executed - 1];
+            out.push((z, q));
+            q = next;
+        }
+    }
+    Ok(out)
+}
+
+/// The serving side of one seed: the latent residual, or the raw one with matched noise and bound.
+fn serving_for(
+    codec: &Arc<ActionCodec>,
+    task: SynergyTaskKind,
+    variant: ResidualVariant,
+    session: &SessionConfig,
+    seed: u64,
+    start: JointVector,
+) -> anyhow::Result<(ResidualServing, ResidualSpace, Option<RawMatch>)> {
+    let (rl, chunk) = (&session.rl, &session.chunk);
+    let envelope = codec.card.hands[1].latent_envelope.clone();
+    let latent = ResidualSpace::latent(rl, chunk);
+    let noise = ExplorationNoise::from_config(rl);
+    match variant {
+        ResidualVariant::Latent => Ok((ResidualServing::new(latent.clone(), noise, envelope, seed), latent, None)),
+        ResidualVariant::Raw => {
+            let refs = reference_chunks(codec, task, session, start)?;
+            let matched =
+                match_raw_to_latent(codec.as_ref(), &latent, &noise, &refs, 8, &mut ChaCha8Rng::seed_from_u64(seed))
+                    .map_err(|e| anyhow::anyhow!("matching the raw residual: {e}"))?;
+            let raw = ResidualSpace::raw(rl, chunk, matched.bound_hand_rad as f32);
+            let noise = ExplorationNoise { sigma_hand: matched.sigma_hand_rad, ..noise };
+            Ok((ResidualServing::new(raw.clone(), noise, envelope, seed), raw, Some(matched)))
+        }
+    }
+}
+
+/// The sim robot's start posture (arms at rest, hands flat), where every episode begins.
+fn rest_posture(rig: &LoadedRig) -> anyhow::Result<JointVector> {
+    let limits = crate::retarget::Retargeter::from_rig(&rig.config, &rig.dir)?.joint_limits();
+    Ok(crate::session::rig::start_posture(&rig.config, &limits))
+}
