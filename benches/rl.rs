@@ -16,7 +16,7 @@ use dexloop::rl::ResidualSpace;
 use dexloop::rl::adam::FusedAdam;
 use dexloop::rl::nets::{Critic, NetDims};
 use dexloop::rl::snapshot::ActorSnapshot;
-use dexloop::rl::update::{Batch, LearnerDims, Td3};
+use dexloop::rl::td3::{Batch, LearnerDims, Td3};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 

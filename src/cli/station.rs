@@ -133,7 +133,7 @@ pub(super) fn replay(
         }
         None => None,
     };
-    let report = crate::session::replay::replay(path, &loaded, &load_session(session)?)?;
+    let report = crate::session::episode_replay::replay(path, &loaded, &load_session(session)?)?;
     let mut out = serde_json::to_value(&report)?;
     if let Some(stats) = shown {
         out["rerun"] = stats;

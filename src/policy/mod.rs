@@ -5,7 +5,7 @@
 //!
 //! Files: `msgpack_numpy` (the numpy-in-msgpack encoding), `protocol` (metadata, observation,
 //! result), `actions` (results to executable commands, the latent decoder seam), `client`,
-//! `client_shared` and `connection` (the client), `server`, `fault_plan`, `sim_policy` and `scripted_policy` (the sim
+//! `client_shared` and `connection` (the client), `server`, `fault_plan`, `sim_policy` and `scripted_reference` (the sim
 //! server).
 
 pub mod actions;
@@ -16,7 +16,7 @@ pub mod fault_plan;
 pub mod marker_hold_policy;
 pub mod msgpack_numpy;
 pub mod protocol;
-pub mod scripted_policy;
+pub mod scripted_reference;
 pub mod server;
 pub mod sim_policy;
 #[cfg(feature = "codec")]
@@ -28,7 +28,7 @@ pub use client_shared::{ChunkTiming, ClientError, ClientMonitor, ClientOptions, 
 pub use fault_plan::{FaultPlan, InjectedFault};
 pub use msgpack_numpy::{DType, NdArray, NdArrayError};
 pub use protocol::{ActionFrame, ActionSpace, Observation, ProtocolError, ServerMetadata, StateDtype};
-pub use scripted_policy::ScriptedSimPolicy;
+pub use scripted_reference::ScriptedSimPolicy;
 pub use server::{ServeError, ServeOptions, ServerHandle, serve};
 pub use sim_policy::{HoldSimPolicy, InferOutput, SimPolicy};
 

@@ -5,7 +5,7 @@
 use super::learner::{Learner, LearnerFaultPlan};
 use super::replay::{Episode, ReplayBuffer, Step, StepDims};
 use super::residual::ResidualSpace;
-use super::update::{LearnerDims, Td3};
+use super::td3::{LearnerDims, Td3};
 use crate::config::{RlConfig, SessionConfig};
 use rand::{RngExt, SeedableRng};
 use std::sync::Arc;

@@ -11,7 +11,7 @@
 
 use super::replay::{Episode, ReplayBuffer, ReplayError};
 use super::snapshot::ActorSnapshot;
-use super::update::{Batch, StepLosses, Td3};
+use super::td3::{Batch, StepLosses, Td3};
 use crate::config::RlConfig;
 use crate::devices::slot::LatestSlot;
 use crossbeam_channel::{Receiver, Sender, TrySendError};
@@ -245,7 +245,7 @@ enum WorkerError {
     #[error(transparent)]
     Replay(#[from] ReplayError),
     #[error(transparent)]
-    Update(#[from] super::update::UpdateError),
+    Update(#[from] super::td3::UpdateError),
     #[error(transparent)]
     Snapshot(#[from] super::snapshot::SnapshotError),
 }
@@ -379,7 +379,7 @@ mod tests {
     use crate::config::ChunkConfig;
     use crate::rl::replay::{Step, StepDims};
     use crate::rl::residual::ResidualSpace;
-    use crate::rl::update::LearnerDims;
+    use crate::rl::td3::LearnerDims;
     use burn::tensor::Device;
 
     const H: usize = 6;

@@ -6,7 +6,7 @@
 //! penalties, for the latent and the raw joint-space variant), [`td3`] (critic target, Polyak,
 //! rewards), [`noise`] (white arm and Brownian hand exploration), [`replay`] (the persisted,
 //! recency-weighted buffer). With feature `codec` (burn): [`nets`] (actor and twin critics),
-//! [`adam`] (their optimizer, one pass per parameter), [`update`] (one TD3 step), [`snapshot`]
+//! [`adam`] (their optimizer, one pass per parameter), [`td3`]'s step (one TD3 update), [`snapshot`]
 //! (the actor copied out for serving), [`learner`] (the background thread), [`busy_learner`] (one
 //! kept training on synthetic episodes, for load benches), [`serving`] (one call per chunk), [`policy_source`] (serving as the control
 //! core's `PolicySource` over the reference policy and the codec), [`matching`] (the raw baseline's
@@ -35,8 +35,6 @@ pub mod policy_source;
 pub mod serving;
 #[cfg(feature = "codec")]
 pub mod snapshot;
-#[cfg(feature = "codec")]
-pub mod update;
 
 pub use noise::{ExplorationNoise, powerlaw_noise, spectrum_slope};
 pub use replay::{Episode, LoadReport, ReplayBuffer, ReplayError, Sample, Step, StepDims};

@@ -6,13 +6,13 @@ pub mod cameras;
 pub mod collector;
 pub mod control_loop;
 pub mod devices_check;
+pub mod episode_replay;
 pub mod episodes;
 pub mod export_bench;
 pub mod headless;
 pub mod jitter;
 pub mod live;
 pub mod observer;
-pub mod replay;
 pub mod rig;
 #[cfg(feature = "codec")]
 pub mod rl_stack;

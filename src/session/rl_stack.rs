@@ -19,7 +19,7 @@ use crate::rl::policy_source::ResidualPolicySource;
 use crate::rl::replay::{ReplayBuffer, StepDims};
 use crate::rl::residual::ResidualSpace;
 use crate::rl::serving::ResidualServing;
-use crate::rl::update::{LearnerDims, Td3};
+use crate::rl::td3::{LearnerDims, Td3};
 use crate::session::station::LoadedRig;
 use crate::sim::synergy_task::{EPISODE_FRAMES, SynergyScene, SynergyTaskKind};
 use anyhow::Context;

@@ -7,7 +7,7 @@
 //! - [`target`]: `--rerun spawn|connect=<url>|save=<file.rrd>` (parsed in every build).
 //! - [`logger`]: the `rerun` thread and its bounded channel; drops are counted.
 //! - [`observer`]: the control loop's [`crate::session::observer::TickObserver`].
-//! - [`replay`]: a recorded episode through the same logger.
+//! - [`recording`]: a recorded episode through the same logger.
 
 pub mod session;
 pub mod target;
@@ -19,7 +19,7 @@ pub mod message;
 #[cfg(feature = "viz")]
 pub mod observer;
 #[cfg(feature = "viz")]
-pub mod replay;
+pub mod recording;
 #[cfg(feature = "viz")]
 mod skeleton;
 

@@ -48,7 +48,7 @@ impl LiveViz {
         #[cfg(feature = "viz")]
         {
             let sender = self.logger.sender().ok_or_else(|| anyhow::anyhow!("rerun logger already finished"))?;
-            super::replay::send_recording(path, &sender)
+            super::recording::send_recording(path, &sender)
         }
         #[cfg(not(feature = "viz"))]
         anyhow::bail!("no Rerun support in this build: cannot show {}", path.display())

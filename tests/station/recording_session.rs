@@ -57,7 +57,8 @@ fn session_lifecycle_index_resume_and_replay() {
 
     // Record-then-replay: the demonstration, replayed through the core, executes the same commands.
     let rig = LoadedRig::load(&root().join("devices/sim.toml")).unwrap();
-    let report = dexloop::session::replay::replay(&session_dir.join("0000.mcap"), &rig, &Default::default()).unwrap();
+    let report =
+        dexloop::session::episode_replay::replay(&session_dir.join("0000.mcap"), &rig, &Default::default()).unwrap();
     assert!(report.identical, "{report:?}");
     assert!(report.recorded_frames > 80);
 

@@ -5,14 +5,14 @@
 //! so the next-chunk residual of the target is zero, as it was when the data was collected.
 //!
 //! The residual rules (eq. actor, accumulate, task-residual-mask) are the ones of
-//! [`super::residual::ResidualSpace`], written as tensor ops so gradients reach the actor.
+//! [`crate::rl::residual::ResidualSpace`], written as tensor ops so gradients reach the actor.
 
-use super::adam::FusedAdam;
-use super::nets::{ChunkActor, NetDims, SoftUpdate, TwinCritic};
-use super::residual::{DimRole, ResidualSpace};
-use super::td3::ValueRange;
+use super::ValueRange;
 use crate::codec::model::{tensor2, tensor3};
 use crate::config::RlConfig;
+use crate::rl::adam::FusedAdam;
+use crate::rl::nets::{ChunkActor, NetDims, SoftUpdate, TwinCritic};
+use crate::rl::residual::{DimRole, ResidualSpace};
 use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
@@ -200,19 +200,15 @@ impl Td3 {
         Ok(())
     }
 
-    /// One critic step, then (if `joint`) one actor step, then the Polyak updates.
-    pub fn step(&mut self, batch: &Batch, joint: bool) -> Result<StepLosses, UpdateError> {
-        self.check(batch)?;
+    /// Eq. critic-target for every sample of `batch`, through the target critics (and, in the joint
+    /// phase, the target actor's next residual; in warm-up a zero one): `[b, 1]`, no gradient.
+    fn critic_targets(&self, batch: &Batch, joint: bool) -> Result<Tensor<2>, UpdateError> {
         let (b, h, w) = (batch.size, self.space.horizon, self.space.width());
         let dev = &self.device;
         let t2 = |v: &[f32], cols: usize| tensor2(v.to_vec(), [b, cols], dev);
-        let t3 = |v: &[f32]| tensor3(v.to_vec(), [b, h, w], dev);
-        let token = t2(&batch.token, self.dims.token);
-        let state = t2(&batch.state, self.dims.state);
-        let reference = t3(&batch.reference);
         let next_token = t2(&batch.next_token, self.dims.token);
         let next_state = t2(&batch.next_state, self.dims.state);
-        let next_reference = t3(&batch.next_reference);
+        let next_reference = tensor3(batch.next_reference.clone(), [b, h, w], dev);
 
         // Eq. critic-target with the target actor's (or, in warm-up, a zero) next residual.
         let target_critics = self.target_critics.as_ref().ok_or(UpdateError::Lost)?;
@@ -229,7 +225,20 @@ impl Td3 {
         let q2n = self.value(target_critics.q2.forward(next_token, next_state, next_action));
         let not_done = tensor2(batch.done.iter().map(|d| 1.0 - d).collect(), [b, 1], dev);
         let reward = tensor2(batch.reward.clone(), [b, 1], dev);
-        let y = (reward + not_done * q1n.min_pair(q2n).mul_scalar(self.discount)).detach();
+        Ok((reward + not_done * q1n.min_pair(q2n).mul_scalar(self.discount)).detach())
+    }
+
+    /// One critic step, then (if `joint`) one actor step, then the Polyak updates.
+    pub fn step(&mut self, batch: &Batch, joint: bool) -> Result<StepLosses, UpdateError> {
+        self.check(batch)?;
+        let (b, h, w) = (batch.size, self.space.horizon, self.space.width());
+        let dev = &self.device;
+        let t2 = |v: &[f32], cols: usize| tensor2(v.to_vec(), [b, cols], dev);
+        let t3 = |v: &[f32]| tensor3(v.to_vec(), [b, h, w], dev);
+        let token = t2(&batch.token, self.dims.token);
+        let state = t2(&batch.state, self.dims.state);
+        let reference = t3(&batch.reference);
+        let y = self.critic_targets(batch, joint)?;
 
         let critics = self.critics.take().ok_or(UpdateError::Lost)?;
         let action = self.executed(reference.clone() + t3(&batch.residual));
@@ -457,5 +466,74 @@ mod tests {
         let mut td3 = Td3::new(space, dims, &rl, 5, &Device::flex());
         let err = td3.step(&Batch { size: 2, ..Batch::default() }, false).unwrap_err().to_string();
         assert!(err.contains("token has 0 values, expected 16"), "{err}");
+    }
+    /// A batch of random transitions, every third one terminal.
+    fn random_batch(b: usize, dims: &LearnerDims, h: usize, w: usize, rng: &mut ChaCha8Rng) -> Batch {
+        let mut random = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
+        let mut batch = Batch { size: b, ..Batch::default() };
+        for i in 0..b {
+            batch.token.extend(random(dims.token));
+            batch.state.extend(random(dims.state));
+            batch.reference.extend(random(h * w));
+            batch.residual.extend(random(h * w));
+            batch.reward.push(if i % 3 == 2 { -1.0 } else { 0.0 });
+            batch.done.push(if i % 3 == 2 { 1.0 } else { 0.0 });
+            batch.next_token.extend(random(dims.token));
+            batch.next_state.extend(random(dims.state));
+            batch.next_reference.extend(random(h * w));
+            batch.keep_reference.push(1.0);
+        }
+        batch
+    }
+
+    #[test]
+    fn the_tensor_critic_target_is_the_scalar_rule() {
+        let (rl, space, dims) = small();
+        let (h, w) = (space.horizon, space.width());
+        let td3 = Td3::new(space, dims, &rl, 5, &Device::flex());
+        let batch = random_batch(6, &dims, h, w, &mut ChaCha8Rng::seed_from_u64(5));
+        let y = td3.critic_targets(&batch, false).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        // Fresh target critics are copies of the online ones; in warm-up the next residual is zero.
+        let discount = rl.chunk_discount(td3.space.executed) as f32;
+        for i in 0..batch.size {
+            let row = |v: &[f32], n: usize| v[i * n..(i + 1) * n].to_vec();
+            let (q1, q2) = td3
+                .critic_values(
+                    &row(&batch.next_token, dims.token),
+                    &row(&batch.next_state, dims.state),
+                    &row(&batch.next_reference, h * w),
+                    &vec![0.0; h * w],
+                )
+                .unwrap();
+            let expected =
+                super::super::critic_target(batch.reward[i], batch.done[i] == 1.0, discount, q1 as f32, q2 as f32);
+            assert!((y[i] - expected).abs() < 1e-6, "sample {i}: tensor {} against scalar {expected}", y[i]);
+        }
+        assert!(y.iter().any(|v| *v != 0.0) && y.iter().any(|v| *v == -1.0), "{y:?}");
+    }
+
+    #[test]
+    fn the_target_copies_follow_the_scalar_polyak_rule() {
+        let (rl, space, dims) = small();
+        // A large tau, so the target's move is far above the comparison's tolerance.
+        let rl = RlConfig { polyak: 0.5, ..rl };
+        let (h, w) = (space.horizon, space.width());
+        let mut td3 = Td3::new(space, dims, &rl, 6, &Device::flex());
+        let values = |t: &TwinCritic| {
+            let mut v = t.q1.trunk.fc1.weight.val().into_data().try_to_vec::<f32>().unwrap();
+            v.extend(t.q2.head.bias.val().into_data().try_to_vec::<f32>().unwrap());
+            v
+        };
+        let before = values(td3.target_critics.as_ref().unwrap());
+        td3.step(&random_batch(8, &dims, h, w, &mut ChaCha8Rng::seed_from_u64(6)), false).unwrap();
+        let online = values(td3.critics().unwrap());
+        let target = values(td3.target_critics.as_ref().unwrap());
+        let mut expected = before.clone();
+        super::super::polyak(&mut expected, &online, rl.polyak as f32);
+        assert_ne!(before, online, "the critic step moved nothing");
+        assert!(target.iter().zip(&before).any(|(t, b)| (t - b).abs() > 1e-5), "the target did not follow");
+        for (k, (t, e)) in target.iter().zip(&expected).enumerate() {
+            assert!((t - e).abs() < 1e-6, "weight {k}: target {t} against scalar {e}");
+        }
     }
 }

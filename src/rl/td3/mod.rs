@@ -1,5 +1,11 @@
-//! The scalar rules of chunk-level TD3 (paper eq. critic-target and the target-network update),
-//! shared by the burn learner and its tests.
+//! Chunk-level TD3 (paper Step 4): the scalar rules (eq. critic-target, the Polyak update, the
+//! episode rewards, the reachable value range) and, with feature `codec`, the burn step over the
+//! actor and twin critics ([`step`]), whose tensor forms are tested against these rules.
+
+#[cfg(feature = "codec")]
+mod step;
+#[cfg(feature = "codec")]
+pub use step::{Batch, LearnerDims, StepLosses, Td3, UpdateError};
 
 /// Eq. critic-target: `y = r + (1 - d) gamma^C min(Q1', Q2')`.
 pub fn critic_target(reward: f32, done: bool, chunk_discount: f32, q1_next: f32, q2_next: f32) -> f32 {
