@@ -79,7 +79,7 @@ pub fn train_codec(
         windows.push((side, w));
     }
     // The hands are started side by side, but burn's CPU ops already spread over both cores, so this
-    // measured no faster than one after the other (ARCHITECTURE.md). Progress reports are serialized.
+    // measured no faster than one after the other (bench/README.md). Progress reports are serialized.
     let progress = std::sync::Mutex::new(on_progress);
     let train_side = |(side, w): &(Side, HandSplit)| {
         let run = options.run(*side, arch);
