@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// Nanoseconds per second.
-pub const NS_PER_S: u64 = 1_000_000_000;
+pub(crate) const NS_PER_S: u64 = 1_000_000_000;
 
 pub fn secs_to_ns(secs: f64) -> u64 {
     (secs.max(0.0) * NS_PER_S as f64).round() as u64
@@ -76,7 +76,8 @@ impl VirtualClock {
         VirtualClock { now_ns: Arc::new(AtomicU64::new(origin_ns)) }
     }
 
-    pub fn advance_ns(&self, delta_ns: u64) {
+    #[cfg(test)]
+    pub(crate) fn advance_ns(&self, delta_ns: u64) {
         self.now_ns.fetch_add(delta_ns, Ordering::SeqCst);
     }
 }

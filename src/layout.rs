@@ -9,19 +9,19 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use std::ops::{Index, IndexMut, Range};
 
 /// Degrees of freedom of one arm.
-pub const ARM_DOF: usize = 7;
+pub(crate) const ARM_DOF: usize = 7;
 /// Degrees of freedom of one hand.
 pub const HAND_DOF: usize = 20;
 /// Length of a full joint vector.
 pub const JOINT_DIM: usize = 2 * (ARM_DOF + HAND_DOF);
 /// Latent width of one hand in the codec.
-pub const HAND_LATENT_DIM: usize = 9;
+pub(crate) const HAND_LATENT_DIM: usize = 9;
 /// Length of a full latent vector.
 pub const LATENT_DIM: usize = 2 * (ARM_DOF + HAND_LATENT_DIM);
 /// Fingers per hand; finger 1 is the thumb.
-pub const FINGERS: usize = 5;
+pub(crate) const FINGERS: usize = 5;
 /// Joints per finger.
-pub const JOINTS_PER_FINGER: usize = 4;
+pub(crate) const JOINTS_PER_FINGER: usize = 4;
 
 /// Left or right side of the bimanual rig.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
@@ -83,7 +83,7 @@ impl Block {
         }
     }
 
-    pub fn is_hand(self) -> bool {
+    pub(crate) fn is_hand(self) -> bool {
         matches!(self, Block::HandLeft | Block::HandRight)
     }
 
@@ -119,23 +119,23 @@ impl Block {
         start..start + len
     }
 
-    pub fn joint_len(self) -> usize {
+    pub(crate) fn joint_len(self) -> usize {
         if self.is_hand() { HAND_DOF } else { ARM_DOF }
     }
 }
 
 /// Name of hand joint `j` (0-based) of `side`, in the Wuji naming `{side}_finger{1..5}_joint{1..4}`.
-pub fn hand_joint_name(side: Side, j: usize) -> String {
+pub(crate) fn hand_joint_name(side: Side, j: usize) -> String {
     format!("{}_finger{}_joint{}", side.name(), j / JOINTS_PER_FINGER + 1, j % JOINTS_PER_FINGER + 1)
 }
 
 /// Name of arm joint `j` (0-based) of `side`.
-pub fn arm_joint_name(side: Side, j: usize) -> String {
+pub(crate) fn arm_joint_name(side: Side, j: usize) -> String {
     format!("{}_arm_joint{}", side.name(), j + 1)
 }
 
 /// All 54 joint names in layout order.
-pub fn joint_names() -> Vec<String> {
+pub(crate) fn joint_names() -> Vec<String> {
     let mut names = Vec::with_capacity(JOINT_DIM);
     for block in Block::ALL {
         for j in 0..block.joint_len() {
@@ -150,7 +150,7 @@ pub fn joint_names() -> Vec<String> {
 }
 
 /// All 32 latent names in layout order.
-pub fn latent_names() -> Vec<String> {
+pub(crate) fn latent_names() -> Vec<String> {
     let mut names = Vec::with_capacity(LATENT_DIM);
     for block in Block::ALL {
         let side = block.side();
@@ -164,7 +164,7 @@ pub fn latent_names() -> Vec<String> {
 }
 
 /// Finger index (0 = thumb) of hand joint `j`.
-pub fn finger_of(j: usize) -> usize {
+pub(crate) fn finger_of(j: usize) -> usize {
     j / JOINTS_PER_FINGER
 }
 
@@ -188,7 +188,7 @@ impl JointVector {
         Some(JointVector(arr))
     }
 
-    pub fn as_slice(&self) -> &[f64] {
+    pub(crate) fn as_slice(&self) -> &[f64] {
         &self.0
     }
 
@@ -196,11 +196,11 @@ impl JointVector {
         &self.0[block.joint_range()]
     }
 
-    pub fn block_mut(&mut self, block: Block) -> &mut [f64] {
+    pub(crate) fn block_mut(&mut self, block: Block) -> &mut [f64] {
         &mut self.0[block.joint_range()]
     }
 
-    pub fn set_block(&mut self, block: Block, values: &[f64]) {
+    pub(crate) fn set_block(&mut self, block: Block, values: &[f64]) {
         self.block_mut(block).copy_from_slice(values);
     }
 
@@ -219,7 +219,7 @@ impl JointVector {
     }
 
     /// Little-endian bytes, for byte-exact determinism checks and binary logs.
-    pub fn to_le_bytes(&self) -> Vec<u8> {
+    pub(crate) fn to_le_bytes(&self) -> Vec<u8> {
         self.0.iter().flat_map(|v| v.to_le_bytes()).collect()
     }
 }
@@ -272,7 +272,7 @@ impl JointLimits {
     }
 
     /// Midpoint of the limits, a safe neutral posture.
-    pub fn center(&self) -> JointVector {
+    pub(crate) fn center(&self) -> JointVector {
         let mut q = JointVector::zeros();
         for i in 0..JOINT_DIM {
             q.0[i] = 0.5 * (self.lower.0[i] + self.upper.0[i]);
@@ -283,7 +283,7 @@ impl JointLimits {
 
 /// Published Wuji hand joint limits (radians), per finger joint, thumb first.
 /// Fingers 2-5 share one set; the thumb has its own.
-pub fn wuji_hand_limits() -> [(f64, f64); HAND_DOF] {
+pub(crate) fn wuji_hand_limits() -> [(f64, f64); HAND_DOF] {
     const THUMB: [(f64, f64); 4] = [(0.0475, 1.6033), (-0.1387, 0.9324), (-0.4642, 1.5623), (-0.4699, 1.5568)];
     const FINGER: [(f64, f64); 4] = [(-0.16, 1.56), (-0.37, 0.37), (-0.48, 1.55), (-0.47, 1.57)];
     let mut out = [(0.0, 0.0); HAND_DOF];

@@ -14,7 +14,7 @@ pub mod experiment;
 pub mod latent;
 pub mod layout;
 pub mod policy;
-pub mod realtime;
+pub(crate) mod realtime;
 pub mod record;
 pub mod retarget;
 pub mod rl;

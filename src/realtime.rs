@@ -6,20 +6,20 @@
 /// What priority the calling thread ended up with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
-pub enum ThreadPriority {
+pub(crate) enum ThreadPriority {
     RealtimeFifo,
     Niced,
     Default,
 }
 
 /// FIFO priority of the control thread: above ordinary work, below kernel threads that must run.
-pub const CONTROL_PRIORITY: i32 = 40;
+pub(crate) const CONTROL_PRIORITY: i32 = 40;
 /// FIFO priority of the recorder: below control, above everything ordinary, so data reaches the disk
 /// within its flush interval even on a loaded machine.
-pub const RECORDER_PRIORITY: i32 = 20;
+pub(crate) const RECORDER_PRIORITY: i32 = 20;
 
 /// Raise the calling thread to FIFO `priority` (1..99), or as far as allowed.
-pub fn raise_current_thread(priority: i32) -> ThreadPriority {
+pub(crate) fn raise_current_thread(priority: i32) -> ThreadPriority {
     let param = libc::sched_param { sched_priority: priority };
     // SAFETY: plain syscall wrappers on the calling thread with a valid parameter struct.
     if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {

@@ -43,7 +43,7 @@ impl ActionCodec {
         };
         let hand = |side: Side| {
             let vae = HandVae::init(&arch, seed.wrapping_add(side.index() as u64 * 2), &device);
-            HandCodec::new(side, arch, vae, stats.clone(), vec![3.0; arch.latent_dim], device.clone())
+            HandCodec::new(side, arch, vae, stats.clone(), vec![3.0; arch.latent_dim])
         };
         let hands = Side::BOTH
             .map(|side| HandCard {
@@ -120,7 +120,7 @@ impl ActionCodec {
     }
 
     /// Load a model folder onto `device`.
-    pub fn load_on(dir: &Path, device: &Device) -> Result<Self, CodecError> {
+    pub(crate) fn load_on(dir: &Path, device: &Device) -> Result<Self, CodecError> {
         let card_path = dir.join(CARD_FILE);
         let card = CodecCard::load(&card_path)?;
         let weights = dir.join(&card.weights_file);
@@ -139,7 +139,7 @@ impl ActionCodec {
                 reason: format!("no entry for the {} hand", side.name()),
             })?;
             let vae = import_hand(&mut loaded.tensors, side, &arch, device)?;
-            HandCodec::new(side, arch, vae, hc.standardization.clone(), hc.latent_envelope.clone(), device.clone())
+            HandCodec::new(side, arch, vae, hc.standardization.clone(), hc.latent_envelope.clone())
         };
         let left = make(Side::Left)?;
         let right = make(Side::Right)?;

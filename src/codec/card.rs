@@ -12,7 +12,7 @@ use sha2::{Digest, Sha256};
 use std::path::Path;
 
 /// The card format this build writes and reads.
-pub const CARD_FORMAT: &str = "dexloop-hand-codec/1";
+pub(crate) const CARD_FORMAT: &str = "dexloop-hand-codec/1";
 /// File names inside a model folder.
 pub const CARD_FILE: &str = "card.json";
 pub const WEIGHTS_FILE: &str = "codec.safetensors";
@@ -67,7 +67,7 @@ impl CodecCard {
     /// The card's content hash: SHA-256 of its file text (pretty JSON) with `hash` empty.
     /// Taken over text, not re-serialized values, because serde_json's default float parser may
     /// land one ULP off and the hash must survive a read.
-    pub fn compute_hash(&self) -> Result<String, CodecError> {
+    pub(crate) fn compute_hash(&self) -> Result<String, CodecError> {
         let mut bare = self.clone();
         bare.hash = String::new();
         let text = serde_json::to_string_pretty(&bare).map_err(|e| CodecError::Data(e.to_string()))?;
@@ -81,7 +81,7 @@ impl CodecCard {
     }
 
     /// Short identifier for recordings and logs: `hand-codec-<first 12 hex of the hash>`.
-    pub fn codec_id(&self) -> String {
+    pub(crate) fn codec_id(&self) -> String {
         format!("hand-codec-{}", self.hash.get(..12).unwrap_or(&self.hash))
     }
 
@@ -91,7 +91,7 @@ impl CodecCard {
     }
 
     /// Pooled validation MAE (degrees) over every joint of every hand.
-    pub fn pooled_val_mae_deg(&self) -> f64 {
+    pub(crate) fn pooled_val_mae_deg(&self) -> f64 {
         let all: Vec<f64> = self.hands.iter().flat_map(|h| h.val_mae_deg.iter().copied()).collect();
         all.iter().sum::<f64>() / all.len().max(1) as f64
     }
@@ -216,6 +216,6 @@ fn text_hash(text: &str, hash: &str) -> Option<String> {
 }
 
 /// SHA-256 (hex) of bytes.
-pub fn sha256_hex(bytes: &[u8]) -> String {
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
     hex(&Sha256::digest(bytes))
 }

@@ -38,7 +38,7 @@ impl Episode {
     }
 
     /// Chunk starts with a full horizon after them, every `stride` frames.
-    pub fn window_starts(&self, horizon: usize, stride: usize) -> impl Iterator<Item = usize> + use<> {
+    pub(crate) fn window_starts(&self, horizon: usize, stride: usize) -> impl Iterator<Item = usize> + use<> {
         let last = self.len().checked_sub(horizon + 1);
         let stride = stride.max(1);
         last.into_iter().flat_map(move |last| (0..=last).step_by(stride))
@@ -65,7 +65,7 @@ impl HandWindows {
     }
 
     /// Cut windows of `side` from `episodes`.
-    pub fn from_episodes<'a>(
+    pub(crate) fn from_episodes<'a>(
         episodes: impl IntoIterator<Item = &'a Episode>,
         side: Side,
         horizon: usize,
@@ -87,7 +87,7 @@ impl HandWindows {
     }
 
     /// Windows `indices`, in that order.
-    pub fn select(&self, indices: &[usize]) -> HandWindows {
+    pub(crate) fn select(&self, indices: &[usize]) -> HandWindows {
         let chunk = self.horizon * HAND_DOF;
         let mut out = HandWindows { horizon: self.horizon, ..Default::default() };
         for &i in indices {
@@ -131,7 +131,7 @@ fn mean_std(values: &[f32], width: usize) -> (Vec<f32>, Vec<f32>) {
 
 impl Standardizer {
     /// Fit on training windows.
-    pub fn fit(train: &HandWindows) -> Result<Self, CodecError> {
+    pub(crate) fn fit(train: &HandWindows) -> Result<Self, CodecError> {
         if train.is_empty() {
             return Err(CodecError::Data("no training windows to fit the standardization on".into()));
         }
@@ -141,7 +141,7 @@ impl Standardizer {
     }
 
     /// Check widths and values (a file may carry anything).
-    pub fn validate(&self) -> Result<(), String> {
+    pub(crate) fn validate(&self) -> Result<(), String> {
         for (name, v) in [
             ("action_mean", &self.action_mean),
             ("action_std", &self.action_std),
@@ -162,7 +162,7 @@ impl Standardizer {
     }
 
     /// Standardize relative actions in place (`n x H x 20` or `n x 20`).
-    pub fn normalize_actions(&self, actions: &mut [f32]) {
+    pub(crate) fn normalize_actions(&self, actions: &mut [f32]) {
         for row in actions.chunks_exact_mut(HAND_DOF) {
             for j in 0..HAND_DOF {
                 row[j] = (row[j] - self.action_mean[j]) / self.action_std[j];
@@ -171,7 +171,7 @@ impl Standardizer {
     }
 
     /// Undo [`Self::normalize_actions`] in place.
-    pub fn denormalize_actions(&self, actions: &mut [f32]) {
+    pub(crate) fn denormalize_actions(&self, actions: &mut [f32]) {
         for row in actions.chunks_exact_mut(HAND_DOF) {
             for j in 0..HAND_DOF {
                 row[j] = row[j] * self.action_std[j] + self.action_mean[j];
@@ -180,7 +180,7 @@ impl Standardizer {
     }
 
     /// Standardize chunk-start states in place (`n x 20`).
-    pub fn normalize_q0(&self, q0: &mut [f32]) {
+    pub(crate) fn normalize_q0(&self, q0: &mut [f32]) {
         for row in q0.chunks_exact_mut(HAND_DOF) {
             for j in 0..HAND_DOF {
                 row[j] = (row[j] - self.q0_mean[j]) / self.q0_std[j];
@@ -213,7 +213,7 @@ pub fn split_episodes(n: usize, val_fraction: f64, seed: u64) -> Result<Split, C
 }
 
 /// SHA-256 (hex) over the episodes' names and commands in order: identifies the training data.
-pub fn data_hash(episodes: &[Episode]) -> String {
+pub(crate) fn data_hash(episodes: &[Episode]) -> String {
     let mut h = Sha256::new();
     for ep in episodes {
         h.update((ep.name.len() as u64).to_le_bytes());
@@ -232,7 +232,7 @@ pub fn data_hash(episodes: &[Episode]) -> String {
 }
 
 /// Lower-case hex of bytes.
-pub fn hex(bytes: &[u8]) -> String {
+pub(crate) fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 /// The on-disk episode file.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct EpisodeFile {
+pub(crate) struct EpisodeFile {
     #[serde(default)]
     pub name: Option<String>,
     /// Control rate of the rows (Hz); the codec expects the rig's rate.
@@ -29,7 +29,7 @@ pub struct EpisodeFile {
 }
 
 /// Read one episode file.
-pub fn load_episode_file(path: &Path) -> Result<Episode, CodecError> {
+pub(crate) fn load_episode_file(path: &Path) -> Result<Episode, CodecError> {
     let text = std::fs::read_to_string(path).map_err(|source| CodecError::Read { file: path.into(), source })?;
     let file: EpisodeFile =
         serde_json::from_str(&text).map_err(|e| CodecError::bad_file(path, format!("not an episode file: {e}")))?;
@@ -52,7 +52,8 @@ pub fn load_episode_file(path: &Path) -> Result<Episode, CodecError> {
 }
 
 /// Write one episode file (pretty enough to diff, compact enough to store).
-pub fn save_episode_file(path: &Path, episode: &Episode, rate_hz: f64) -> Result<(), CodecError> {
+#[cfg(test)]
+pub(crate) fn save_episode_file(path: &Path, episode: &Episode, rate_hz: f64) -> Result<(), CodecError> {
     let file = EpisodeFile {
         name: Some(episode.name.clone()),
         rate_hz: Some(rate_hz),
@@ -151,7 +152,7 @@ pub fn sim_episodes(options: &SimDataOptions) -> Vec<Episode> {
 
 /// The training data a command names: `sim` for simulated operator episodes, else a folder of
 /// recordings or episode files.
-pub fn training_episodes(data: &str, sim: &SimDataOptions) -> Result<Vec<Episode>, CodecError> {
+pub(crate) fn training_episodes(data: &str, sim: &SimDataOptions) -> Result<Vec<Episode>, CodecError> {
     if data == "sim" { Ok(sim_episodes(sim)) } else { load_episodes_from_recordings(Path::new(data)) }
 }
 

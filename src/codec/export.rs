@@ -50,7 +50,7 @@ pub fn encode_episode(codec: &ActionCodec, episode: &Episode) -> Result<EpisodeL
 }
 
 /// Write one episode's latent targets.
-pub fn save_latents(
+pub(crate) fn save_latents(
     path: &Path,
     codec: &ActionCodec,
     episode: &Episode,

@@ -151,7 +151,7 @@ struct FastBlock {
 }
 
 /// One encoder or decoder, ready for allocation-light CPU inference.
-pub struct FastNet {
+pub(crate) struct FastNet {
     frame_in: Lin,
     time_embed: Vec<f32>,
     cond_in: Lin,
@@ -166,7 +166,7 @@ pub struct FastNet {
 
 impl FastNet {
     /// Copy the weights out of a (non-autodiff) burn net.
-    pub fn from_net(net: &HandNet) -> Result<Self, CodecError> {
+    pub(crate) fn from_net(net: &HandNet) -> Result<Self, CodecError> {
         let [horizon, d] = net.time_embed.dims();
         let blocks = net
             .blocks
@@ -195,11 +195,6 @@ impl FastNet {
             horizon,
             d,
         })
-    }
-
-    /// Per-frame output width.
-    pub fn out_dim(&self) -> usize {
-        self.head.d_out
     }
 
     /// `x`: `b x H x in`, `cond`: `b x cond` (standardized), returns `b x H x out`. Shapes are

@@ -4,10 +4,8 @@
 use super::CodecError;
 use super::data::{HandWindows, Standardizer};
 use super::fast::FastNet;
-use super::model::{tensor2, tensor3};
 use super::vae::{Architecture, HandVae};
 use crate::layout::{HAND_DOF, Side};
-use burn::tensor::{Device, Tensor};
 
 /// Windows per forward pass when encoding or decoding many at once (bounds memory).
 const BATCH: usize = 256;
@@ -20,13 +18,8 @@ pub struct HandCodec {
     pub stats: Standardizer,
     /// b^z per latent dimension.
     pub envelope: Vec<f32>,
-    device: Device,
     fast_encoder: FastNet,
     fast_decoder: FastNet,
-}
-
-fn values(t: Tensor<3>) -> Result<Vec<f32>, CodecError> {
-    t.into_data().try_to_vec::<f32>().map_err(|e| CodecError::Backend(format!("{e:?}")))
 }
 
 impl HandCodec {
@@ -37,11 +30,10 @@ impl HandCodec {
         vae: HandVae,
         stats: Standardizer,
         envelope: Vec<f32>,
-        device: Device,
     ) -> Result<Self, CodecError> {
         let fast_encoder = FastNet::from_net(&vae.encoder)?;
         let fast_decoder = FastNet::from_net(&vae.decoder)?;
-        Ok(HandCodec { side, arch, vae, stats, envelope, device, fast_encoder, fast_decoder })
+        Ok(HandCodec { side, arch, vae, stats, envelope, fast_encoder, fast_decoder })
     }
 
     fn check(&self, q0: &[f32], per_window: &[f32], width: usize, what: &str) -> Result<usize, CodecError> {
@@ -105,7 +97,7 @@ impl HandCodec {
     }
 
     /// Limit latents (`.. x L`) to the envelope in place.
-    pub fn clamp_latents(&self, z: &mut [f32]) {
+    pub(crate) fn clamp_latents(&self, z: &mut [f32]) {
         for row in z.chunks_exact_mut(self.arch.latent_dim) {
             for (v, b) in row.iter_mut().zip(&self.envelope) {
                 *v = v.clamp(-b, *b);
@@ -113,23 +105,8 @@ impl HandCodec {
         }
     }
 
-    /// Decode through burn instead of the inference path (for cross-checks and GPU devices).
-    pub fn decode_with_backend(&self, q0: &[f32], latents: &[f32]) -> Result<Vec<f32>, CodecError> {
-        let l = self.arch.latent_dim;
-        let n = self.check(q0, latents, l, "decode")?;
-        let mut c = q0.to_vec();
-        self.stats.normalize_q0(&mut c);
-        let h = self.arch.horizon;
-        let a = self
-            .vae
-            .decode(tensor3(latents.to_vec(), [n, h, l], &self.device), tensor2(c, [n, HAND_DOF], &self.device));
-        let mut a = values(a)?;
-        self.stats.denormalize_actions(&mut a);
-        Ok(a)
-    }
-
     /// Encode then decode (posterior mean, no clamp): the reconstruction of `windows`.
-    pub fn reconstruct(&self, windows: &HandWindows) -> Result<Vec<f32>, CodecError> {
+    pub(crate) fn reconstruct(&self, windows: &HandWindows) -> Result<Vec<f32>, CodecError> {
         let z = self.encode(&windows.q0, &windows.actions)?;
         self.decode(&windows.q0, &z, false)
     }

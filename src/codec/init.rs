@@ -15,7 +15,7 @@ impl Init {
     }
 
     /// `n` samples from U(-bound, bound).
-    pub fn uniform(&mut self, n: usize, bound: f32) -> Vec<f32> {
+    pub(crate) fn uniform(&mut self, n: usize, bound: f32) -> Vec<f32> {
         (0..n).map(|_| self.rng.random_range(-bound..=bound)).collect()
     }
 
@@ -45,7 +45,7 @@ impl Init {
     }
 
     /// Shuffle in place (Fisher-Yates).
-    pub fn shuffle<T>(&mut self, items: &mut [T]) {
+    pub(crate) fn shuffle<T>(&mut self, items: &mut [T]) {
         for i in (1..items.len()).rev() {
             let j = self.rng.random_range(0..=i);
             items.swap(i, j);

@@ -6,7 +6,7 @@ use crate::layout::{HAND_DOF, finger_of};
 use burn::tensor::{Device, Tensor};
 
 /// Per-joint weights `w_j` from the per-finger weights (thumb first).
-pub fn joint_weights(config: &CodecConfig) -> [f32; HAND_DOF] {
+pub(crate) fn joint_weights(config: &CodecConfig) -> [f32; HAND_DOF] {
     std::array::from_fn(|j| config.finger_weights[finger_of(j)] as f32)
 }
 

@@ -6,7 +6,7 @@ use super::pca::FramePca;
 use crate::layout::{FINGERS, HAND_DOF, JOINTS_PER_FINGER};
 
 /// MAE per joint (degrees) between relative actions `pred` and `target` (`.. x 20`, radians).
-pub fn mae_per_joint_deg(pred: &[f32], target: &[f32]) -> Vec<f64> {
+pub(crate) fn mae_per_joint_deg(pred: &[f32], target: &[f32]) -> Vec<f64> {
     let mut sum = vec![0.0f64; HAND_DOF];
     let n = (pred.len() / HAND_DOF).max(1) as f64;
     for (p, t) in pred.chunks_exact(HAND_DOF).zip(target.chunks_exact(HAND_DOF)) {
@@ -18,7 +18,7 @@ pub fn mae_per_joint_deg(pred: &[f32], target: &[f32]) -> Vec<f64> {
 }
 
 /// Mean of per-joint MAEs per finger (thumb first).
-pub fn per_finger(per_joint: &[f64]) -> [f64; FINGERS] {
+pub(crate) fn per_finger(per_joint: &[f64]) -> [f64; FINGERS] {
     std::array::from_fn(|f| {
         per_joint[f * JOINTS_PER_FINGER..(f + 1) * JOINTS_PER_FINGER].iter().sum::<f64>() / JOINTS_PER_FINGER as f64
     })
@@ -31,7 +31,7 @@ pub fn pooled(per_joint: &[f64]) -> f64 {
 
 /// Frame PCA reconstruction of `windows`' relative actions (radians), frame by frame, in the
 /// standardized space of `stats`.
-pub fn pca_reconstruct(pca: &FramePca, stats: &Standardizer, windows: &HandWindows) -> Vec<f32> {
+pub(crate) fn pca_reconstruct(pca: &FramePca, stats: &Standardizer, windows: &HandWindows) -> Vec<f32> {
     let mut a = windows.actions.clone();
     stats.normalize_actions(&mut a);
     pca.reconstruct(&mut a);

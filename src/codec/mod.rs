@@ -24,7 +24,7 @@ pub mod metrics;
 pub mod model;
 pub mod pca;
 pub mod pipeline;
-pub mod plot;
+pub(crate) mod plot;
 pub mod train;
 pub mod vae;
 pub mod weights;

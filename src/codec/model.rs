@@ -20,7 +20,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 /// LayerNorm epsilon (PyTorch's default, so a PyTorch-trained file behaves the same).
-pub const NORM_EPS: f64 = 1e-5;
+pub(crate) const NORM_EPS: f64 = 1e-5;
 
 /// The shape of one encoder or decoder.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -178,7 +178,7 @@ impl HandNet {
     }
 
     /// Set the bias of head outputs `range` (the encoder's log sigma^2 half) to `value`.
-    pub fn with_head_bias(mut self, range: std::ops::Range<usize>, value: f32, device: &Device) -> Self {
+    pub(crate) fn with_head_bias(mut self, range: std::ops::Range<usize>, value: f32, device: &Device) -> Self {
         let mut bias = self.head.bias.val().into_data().try_to_vec::<f32>().unwrap_or_default();
         for b in bias.get_mut(range).into_iter().flatten() {
             *b = value;
@@ -223,7 +223,7 @@ pub fn tensor2(values: Vec<f32>, shape: [usize; 2], device: &Device) -> Tensor<2
 }
 
 /// A rank-1 tensor.
-pub fn tensor1(values: Vec<f32>, device: &Device) -> Tensor<1> {
+pub(crate) fn tensor1(values: Vec<f32>, device: &Device) -> Tensor<1> {
     let n = values.len();
     Tensor::from_data(TensorData::new(values, [n]), device)
 }

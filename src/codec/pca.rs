@@ -8,17 +8,18 @@ use nalgebra::{DMatrix, SymmetricEigen};
 
 /// A fitted PCA basis for one hand.
 #[derive(Clone, Debug)]
-pub struct FramePca {
+pub(crate) struct FramePca {
     mean: [f64; HAND_DOF],
     /// `k x 20`, rows are unit principal directions, largest variance first.
     components: DMatrix<f64>,
     /// Variance along each component (training frames).
+    #[cfg(test)]
     pub variances: Vec<f64>,
 }
 
 impl FramePca {
     /// Fit `components` directions to standardized frames (`n x 20`, row-major).
-    pub fn fit(frames: &[f32], components: usize) -> Result<Self, CodecError> {
+    pub(crate) fn fit(frames: &[f32], components: usize) -> Result<Self, CodecError> {
         let n = frames.len() / HAND_DOF;
         if n < 2 || components == 0 || components > HAND_DOF {
             return Err(CodecError::Data(format!(
@@ -56,8 +57,14 @@ impl FramePca {
                 basis[(r, j)] = eig.eigenvectors[(j, c)];
             }
         }
+        #[cfg(test)]
         let variances = order.iter().take(components).map(|&c| eig.eigenvalues[c].max(0.0)).collect();
-        Ok(FramePca { mean, components: basis, variances })
+        Ok(FramePca {
+            mean,
+            components: basis,
+            #[cfg(test)]
+            variances,
+        })
     }
 
     /// Number of components.
@@ -66,7 +73,7 @@ impl FramePca {
     }
 
     /// Project and reconstruct standardized frames (`n x 20`) in place.
-    pub fn reconstruct(&self, frames: &mut [f32]) {
+    pub(crate) fn reconstruct(&self, frames: &mut [f32]) {
         let k = self.width();
         let mut coef = vec![0.0f64; k];
         for row in frames.chunks_exact_mut(HAND_DOF) {

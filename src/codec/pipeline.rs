@@ -136,7 +136,7 @@ pub struct MethodMae {
 }
 
 impl MethodMae {
-    pub fn from_per_joint(per_joint: Vec<f64>) -> Self {
+    pub(crate) fn from_per_joint(per_joint: Vec<f64>) -> Self {
         MethodMae { per_finger_deg: per_finger(&per_joint), pooled_deg: pooled(&per_joint), per_joint_deg: per_joint }
     }
 }

@@ -5,7 +5,7 @@ use super::pipeline::SweepPoint;
 use std::fmt::Write;
 
 /// Render the sweep as an SVG document.
-pub fn sweep_svg(points: &[SweepPoint]) -> String {
+pub(crate) fn sweep_svg(points: &[SweepPoint]) -> String {
     let (w, h) = (480.0f64, 320.0f64);
     let (left, right, top, bottom) = (60.0, 20.0, 30.0, 50.0);
     let xs: Vec<f64> = points.iter().map(|p| p.width as f64).collect();

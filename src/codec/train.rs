@@ -92,7 +92,7 @@ fn evenly_spaced(n: usize, max: usize) -> Vec<usize> {
 }
 
 /// Percentile `p` (0..100) of |values| per column of a `.. x width` matrix, floored at `min`.
-pub fn abs_percentile(values: &[f32], width: usize, p: f64, min: f32) -> Vec<f32> {
+pub(crate) fn abs_percentile(values: &[f32], width: usize, p: f64, min: f32) -> Vec<f32> {
     (0..width)
         .map(|c| {
             let mut col: Vec<f32> = values.chunks_exact(width).map(|r| r[c].abs()).collect();
@@ -219,7 +219,7 @@ pub fn train_hand(
         let mut val_mae = None;
         if decide {
             let snapshot = trainer.model()?.valid();
-            let codec = HandCodec::new(run.side, arch, snapshot, stats.clone(), vec![f32::MAX; l], run.device.clone())?;
+            let codec = HandCodec::new(run.side, arch, snapshot, stats.clone(), vec![f32::MAX; l])?;
             let mae = pooled(&mae_per_joint_deg(&codec.reconstruct(&val_pick)?, &val_pick.actions));
             history.push((done, mae));
             val_mae = Some(mae);
@@ -244,7 +244,7 @@ pub fn train_hand(
         });
     }
     let (_, best_step, vae) = best.ok_or_else(|| CodecError::Data("training ran no steps".into()))?;
-    let mut codec = HandCodec::new(run.side, arch, vae, stats, vec![f32::MAX; l], run.device.clone())?;
+    let mut codec = HandCodec::new(run.side, arch, vae, stats, vec![f32::MAX; l])?;
     let env_pick = train.select(&evenly_spaced(train.len(), ENVELOPE_WINDOWS));
     let mu = codec.encode(&env_pick.q0, &env_pick.actions)?;
     codec.envelope = abs_percentile(&mu, l, config.envelope_percentile, 1e-3);

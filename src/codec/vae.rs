@@ -56,7 +56,7 @@ impl Architecture {
     }
 
     /// Structural sanity (a card may carry anything).
-    pub fn validate(&self) -> Result<(), String> {
+    pub(crate) fn validate(&self) -> Result<(), String> {
         if self.hand_dof != crate::layout::HAND_DOF {
             return Err(format!("hand_dof is {}, this robot's hands have {}", self.hand_dof, crate::layout::HAND_DOF));
         }

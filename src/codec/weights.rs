@@ -16,7 +16,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 /// A named tensor: shape and row-major values.
-pub type NamedTensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+pub(crate) type NamedTensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 
 fn values<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, CodecError> {
     t.into_data().try_to_vec::<f32>().map_err(|e| CodecError::Backend(format!("{e:?}")))
@@ -69,7 +69,7 @@ fn put_net(out: &mut NamedTensors, prefix: &str, net: &HandNet) -> Result<(), Co
 }
 
 /// All tensors of one hand, named `{side}.encoder.*` and `{side}.decoder.*`.
-pub fn export_hand(side: Side, vae: &HandVae) -> Result<NamedTensors, CodecError> {
+pub(crate) fn export_hand(side: Side, vae: &HandVae) -> Result<NamedTensors, CodecError> {
     let mut out = NamedTensors::new();
     put_net(&mut out, &format!("{}.encoder", side.name()), &vae.encoder)?;
     put_net(&mut out, &format!("{}.decoder", side.name()), &vae.decoder)?;
@@ -77,7 +77,7 @@ pub fn export_hand(side: Side, vae: &HandVae) -> Result<NamedTensors, CodecError
 }
 
 /// The names and shapes a net of `shape` must have under `prefix` (PyTorch layout).
-pub fn expected_net(prefix: &str, shape: &NetShape) -> Vec<(String, Vec<usize>)> {
+pub(crate) fn expected_net(prefix: &str, shape: &NetShape) -> Vec<(String, Vec<usize>)> {
     let d = shape.d_model;
     let m = shape.mlp_ratio * d;
     let mut out = Vec::new();
@@ -109,7 +109,7 @@ pub fn expected_net(prefix: &str, shape: &NetShape) -> Vec<(String, Vec<usize>)>
 }
 
 /// Write both hands' tensors and `metadata` to one safetensors file.
-pub fn save_safetensors(
+pub(crate) fn save_safetensors(
     path: &Path,
     tensors: &NamedTensors,
     metadata: BTreeMap<String, String>,
@@ -132,20 +132,17 @@ pub fn save_safetensors(
 }
 
 /// A parsed model file: tensors checked against the architecture of the card.
-pub struct LoadedWeights {
+pub(crate) struct LoadedWeights {
     pub tensors: NamedTensors,
-    pub metadata: BTreeMap<String, String>,
 }
 
 /// Read and check a model file against `arch` for `sides`.
-pub fn load_safetensors(
+pub(crate) fn load_safetensors(
     path: &Path,
     bytes: &[u8],
     arch: &Architecture,
     sides: &[Side],
 ) -> Result<LoadedWeights, CodecError> {
-    let (_, meta) = SafeTensors::read_metadata(bytes)
-        .map_err(|e| CodecError::bad_file(path, format!("not a safetensors file: {e}")))?;
     let st = SafeTensors::deserialize(bytes)
         .map_err(|e| CodecError::bad_file(path, format!("not a safetensors file: {e}")))?;
     let mut expected = Vec::new();
@@ -172,8 +169,7 @@ pub fn load_safetensors(
         }
         tensors.insert(name, (shape, v));
     }
-    let metadata = meta.metadata().clone().map(|m| m.into_iter().collect()).unwrap_or_default();
-    Ok(LoadedWeights { tensors, metadata })
+    Ok(LoadedWeights { tensors })
 }
 
 fn take(t: &mut NamedTensors, name: &str) -> Result<(Vec<usize>, Vec<f32>), CodecError> {
@@ -229,7 +225,7 @@ fn net_from(t: &mut NamedTensors, prefix: &str, shape: &NetShape, device: &Devic
 }
 
 /// Build one hand's VAE from checked tensors (consumes that hand's entries).
-pub fn import_hand(
+pub(crate) fn import_hand(
     tensors: &mut NamedTensors,
     side: Side,
     arch: &Architecture,

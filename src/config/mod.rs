@@ -51,7 +51,7 @@ pub fn parse_toml<T: DeserializeOwned + Validate>(text: &str, file: &Path) -> Re
 }
 
 /// Read and parse a TOML file.
-pub fn load_toml<T: DeserializeOwned + Validate>(file: &Path) -> Result<T, ConfigError> {
+pub(crate) fn load_toml<T: DeserializeOwned + Validate>(file: &Path) -> Result<T, ConfigError> {
     let text =
         std::fs::read_to_string(file).map_err(|source| ConfigError::Read { file: file.to_path_buf(), source })?;
     parse_toml(&text, file)

@@ -4,21 +4,21 @@
 use std::path::PathBuf;
 
 /// The simulated rig, relative to the project root.
-pub const SIM_RIG: &str = "devices/sim.toml";
+pub(crate) const SIM_RIG: &str = "devices/sim.toml";
 /// Recordings (sessions of episodes).
-pub const RECORDINGS_DIR: &str = "recordings";
+pub(crate) const RECORDINGS_DIR: &str = "recordings";
 /// Reports, plots and the sim codec of the residual-RL experiment.
-pub const RL_EXPERIMENT_DIR: &str = "recordings/rl_experiment";
+pub(crate) const RL_EXPERIMENT_DIR: &str = "recordings/rl_experiment";
 /// The scenario `dexloop` runs headless where there is no console.
-pub const DEMO_SCENARIO: &str = "tests/scenarios/demo.toml";
+pub(crate) const DEMO_SCENARIO: &str = "tests/scenarios/demo.toml";
 /// The scenario `dexloop bench export` records before exporting it.
-pub const EXPORT_BENCH_SCENARIO: &str = "tests/scenarios/record_session.toml";
+pub(crate) const EXPORT_BENCH_SCENARIO: &str = "tests/scenarios/record_session.toml";
 /// The console's drawing assets.
-pub const UI_ASSETS_DIR: &str = "ui-assets";
+pub(crate) const UI_ASSETS_DIR: &str = "ui-assets";
 
 /// The project root: the working directory when it holds the sim rig, else the crate's source
 /// folder (run through cargo from elsewhere).
-pub fn project_root() -> PathBuf {
+pub(crate) fn project_root() -> PathBuf {
     let here = PathBuf::from(".");
     if here.join(SIM_RIG).exists() { here } else { PathBuf::from(env!("CARGO_MANIFEST_DIR")) }
 }

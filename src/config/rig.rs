@@ -51,7 +51,7 @@ pub struct MountPose {
 }
 
 impl MountPose {
-    pub fn isometry(&self) -> nalgebra::Isometry3<f64> {
+    pub(crate) fn isometry(&self) -> nalgebra::Isometry3<f64> {
         let [x, y, z] = self.xyz_m;
         let [r, p, yaw] = self.rpy_rad;
         nalgebra::Isometry3::from_parts(
@@ -354,7 +354,7 @@ pub struct PolicyEndpointConfig {
 
 /// Default websocket frame and message bound: three 224x224 RGB images are 0.45 MB, a chunk with
 /// its RL token a few KB; 16 MiB leaves room for larger cameras and stays far from exhausting memory.
-pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 16 << 20;
+pub(crate) const DEFAULT_MAX_MESSAGE_BYTES: usize = 16 << 20;
 
 impl Default for PolicyEndpointConfig {
     fn default() -> Self {

@@ -82,7 +82,7 @@ pub struct SafetyConfig {
 
 /// The method's per-frame rate limit (rad): the default step bound and the largest one accepted
 /// without `safety.allow_max_step_above_rate_limit`.
-pub const RATE_LIMIT_RAD: f64 = std::f64::consts::PI / 18.0;
+pub(crate) const RATE_LIMIT_RAD: f64 = std::f64::consts::PI / 18.0;
 
 impl Default for SafetyConfig {
     fn default() -> Self {
@@ -226,7 +226,7 @@ impl Default for CodecConfig {
 
 impl CodecConfig {
     /// Check the values; `file` only names the source in the error.
-    pub fn validate(&self, file: &Path) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self, file: &Path) -> Result<(), ConfigError> {
         ensure(self.d_model >= 8, file, "codec.d_model", "must be >= 8")?;
         ensure(self.layers >= 1, file, "codec.layers", "must be >= 1")?;
         ensure(
@@ -291,7 +291,7 @@ impl CodecConfig {
     }
 
     /// KL weight beta_KL at optimizer step `step` (0-based): zero, then a linear ramp, then flat.
-    pub fn kl_beta(&self, step: usize) -> f64 {
+    pub(crate) fn kl_beta(&self, step: usize) -> f64 {
         if step < self.kl_zero_steps {
             0.0
         } else if self.kl_ramp_steps == 0 {
@@ -303,7 +303,7 @@ impl CodecConfig {
     }
 
     /// Cosine-decayed learning rate at `step` (0-based) of `steps`.
-    pub fn learning_rate_at(&self, step: usize, steps: usize) -> f64 {
+    pub(crate) fn learning_rate_at(&self, step: usize, steps: usize) -> f64 {
         let progress = step as f64 / steps.max(1) as f64;
         0.5 * self.learning_rate * (1.0 + (std::f64::consts::PI * progress.min(1.0)).cos())
     }
@@ -429,7 +429,7 @@ impl Default for RlConfig {
 
 impl RlConfig {
     /// Check the values; `file` only names the source in the error.
-    pub fn validate(&self, file: &Path) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self, file: &Path) -> Result<(), ConfigError> {
         ensure(self.rl_token_dim >= 1, file, "rl.rl_token_dim", "must be >= 1")?;
         ensure(self.hidden_dim >= 1, file, "rl.hidden_dim", "must be >= 1")?;
         ensure(positive(self.bound_arm), file, "rl.bound_arm", "must be > 0")?;
@@ -478,7 +478,7 @@ impl RlConfig {
     }
 
     /// Discount of one chunk transition of `executed` frames: gamma^C.
-    pub fn chunk_discount(&self, executed: usize) -> f64 {
+    pub(crate) fn chunk_discount(&self, executed: usize) -> f64 {
         self.gamma.powi(executed as i32)
     }
 }

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 /// The set of active alarms, by source.
 #[derive(Clone, Debug, Default)]
-pub struct Alarms {
+pub(crate) struct Alarms {
     active: BTreeMap<AlarmSource, String>,
 }
 

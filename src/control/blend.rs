@@ -6,7 +6,7 @@ use crate::layout::HAND_DOF;
 
 /// One blend in progress for one hand.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct HandBlend {
+pub(crate) struct HandBlend {
     pub from: [f64; HAND_DOF],
     pub start_ns: u64,
     pub duration_ns: u64,
@@ -26,12 +26,12 @@ impl HandBlend {
         (s / self.duration_ns as f64).min(1.0)
     }
 
-    pub fn is_done(&self, now_ns: u64) -> bool {
+    pub(crate) fn is_done(&self, now_ns: u64) -> bool {
         self.alpha(now_ns) >= 1.0
     }
 
     /// The blended command for the live command `live`.
-    pub fn apply(&self, live: &[f64], now_ns: u64) -> [f64; HAND_DOF] {
+    pub(crate) fn apply(&self, live: &[f64], now_ns: u64) -> [f64; HAND_DOF] {
         let a = self.alpha(now_ns);
         let mut out = [0.0; HAND_DOF];
         for (j, o) in out.iter_mut().enumerate() {

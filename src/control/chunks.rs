@@ -29,7 +29,7 @@ enum Phase {
 
 /// What the executor wants this tick.
 #[derive(Clone, Debug, Default)]
-pub struct ChunkStep {
+pub(crate) struct ChunkStep {
     /// The frame to execute, if one is due; otherwise hold.
     pub command: Option<JointVector>,
     pub request: Option<ChunkRequest>,
@@ -39,7 +39,7 @@ pub struct ChunkStep {
 
 /// The chunk executor's state.
 #[derive(Clone, Debug)]
-pub struct ChunkExecutor {
+pub(crate) struct ChunkExecutor {
     chunk: ChunkConfig,
     timing: PolicyTimingConfig,
     phase: Phase,

@@ -129,17 +129,17 @@ impl ControlCore {
     }
 
     /// Alarms that are active now, by source.
-    pub fn active_alarms(&self) -> &BTreeMap<AlarmSource, String> {
+    pub(crate) fn active_alarms(&self) -> &BTreeMap<AlarmSource, String> {
         self.alarms.active()
     }
 
     /// The last executed command, if any.
-    pub fn last_command(&self) -> Option<JointVector> {
+    pub(crate) fn last_command(&self) -> Option<JointVector> {
         self.safety.last().copied()
     }
 
     /// The rollback window as it stands.
-    pub fn rollback_buffer(&self) -> &RollbackBuffer {
+    pub(crate) fn rollback_buffer(&self) -> &RollbackBuffer {
         &self.buffer
     }
 

@@ -34,7 +34,7 @@ impl Mode {
     }
 
     /// The operator, not the policy, drives the robot.
-    pub fn operator_in_control(self) -> bool {
+    pub(crate) fn operator_in_control(self) -> bool {
         matches!(self, Mode::Teleop | Mode::Blend)
     }
 }

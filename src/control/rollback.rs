@@ -7,7 +7,7 @@ use std::collections::VecDeque;
 
 /// One buffered control frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BufferedFrame {
+pub(crate) struct BufferedFrame {
     pub time_ns: u64,
     pub measured: JointVector,
     pub executed: JointVector,
@@ -15,7 +15,7 @@ pub struct BufferedFrame {
 
 /// Why a rollback was refused.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-pub enum RollbackRefusal {
+pub(crate) enum RollbackRefusal {
     #[error("the rollback window is empty")]
     EmptyWindow,
     #[error("rollback point {offset_s:.2} s ago is older than the window ({window_s:.2} s buffered)")]
@@ -26,7 +26,7 @@ pub enum RollbackRefusal {
 
 /// A rolling window of the last `window_ns` of frames.
 #[derive(Clone, Debug)]
-pub struct RollbackBuffer {
+pub(crate) struct RollbackBuffer {
     window_ns: u64,
     frames: VecDeque<BufferedFrame>,
 }
@@ -48,36 +48,25 @@ impl RollbackBuffer {
     }
 
     /// Drop every frame after `index`.
-    pub fn truncate_after(&mut self, index: usize) {
+    pub(crate) fn truncate_after(&mut self, index: usize) {
         self.frames.truncate(index + 1);
     }
 
-    pub fn clear(&mut self) {
-        self.frames.clear();
-    }
-
+    #[cfg(test)]
     pub fn len(&self) -> usize {
         self.frames.len()
     }
 
-    pub fn is_empty(&self) -> bool {
-        self.frames.is_empty()
-    }
-
     /// Seconds between the oldest and the newest buffered frame.
-    pub fn span_s(&self) -> f64 {
+    pub(crate) fn span_s(&self) -> f64 {
         match (self.frames.front(), self.frames.back()) {
             (Some(a), Some(b)) => ns_to_secs(b.time_ns - a.time_ns),
             _ => 0.0,
         }
     }
 
-    pub fn frames(&self) -> impl Iterator<Item = &BufferedFrame> {
-        self.frames.iter()
-    }
-
     /// Index of the frame `offset_s` before the newest one.
-    pub fn locate(&self, offset_s: f64) -> Result<usize, RollbackRefusal> {
+    pub(crate) fn locate(&self, offset_s: f64) -> Result<usize, RollbackRefusal> {
         if !offset_s.is_finite() || offset_s < 0.0 {
             return Err(RollbackRefusal::InvalidOffset(offset_s));
         }
@@ -94,7 +83,7 @@ impl RollbackBuffer {
     /// The commands that bring the robot back to frame `index`: the buffered commands in reverse,
     /// newest first, ending with the command at `index`. Each was executed (and so rate-limited) once
     /// already, so replaying them backwards stays within the rate limit.
-    pub fn reverse_path(&self, index: usize) -> Vec<JointVector> {
+    pub(crate) fn reverse_path(&self, index: usize) -> Vec<JointVector> {
         self.frames.iter().skip(index).rev().map(|f| f.executed).collect()
     }
 
@@ -104,7 +93,7 @@ impl RollbackBuffer {
 }
 
 /// A straight-line path from `from` to `to` in which no joint moves more than `max_step_rad` per frame.
-pub fn interpolated_path(from: &JointVector, to: &JointVector, max_step_rad: f64) -> Vec<JointVector> {
+pub(crate) fn interpolated_path(from: &JointVector, to: &JointVector, max_step_rad: f64) -> Vec<JointVector> {
     let dist = from.max_abs_diff(to);
     let steps = (dist / max_step_rad.max(1e-9)).ceil().max(1.0) as usize;
     (1..=steps)

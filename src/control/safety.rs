@@ -16,7 +16,7 @@ pub struct SafetyReport {
 
 /// Stateful filter between the requested and the executed command.
 #[derive(Clone, Debug)]
-pub struct SafetyStage {
+pub(crate) struct SafetyStage {
     limits: JointLimits,
     max_step_rad: f64,
     last: Option<JointVector>,
@@ -32,16 +32,8 @@ impl SafetyStage {
         self.last.as_ref()
     }
 
-    pub fn limits(&self) -> &JointLimits {
-        &self.limits
-    }
-
-    pub fn max_step_rad(&self) -> f64 {
-        self.max_step_rad
-    }
-
     /// Start from a known command (the measured state at start-up), clamped into the limits.
-    pub fn reset_to(&mut self, q: &JointVector) {
+    pub(crate) fn reset_to(&mut self, q: &JointVector) {
         let mut q = *q;
         for i in 0..JOINT_DIM {
             if !q[i].is_finite() {
@@ -54,7 +46,7 @@ impl SafetyStage {
 
     /// Filter one request into the command that is sent. With no previous command the request is
     /// only clamped (the caller seeds the stage from the measured state before the first request).
-    pub fn apply(&mut self, requested: &JointVector) -> (JointVector, SafetyReport) {
+    pub(crate) fn apply(&mut self, requested: &JointVector) -> (JointVector, SafetyReport) {
         let mut report = SafetyReport::default();
         let mut q = if requested.is_finite() {
             *requested

@@ -21,21 +21,21 @@ struct SideInput {
 
 /// The operator's live command and which blocks of it are live.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct OperatorCommand {
+pub(crate) struct OperatorCommand {
     pub q: JointVector,
     /// In [`Block::ALL`] order.
     pub live: [bool; 4],
 }
 
 impl OperatorCommand {
-    pub fn hand_live(&self) -> bool {
+    pub(crate) fn hand_live(&self) -> bool {
         self.live[block_index(Block::HandLeft)] && self.live[block_index(Block::HandRight)]
     }
 }
 
 /// Operator input state across ticks.
 #[derive(Clone, Debug, Default)]
-pub struct OperatorInput {
+pub(crate) struct OperatorInput {
     sides: [SideInput; 2],
     last: Option<JointVector>,
     last_hands_live: bool,
@@ -58,7 +58,7 @@ fn alarm_sources(side: Side) -> (AlarmSource, AlarmSource) {
 }
 
 /// Copy one block out of a joint vector.
-pub fn block_array<const N: usize>(q: &JointVector, block: Block) -> [f64; N] {
+pub(crate) fn block_array<const N: usize>(q: &JointVector, block: Block) -> [f64; N] {
     let mut out = [0.0; N];
     out.copy_from_slice(q.block(block));
     out
@@ -102,7 +102,7 @@ fn tracker_problem(tracker: Option<&Stamped<TrackerPose>>, now_ns: u64, config: 
 }
 
 /// Arguments of [`OperatorInput::read`] that stay the same within a tick.
-pub struct ReadContext<'a> {
+pub(crate) struct ReadContext<'a> {
     pub config: &'a ControlConfig,
     /// The last executed command.
     pub held: &'a JointVector,
@@ -113,12 +113,12 @@ pub struct ReadContext<'a> {
 
 impl OperatorInput {
     /// The live operator command of the last read.
-    pub fn last_command(&self) -> Option<JointVector> {
+    pub(crate) fn last_command(&self) -> Option<JointVector> {
         self.last
     }
 
     /// Whether both gloves were live at the last read.
-    pub fn last_hands_live(&self) -> bool {
+    pub(crate) fn last_hands_live(&self) -> bool {
         self.last_hands_live
     }
 
@@ -131,7 +131,7 @@ impl OperatorInput {
     }
 
     /// Start blending both hands from the held command over `duration_s`, and re-anchor both arms.
-    pub fn start_takeover(&mut self, held: &JointVector, now_ns: u64, duration_s: f64) {
+    pub(crate) fn start_takeover(&mut self, held: &JointVector, now_ns: u64, duration_s: f64) {
         for side in Side::BOTH {
             let s = &mut self.sides[side.index()];
             s.tracker_live = false;

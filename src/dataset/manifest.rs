@@ -134,7 +134,7 @@ pub fn build_manifest(dirs: &[PathBuf], round: u32, alpha_new: f64) -> anyhow::R
 }
 
 /// Write the manifest as JSON next to the sessions (atomically: temp file, then rename).
-pub fn write_manifest(manifest: &Manifest, out: &Path) -> anyhow::Result<()> {
+pub(crate) fn write_manifest(manifest: &Manifest, out: &Path) -> anyhow::Result<()> {
     let tmp = out.with_extension("json.tmp");
     std::fs::write(&tmp, serde_json::to_vec_pretty(manifest)?).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, out).with_context(|| format!("renaming {} to {}", tmp.display(), out.display()))?;

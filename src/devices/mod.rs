@@ -39,7 +39,7 @@ pub struct TrackerPose {
 }
 
 impl TrackerPose {
-    pub fn space_from_tracker(&self) -> Isometry3<f64> {
+    pub(crate) fn space_from_tracker(&self) -> Isometry3<f64> {
         Isometry3::from_parts(self.position_m.into(), self.orientation)
     }
 }

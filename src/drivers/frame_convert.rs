@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 /// What a camera delivers per frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum PixelLayout {
+pub(crate) enum PixelLayout {
     Mjpeg,
     Yuyv,
 }
@@ -24,7 +24,7 @@ pub enum FrameError {
 }
 
 /// Decode one captured frame of `width` x `height` and fit it to `out_w` x `out_h`.
-pub fn frame_to_image(
+pub(crate) fn frame_to_image(
     layout: PixelLayout,
     data: &[u8],
     width: u32,
@@ -53,7 +53,7 @@ fn decode_jpeg(data: &[u8], width: u32, height: u32) -> Result<Vec<u8>, FrameErr
 }
 
 /// YUYV (Y0 U Y1 V per two pixels), BT.601 limited range, as UVC cameras send it.
-pub fn yuyv_to_rgb(data: &[u8], width: u32, height: u32) -> Result<Vec<u8>, FrameError> {
+pub(crate) fn yuyv_to_rgb(data: &[u8], width: u32, height: u32) -> Result<Vec<u8>, FrameError> {
     let want = (width * height * 2) as usize;
     if data.len() < want || width % 2 != 0 {
         return Err(FrameError::YuyvSize { got: data.len(), want, width, height });
@@ -73,7 +73,7 @@ pub fn yuyv_to_rgb(data: &[u8], width: u32, height: u32) -> Result<Vec<u8>, Fram
 
 /// Center-crop `rgb` (w x h) to the aspect ratio of `out_w` x `out_h`, then resize by averaging
 /// the source pixels each output pixel covers (nearest pixel when enlarging).
-pub fn crop_resize(rgb: &[u8], w: u32, h: u32, out_w: u32, out_h: u32) -> Image {
+pub(crate) fn crop_resize(rgb: &[u8], w: u32, h: u32, out_w: u32, out_h: u32) -> Image {
     // The largest centered window with the output's aspect ratio.
     let (crop_w, crop_h) = if u64::from(w) * u64::from(out_h) > u64::from(h) * u64::from(out_w) {
         ((u64::from(h) * u64::from(out_w) / u64::from(out_h)) as u32, h)

@@ -19,11 +19,11 @@
 
 use crate::layout::{HAND_DOF, Side};
 
-pub const SYNC: [u8; 2] = [0xD5, 0x47];
-pub const VERSION: u8 = 1;
-pub const HEADER_LEN: usize = 10;
-pub const PAYLOAD_LEN: usize = HAND_DOF * 4 * 2;
-pub const CRC_LEN: usize = 4;
+pub(crate) const SYNC: [u8; 2] = [0xD5, 0x47];
+pub(crate) const VERSION: u8 = 1;
+pub(crate) const HEADER_LEN: usize = 10;
+pub(crate) const PAYLOAD_LEN: usize = HAND_DOF * 4 * 2;
+pub(crate) const CRC_LEN: usize = 4;
 /// Bytes of one whole version-1 frame.
 pub const FRAME_LEN: usize = HEADER_LEN + PAYLOAD_LEN + CRC_LEN;
 
@@ -209,7 +209,7 @@ impl FrameParser {
     }
 
     /// Drop any partial frame (the port was closed).
-    pub fn reset(&mut self) {
+    pub(crate) fn reset(&mut self) {
         self.buf.clear();
     }
 }

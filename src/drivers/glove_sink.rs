@@ -57,10 +57,17 @@ impl GloveSink {
                 s.gaps += 1;
                 s.lost += u64::from(n);
             }),
+            SeqVerdict::Restarted => stats.update(|s| {
+                s.restarts += 1;
+                s.last_error = Some(format!("sequence started over at {}: following the new stream", frame.sequence));
+            }),
             SeqVerdict::Old if self.accept_restarts => {
                 self.sequence.reset();
                 self.sequence.observe(frame.sequence);
-                stats.update(|s| s.last_error = Some(format!("sequence restarted at {}", frame.sequence)));
+                stats.update(|s| {
+                    s.restarts += 1;
+                    s.last_error = Some(format!("sequence restarted at {}", frame.sequence));
+                });
             }
             SeqVerdict::Old => {
                 stats.update(|s| s.stale_dropped += 1);

@@ -3,7 +3,7 @@
 //! A device fault is a counter and a `last_error`, never a panic. Wire formats are in
 //! `devices/PROTOCOLS.md`.
 
-pub mod frame_convert;
+pub(crate) mod frame_convert;
 pub mod glove_frame;
 pub mod glove_sink;
 pub mod one_euro;
@@ -14,5 +14,5 @@ pub mod stats;
 pub mod thread;
 pub mod udp_glove;
 pub mod udp_trackers;
-pub mod v4l2_camera;
-pub mod v4l2_sys;
+pub(crate) mod v4l2_camera;
+pub(crate) mod v4l2_sys;

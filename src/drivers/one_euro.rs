@@ -6,7 +6,7 @@ use std::f64::consts::PI;
 
 /// One scalar channel.
 #[derive(Clone, Debug)]
-pub struct OneEuro {
+pub(crate) struct OneEuro {
     config: OneEuroConfig,
     last: Option<(u64, f64, f64)>,
 }
@@ -41,7 +41,7 @@ impl OneEuro {
         x_hat
     }
 
-    pub fn reset(&mut self) {
+    pub(crate) fn reset(&mut self) {
         self.last = None;
     }
 }
@@ -49,7 +49,7 @@ impl OneEuro {
 /// A filtered pose: three position channels and four quaternion channels, renormalised, with the
 /// quaternion kept in the hemisphere of the previous output so q and -q do not fight.
 #[derive(Clone, Debug)]
-pub struct PoseFilter {
+pub(crate) struct PoseFilter {
     position: [OneEuro; 3],
     rotation: [OneEuro; 4],
     last_q: Option<nalgebra::UnitQuaternion<f64>>,
@@ -89,7 +89,7 @@ impl PoseFilter {
         nalgebra::Isometry3::from_parts(fp.into(), uq)
     }
 
-    pub fn reset(&mut self) {
+    pub(crate) fn reset(&mut self) {
         self.position.iter_mut().chain(self.rotation.iter_mut()).for_each(OneEuro::reset);
         self.last_q = None;
     }

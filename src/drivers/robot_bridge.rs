@@ -52,22 +52,22 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-pub const COMMAND_MAGIC: [u8; 4] = *b"DXRC";
-pub const STATE_MAGIC: [u8; 4] = *b"DXRS";
-pub const VERSION: u8 = 1;
-pub const COMMAND_LEN: usize = 20 + JOINT_DIM * 8 + 4;
-pub const STATE_FIXED_LEN: usize = 24 + JOINT_DIM * 8;
-pub const FLAG_HEARTBEAT: u8 = 1;
-pub const FLAG_NO_COMMAND: u8 = 2;
-pub const FLAG_ESTOP: u8 = 1;
-pub const FLAG_HOLDING: u8 = 2;
+pub(crate) const COMMAND_MAGIC: [u8; 4] = *b"DXRC";
+pub(crate) const STATE_MAGIC: [u8; 4] = *b"DXRS";
+pub(crate) const VERSION: u8 = 1;
+pub(crate) const COMMAND_LEN: usize = 20 + JOINT_DIM * 8 + 4;
+pub(crate) const STATE_FIXED_LEN: usize = 24 + JOINT_DIM * 8;
+pub(crate) const FLAG_HEARTBEAT: u8 = 1;
+pub(crate) const FLAG_NO_COMMAND: u8 = 2;
+pub(crate) const FLAG_ESTOP: u8 = 1;
+pub(crate) const FLAG_HOLDING: u8 = 2;
 const POLL: Duration = Duration::from_millis(2);
 /// Send times kept for round-trip measurement (at 30 Hz plus heartbeats, several seconds).
 const SENT_RING: usize = 256;
 
 /// A command datagram.
 #[derive(Clone, Debug, PartialEq)]
-pub struct CommandMsg {
+pub(crate) struct CommandMsg {
     pub flags: u8,
     pub sequence: u32,
     pub client_time_ns: u64,
@@ -76,7 +76,7 @@ pub struct CommandMsg {
 
 /// A state datagram.
 #[derive(Clone, Debug, PartialEq)]
-pub struct StateMsg {
+pub(crate) struct StateMsg {
     pub estop: bool,
     pub holding: bool,
     pub sequence: u32,
@@ -88,7 +88,7 @@ pub struct StateMsg {
 
 /// Why a bridge datagram was rejected.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
-pub enum BridgeMsgError {
+pub(crate) enum BridgeMsgError {
     #[error("bridge datagram of {0} bytes has the wrong size")]
     Size(usize),
     #[error("bridge datagram has the wrong magic")]

@@ -32,7 +32,7 @@ pub fn spawn_serial_glove(
 }
 
 /// Start both hands of a serial glove pair.
-pub fn serial_gloves(
+pub(crate) fn serial_gloves(
     left: SerialPortConfig,
     right: SerialPortConfig,
     clock: Arc<dyn Clock>,

@@ -27,6 +27,9 @@ pub struct DriverStats {
     pub watchdog_trips: u64,
     /// Successful re-opens after the device went away.
     pub reconnects: u64,
+    /// Times the device's sequence number or clock started over (a restart, or a forged sample
+    /// that ran the stream ahead) and the driver followed the new stream.
+    pub restarts: u64,
     /// The device is open (serial) or has been heard from within the last second (UDP).
     pub connected: bool,
     /// Station time of the newest published sample (0 = never).
@@ -55,7 +58,7 @@ impl StatsHandle {
     }
 
     /// Change the counters under the lock.
-    pub fn update<R>(&self, f: impl FnOnce(&mut DriverStats) -> R) -> R {
+    pub(crate) fn update<R>(&self, f: impl FnOnce(&mut DriverStats) -> R) -> R {
         let mut g = self.0.lock().unwrap_or_else(|p| p.into_inner());
         f(&mut g.stats)
     }
@@ -86,26 +89,65 @@ impl StatsHandle {
 
 /// Tracks a sequence number stream: gaps forward are counted, repeats and older numbers rejected.
 #[derive(Clone, Debug, Default)]
-pub struct SequenceTracker {
+pub(crate) struct SequenceTracker {
     last: Option<u32>,
+    behind: BehindRun,
 }
 
 /// What a sequence number means relative to the ones seen before.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SeqVerdict {
+pub(crate) enum SeqVerdict {
     /// The next one, or the first.
     InOrder,
     /// Forward by more than one; this many are missing.
     Gap(u32),
     /// Equal to or older than one already accepted.
     Old,
+    /// The last of [`RESTART_RUN`] consecutive old numbers that count up by one among themselves:
+    /// the device started over (or one forged number ran the stream ahead); the stream is followed
+    /// from here instead of locked out.
+    Restarted,
+}
+
+/// Consecutive samples behind the accepted stream, each following the one before, after which a
+/// driver takes them as the device's new stream. A reordered or repeated sample breaks the run.
+pub(crate) const RESTART_RUN: u32 = 8;
+
+/// Counts a run of samples behind the stream that follow each other.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct BehindRun {
+    last: Option<u64>,
+    run: u32,
+}
+
+impl BehindRun {
+    /// `value` is behind the accepted stream; `follows(previous, value)` says whether it continues
+    /// the run. True when the run reaches [`RESTART_RUN`] (the run is then cleared).
+    pub(crate) fn behind(&mut self, value: u64, follows: impl Fn(u64, u64) -> bool) -> bool {
+        self.run = match self.last {
+            Some(prev) if follows(prev, value) => self.run + 1,
+            _ => 1,
+        };
+        self.last = Some(value);
+        if self.run >= RESTART_RUN {
+            *self = BehindRun::default();
+            true
+        } else {
+            false
+        }
+    }
+
+    /// A sample of the accepted stream arrived: no run.
+    pub(crate) fn clear(&mut self) {
+        *self = BehindRun::default();
+    }
 }
 
 impl SequenceTracker {
     /// Classify `seq` (wrapping arithmetic: a jump of more than 2^31 counts as old) and remember it
     /// unless it is old.
-    pub fn observe(&mut self, seq: u32) -> SeqVerdict {
-        let verdict = match self.last {
+    pub(crate) fn observe(&mut self, seq: u32) -> SeqVerdict {
+        let mut verdict = match self.last {
             None => SeqVerdict::InOrder,
             Some(last) => {
                 let d = seq.wrapping_sub(last);
@@ -118,6 +160,14 @@ impl SequenceTracker {
                 }
             }
         };
+        if verdict == SeqVerdict::Old {
+            let next = |prev: u64, v: u64| v == u64::from((prev as u32).wrapping_add(1));
+            if self.behind.behind(u64::from(seq), next) {
+                verdict = SeqVerdict::Restarted;
+            }
+        } else {
+            self.behind.clear();
+        }
         if verdict != SeqVerdict::Old {
             self.last = Some(seq);
         }
@@ -125,8 +175,9 @@ impl SequenceTracker {
     }
 
     /// Forget the stream (a re-plugged device starts counting again).
-    pub fn reset(&mut self) {
+    pub(crate) fn reset(&mut self) {
         self.last = None;
+        self.behind.clear();
     }
 }
 
@@ -146,5 +197,32 @@ mod tests {
         let mut w = SequenceTracker::default();
         w.observe(u32::MAX);
         assert_eq!(w.observe(0), SeqVerdict::InOrder);
+    }
+
+    #[test]
+    fn a_forged_jump_ahead_does_not_lock_the_device_out() {
+        let mut t = SequenceTracker::default();
+        for seq in 100..110 {
+            t.observe(seq);
+        }
+        // One forged number just under half the range ahead makes every genuine one "old".
+        assert!(matches!(t.observe(110 + (u32::MAX / 2 - 1)), SeqVerdict::Gap(_)));
+        for seq in 110..110 + RESTART_RUN - 1 {
+            assert_eq!(t.observe(seq), SeqVerdict::Old, "seq {seq}");
+        }
+        assert_eq!(t.observe(110 + RESTART_RUN - 1), SeqVerdict::Restarted);
+        assert_eq!(t.observe(110 + RESTART_RUN), SeqVerdict::InOrder);
+    }
+
+    #[test]
+    fn reordered_and_repeated_numbers_are_no_restart() {
+        let mut t = SequenceTracker::default();
+        t.observe(1_000);
+        // Old numbers that do not count up by one among themselves never add up to a restart.
+        for k in 0..4 * RESTART_RUN {
+            let v = if k % 2 == 0 { 990 } else { 991 };
+            assert_eq!(t.observe(v), SeqVerdict::Old);
+        }
+        assert_eq!(t.observe(1_001), SeqVerdict::InOrder);
     }
 }

@@ -8,7 +8,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 /// How often a lost port is re-opened.
-pub const REOPEN_PERIOD: Duration = Duration::from_millis(500);
+pub(crate) const REOPEN_PERIOD: Duration = Duration::from_millis(500);
 /// Failure to start a driver thread.
 #[derive(Debug, thiserror::Error)]
 pub enum DriverError {

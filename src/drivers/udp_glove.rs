@@ -3,7 +3,7 @@
 //! not newer than the last one published for its hand is dropped and counted; a datagram that is
 //! not exactly one valid frame is counted as a CRC error or malformed.
 
-use super::glove_frame::{FRAME_LEN, FrameError, decode};
+use super::glove_frame::{FrameError, decode};
 use super::glove_sink::{GloveSink, GloveSlot, SlotGloves};
 use super::stats::{SequenceTracker, StatsHandle};
 use super::thread::{DriverError, DriverThread};
@@ -80,6 +80,3 @@ fn udp_loop(socket: &UdpSocket, slots: [&GloveSlot; 2], clock: &dyn Clock, stop:
         }
     }
 }
-
-/// Bytes of one glove datagram (exactly one frame).
-pub const DATAGRAM_LEN: usize = FRAME_LEN;

@@ -14,13 +14,17 @@
 //!   72+n    4 crc32           u32 LE, CRC-32 of bytes 0..72+n
 //! ```
 //!
-//! Roles are bound by serial in the rig (`trackers.roles`). Per tracker: a datagram whose device
-//! time is not newer than the last accepted one is dropped (reordered or repeated), the mounting
+//! Roles are bound by serial in the rig (`trackers.roles`). A position farther than
+//! [`MAX_POSITION_M`] from the tracking origin is refused as malformed (a huge finite value would
+//! overflow the filter). Per tracker: a datagram whose device time is not newer than the last
+//! accepted one is dropped (reordered or repeated), unless `stats::RESTART_RUN` (8) of them in a row count
+//! up among themselves: the bridge restarted its clock (or one forged time ran the stream ahead),
+//! and the stream is followed from there instead of locked out. The mounting
 //! offset is applied (`space_from_wrist = space_from_tracker * tracker_from_wrist`) and the pose is
 //! One-Euro filtered on device time. The sample's `capture_ns` is the station time of arrival.
 
 use super::one_euro::PoseFilter;
-use super::stats::StatsHandle;
+use super::stats::{BehindRun, StatsHandle};
 use super::thread::{DriverError, DriverThread};
 use super::udp_glove::bind_udp;
 use crate::clock::Clock;
@@ -34,10 +38,13 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-pub const MAGIC: [u8; 4] = *b"DXTK";
-pub const VERSION: u8 = 1;
-pub const FIXED_LEN: usize = 72;
-pub const MAX_SERIAL_LEN: usize = 64;
+pub(crate) const MAGIC: [u8; 4] = *b"DXTK";
+pub(crate) const VERSION: u8 = 1;
+pub(crate) const FIXED_LEN: usize = 72;
+pub(crate) const MAX_SERIAL_LEN: usize = 64;
+/// The farthest a tracker can be from the tracking space's origin (lighthouse volumes are a few
+/// metres across).
+pub const MAX_POSITION_M: f64 = 100.0;
 const RECV_TIMEOUT: Duration = Duration::from_millis(20);
 
 /// One decoded tracker datagram.
@@ -52,7 +59,7 @@ pub struct TrackerDatagram {
 }
 
 /// Why a datagram was rejected.
-#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum TrackerDatagramError {
     #[error("tracker datagram of {0} bytes is too short or its serial length does not match")]
     Size(usize),
@@ -66,6 +73,8 @@ pub enum TrackerDatagramError {
     Serial,
     #[error("tracker pose has a non-finite value or a zero quaternion")]
     BadPose,
+    #[error("tracker position {0:?} m is outside the tracking range (|x|, |y|, |z| <= {MAX_POSITION_M} m)")]
+    OutOfRange([f64; 3]),
 }
 
 fn f64_at(b: &[u8], at: usize) -> f64 {
@@ -130,6 +139,9 @@ impl TrackerDatagram {
         if d.position_m.iter().chain(q.iter()).any(|v| !v.is_finite()) || norm < 1e-6 {
             return Err(TrackerDatagramError::BadPose);
         }
+        if d.position_m.iter().any(|v| v.abs() > MAX_POSITION_M) {
+            return Err(TrackerDatagramError::OutOfRange(d.position_m));
+        }
         Ok(d)
     }
 
@@ -144,7 +156,7 @@ impl TrackerDatagram {
 }
 
 /// The slot a role's pose lands in.
-pub type PoseSlot = LatestSlot<Stamped<TrackerPose>>;
+pub(crate) type PoseSlot = LatestSlot<Stamped<TrackerPose>>;
 
 /// Trackers fed by the `trackers-udp` thread.
 pub struct UdpTrackers {
@@ -168,7 +180,7 @@ impl WristTrackers for UdpTrackers {
     }
 }
 
-pub fn role_name(role: TrackerRole) -> &'static str {
+pub(crate) fn role_name(role: TrackerRole) -> &'static str {
     match role {
         TrackerRole::LeftWrist => "left_wrist",
         TrackerRole::RightWrist => "right_wrist",
@@ -181,6 +193,8 @@ struct Bound {
     tracker_from_wrist: Isometry3<f64>,
     filter: PoseFilter,
     last_device_us: Option<u64>,
+    /// Datagrams behind `last_device_us` that count up: a restarted clock, once long enough.
+    behind: BehindRun,
     slot: PoseSlot,
     stats: StatsHandle,
 }
@@ -210,6 +224,7 @@ pub fn udp_trackers(
             tracker_from_wrist: r.mounting_offset.isometry(),
             filter: PoseFilter::new(one_euro),
             last_device_us: None,
+            behind: BehindRun::default(),
             slot,
             stats,
         });
@@ -258,8 +273,17 @@ fn tracker_loop(socket: &UdpSocket, bound: &mut [Bound], clock: &dyn Clock, stop
             continue;
         };
         if b.last_device_us.is_some_and(|t| d.device_time_us <= t) {
-            b.stats.update(|s| s.stale_dropped += 1);
-            continue;
+            if !b.behind.behind(d.device_time_us, |prev, t| t > prev) {
+                b.stats.update(|s| s.stale_dropped += 1);
+                continue;
+            }
+            b.filter.reset();
+            b.stats.update(|s| {
+                s.restarts += 1;
+                s.last_error = Some(format!("device time started over at {} us: following it", d.device_time_us));
+            });
+        } else {
+            b.behind.clear();
         }
         b.last_device_us = Some(d.device_time_us);
         let pose = if d.valid {

@@ -28,12 +28,12 @@ const POLL_TIMEOUT_MS: i32 = 100;
 const BUF_FLAG_TIMESTAMP_MONOTONIC: u32 = 0x2000;
 
 /// Where a stable camera id points: an absolute path, or a name inside `/dev/v4l/by-id/`.
-pub fn device_path(id: &str) -> PathBuf {
+pub(crate) fn device_path(id: &str) -> PathBuf {
     if id.starts_with('/') { PathBuf::from(id) } else { PathBuf::from("/dev/v4l/by-id").join(id) }
 }
 
 /// A V4L2 camera as the station sees it.
-pub struct V4l2Camera {
+pub(crate) struct V4l2Camera {
     name: String,
     slot: LatestSlot<Stamped<Image>>,
     pub driver: DriverThread,
@@ -51,7 +51,7 @@ impl Camera for V4l2Camera {
 
 /// What the capture thread needs to know about one camera.
 #[derive(Clone, Debug)]
-pub struct CaptureSpec {
+pub(crate) struct CaptureSpec {
     pub name: String,
     pub config: V4l2CameraConfig,
     pub out_width: u32,
@@ -60,7 +60,7 @@ pub struct CaptureSpec {
 }
 
 /// Start capturing `spec`; the thread keeps trying until the camera is there.
-pub fn spawn_v4l2_camera(spec: CaptureSpec, clock: Arc<dyn Clock>) -> Result<V4l2Camera, DriverError> {
+pub(crate) fn spawn_v4l2_camera(spec: CaptureSpec, clock: Arc<dyn Clock>) -> Result<V4l2Camera, DriverError> {
     let slot = LatestSlot::default();
     let name = spec.name.clone();
     let s = slot.clone();

@@ -5,29 +5,29 @@
 use std::io;
 use std::os::fd::{AsRawFd, OwnedFd};
 
-pub const BUF_TYPE_VIDEO_CAPTURE: u32 = 1;
-pub const MEMORY_MMAP: u32 = 1;
-pub const FIELD_NONE: u32 = 1;
-pub const CAP_VIDEO_CAPTURE: u32 = 0x0000_0001;
-pub const CAP_STREAMING: u32 = 0x0400_0000;
-pub const CAP_DEVICE_CAPS: u32 = 0x8000_0000;
+pub(crate) const BUF_TYPE_VIDEO_CAPTURE: u32 = 1;
+pub(crate) const MEMORY_MMAP: u32 = 1;
+pub(crate) const FIELD_NONE: u32 = 1;
+pub(crate) const CAP_VIDEO_CAPTURE: u32 = 0x0000_0001;
+pub(crate) const CAP_STREAMING: u32 = 0x0400_0000;
+pub(crate) const CAP_DEVICE_CAPS: u32 = 0x8000_0000;
 
 /// A FourCC pixel format code as V4L2 packs it (first character in the low byte).
 pub const fn fourcc(code: &[u8; 4]) -> u32 {
     (code[0] as u32) | (code[1] as u32) << 8 | (code[2] as u32) << 16 | (code[3] as u32) << 24
 }
 
-pub const PIX_FMT_MJPEG: u32 = fourcc(b"MJPG");
-pub const PIX_FMT_YUYV: u32 = fourcc(b"YUYV");
+pub(crate) const PIX_FMT_MJPEG: u32 = fourcc(b"MJPG");
+pub(crate) const PIX_FMT_YUYV: u32 = fourcc(b"YUYV");
 
 /// The FourCC as text, for error messages.
-pub fn fourcc_name(code: u32) -> String {
+pub(crate) fn fourcc_name(code: u32) -> String {
     code.to_le_bytes().iter().map(|&b| if b.is_ascii_graphic() { b as char } else { '?' }).collect()
 }
 
 #[repr(C)]
 #[derive(Default)]
-pub struct Capability {
+pub(crate) struct Capability {
     pub driver: [u8; 16],
     pub card: [u8; 32],
     pub bus_info: [u8; 32],
@@ -39,7 +39,7 @@ pub struct Capability {
 
 #[repr(C)]
 #[derive(Clone, Copy, Default, Debug)]
-pub struct PixFormat {
+pub(crate) struct PixFormat {
     pub width: u32,
     pub height: u32,
     pub pixelformat: u32,
@@ -57,7 +57,7 @@ pub struct PixFormat {
 /// `struct v4l2_format`: the 200-byte union is 8-aligned (other members hold pointers), so it
 /// starts at offset 8.
 #[repr(C)]
-pub struct Format {
+pub(crate) struct Format {
     pub type_: u32,
     _pad: u32,
     pub pix: PixFormat,
@@ -66,7 +66,7 @@ pub struct Format {
 }
 
 impl Format {
-    pub fn capture(pix: PixFormat) -> Self {
+    pub(crate) fn capture(pix: PixFormat) -> Self {
         let raw = [0; 200 - std::mem::size_of::<PixFormat>()];
         Format { type_: BUF_TYPE_VIDEO_CAPTURE, _pad: 0, pix, raw, _align: [] }
     }
@@ -74,14 +74,14 @@ impl Format {
 
 #[repr(C)]
 #[derive(Clone, Copy, Default)]
-pub struct Fract {
+pub(crate) struct Fract {
     pub numerator: u32,
     pub denominator: u32,
 }
 
 #[repr(C)]
 #[derive(Clone, Copy, Default)]
-pub struct CaptureParm {
+pub(crate) struct CaptureParm {
     pub capability: u32,
     pub capturemode: u32,
     pub timeperframe: Fract,
@@ -92,21 +92,21 @@ pub struct CaptureParm {
 
 /// `struct v4l2_streamparm`: type, then a 200-byte union (only the capture member is used).
 #[repr(C)]
-pub struct StreamParm {
+pub(crate) struct StreamParm {
     pub type_: u32,
     pub capture: CaptureParm,
     pub raw: [u8; 200 - std::mem::size_of::<CaptureParm>()],
 }
 
 impl StreamParm {
-    pub fn capture(capture: CaptureParm) -> Self {
+    pub(crate) fn capture(capture: CaptureParm) -> Self {
         StreamParm { type_: BUF_TYPE_VIDEO_CAPTURE, capture, raw: [0; 200 - std::mem::size_of::<CaptureParm>()] }
     }
 }
 
 #[repr(C)]
 #[derive(Default)]
-pub struct RequestBuffers {
+pub(crate) struct RequestBuffers {
     pub count: u32,
     pub type_: u32,
     pub memory: u32,
@@ -117,7 +117,7 @@ pub struct RequestBuffers {
 
 #[repr(C)]
 #[derive(Clone, Copy, Default)]
-pub struct TimeCode {
+pub(crate) struct TimeCode {
     pub type_: u32,
     pub flags: u32,
     pub frames: u8,
@@ -130,7 +130,7 @@ pub struct TimeCode {
 /// `struct v4l2_buffer` for single-planar memory-mapped capture (`m` holds the mmap offset).
 #[repr(C)]
 #[derive(Clone, Copy, Default)]
-pub struct Buffer {
+pub(crate) struct Buffer {
     pub index: u32,
     pub type_: u32,
     pub bytesused: u32,
@@ -148,7 +148,7 @@ pub struct Buffer {
 }
 
 impl Buffer {
-    pub fn mmap_capture(index: u32) -> Self {
+    pub(crate) fn mmap_capture(index: u32) -> Self {
         Buffer { index, type_: BUF_TYPE_VIDEO_CAPTURE, memory: MEMORY_MMAP, ..Default::default() }
     }
 
@@ -164,18 +164,18 @@ const fn ioc(dir: u64, nr: u64, size: usize) -> u64 {
 const READ: u64 = 2;
 const WRITE: u64 = 1;
 
-pub const VIDIOC_QUERYCAP: u64 = ioc(READ, 0, std::mem::size_of::<Capability>());
-pub const VIDIOC_S_FMT: u64 = ioc(READ | WRITE, 5, std::mem::size_of::<Format>());
-pub const VIDIOC_REQBUFS: u64 = ioc(READ | WRITE, 8, std::mem::size_of::<RequestBuffers>());
-pub const VIDIOC_QUERYBUF: u64 = ioc(READ | WRITE, 9, std::mem::size_of::<Buffer>());
-pub const VIDIOC_QBUF: u64 = ioc(READ | WRITE, 15, std::mem::size_of::<Buffer>());
-pub const VIDIOC_DQBUF: u64 = ioc(READ | WRITE, 17, std::mem::size_of::<Buffer>());
-pub const VIDIOC_STREAMON: u64 = ioc(WRITE, 18, std::mem::size_of::<libc::c_int>());
-pub const VIDIOC_STREAMOFF: u64 = ioc(WRITE, 19, std::mem::size_of::<libc::c_int>());
-pub const VIDIOC_S_PARM: u64 = ioc(READ | WRITE, 22, std::mem::size_of::<StreamParm>());
+pub(crate) const VIDIOC_QUERYCAP: u64 = ioc(READ, 0, std::mem::size_of::<Capability>());
+pub(crate) const VIDIOC_S_FMT: u64 = ioc(READ | WRITE, 5, std::mem::size_of::<Format>());
+pub(crate) const VIDIOC_REQBUFS: u64 = ioc(READ | WRITE, 8, std::mem::size_of::<RequestBuffers>());
+pub(crate) const VIDIOC_QUERYBUF: u64 = ioc(READ | WRITE, 9, std::mem::size_of::<Buffer>());
+pub(crate) const VIDIOC_QBUF: u64 = ioc(READ | WRITE, 15, std::mem::size_of::<Buffer>());
+pub(crate) const VIDIOC_DQBUF: u64 = ioc(READ | WRITE, 17, std::mem::size_of::<Buffer>());
+pub(crate) const VIDIOC_STREAMON: u64 = ioc(WRITE, 18, std::mem::size_of::<libc::c_int>());
+pub(crate) const VIDIOC_STREAMOFF: u64 = ioc(WRITE, 19, std::mem::size_of::<libc::c_int>());
+pub(crate) const VIDIOC_S_PARM: u64 = ioc(READ | WRITE, 22, std::mem::size_of::<StreamParm>());
 
 /// One ioctl on `fd`, retried on EINTR; `what` names the request in the error.
-pub fn ioctl<T>(fd: &OwnedFd, request: u64, arg: &mut T, what: &str) -> io::Result<()> {
+pub(crate) fn ioctl<T>(fd: &OwnedFd, request: u64, arg: &mut T, what: &str) -> io::Result<()> {
     loop {
         // SAFETY: `arg` is a live, exclusively borrowed `repr(C)` value of the size encoded in
         // `request` (the constants above are derived from these very types).
@@ -191,7 +191,7 @@ pub fn ioctl<T>(fd: &OwnedFd, request: u64, arg: &mut T, what: &str) -> io::Resu
 }
 
 /// A driver buffer mapped into this process; unmapped on drop.
-pub struct MappedBuffer {
+pub(crate) struct MappedBuffer {
     ptr: *mut libc::c_void,
     len: usize,
 }

@@ -6,7 +6,7 @@ use std::path::Path;
 
 /// One curve: its name, an RGB colour, whether it is a mean (drawn thick), and its points.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Curve {
+pub(crate) struct Curve {
     pub name: String,
     pub rgb: [u8; 3],
     pub thick: bool,
@@ -55,7 +55,7 @@ fn to_px(x: f64, y: f64, xmax: f64) -> (f64, f64) {
 }
 
 /// Write the curves as an RGB PNG.
-pub fn write_png(path: &Path, curves: &[Curve]) -> anyhow::Result<()> {
+pub(crate) fn write_png(path: &Path, curves: &[Curve]) -> anyhow::Result<()> {
     let mut canvas = Canvas { rgb: vec![255; W * H * 3] };
     let xmax = x_max(curves);
     let grid = [220, 220, 220];
@@ -90,7 +90,7 @@ pub fn write_png(path: &Path, curves: &[Curve]) -> anyhow::Result<()> {
 }
 
 /// The same curves as SVG, with axis labels and a legend.
-pub fn svg(title: &str, curves: &[Curve]) -> String {
+pub(crate) fn svg(title: &str, curves: &[Curve]) -> String {
     let xmax = x_max(curves);
     let mut s = format!(
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{W}\" height=\"{H}\" font-family=\"sans-serif\" font-size=\"12\">\n\

@@ -187,7 +187,7 @@ impl RlExperimentReport {
 
     /// One report of the seeds of `parts`, runs of the same comparison (task, variant, codec,
     /// budget and net sizes) split over processes or machines with `--first-seed`.
-    pub fn merge(parts: Vec<RlExperimentReport>) -> anyhow::Result<RlExperimentReport> {
+    pub(crate) fn merge(parts: Vec<RlExperimentReport>) -> anyhow::Result<RlExperimentReport> {
         let mut parts = parts.into_iter();
         let mut merged = parts.next().context("no reports to merge")?;
         for part in parts {
@@ -421,7 +421,7 @@ fn run_seed(
 }
 
 /// The CSV of a report: one row per seed and evaluation.
-pub fn curve_csv(report: &RlExperimentReport) -> String {
+pub(crate) fn curve_csv(report: &RlExperimentReport) -> String {
     let mut out = String::from(
         "task,variant,seed,transitions,episodes,success_rate,size_misses,uneven_misses,eval_residual_rms,eval_actor_share,eval_peak_uneven_rad,eval_remaining_deficit,eval_error_elsewhere_closure,eval_error_elsewhere_spread,eval_error_elsewhere_opposition,train_success_rate,train_uneven_misses,train_size_misses,updates,critic_loss,actor_loss,mean_q,wall_s\n",
     );
@@ -491,7 +491,7 @@ pub fn ensure_sim_codec(dir: &Path, session: &SessionConfig) -> anyhow::Result<(
 }
 
 /// `codec`, or the sim codec in `<out>/codec`, trained there once (`on_train` hears when).
-pub fn sim_codec_dir(
+pub(crate) fn sim_codec_dir(
     codec: Option<&Path>,
     out: &Path,
     session: &SessionConfig,
@@ -511,7 +511,7 @@ pub fn sim_codec_dir(
 
 /// Write `<out>/<task>_<variant>.csv` and `.json`, and redraw the task's plot over every variant
 /// in `out`. Returns the JSON and the paths written (stem, plot).
-pub fn write_report(
+pub(crate) fn write_report(
     report: &RlExperimentReport,
     out: &Path,
 ) -> anyhow::Result<(String, std::path::PathBuf, std::path::PathBuf)> {
@@ -527,7 +527,7 @@ pub fn write_report(
 }
 
 /// Read the JSON reports of one comparison run in parts and merge them.
-pub fn merge_report_files(paths: &[std::path::PathBuf]) -> anyhow::Result<RlExperimentReport> {
+pub(crate) fn merge_report_files(paths: &[std::path::PathBuf]) -> anyhow::Result<RlExperimentReport> {
     let mut parts = Vec::new();
     for path in paths {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -540,7 +540,7 @@ pub fn merge_report_files(paths: &[std::path::PathBuf]) -> anyhow::Result<RlExpe
 
 /// Plot every variant of `task` found in `out` (`<task>_<variant>.csv`) into `<task>.png` and
 /// `.svg`: each seed thin, the mean over seeds thick. Returns the PNG's path.
-pub fn plot_task(out: &Path, task: SynergyTaskKind) -> anyhow::Result<std::path::PathBuf> {
+pub(crate) fn plot_task(out: &Path, task: SynergyTaskKind) -> anyhow::Result<std::path::PathBuf> {
     use super::curve_plot::{Curve, svg, write_png};
     let mut curves = Vec::new();
     for (variant, rgb) in [("latent", [31, 119, 180]), ("raw", [255, 127, 14])] {

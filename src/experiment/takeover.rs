@@ -189,7 +189,7 @@ fn m_error(task: &HoldTask, frame: &Frame) -> f64 {
 }
 
 /// Run one seeded takeover.
-pub fn run_one(rig: &LoadedRig, seed: u64, variant: TakeoverVariant) -> anyhow::Result<TakeoverRun> {
+pub(crate) fn run_one(rig: &LoadedRig, seed: u64, variant: TakeoverVariant) -> anyhow::Result<TakeoverRun> {
     let spec = HoldTaskSpec { drift_start_s: draw(seed, 0, 3.0, 5.0), drift_rad_per_s: draw(seed, 1, 0.15, 0.3) };
     let script = OperatorScript {
         reaction_s: draw(seed, 2, 0.2, 0.6),

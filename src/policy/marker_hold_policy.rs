@@ -13,7 +13,7 @@ use crate::sim::noise;
 const FAILING_DRIFT_RAD_PER_S: f64 = 0.2;
 
 /// Served by `dexloop serve-policy --task hold --competence C`.
-pub struct MarkerHoldPolicy {
+pub(crate) struct MarkerHoldPolicy {
     competence: f64,
     seed: u64,
     episode: u64,
@@ -36,11 +36,6 @@ impl MarkerHoldPolicy {
             executed: chunk.executed,
             period_s: 1.0 / control.rate_hz,
         }
-    }
-
-    /// Whether the current episode's grip drifts (fails).
-    pub fn drifts(&self) -> bool {
-        self.spec.drift_rad_per_s > 0.0
     }
 }
 

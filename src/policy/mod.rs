@@ -13,14 +13,14 @@ pub mod client;
 pub mod client_shared;
 mod connection;
 pub mod fault_plan;
-pub mod marker_hold_policy;
+pub(crate) mod marker_hold_policy;
 pub mod msgpack_numpy;
 pub mod protocol;
 pub mod scripted_reference;
 pub mod server;
 pub mod sim_policy;
 #[cfg(feature = "codec")]
-pub mod synergy_task_policy;
+pub(crate) mod synergy_task_policy;
 
 pub use actions::chunk_from_result;
 pub use client::OpenpiClient;
@@ -50,12 +50,12 @@ pub fn sim_policy_for(task: &str, seed: u64, competence: f64) -> Box<dyn SimPoli
 
 /// `dexloop serve-policy`: serve the sim policy for `task` on `127.0.0.1:port` with the default
 /// rig's observation keys, blocking until the process is interrupted (Ctrl-C).
-pub fn run_serve_policy(port: u16, task: &str, seed: u64, competence: f64) -> Result<(), ServeError> {
+pub(crate) fn run_serve_policy(port: u16, task: &str, seed: u64, competence: f64) -> Result<(), ServeError> {
     run_serve_policy_at(SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALHOST), port), task, seed, competence)
 }
 
 /// Like [`run_serve_policy`] on any address (e.g. `0.0.0.0:8000` to serve another machine).
-pub fn run_serve_policy_at(addr: SocketAddr, task: &str, seed: u64, competence: f64) -> Result<(), ServeError> {
+pub(crate) fn run_serve_policy_at(addr: SocketAddr, task: &str, seed: u64, competence: f64) -> Result<(), ServeError> {
     let handle = serve(addr, sim_policy_for(task, seed, competence), ServeOptions::default())?;
     tracing::info!(url = %handle.url(), task, seed, "serving the scripted sim policy until interrupted");
     handle.wait();

@@ -96,11 +96,11 @@ pub struct DType {
 
 impl DType {
     /// `|u1`, the image dtype.
-    pub const U8: DType = DType::little(ElementType::U8);
+    pub(crate) const U8: DType = DType::little(ElementType::U8);
     /// `<f4`.
     pub const F32: DType = DType::little(ElementType::F32);
     /// `<f8`.
-    pub const F64: DType = DType::little(ElementType::F64);
+    pub(crate) const F64: DType = DType::little(ElementType::F64);
 
     /// A little-endian dtype (what numpy produces on every machine we run on).
     pub const fn little(element: ElementType) -> DType {
@@ -122,7 +122,7 @@ impl DType {
     }
 
     /// numpy's `dtype.str` for this dtype.
-    pub fn numpy_str(&self) -> String {
+    pub(crate) fn numpy_str(&self) -> String {
         let order = match (self.element.size(), self.byte_order) {
             (1, _) => '|',
             (_, ByteOrder::Little) => '<',
@@ -132,7 +132,7 @@ impl DType {
     }
 
     /// Bytes per element.
-    pub fn item_size(&self) -> usize {
+    pub(crate) fn item_size(&self) -> usize {
         self.element.size()
     }
 }
@@ -172,22 +172,17 @@ impl NdArray {
     }
 
     /// A `|u1` array.
-    pub fn from_u8(shape: Vec<usize>, data: Vec<u8>) -> Result<NdArray, NdArrayError> {
+    #[cfg(test)]
+    pub(crate) fn from_u8(shape: Vec<usize>, data: Vec<u8>) -> Result<NdArray, NdArrayError> {
         NdArray::new(DType::U8, shape, data)
     }
 
     /// A `<f4` array.
-    pub fn from_f32(shape: Vec<usize>, values: &[f32]) -> Result<NdArray, NdArrayError> {
+    #[cfg(test)]
+    pub(crate) fn from_f32(shape: Vec<usize>, values: &[f32]) -> Result<NdArray, NdArrayError> {
         let mut data = Vec::with_capacity(values.len() * 4);
         extend_f32_le(&mut data, values);
         NdArray::new(DType::F32, shape, data)
-    }
-
-    /// A `<f8` array.
-    pub fn from_f64(shape: Vec<usize>, values: &[f64]) -> Result<NdArray, NdArrayError> {
-        let mut data = Vec::with_capacity(values.len() * 8);
-        extend_f64_le(&mut data, values);
-        NdArray::new(DType::F64, shape, data)
     }
 
     pub fn dtype(&self) -> DType {
@@ -213,7 +208,7 @@ impl NdArray {
     }
 
     /// The bytes of a `|u1` array.
-    pub fn as_u8(&self) -> Result<&[u8], NdArrayError> {
+    pub(crate) fn as_u8(&self) -> Result<&[u8], NdArrayError> {
         if self.dtype.element != ElementType::U8 {
             return Err(self.wrong_dtype("|u1"));
         }
@@ -221,7 +216,7 @@ impl NdArray {
     }
 
     /// The values of a float32 array (either byte order).
-    pub fn to_f32_vec(&self) -> Result<Vec<f32>, NdArrayError> {
+    pub(crate) fn to_f32_vec(&self) -> Result<Vec<f32>, NdArrayError> {
         if self.dtype.element != ElementType::F32 {
             return Err(self.wrong_dtype("float32"));
         }
@@ -237,7 +232,7 @@ impl NdArray {
     }
 
     /// The values of a float32 or float64 array (either byte order), widened to f64 losslessly.
-    pub fn to_f64_vec(&self) -> Result<Vec<f64>, NdArrayError> {
+    pub(crate) fn to_f64_vec(&self) -> Result<Vec<f64>, NdArrayError> {
         match self.dtype.element {
             ElementType::F32 => Ok(self.to_f32_vec()?.into_iter().map(f64::from).collect()),
             ElementType::F64 => {
@@ -310,7 +305,7 @@ fn extend_f64_le(buf: &mut Vec<u8>, values: &[f64]) {
 /// does), so our bytes equal Python's for the same value. Writing to a `Vec` cannot fail, so no
 /// method returns an error.
 #[derive(Clone, Debug, Default)]
-pub struct MsgpackWriter {
+pub(crate) struct MsgpackWriter {
     buf: Vec<u8>,
 }
 
@@ -325,21 +320,22 @@ impl MsgpackWriter {
     }
 
     /// The encoded bytes.
-    pub fn into_bytes(self) -> Vec<u8> {
+    pub(crate) fn into_bytes(self) -> Vec<u8> {
         self.buf
     }
 
+    #[cfg(test)]
     pub fn as_bytes(&self) -> &[u8] {
         &self.buf
     }
 
     /// Start a map of `len` key-value pairs.
-    pub fn map_len(&mut self, len: usize) {
+    pub(crate) fn map_len(&mut self, len: usize) {
         self.collection_len(len, 0x80, 0xde, 0xdf);
     }
 
     /// Start an array of `len` elements.
-    pub fn array_len(&mut self, len: usize) {
+    pub(crate) fn array_len(&mut self, len: usize) {
         self.collection_len(len, 0x90, 0xdc, 0xdd);
     }
 
@@ -395,11 +391,11 @@ impl MsgpackWriter {
         self.buf.push(if v { 0xc3 } else { 0xc2 });
     }
 
-    pub fn nil(&mut self) {
+    pub(crate) fn nil(&mut self) {
         self.buf.push(0xc0);
     }
 
-    pub fn uint(&mut self, v: u64) {
+    pub(crate) fn uint(&mut self, v: u64) {
         if v < 128 {
             self.buf.push(v as u8);
         } else if let Ok(n) = u8::try_from(v) {
@@ -443,14 +439,14 @@ impl MsgpackWriter {
     }
 
     /// An ndarray, keys in the order numpy-msgpack writes them.
-    pub fn ndarray(&mut self, array: NdArrayView<'_>) {
+    pub(crate) fn ndarray(&mut self, array: NdArrayView<'_>) {
         self.ndarray_head(array.data.len());
         self.buf.extend_from_slice(array.data);
         self.ndarray_tail(array.dtype, array.shape);
     }
 
     /// A `<f4` ndarray straight from values, without an intermediate byte buffer.
-    pub fn ndarray_f32(&mut self, shape: &[usize], values: &[f32]) -> Result<(), NdArrayError> {
+    pub(crate) fn ndarray_f32(&mut self, shape: &[usize], values: &[f32]) -> Result<(), NdArrayError> {
         check_length(DType::F32, shape, values.len() * 4)?;
         self.ndarray_head(values.len() * 4);
         extend_f32_le(&mut self.buf, values);
@@ -459,7 +455,7 @@ impl MsgpackWriter {
     }
 
     /// A `<f8` ndarray straight from values.
-    pub fn ndarray_f64(&mut self, shape: &[usize], values: &[f64]) -> Result<(), NdArrayError> {
+    pub(crate) fn ndarray_f64(&mut self, shape: &[usize], values: &[f64]) -> Result<(), NdArrayError> {
         check_length(DType::F64, shape, values.len() * 8)?;
         self.ndarray_head(values.len() * 8);
         extend_f64_le(&mut self.buf, values);
@@ -468,7 +464,8 @@ impl MsgpackWriter {
     }
 
     /// A numpy float64 scalar (`np.float64`), as `__npgeneric__`.
-    pub fn npgeneric_f64(&mut self, v: f64) {
+    #[cfg(test)]
+    pub(crate) fn npgeneric_f64(&mut self, v: f64) {
         self.map_len(3);
         self.bin(NPGENERIC_TAG);
         self.bool(true);
@@ -481,7 +478,7 @@ impl MsgpackWriter {
 
 /// Decode one msgpack value that must fill `bytes` exactly (trailing bytes are an error, as in
 /// msgpack-python's `unpackb`).
-pub fn unpack(bytes: &[u8]) -> Result<ValueRef<'_>, NdArrayError> {
+pub(crate) fn unpack(bytes: &[u8]) -> Result<ValueRef<'_>, NdArrayError> {
     let mut rest = bytes;
     let value = rmpv::decode::read_value_ref(&mut rest).map_err(|e| NdArrayError::Decode(e.to_string()))?;
     if !rest.is_empty() {
@@ -499,7 +496,7 @@ fn bin_field<'v, 'a>(entries: &'v [(ValueRef<'a>, ValueRef<'a>)], key: &[u8]) ->
 }
 
 /// The value under str key `key` of a msgpack map, or `None` if `map` is no map or lacks the key.
-pub fn str_field<'v, 'a>(map: &'v ValueRef<'a>, key: &str) -> Option<&'v ValueRef<'a>> {
+pub(crate) fn str_field<'v, 'a>(map: &'v ValueRef<'a>, key: &str) -> Option<&'v ValueRef<'a>> {
     let ValueRef::Map(entries) = map else {
         return None;
     };
@@ -509,13 +506,8 @@ pub fn str_field<'v, 'a>(map: &'v ValueRef<'a>, key: &str) -> Option<&'v ValueRe
     })
 }
 
-/// True if `value` is a map tagged `__ndarray__`.
-pub fn is_ndarray(value: &ValueRef<'_>) -> bool {
-    matches!(value, ValueRef::Map(entries) if bin_field(entries, NDARRAY_TAG).is_some())
-}
-
 /// Decode an ndarray map. `Ok(None)` if `value` is not tagged as an ndarray (a plain value).
-pub fn decode_ndarray(value: &ValueRef<'_>) -> Result<Option<NdArray>, NdArrayError> {
+pub(crate) fn decode_ndarray(value: &ValueRef<'_>) -> Result<Option<NdArray>, NdArrayError> {
     let ValueRef::Map(entries) = value else {
         return Ok(None);
     };
@@ -564,7 +556,7 @@ fn bad_field(field: &'static str, expected: &str, got: &ValueRef<'_>) -> NdArray
 }
 
 /// A short name of a value's msgpack kind, for error messages.
-pub fn kind_name(value: &ValueRef<'_>) -> &'static str {
+pub(crate) fn kind_name(value: &ValueRef<'_>) -> &'static str {
     match value {
         ValueRef::Nil => "nil",
         ValueRef::Boolean(_) => "bool",
@@ -581,7 +573,7 @@ pub fn kind_name(value: &ValueRef<'_>) -> &'static str {
 
 /// A number: a plain msgpack int/float, or a numpy scalar (`__npgeneric__`, whose `data` is a plain
 /// msgpack scalar). `None` for anything else.
-pub fn decode_number(value: &ValueRef<'_>) -> Option<f64> {
+pub(crate) fn decode_number(value: &ValueRef<'_>) -> Option<f64> {
     match value {
         ValueRef::Integer(i) => i.as_f64(),
         ValueRef::F32(f) => Some(f64::from(*f)),
@@ -597,7 +589,7 @@ pub fn decode_number(value: &ValueRef<'_>) -> Option<f64> {
 
 /// A msgpack value as JSON, for logs and recordings (metadata frames). Arrays are summarised by
 /// dtype and shape; bin keys become strings.
-pub fn to_json(value: &ValueRef<'_>) -> serde_json::Value {
+pub(crate) fn to_json(value: &ValueRef<'_>) -> serde_json::Value {
     use serde_json::Value as J;
     if let Ok(Some(array)) = decode_ndarray(value) {
         return serde_json::json!({

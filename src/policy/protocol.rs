@@ -14,7 +14,7 @@ use rmpv::ValueRef;
 use std::sync::Arc;
 
 /// RL token length assumed when the metadata does not say (the paper's h_rl width).
-pub const DEFAULT_RL_TOKEN_DIM: usize = 2048;
+pub(crate) const DEFAULT_RL_TOKEN_DIM: usize = 2048;
 
 /// Space a server's `actions` live in (metadata key `action_space`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -27,7 +27,7 @@ pub enum ActionSpace {
 
 impl ActionSpace {
     /// Columns of an action row in this space.
-    pub fn dim(self) -> usize {
+    pub(crate) fn dim(self) -> usize {
         match self {
             ActionSpace::Latent => LATENT_DIM,
             ActionSpace::Raw => JOINT_DIM,
@@ -137,7 +137,7 @@ pub struct ServerMetadata {
 impl ServerMetadata {
     /// What our sim servers announce: raw H x 54 actions relative to q0, an RL token, and the given
     /// extra keys (policy name, task, ...).
-    pub fn raw_relative(horizon: usize, extra: &[(&str, serde_json::Value)]) -> ServerMetadata {
+    pub(crate) fn raw_relative(horizon: usize, extra: &[(&str, serde_json::Value)]) -> ServerMetadata {
         ServerMetadata {
             action_space: Some(ActionSpace::Raw),
             action_frame: Some(ActionFrame::RelativeToQ0),

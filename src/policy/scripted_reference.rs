@@ -60,7 +60,7 @@ impl ScriptedSimPolicy {
     }
 
     /// The policy for a given chunking and control rate (they set how far each chunk advances).
-    pub fn with_timing(task: &str, seed: u64, chunk: &ChunkConfig, rate_hz: f64) -> ScriptedSimPolicy {
+    pub(crate) fn with_timing(task: &str, seed: u64, chunk: &ChunkConfig, rate_hz: f64) -> ScriptedSimPolicy {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ fnv1a(task.as_bytes()));
         let reach_s = rng.random_range(1.2..1.8);
         let reach_start_s = rng.random_range(0.2..0.5);

@@ -42,7 +42,7 @@ pub struct ServeOptions {
 
 impl ServeOptions {
     /// Options matching a rig's observation keys.
-    pub fn for_endpoint(endpoint: &PolicyEndpointConfig) -> ServeOptions {
+    pub(crate) fn for_endpoint(endpoint: &PolicyEndpointConfig) -> ServeOptions {
         ServeOptions {
             state_key: endpoint.state_key.clone(),
             prompt_key: endpoint.prompt_key.clone(),
@@ -105,11 +105,6 @@ impl ServerHandle {
     /// `ws://<addr>/`.
     pub fn url(&self) -> String {
         format!("ws://{}/", self.addr)
-    }
-
-    /// Inject `fault` into the next request that has no scheduled fault.
-    pub fn inject_next(&self, fault: InjectedFault) {
-        self.shared.faults.inject_next(fault);
     }
 
     /// Observations received so far, over all connections.

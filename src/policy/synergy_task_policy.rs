@@ -16,7 +16,7 @@ use crate::sim::synergy_task::{SynergyScene, token_features};
 use std::sync::Arc;
 
 /// Served by the residual-RL experiment.
-pub struct SynergyTaskPolicy {
+pub(crate) struct SynergyTaskPolicy {
     codec: Arc<ActionCodec>,
     scenes: LatestSlot<SynergyScene>,
     /// The slot count of the scene being served.

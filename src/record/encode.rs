@@ -51,7 +51,7 @@ impl RecordMessage {
 
     /// Bytes this message holds while it waits in the queue: its own size plus what it owns on
     /// the heap. Shared image buffers count in full, since the queue keeps them alive.
-    pub fn queued_bytes(&self) -> usize {
+    pub(crate) fn queued_bytes(&self) -> usize {
         let own = std::mem::size_of::<RecordMessage>();
         own + match self {
             RecordMessage::Frame(_) => 0,

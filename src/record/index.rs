@@ -10,9 +10,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 /// File name of the index inside a session directory.
-pub const INDEX_FILE: &str = "session.json";
+pub(crate) const INDEX_FILE: &str = "session.json";
 /// Version of the index layout; bumped on an incompatible change.
-pub const INDEX_FORMAT: u32 = 1;
+pub(crate) const INDEX_FORMAT: u32 = 1;
 
 /// Serializes read-modify-write cycles of index files within this process (the recorder thread
 /// and `label` may race). Other processes must not edit a session that is being recorded.
@@ -100,13 +100,13 @@ impl SessionIndex {
         self.episodes.iter().find(|e| e.index == episode)
     }
 
-    pub fn entry_mut(&mut self, episode: u32) -> Option<&mut EpisodeEntry> {
+    pub(crate) fn entry_mut(&mut self, episode: u32) -> Option<&mut EpisodeEntry> {
         self.episodes.iter_mut().find(|e| e.index == episode)
     }
 
     /// The next unused episode number: after every number in the index and every episode file
     /// in the directory, so a number is never handed out twice, even if the index was lost.
-    pub fn next_episode(&self, session_dir: &Path) -> u32 {
+    pub(crate) fn next_episode(&self, session_dir: &Path) -> u32 {
         let from_index = self.episodes.iter().map(|e| e.index + 1).max().unwrap_or(0);
         let from_files = episode_numbers_on_disk(session_dir).into_iter().map(|n| n + 1).max().unwrap_or(0);
         from_index.max(from_files)
@@ -114,7 +114,7 @@ impl SessionIndex {
 }
 
 /// Episode numbers that have a `.mcap` or `.mcap.partial` file in `session_dir`.
-pub fn episode_numbers_on_disk(session_dir: &Path) -> Vec<u32> {
+pub(crate) fn episode_numbers_on_disk(session_dir: &Path) -> Vec<u32> {
     let Ok(entries) = std::fs::read_dir(session_dir) else {
         return Vec::new();
     };

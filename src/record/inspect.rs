@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 
 /// One topic of a file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TopicReport {
+pub(crate) struct TopicReport {
     pub topic: String,
     pub schema: String,
     pub messages: u64,
@@ -24,7 +24,7 @@ pub struct TopicReport {
 
 /// One episode file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct FileReport {
+pub(crate) struct FileReport {
     pub path: PathBuf,
     pub bytes: u64,
     pub library: String,
@@ -48,7 +48,7 @@ pub struct FileReport {
 
 /// One episode of a session.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct EpisodeReport {
+pub(crate) struct EpisodeReport {
     pub entry: EpisodeEntry,
     /// The file's report, when it exists and reads cleanly.
     pub file: Option<FileReport>,
@@ -58,7 +58,7 @@ pub struct EpisodeReport {
 
 /// A session directory.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct SessionReport {
+pub(crate) struct SessionReport {
     pub dir: PathBuf,
     pub session: String,
     pub rig: String,
@@ -73,13 +73,13 @@ pub struct SessionReport {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 #[allow(clippy::large_enum_variant)] // one report per call; size does not matter
-pub enum InspectReport {
+pub(crate) enum InspectReport {
     File(FileReport),
     Session(SessionReport),
 }
 
 /// Inspect an episode file or a session directory (one holding `session.json`).
-pub fn inspect(path: &Path) -> Result<InspectReport, RecordError> {
+pub(crate) fn inspect(path: &Path) -> Result<InspectReport, RecordError> {
     if path.is_dir() {
         inspect_session(path).map(InspectReport::Session)
     } else {
@@ -97,7 +97,7 @@ pub fn inspect(path: &Path) -> Result<InspectReport, RecordError> {
 }
 
 /// Inspect one finished file (strictly: any defect is an error).
-pub fn inspect_file(path: &Path) -> Result<FileReport, RecordError> {
+pub(crate) fn inspect_file(path: &Path) -> Result<FileReport, RecordError> {
     let mut topics: BTreeMap<String, TopicReport> = BTreeMap::new();
     let mut messages = 0u64;
     let mut span: Option<(u64, u64)> = None;
@@ -154,7 +154,7 @@ fn with_partial_hint(path: &Path, e: RecordError) -> RecordError {
 
 /// Inspect every episode of a session directory. A bad file is reported in its entry, not as
 /// an error of the whole session; a missing or malformed index is an error.
-pub fn inspect_session(dir: &Path) -> Result<SessionReport, RecordError> {
+pub(crate) fn inspect_session(dir: &Path) -> Result<SessionReport, RecordError> {
     let index = SessionIndex::load(dir)?.ok_or_else(|| RecordError::Index {
         path: dir.join(INDEX_FILE),
         what: "not a session directory (no session index)".into(),

@@ -15,12 +15,12 @@ pub struct Time {
 }
 
 impl Time {
-    pub fn from_ns(ns: u64) -> Self {
+    pub(crate) fn from_ns(ns: u64) -> Self {
         Time { sec: ns / NS_PER_S, nsec: (ns % NS_PER_S) as u32 }
     }
 
     /// Nanoseconds, saturating at `u64::MAX` for out-of-range seconds.
-    pub fn to_ns(self) -> u64 {
+    pub(crate) fn to_ns(self) -> u64 {
         self.sec.saturating_mul(NS_PER_S).saturating_add(u64::from(self.nsec))
     }
 }
@@ -49,7 +49,7 @@ pub mod joints {
 }
 
 /// Serde adapter for an optional joint vector.
-pub mod joints_opt {
+pub(crate) mod joints_opt {
     use super::*;
 
     pub fn serialize<S: Serializer>(q: &Option<JointVector>, s: S) -> Result<S::Ok, S::Error> {
@@ -67,7 +67,7 @@ pub mod joints_opt {
 }
 
 /// Serde adapter for a list of joint vectors.
-pub mod joints_list {
+pub(crate) mod joints_list {
     use super::*;
 
     pub fn serialize<S: Serializer>(frames: &[JointVector], s: S) -> Result<S::Ok, S::Error> {
@@ -85,7 +85,7 @@ pub mod joints_list {
 
 /// `/robot/measured`: `dexloop.MeasuredState`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct MeasuredStateMsg {
+pub(crate) struct MeasuredStateMsg {
     pub tick: u64,
     pub timestamp: Time,
     pub capture_timestamp: Option<Time>,
@@ -95,7 +95,7 @@ pub struct MeasuredStateMsg {
 
 /// The safety report inside [`JointCommandMsg`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct SafetyMsg {
+pub(crate) struct SafetyMsg {
     pub rejected_non_finite: bool,
     pub clamped_joints: u32,
     pub rate_limited_joints: u32,
@@ -103,7 +103,7 @@ pub struct SafetyMsg {
 
 /// `/robot/command`: `dexloop.JointCommand`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct JointCommandMsg {
+pub(crate) struct JointCommandMsg {
     pub tick: u64,
     pub timestamp: Time,
     #[serde(with = "joints")]
@@ -115,7 +115,7 @@ pub struct JointCommandMsg {
 
 /// Which blocks of the operator command come from live input.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct LiveBlocksMsg {
+pub(crate) struct LiveBlocksMsg {
     pub arm_left: bool,
     pub hand_left: bool,
     pub arm_right: bool,
@@ -124,18 +124,18 @@ pub struct LiveBlocksMsg {
 
 impl LiveBlocksMsg {
     /// From `[bool; 4]` in [`crate::layout::Block::ALL`] order.
-    pub fn from_array(live: [bool; 4]) -> Self {
+    pub(crate) fn from_array(live: [bool; 4]) -> Self {
         LiveBlocksMsg { arm_left: live[0], hand_left: live[1], arm_right: live[2], hand_right: live[3] }
     }
 
-    pub fn to_array(self) -> [bool; 4] {
+    pub(crate) fn to_array(self) -> [bool; 4] {
         [self.arm_left, self.hand_left, self.arm_right, self.hand_right]
     }
 }
 
 /// `/operator/command`: `dexloop.OperatorCommand`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct OperatorCommandMsg {
+pub(crate) struct OperatorCommandMsg {
     pub tick: u64,
     pub timestamp: Time,
     #[serde(with = "joints")]
@@ -145,14 +145,14 @@ pub struct OperatorCommandMsg {
 
 /// The policy chunk frame executed at a tick.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct PolicyFrameMsg {
+pub(crate) struct PolicyFrameMsg {
     pub request_id: u64,
     pub frame_index: u64,
 }
 
 /// `/control/mode`: `dexloop.ControlMode`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ControlModeMsg {
+pub(crate) struct ControlModeMsg {
     pub tick: u64,
     pub timestamp: Time,
     pub mode: Mode,
@@ -166,7 +166,7 @@ pub struct ControlModeMsg {
 
 /// Foxglove `Vector3`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Vector3Msg {
+pub(crate) struct Vector3Msg {
     pub x: f64,
     pub y: f64,
     pub z: f64,
@@ -174,7 +174,7 @@ pub struct Vector3Msg {
 
 /// Foxglove `Quaternion`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct QuaternionMsg {
+pub(crate) struct QuaternionMsg {
     pub x: f64,
     pub y: f64,
     pub z: f64,
@@ -183,14 +183,14 @@ pub struct QuaternionMsg {
 
 /// Foxglove `Pose`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PoseMsg {
+pub(crate) struct PoseMsg {
     pub position: Vector3Msg,
     pub orientation: QuaternionMsg,
 }
 
 /// `/trackers/{left,right}`: `dexloop.TrackerPose`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TrackerPoseMsg {
+pub(crate) struct TrackerPoseMsg {
     pub timestamp: Time,
     pub frame_id: String,
     pub pose: PoseMsg,
@@ -199,7 +199,7 @@ pub struct TrackerPoseMsg {
 
 /// `/gloves/{left,right}`: `dexloop.GloveSample`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct GloveSampleMsg {
+pub(crate) struct GloveSampleMsg {
     pub timestamp: Time,
     pub angles_rad: Vec<Option<f64>>,
     pub confidence: Vec<Option<f64>>,
@@ -207,7 +207,7 @@ pub struct GloveSampleMsg {
 
 /// `/policy/chunk`: `dexloop.PolicyChunk`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PolicyChunkMsg {
+pub(crate) struct PolicyChunkMsg {
     pub timestamp: Time,
     pub request_id: u64,
     pub latency_ms: Option<f64>,
@@ -266,7 +266,7 @@ pub struct LogMsg {
 impl LogMsg {
     /// A control event as a log line: the level says how much it matters, `name` says what kind of
     /// event it is (`control.<kind>`) so a log panel can filter on it.
-    pub fn from_event(event: &ControlEvent) -> Self {
+    pub(crate) fn from_event(event: &ControlEvent) -> Self {
         let (level, kind, message) = match &event.kind {
             EventKind::ModeChanged { from, to, reason } => {
                 (LogLevel::Info, "mode_changed", format!("mode {} -> {}: {reason}", from.name(), to.name()))
@@ -329,7 +329,7 @@ impl LogMsg {
 
 /// Serializes bytes as a base64 string, the JSON form of a Foxglove `bytes` field.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Base64Bytes(pub Vec<u8>);
+pub(crate) struct Base64Bytes(pub Vec<u8>);
 
 impl Serialize for Base64Bytes {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
@@ -348,7 +348,7 @@ impl<'de> Deserialize<'de> for Base64Bytes {
 
 /// `/camera/<name>`: `foxglove.CompressedImage`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CompressedImageMsg {
+pub(crate) struct CompressedImageMsg {
     pub timestamp: Time,
     pub frame_id: String,
     pub data: Base64Bytes,
@@ -357,7 +357,7 @@ pub struct CompressedImageMsg {
 
 /// One entry of `foxglove.FrameTransforms`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct FrameTransformMsg {
+pub(crate) struct FrameTransformMsg {
     pub timestamp: Time,
     pub parent_frame_id: String,
     pub child_frame_id: String,
@@ -367,7 +367,7 @@ pub struct FrameTransformMsg {
 
 /// `/tf`: `foxglove.FrameTransforms`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct FrameTransformsMsg {
+pub(crate) struct FrameTransformsMsg {
     pub transforms: Vec<FrameTransformMsg>,
 }
 

@@ -7,11 +7,11 @@ use std::collections::BTreeMap;
 use std::fmt;
 
 /// Name of the metadata record written when an episode starts.
-pub const EPISODE_METADATA: &str = "dexloop.episode";
+pub(crate) const EPISODE_METADATA: &str = "dexloop.episode";
 /// Name of the metadata record written when an episode finishes cleanly.
-pub const EPISODE_END_METADATA: &str = "dexloop.episode_end";
+pub(crate) const EPISODE_END_METADATA: &str = "dexloop.episode_end";
 /// Name of the metadata record `recover` adds to a recovered file.
-pub const RECOVERY_METADATA: &str = "dexloop.recovery";
+pub(crate) const RECOVERY_METADATA: &str = "dexloop.recovery";
 
 /// What produced an episode.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -37,7 +37,7 @@ impl EpisodeKind {
         }
     }
 
-    pub fn from_name(name: &str) -> Option<Self> {
+    pub(crate) fn from_name(name: &str) -> Option<Self> {
         [EpisodeKind::Demonstration, EpisodeKind::Policy, EpisodeKind::Correction, EpisodeKind::Rl]
             .into_iter()
             .find(|k| k.name() == name)
@@ -65,7 +65,7 @@ impl Outcome {
         }
     }
 
-    pub fn from_name(name: &str) -> Option<Self> {
+    pub(crate) fn from_name(name: &str) -> Option<Self> {
         [Outcome::Success, Outcome::Failure, Outcome::Unlabelled, Outcome::Discarded]
             .into_iter()
             .find(|k| k.name() == name)
@@ -127,7 +127,7 @@ impl EpisodeMeta {
     }
 
     /// The MCAP metadata map.
-    pub fn to_map(&self) -> BTreeMap<String, String> {
+    pub(crate) fn to_map(&self) -> BTreeMap<String, String> {
         let mut m = BTreeMap::new();
         m.insert("session".into(), self.session.clone());
         m.insert("episode".into(), self.episode.to_string());
@@ -145,7 +145,7 @@ impl EpisodeMeta {
     }
 
     /// Parse the MCAP metadata map; the error names the missing or malformed key.
-    pub fn from_map(m: &BTreeMap<String, String>) -> Result<Self, String> {
+    pub(crate) fn from_map(m: &BTreeMap<String, String>) -> Result<Self, String> {
         let kind_name = text(m, "kind")?;
         Ok(EpisodeMeta {
             session: text(m, "session")?,
@@ -183,7 +183,7 @@ pub struct EpisodeEnd {
 }
 
 impl EpisodeEnd {
-    pub fn to_map(&self) -> BTreeMap<String, String> {
+    pub(crate) fn to_map(&self) -> BTreeMap<String, String> {
         let mut m = BTreeMap::new();
         m.insert("frames".into(), self.frames.to_string());
         m.insert("dropped".into(), self.dropped.to_string());
@@ -194,7 +194,7 @@ impl EpisodeEnd {
         m
     }
 
-    pub fn from_map(m: &BTreeMap<String, String>) -> Result<Self, String> {
+    pub(crate) fn from_map(m: &BTreeMap<String, String>) -> Result<Self, String> {
         let dropped_text = text(m, "dropped_by_topic")?;
         let outcome_name = text(m, "outcome_at_close")?;
         Ok(EpisodeEnd {

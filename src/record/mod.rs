@@ -18,15 +18,15 @@ pub mod fixtures;
 pub(crate) mod fsutil;
 pub mod index;
 pub mod inputs;
-pub mod inspect;
+pub(crate) mod inspect;
 pub(crate) mod jpeg;
-pub mod messages;
+pub(crate) mod messages;
 pub mod meta;
 pub mod reader;
 pub mod recorder;
 pub mod recover;
 mod scan;
-pub mod schema;
+pub(crate) mod schema;
 pub mod writer;
 
 #[cfg(test)]
@@ -36,8 +36,11 @@ mod tests;
 pub use encode::{FRAMES_KEY, RecordMessage};
 pub use error::RecordError;
 pub use index::{EpisodeEntry, FileState, SessionIndex, label, reclassify};
-pub use inspect::{FileReport, InspectReport, SessionReport, inspect};
-pub use messages::LogLevel;
+#[cfg(test)]
+use inspect::InspectReport;
+pub(crate) use inspect::inspect;
+#[cfg(test)]
+use messages::LogLevel;
 pub use meta::{EpisodeEnd, EpisodeKind, EpisodeMeta, Outcome};
 pub use reader::{RecordedFrame, read_frames};
 pub use recorder::{Backpressure, Disposition, EpisodeSummary, Recorder, RecorderOptions, RecorderStats};

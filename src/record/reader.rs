@@ -42,12 +42,12 @@ pub struct FileContents {
 
 impl FileContents {
     /// The `dexloop.episode` metadata, if present and well-formed.
-    pub fn episode_meta(&self) -> Result<Option<EpisodeMeta>, RecordError> {
+    pub(crate) fn episode_meta(&self) -> Result<Option<EpisodeMeta>, RecordError> {
         self.named_metadata(EPISODE_METADATA, EpisodeMeta::from_map)
     }
 
     /// The `dexloop.episode_end` metadata (absent if the episode did not finish cleanly).
-    pub fn episode_end(&self) -> Result<Option<EpisodeEnd>, RecordError> {
+    pub(crate) fn episode_end(&self) -> Result<Option<EpisodeEnd>, RecordError> {
         self.named_metadata(EPISODE_END_METADATA, EpisodeEnd::from_map)
     }
 
@@ -143,7 +143,7 @@ pub fn for_each_message(
 }
 
 /// Decode a JSON message body, naming the file, topic and sequence on failure.
-pub fn decode_json<T: DeserializeOwned>(path: &Path, msg: &MessageView<'_>) -> Result<T, RecordError> {
+pub(crate) fn decode_json<T: DeserializeOwned>(path: &Path, msg: &MessageView<'_>) -> Result<T, RecordError> {
     serde_json::from_slice(msg.data).map_err(|e| RecordError::BadMessage {
         path: path.to_path_buf(),
         topic: msg.topic.to_string(),
@@ -172,7 +172,7 @@ pub struct RecordedFrame {
 
 impl RecordedFrame {
     /// The control-core frame this was recorded from (for replay comparisons).
-    pub fn to_frame(&self) -> Frame {
+    pub(crate) fn to_frame(&self) -> Frame {
         Frame {
             tick: self.tick,
             time_ns: self.time_ns,

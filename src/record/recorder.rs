@@ -222,7 +222,7 @@ impl Recorder {
     }
 
     /// `.partial` files found at start: episodes a previous run did not finish. Offer `recover`.
-    pub fn leftover_partials(&self) -> &[PathBuf] {
+    pub(crate) fn leftover_partials(&self) -> &[PathBuf] {
         &self.leftover_partials
     }
 
@@ -243,7 +243,7 @@ impl Recorder {
     /// Wait (up to `timeout`) until a message of `bytes` would fit in the queue. Only runs on the
     /// virtual clock call this: simulated time can wait for the disk, and then nothing is refused
     /// just because the simulation outran the writer. Returns whether there is room.
-    pub fn wait_for_room(&self, bytes: usize, timeout: Duration) -> bool {
+    pub(crate) fn wait_for_room(&self, bytes: usize, timeout: Duration) -> bool {
         let deadline = Instant::now() + timeout;
         loop {
             let fits = self.shared.queued_bytes.load(Ordering::Acquire) + bytes <= self.shared.budget_bytes;
@@ -324,7 +324,8 @@ impl Recorder {
     }
 
     /// Re-record: discard the open episode and begin a new one (which gets a new number).
-    pub fn rerecord(&self, meta: EpisodeMeta) -> Result<u32, RecordError> {
+    #[cfg(test)]
+    pub(crate) fn rerecord(&self, meta: EpisodeMeta) -> Result<u32, RecordError> {
         self.end_episode(Disposition::Discard)?;
         self.begin_episode(meta)
     }

@@ -47,7 +47,7 @@ pub struct RecoverReport {
 }
 
 /// The output path: `X.mcap.partial` becomes `X.mcap`, anything else `X.recovered.mcap`.
-pub fn recovered_path(source: &Path) -> PathBuf {
+pub(crate) fn recovered_path(source: &Path) -> PathBuf {
     let name = source.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let out = match name.strip_suffix(".partial") {
         Some(stem) if stem.ends_with(".mcap") => stem.to_string(),

@@ -7,46 +7,46 @@ use crate::layout::{HAND_DOF, JOINT_DIM, Side};
 use serde_json::{Value, json};
 
 /// Measured robot state, one per control frame.
-pub const TOPIC_MEASURED: &str = "/robot/measured";
+pub(crate) const TOPIC_MEASURED: &str = "/robot/measured";
 /// Requested and executed command plus the safety report, one per control frame.
-pub const TOPIC_COMMAND: &str = "/robot/command";
+pub(crate) const TOPIC_COMMAND: &str = "/robot/command";
 /// The live operator command, one per control frame.
-pub const TOPIC_OPERATOR: &str = "/operator/command";
+pub(crate) const TOPIC_OPERATOR: &str = "/operator/command";
 /// Control mode, intervention flag and policy frame, one per control frame.
-pub const TOPIC_MODE: &str = "/control/mode";
+pub(crate) const TOPIC_MODE: &str = "/control/mode";
 /// The topics that carry exactly one message per recorded control frame.
-pub const PER_FRAME_TOPICS: [&str; 4] = [TOPIC_MEASURED, TOPIC_COMMAND, TOPIC_OPERATOR, TOPIC_MODE];
+pub(crate) const PER_FRAME_TOPICS: [&str; 4] = [TOPIC_MEASURED, TOPIC_COMMAND, TOPIC_OPERATOR, TOPIC_MODE];
 /// Control events and operator notes as `foxglove.Log`.
-pub const TOPIC_EVENTS: &str = "/events";
+pub(crate) const TOPIC_EVENTS: &str = "/events";
 /// Every policy chunk the control core received.
-pub const TOPIC_POLICY_CHUNK: &str = "/policy/chunk";
+pub(crate) const TOPIC_POLICY_CHUNK: &str = "/policy/chunk";
 /// World-from-tracker transforms as `foxglove.FrameTransforms`.
-pub const TOPIC_TF: &str = "/tf";
+pub(crate) const TOPIC_TF: &str = "/tf";
 /// The frame tracker poses are expressed in.
-pub const WORLD_FRAME: &str = "world";
+pub(crate) const WORLD_FRAME: &str = "world";
 
 /// `/trackers/left` or `/trackers/right`.
-pub fn tracker_topic(side: Side) -> String {
+pub(crate) fn tracker_topic(side: Side) -> String {
     format!("/trackers/{}", side.name())
 }
 
 /// `/gloves/left` or `/gloves/right`.
-pub fn glove_topic(side: Side) -> String {
+pub(crate) fn glove_topic(side: Side) -> String {
     format!("/gloves/{}", side.name())
 }
 
 /// `/camera/<name>`.
-pub fn camera_topic(name: &str) -> String {
+pub(crate) fn camera_topic(name: &str) -> String {
     format!("/camera/{name}")
 }
 
 /// Transform frame of a wrist tracker, the child of [`WORLD_FRAME`] on `/tf`.
-pub fn tracker_frame(side: Side) -> String {
+pub(crate) fn tracker_frame(side: Side) -> String {
     format!("{}_wrist_tracker", side.name())
 }
 
 /// Transform frame of a camera, used as `frame_id` of its images.
-pub fn camera_frame(name: &str) -> String {
+pub(crate) fn camera_frame(name: &str) -> String {
     format!("camera_{name}")
 }
 
@@ -97,7 +97,7 @@ impl SchemaKind {
     }
 
     /// The JSON schema document.
-    pub fn json_schema(self) -> Value {
+    pub(crate) fn json_schema(self) -> Value {
         match self {
             SchemaKind::MeasuredState => object(
                 "dexloop.MeasuredState",
@@ -279,7 +279,7 @@ impl SchemaKind {
     }
 
     /// The schema document as bytes for the MCAP schema record.
-    pub fn schema_bytes(self) -> Vec<u8> {
+    pub(crate) fn schema_bytes(self) -> Vec<u8> {
         // A Value built from literals always serializes.
         serde_json::to_vec(&self.json_schema()).unwrap_or_default()
     }

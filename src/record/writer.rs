@@ -80,12 +80,12 @@ impl WriterStats {
 }
 
 /// File name of a finished episode.
-pub fn episode_file_name(episode: u32) -> String {
+pub(crate) fn episode_file_name(episode: u32) -> String {
     format!("{episode:04}.mcap")
 }
 
 /// File name of an episode while it is being written.
-pub fn partial_file_name(episode: u32) -> String {
+pub(crate) fn partial_file_name(episode: u32) -> String {
     format!("{episode:04}.mcap.partial")
 }
 
@@ -157,7 +157,7 @@ pub struct EpisodeWriter {
 impl EpisodeWriter {
     /// Create `<session_dir>/<episode>.mcap.partial` (never overwriting anything), write the
     /// header and the `dexloop.episode` metadata, and make that durable at once.
-    pub fn create(session_dir: &Path, meta: &EpisodeMeta, options: &WriterOptions) -> Result<Self, RecordError> {
+    pub(crate) fn create(session_dir: &Path, meta: &EpisodeMeta, options: &WriterOptions) -> Result<Self, RecordError> {
         let partial_path = session_dir.join(partial_file_name(meta.episode));
         let final_path = session_dir.join(episode_file_name(meta.episode));
         if final_path.exists() {
@@ -214,13 +214,8 @@ impl EpisodeWriter {
     }
 
     /// Where the file is being written.
-    pub fn partial_path(&self) -> &Path {
+    pub(crate) fn partial_path(&self) -> &Path {
         &self.partial_path
-    }
-
-    /// Where the file will be after [`Self::finish`].
-    pub fn final_path(&self) -> &Path {
-        &self.final_path
     }
 
     pub fn stats(&self) -> &WriterStats {
@@ -341,14 +336,14 @@ impl EpisodeWriter {
     }
 
     /// Count one control frame (its messages are written with [`Self::write`]).
-    pub fn count_frame(&mut self, time_ns: u64) {
+    pub(crate) fn count_frame(&mut self, time_ns: u64) {
         self.stats.frames += 1;
         self.stats.first_frame_ns.get_or_insert(time_ns);
         self.stats.last_frame_ns = Some(time_ns);
     }
 
     /// Flush if the wall-time interval has passed and something is unflushed.
-    pub fn flush_if_due(&mut self, now: Instant) -> Result<bool, RecordError> {
+    pub(crate) fn flush_if_due(&mut self, now: Instant) -> Result<bool, RecordError> {
         if self.unflushed_log_ns.is_some() && now.duration_since(self.last_flush) >= self.options.flush_interval_wall {
             self.flush()?;
             return Ok(true);
@@ -357,7 +352,7 @@ impl EpisodeWriter {
     }
 
     /// When the next wall-time flush is due, if anything is unflushed.
-    pub fn next_flush_due(&self) -> Option<Instant> {
+    pub(crate) fn next_flush_due(&self) -> Option<Instant> {
         self.unflushed_log_ns.map(|_| self.last_flush + self.options.flush_interval_wall)
     }
 
@@ -413,7 +408,7 @@ impl EpisodeWriter {
 
     /// Stop as a crash would: the file keeps what the last flush wrote and stays `.partial`.
     /// Used after a write error and by crash tests.
-    pub fn abandon(mut self) -> PathBuf {
+    pub(crate) fn abandon(mut self) -> PathBuf {
         if let Some(mcap) = self.mcap.take() {
             // Drop the unflushed tail without writing it, exactly what a crash loses.
             let sink = mcap.into_inner();

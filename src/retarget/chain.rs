@@ -32,7 +32,7 @@ pub(crate) struct SerialChain<const N: usize> {
 
 impl<const N: usize> SerialChain<N> {
     /// Build from the joints of a root-to-tip chain (as [`super::urdf::UrdfModel::chain`] gives them).
-    pub fn from_joints(joints: &[&UrdfJoint], file: &Path, what: &str) -> Result<Self, UrdfError> {
+    pub(crate) fn from_joints(joints: &[&UrdfJoint], file: &Path, what: &str) -> Result<Self, UrdfError> {
         let found = joints.iter().filter(|j| j.kind == JointKind::Revolute).count();
         if found != N {
             return Err(UrdfError::WrongJointCount {
@@ -70,7 +70,7 @@ impl<const N: usize> SerialChain<N> {
     }
 
     /// `root_from_tip` at joint positions `q_rad`.
-    pub fn fk(&self, q_rad: &[f64; N]) -> Isometry3<f64> {
+    pub(crate) fn fk(&self, q_rad: &[f64; N]) -> Isometry3<f64> {
         let mut t = self.root_from_first_parent;
         for (step, &q) in self.steps.iter().zip(q_rad) {
             t = t * step.prev_from_joint * step.rotation(q);
@@ -80,7 +80,7 @@ impl<const N: usize> SerialChain<N> {
 
     /// `root_from_joint_i` for every joint, at zero rotation of joint `i` itself (so the frame's
     /// origin is the joint's position and its axis is the joint axis in that frame).
-    pub fn joint_frames(&self, q_rad: &[f64; N]) -> [Isometry3<f64>; N] {
+    pub(crate) fn joint_frames(&self, q_rad: &[f64; N]) -> [Isometry3<f64>; N] {
         let mut frames = [Isometry3::identity(); N];
         let mut t = self.root_from_first_parent;
         for ((frame, step), &q) in frames.iter_mut().zip(&self.steps).zip(q_rad) {
@@ -93,7 +93,7 @@ impl<const N: usize> SerialChain<N> {
 
     /// `root_from_tip` and the geometric Jacobian of the tip in the root frame
     /// (rows 0-2 linear velocity, rows 3-5 angular velocity).
-    pub fn fk_and_jacobian(&self, q_rad: &[f64; N]) -> (Isometry3<f64>, SMatrix<f64, 6, N>) {
+    pub(crate) fn fk_and_jacobian(&self, q_rad: &[f64; N]) -> (Isometry3<f64>, SMatrix<f64, 6, N>) {
         let mut origins = [Vector3::zeros(); N];
         let mut axes = [Vector3::zeros(); N];
         let mut t = self.root_from_first_parent;

@@ -43,7 +43,7 @@ impl ArmClutch {
     }
 
     /// Whether the clutch is engaged.
-    pub fn is_engaged(&self) -> bool {
+    pub(crate) fn is_engaged(&self) -> bool {
         self.anchor.is_some()
     }
 

@@ -61,7 +61,7 @@ impl HandMap {
 
     /// Joint angles (rad) for a glove sample, clamped into `limits`. A non-finite reading gives the
     /// open-hand angle (0 clamped into the limits) rather than a NaN command.
-    pub fn apply(&self, sample: &GloveSample, limits: &[(f64, f64); HAND_DOF]) -> [f64; HAND_DOF] {
+    pub(crate) fn apply(&self, sample: &GloveSample, limits: &[(f64, f64); HAND_DOF]) -> [f64; HAND_DOF] {
         let mut q = [0.0; HAND_DOF];
         for (j, out) in q.iter_mut().enumerate() {
             let joint = self.offset_rad[j] + self.gain[j] * sample.angles_rad[j];
@@ -224,7 +224,7 @@ pub struct GloveCalibration {
 
 impl GloveCalibration {
     /// The file format version this code reads and writes.
-    pub const VERSION: u32 = 1;
+    pub(crate) const VERSION: u32 = 1;
 
     /// Identity maps for both hands.
     pub fn identity(glove: &str) -> GloveCalibration {

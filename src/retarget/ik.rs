@@ -8,7 +8,7 @@ use nalgebra::{Cholesky, Isometry3, Matrix6, SVector, UnitQuaternion, Vector3, V
 
 /// Largest change of any joint in one iteration (rad): keeps each Newton step where the
 /// linearisation holds, so a far target does not fling the arm through a singularity.
-pub const DEFAULT_MAX_STEP_RAD: f64 = 0.2;
+pub(crate) const DEFAULT_MAX_STEP_RAD: f64 = 0.2;
 
 /// Position error longer than this (m) is shortened before the solve; DLS misbehaves on targets
 /// far outside its linear range (and this keeps absurd targets finite).
@@ -24,7 +24,7 @@ const MAX_NULL_SPACE_STEP_RAD: f64 = 0.02;
 
 /// Result of one IK solve. `q` is always finite and within the joint limits.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct IkSolution {
+pub(crate) struct IkSolution {
     /// Joint positions (rad).
     pub q: [f64; ARM_DOF],
     /// Distance from the flange at `q` to the target (m); infinite for an invalid target.
@@ -41,7 +41,7 @@ pub struct IkSolution {
 /// with the rotation rows weighted by `rotation_weight_m_per_rad`. Each iteration locks joints
 /// that rest on a limit and push outwards, limits the step, and clamps into the joint limits.
 #[derive(Clone, Debug, PartialEq)]
-pub struct DlsIk {
+pub(crate) struct DlsIk {
     chain: ArmChain,
     config: IkConfig,
     rest_posture: [f64; ARM_DOF],
@@ -61,26 +61,20 @@ impl DlsIk {
         DlsIk { chain, config, rest_posture: rest, limits, max_step_rad: DEFAULT_MAX_STEP_RAD }
     }
 
-    /// Replace the per-iteration step limit (rad); a value that is not finite and positive is ignored.
-    pub fn with_max_step_rad(mut self, max_step_rad: f64) -> DlsIk {
-        if max_step_rad.is_finite() && max_step_rad > 0.0 {
-            self.max_step_rad = max_step_rad;
-        }
-        self
-    }
-
     /// The arm this solver moves.
     pub fn chain(&self) -> &ArmChain {
         &self.chain
     }
 
     /// The tuning in use.
+    #[cfg(test)]
     pub fn config(&self) -> &IkConfig {
         &self.config
     }
 
     /// The posture the null-space term pulls towards (within limits).
-    pub fn rest_posture(&self) -> &[f64; ARM_DOF] {
+    #[cfg(test)]
+    pub(crate) fn rest_posture(&self) -> &[f64; ARM_DOF] {
         &self.rest_posture
     }
 
@@ -95,7 +89,7 @@ impl DlsIk {
 
     /// Joint positions that put the flange at `base_from_target`, starting from `seed`.
     /// An invalid (non-finite) target returns the seed, clamped, unconverged.
-    pub fn solve(&self, base_from_target: &Isometry3<f64>, seed: &[f64; ARM_DOF]) -> IkSolution {
+    pub(crate) fn solve(&self, base_from_target: &Isometry3<f64>, seed: &[f64; ARM_DOF]) -> IkSolution {
         let mut q = self.clamp(seed);
         let Some((target_m, target_rotation)) = valid_target(base_from_target) else {
             return IkSolution {

@@ -11,13 +11,14 @@ use std::path::Path;
 pub type Matrix6x7<T> = SMatrix<T, 6, 7>;
 
 /// Root link of the arm URDF.
-pub const ARM_BASE_LINK: &str = "base_link";
+pub(crate) const ARM_BASE_LINK: &str = "base_link";
 /// Tip link of the arm URDF, where the hand is mounted.
-pub const ARM_FLANGE_LINK: &str = "flange";
+pub(crate) const ARM_FLANGE_LINK: &str = "flange";
 /// Root link of the hand URDF.
-pub const HAND_ROOT_LINK: &str = "palm";
+pub(crate) const HAND_ROOT_LINK: &str = "palm";
 
 /// Label for URDF text that did not come from a file.
+#[cfg(test)]
 const INLINE: &str = "<inline URDF>";
 
 /// One 7-DoF arm from `base_link` to `flange`. FK and Jacobian are allocation-free.
@@ -29,17 +30,18 @@ pub struct ArmChain {
 
 impl ArmChain {
     /// Parse URDF text.
-    pub fn from_urdf_str(text: &str) -> Result<ArmChain, UrdfError> {
+    #[cfg(test)]
+    pub(crate) fn from_urdf_str(text: &str) -> Result<ArmChain, UrdfError> {
         ArmChain::from_model(&UrdfModel::parse(text, Path::new(INLINE))?)
     }
 
     /// Read and parse a URDF file.
-    pub fn from_urdf_file(file: &Path) -> Result<ArmChain, UrdfError> {
+    pub(crate) fn from_urdf_file(file: &Path) -> Result<ArmChain, UrdfError> {
         ArmChain::from_model(&UrdfModel::load(file)?)
     }
 
     /// Extract the `base_link` to `flange` chain; it must hold exactly 7 revolute joints.
-    pub fn from_model(model: &UrdfModel) -> Result<ArmChain, UrdfError> {
+    pub(crate) fn from_model(model: &UrdfModel) -> Result<ArmChain, UrdfError> {
         let joints = model.chain(ARM_BASE_LINK, ARM_FLANGE_LINK)?;
         let what = format!("chain {ARM_BASE_LINK} -> {ARM_FLANGE_LINK}");
         let chain = SerialChain::from_joints(&joints, &model.file, &what)?;
@@ -48,22 +50,23 @@ impl ArmChain {
     }
 
     /// `base_from_flange` at joint positions `q_rad`.
-    pub fn fk(&self, q_rad: &[f64; ARM_DOF]) -> Isometry3<f64> {
+    pub(crate) fn fk(&self, q_rad: &[f64; ARM_DOF]) -> Isometry3<f64> {
         self.chain.fk(q_rad)
     }
 
     /// `base_from_joint` of each of the 7 joints at `q_rad` (for drawing the arm).
-    pub fn joint_frames(&self, q_rad: &[f64; ARM_DOF]) -> [Isometry3<f64>; ARM_DOF] {
+    pub(crate) fn joint_frames(&self, q_rad: &[f64; ARM_DOF]) -> [Isometry3<f64>; ARM_DOF] {
         self.chain.joint_frames(q_rad)
     }
 
     /// Geometric Jacobian of the flange in the base frame: rows 0-2 linear, 3-5 angular velocity.
-    pub fn jacobian(&self, q_rad: &[f64; ARM_DOF]) -> Matrix6x7<f64> {
+    #[cfg(test)]
+    pub(crate) fn jacobian(&self, q_rad: &[f64; ARM_DOF]) -> Matrix6x7<f64> {
         self.chain.fk_and_jacobian(q_rad).1
     }
 
     /// `base_from_flange` and the Jacobian together, sharing one pass over the chain.
-    pub fn fk_and_jacobian(&self, q_rad: &[f64; ARM_DOF]) -> (Isometry3<f64>, Matrix6x7<f64>) {
+    pub(crate) fn fk_and_jacobian(&self, q_rad: &[f64; ARM_DOF]) -> (Isometry3<f64>, Matrix6x7<f64>) {
         self.chain.fk_and_jacobian(q_rad)
     }
 
@@ -73,7 +76,7 @@ impl ArmChain {
     }
 
     /// URDF joint names, base to flange.
-    pub fn joint_names(&self) -> &[String] {
+    pub(crate) fn joint_names(&self) -> &[String] {
         &self.joint_names
     }
 }
@@ -99,18 +102,19 @@ pub struct HandModel {
 
 impl HandModel {
     /// Parse URDF text of a right hand.
-    pub fn from_urdf_str(text: &str) -> Result<HandModel, UrdfError> {
+    #[cfg(test)]
+    pub(crate) fn from_urdf_str(text: &str) -> Result<HandModel, UrdfError> {
         HandModel::from_model(&UrdfModel::parse(text, Path::new(INLINE))?)
     }
 
     /// Read and parse the URDF file of a right hand.
-    pub fn from_urdf_file(file: &Path) -> Result<HandModel, UrdfError> {
+    pub(crate) fn from_urdf_file(file: &Path) -> Result<HandModel, UrdfError> {
         HandModel::from_model(&UrdfModel::load(file)?)
     }
 
     /// Build from a parsed URDF with 20 revolute joints named `finger{n}_joint{k}`, and chains from
     /// `palm` to `finger{n}_tip`.
-    pub fn from_model(model: &UrdfModel) -> Result<HandModel, UrdfError> {
+    pub(crate) fn from_model(model: &UrdfModel) -> Result<HandModel, UrdfError> {
         let revolute = model.joints.iter().filter(|j| j.kind == JointKind::Revolute).count();
         if revolute != HAND_DOF {
             return Err(UrdfError::WrongJointCount {
@@ -166,19 +170,20 @@ impl HandModel {
     }
 
     /// True for a left hand made by mirroring the right-hand URDF.
-    pub fn is_mirrored(&self) -> bool {
+    #[cfg(test)]
+    pub(crate) fn is_mirrored(&self) -> bool {
         self.mirrored
     }
 
     /// This hand as seen on `side`: the left hand is the right one mirrored across its x-z plane.
     /// Joint angles and limits mean the same on both sides.
-    pub fn for_side(&self, side: Side) -> HandModel {
+    pub(crate) fn for_side(&self, side: Side) -> HandModel {
         HandModel { mirrored: side == Side::Left, ..self.clone() }
     }
 
     /// Skeleton points of every finger in the hand frame, thumb first: the finger's base at the
     /// carpus, its 3 knuckles from the palm outwards, and the fingertip.
-    pub fn finger_points(&self, q_rad: &[f64; HAND_DOF]) -> [[Point3<f64>; 5]; FINGERS] {
+    pub(crate) fn finger_points(&self, q_rad: &[f64; HAND_DOF]) -> [[Point3<f64>; 5]; FINGERS] {
         let mut out = [[Point3::origin(); 5]; FINGERS];
         for (points, finger) in out.iter_mut().zip(&self.fingers) {
             let q_tree = finger.hand_index.map(|i| q_rad[i]);

@@ -8,15 +8,15 @@
 mod chain;
 pub mod clutch;
 pub mod glove;
-pub mod ik;
+pub(crate) mod ik;
 pub mod kinematics;
-pub mod urdf;
+pub(crate) mod urdf;
 
 pub use clutch::ArmClutch;
 pub use glove::{CalibrationError, CalibrationPose, GloveCalibration, HandMap, fit_hand_map, pose_targets};
-pub use ik::{DlsIk, IkSolution};
+pub(crate) use ik::{DlsIk, IkSolution};
 pub use kinematics::{ArmChain, HandModel, Matrix6x7};
-pub use urdf::{UrdfError, UrdfModel};
+pub(crate) use urdf::UrdfError;
 
 use crate::config::RigConfig;
 use crate::devices::{GloveSample, TrackerPose};
@@ -158,7 +158,7 @@ impl Retargeter {
     /// Engage the `side` clutch: the tracker's current pose now means the end effector where it is
     /// at `arm_q`. An invalid tracker or a non-finite `arm_q` leaves the clutch released instead
     /// (check [`Retargeter::is_engaged`]).
-    pub fn engage_arm(&mut self, side: Side, tracker: &TrackerPose, arm_q: &[f64; ARM_DOF]) {
+    pub(crate) fn engage_arm(&mut self, side: Side, tracker: &TrackerPose, arm_q: &[f64; ARM_DOF]) {
         let world_from_ee = self.world_from_ee(side, arm_q);
         let arm = &mut self.arms[side.index()];
         let engaged = tracker.valid
@@ -170,23 +170,33 @@ impl Retargeter {
     }
 
     /// Release the `side` clutch; the arm holds until it is engaged again.
-    pub fn release_arm(&mut self, side: Side) {
+    pub(crate) fn release_arm(&mut self, side: Side) {
         self.arms[side.index()].clutch.release();
     }
 
     /// Whether the `side` clutch is engaged.
-    pub fn is_engaged(&self, side: Side) -> bool {
+    pub(crate) fn is_engaged(&self, side: Side) -> bool {
         self.arm(side).clutch.is_engaged()
     }
 
     /// Arm joint command for the tracker pose, IK warm-started from `seed_q` (normally the last
     /// command). `None` while released or while the tracker is invalid: the caller holds the arm.
-    pub fn arm_command(&self, side: Side, tracker: &TrackerPose, seed_q: &[f64; ARM_DOF]) -> Option<[f64; ARM_DOF]> {
+    pub(crate) fn arm_command(
+        &self,
+        side: Side,
+        tracker: &TrackerPose,
+        seed_q: &[f64; ARM_DOF],
+    ) -> Option<[f64; ARM_DOF]> {
         self.arm_solution(side, tracker, seed_q).map(|s| s.q)
     }
 
     /// Like [`Retargeter::arm_command`], with the IK residuals for diagnostics.
-    pub fn arm_solution(&self, side: Side, tracker: &TrackerPose, seed_q: &[f64; ARM_DOF]) -> Option<IkSolution> {
+    pub(crate) fn arm_solution(
+        &self,
+        side: Side,
+        tracker: &TrackerPose,
+        seed_q: &[f64; ARM_DOF],
+    ) -> Option<IkSolution> {
         if !tracker.valid {
             return None;
         }
@@ -197,23 +207,23 @@ impl Retargeter {
     }
 
     /// Pose of the `side` flange in the robot world frame at joint positions `arm_q`.
-    pub fn world_from_ee(&self, side: Side, arm_q: &[f64; ARM_DOF]) -> Isometry3<f64> {
+    pub(crate) fn world_from_ee(&self, side: Side, arm_q: &[f64; ARM_DOF]) -> Isometry3<f64> {
         let arm = self.arm(side);
         arm.world_from_base * arm.ik.chain().fk(arm_q)
     }
 
     /// Pose of the `side` arm base in the robot world frame.
-    pub fn world_from_base(&self, side: Side) -> Isometry3<f64> {
+    pub(crate) fn world_from_base(&self, side: Side) -> Isometry3<f64> {
         self.arm(side).world_from_base
     }
 
     /// The IK solver of the `side` arm.
-    pub fn ik(&self, side: Side) -> &DlsIk {
+    pub(crate) fn ik(&self, side: Side) -> &DlsIk {
         &self.arm(side).ik
     }
 
     /// The hand model as described by the URDF (a right hand); use [`HandModel::for_side`] for the left.
-    pub fn hand_model(&self) -> &HandModel {
+    pub(crate) fn hand_model(&self) -> &HandModel {
         &self.hand
     }
 
@@ -223,7 +233,8 @@ impl Retargeter {
     }
 
     /// Use a new glove calibration, e.g. right after the operator calibrated.
-    pub fn set_calibration(&mut self, calibration: GloveCalibration) {
+    #[cfg(test)]
+    pub(crate) fn set_calibration(&mut self, calibration: GloveCalibration) {
         self.calibration = calibration;
     }
 }

@@ -40,7 +40,7 @@ pub enum UrdfError {
 
 /// What a joint does; only the kinds serial chains here need.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum JointKind {
+pub(crate) enum JointKind {
     /// Rotates about `axis` within `limits_rad`.
     Revolute,
     /// Rigidly attaches the child to the parent.
@@ -49,7 +49,7 @@ pub enum JointKind {
 
 /// One `<joint>` element.
 #[derive(Clone, Debug, PartialEq)]
-pub struct UrdfJoint {
+pub(crate) struct UrdfJoint {
     pub name: String,
     pub kind: JointKind,
     pub parent: String,
@@ -66,7 +66,7 @@ pub struct UrdfJoint {
 
 impl UrdfJoint {
     /// `parent_from_joint`: the joint frame at zero position, in the parent link frame.
-    pub fn parent_from_joint(&self) -> Isometry3<f64> {
+    pub(crate) fn parent_from_joint(&self) -> Isometry3<f64> {
         let [x, y, z] = self.origin_xyz_m;
         let [roll, pitch, yaw] = self.origin_rpy_rad;
         // URDF rpy is extrinsic x-y-z, which is what nalgebra's euler constructor builds.
@@ -76,7 +76,7 @@ impl UrdfJoint {
 
 /// A parsed URDF: its joints in file order, and the file it came from (for errors).
 #[derive(Clone, Debug, PartialEq)]
-pub struct UrdfModel {
+pub(crate) struct UrdfModel {
     pub name: String,
     pub file: PathBuf,
     pub links: Vec<String>,
@@ -125,6 +125,7 @@ impl UrdfModel {
     }
 
     /// The joint called `name`, if any.
+    #[cfg(test)]
     pub fn joint(&self, name: &str) -> Option<&UrdfJoint> {
         self.joints.iter().find(|j| j.name == name)
     }

@@ -12,7 +12,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The running learner and its feeder; dropping it stops both.
-pub struct BusyLearner {
+pub(crate) struct BusyLearner {
     stop: Arc<AtomicBool>,
     feeder: Option<std::thread::JoinHandle<()>>,
 }

@@ -5,7 +5,7 @@ use burn::tensor::{Tensor, TensorData};
 
 /// `tensor`'s values edited in place on the host, as an untracked tensor on its device. When the
 /// values are not f32 or `edit` fails, they are left as they were and the error is returned beside.
-pub fn edit_values<const D: usize>(
+pub(crate) fn edit_values<const D: usize>(
     tensor: Tensor<D>,
     edit: impl FnOnce(&mut [f32]) -> Result<(), String>,
 ) -> (Tensor<D>, Result<(), String>) {

@@ -28,7 +28,7 @@ const QUEUE_EPISODES: usize = 64;
 /// The training phase (Algorithm dexlrl's P).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
-pub enum Phase {
+pub(crate) enum Phase {
     /// Actor output zero; critics train once the buffer is large enough.
     Warmup,
     /// The actor acts and trains after every critic step.
@@ -37,7 +37,7 @@ pub enum Phase {
 
 /// What the learner reports after each episode.
 #[derive(Clone, Debug, PartialEq)]
-pub struct LearnerStatus {
+pub(crate) struct LearnerStatus {
     pub phase: Phase,
     pub episodes: usize,
     pub transitions: usize,
@@ -62,7 +62,7 @@ pub struct LossPoint {
 
 /// Why the serving side could not hand something to the learner.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-pub enum LearnerFault {
+pub(crate) enum LearnerFault {
     #[error("the learner is busy: {QUEUE_EPISODES} episodes are already waiting")]
     Busy,
     #[error("the learner has stopped: {0}")]
@@ -71,7 +71,7 @@ pub enum LearnerFault {
 
 /// Deliberate faults for tests and the fault experiments.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct LearnerFaultPlan {
+pub(crate) struct LearnerFaultPlan {
     /// Panic while processing this (0-based) episode.
     pub panic_on_episode: Option<usize>,
     /// Sleep this long before each gradient step (a slow learner).
@@ -84,7 +84,7 @@ enum Command {
 }
 
 /// The serving side's end of the learner.
-pub struct Learner {
+pub(crate) struct Learner {
     commands: Option<Sender<Command>>,
     snapshot: LatestSlot<Arc<ActorSnapshot>>,
     critic: LatestSlot<Arc<ActorSnapshot>>,
@@ -142,14 +142,14 @@ impl Learner {
     }
 
     /// Queue a labelled episode; never blocks.
-    pub fn submit(&mut self, episode: Episode) -> Result<(), LearnerFault> {
+    pub(crate) fn submit(&mut self, episode: Episode) -> Result<(), LearnerFault> {
         self.send(Command::Episode(episode))?;
         self.submitted += 1;
         Ok(())
     }
 
     /// Start the joint phase (the operator's key J).
-    pub fn start_joint(&mut self) -> Result<(), LearnerFault> {
+    pub(crate) fn start_joint(&mut self) -> Result<(), LearnerFault> {
         self.send(Command::StartJoint)
     }
 
@@ -165,17 +165,18 @@ impl Learner {
     }
 
     /// The newest actor snapshot, if any was exported.
+    #[cfg(test)]
     pub fn snapshot(&self) -> Option<Arc<ActorSnapshot>> {
         self.snapshot.get()
     }
 
     /// The slot the learner exports snapshots to, for a serving side that polls it.
-    pub fn snapshot_slot(&self) -> LatestSlot<Arc<ActorSnapshot>> {
+    pub(crate) fn snapshot_slot(&self) -> LatestSlot<Arc<ActorSnapshot>> {
         self.snapshot.clone()
     }
 
     /// The slot of critic Q1 snapshots (after every episode's updates), for the live critic value.
-    pub fn critic_slot(&self) -> LatestSlot<Arc<ActorSnapshot>> {
+    pub(crate) fn critic_slot(&self) -> LatestSlot<Arc<ActorSnapshot>> {
         self.critic.clone()
     }
 
@@ -201,7 +202,7 @@ impl Learner {
 
     /// Wait up to `timeout` of real time until [`Learner::idle`] or stopped. Only headless runs on
     /// the virtual clock call this (simulated time waits for the learner); the robot never does.
-    pub fn wait_idle(&self, timeout: Duration) -> bool {
+    pub(crate) fn wait_idle(&self, timeout: Duration) -> bool {
         let deadline = std::time::Instant::now() + timeout;
         while !self.idle() && self.stopped().is_none() {
             if std::time::Instant::now() >= deadline {

@@ -12,7 +12,7 @@ use rand::{Rng, RngExt};
 
 /// Joint-space scales of the latent variant's hand residual, for the raw variant.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct RawMatch {
+pub(crate) struct RawMatch {
     /// The raw hand noise's sigma, in rad: its draws have the per-joint RMS of the latent noise's.
     pub sigma_hand_rad: f64,
     /// Per-joint size of a hand correction at the bound b^c_hand, in rad.
@@ -21,7 +21,7 @@ pub struct RawMatch {
 
 /// Measure [`RawMatch`] over `draws` residuals per reference chunk (`references`: H x 32 latent
 /// chunks with their chunk-start states).
-pub fn match_raw_to_latent<R: Rng + ?Sized>(
+pub(crate) fn match_raw_to_latent<R: Rng + ?Sized>(
     decoder: &dyn LatentDecoder,
     space: &ResidualSpace,
     noise: &ExplorationNoise,

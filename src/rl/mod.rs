@@ -20,13 +20,13 @@ pub mod td3;
 #[cfg(feature = "codec")]
 pub mod adam;
 #[cfg(feature = "codec")]
-pub mod busy_learner;
+pub(crate) mod busy_learner;
 #[cfg(feature = "codec")]
-pub mod host_values;
+pub(crate) mod host_values;
 #[cfg(feature = "codec")]
 pub mod learner;
 #[cfg(feature = "codec")]
-pub mod matching;
+pub(crate) mod matching;
 #[cfg(feature = "codec")]
 pub mod nets;
 #[cfg(feature = "codec")]

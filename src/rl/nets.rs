@@ -134,7 +134,7 @@ impl TwinCritic {
 
 /// Polyak-averaged copies of modules: `target <- (1 - tau) target + tau online`, parameter by
 /// parameter (the same rule as [`super::td3::polyak`]), detached from any graph.
-pub trait SoftUpdate: Sized {
+pub(crate) trait SoftUpdate: Sized {
     fn soft_update(self, online: &Self, tau: f64) -> Self;
 }
 

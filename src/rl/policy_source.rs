@@ -16,10 +16,10 @@ use crate::layout::{JOINT_DIM, JointVector, LATENT_DIM};
 use std::sync::Arc;
 
 /// Where new actor snapshots come from (the learner's latest-value slot).
-pub type SnapshotFeed = Box<dyn Fn() -> Option<Arc<ActorSnapshot>> + Send>;
+pub(crate) type SnapshotFeed = Box<dyn Fn() -> Option<Arc<ActorSnapshot>> + Send>;
 
 /// The residual policy around a reference source.
-pub struct ResidualPolicySource<S: PolicySource> {
+pub(crate) struct ResidualPolicySource<S: PolicySource> {
     reference: S,
     serving: ResidualServing,
     decoder: Box<dyn LatentDecoder>,
@@ -41,7 +41,7 @@ impl<S: PolicySource> ResidualPolicySource<S> {
     }
 
     /// Also value every executed chunk with the learner's newest critic Q1.
-    pub fn with_critic(mut self, critics: SnapshotFeed) -> Self {
+    pub(crate) fn with_critic(mut self, critics: SnapshotFeed) -> Self {
         self.critics = Some(critics);
         self
     }
@@ -52,14 +52,8 @@ impl<S: PolicySource> ResidualPolicySource<S> {
     }
 
     /// The newest problem met, taken once.
-    pub fn take_alarm(&mut self) -> Option<String> {
+    pub(crate) fn take_alarm(&mut self) -> Option<String> {
         self.alarm.take()
-    }
-
-    /// Swap the reference source (e.g. a fresh connection for the next episode) and return the old one.
-    pub fn replace_reference(&mut self, reference: S) -> S {
-        self.pending = None;
-        std::mem::replace(&mut self.reference, reference)
     }
 
     fn apply(&mut self, chunk: PolicyChunk, q0: &JointVector) -> PolicyChunk {

@@ -168,7 +168,7 @@ impl ReplayBuffer {
         self.transitions == 0
     }
 
-    pub fn episode_count(&self) -> usize {
+    pub(crate) fn episode_count(&self) -> usize {
         self.episodes.len()
     }
 
@@ -177,7 +177,7 @@ impl ReplayBuffer {
     }
 
     /// The step a sample refers to and, unless it is terminal, the next one.
-    pub fn step_pair(&self, sample: &Sample) -> Option<(&Step, Option<&Step>)> {
+    pub(crate) fn step_pair(&self, sample: &Sample) -> Option<(&Step, Option<&Step>)> {
         let e = self.episodes.get(sample.episode)?;
         Some((e.steps.get(sample.step)?, if sample.done { None } else { e.steps.get(sample.step + 1) }))
     }
@@ -243,7 +243,7 @@ impl ReplayBuffer {
 
     /// Sampling weight of the episode at `index` (oldest first): the recency weights over the
     /// newest episodes, newest first, and 1 for every older one.
-    pub fn episode_weight(&self, index: usize) -> f64 {
+    pub(crate) fn episode_weight(&self, index: usize) -> f64 {
         let age = self.episodes.len() - 1 - index;
         self.recency_weights.get(age).copied().unwrap_or(1.0)
     }

@@ -80,7 +80,7 @@ impl ResidualSpace {
     }
 
     /// Eq. actor: `c = b^c tanh(f)` for the C x width actor output `pre`.
-    pub fn bound_output(&self, pre: &[f32]) -> Vec<f32> {
+    pub(crate) fn bound_output(&self, pre: &[f32]) -> Vec<f32> {
         let w = self.width();
         pre.iter().enumerate().map(|(k, x)| self.bounds[k % w] * x.tanh()).collect()
     }

@@ -17,7 +17,7 @@ use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
 
 /// One chunk's observation as the residual sees it.
-pub struct ChunkInput<'a> {
+pub(crate) struct ChunkInput<'a> {
     /// h_rl.
     pub token: &'a [f32],
     /// q at the chunk start.
@@ -28,7 +28,7 @@ pub struct ChunkInput<'a> {
 
 /// What to execute for one chunk.
 #[derive(Clone, Debug, PartialEq)]
-pub struct ResidualChunk {
+pub(crate) struct ResidualChunk {
     /// `z_ref + dz`, hand latents clamped: H x width, for the decoder.
     pub action: Vec<f32>,
     /// The masked residual that was applied.
@@ -41,7 +41,7 @@ pub struct ResidualChunk {
 
 /// What the serving loop executed since the last [`ResidualServing::take_stats`].
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct ServingStats {
+pub(crate) struct ServingStats {
     pub chunks: usize,
     /// Chunks whose correction came from an actor snapshot.
     pub actor_chunks: usize,
@@ -52,20 +52,20 @@ pub struct ServingStats {
 
 impl ServingStats {
     /// RMS of the applied residual (latent units, or rad for the raw variant).
-    pub fn residual_rms(&self) -> f64 {
+    pub(crate) fn residual_rms(&self) -> f64 {
         if self.residual_values == 0 { 0.0 } else { (self.residual_sq / self.residual_values as f64).sqrt() }
     }
 }
 
 /// Why an episode could not go to the learner.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-pub enum LabelError {
+pub(crate) enum LabelError {
     #[error("episode of {chunks} chunks ended without a success/failure label; it is kept out of the replay buffer")]
     Missing { chunks: usize },
 }
 
 /// The per-chunk residual policy of one run.
-pub struct ResidualServing {
+pub(crate) struct ResidualServing {
     space: ResidualSpace,
     noise: ExplorationNoise,
     /// b^z per hand latent (ignored by the raw variant, whose space is 54-D).
@@ -101,7 +101,7 @@ impl ResidualServing {
     }
 
     /// What was executed since the last call.
-    pub fn take_stats(&mut self) -> ServingStats {
+    pub(crate) fn take_stats(&mut self) -> ServingStats {
         std::mem::take(&mut self.stats)
     }
 
@@ -114,31 +114,35 @@ impl ResidualServing {
         self.phase
     }
 
-    pub fn set_phase(&mut self, phase: Phase) {
+    pub(crate) fn set_phase(&mut self, phase: Phase) {
         self.phase = phase;
     }
 
-    pub fn set_evaluating(&mut self, evaluating: bool) {
+    pub(crate) fn set_evaluating(&mut self, evaluating: bool) {
         self.evaluating = evaluating;
     }
 
     /// The version of the actor in charge.
-    pub fn actor_version(&self) -> Option<u64> {
+    #[cfg(test)]
+    pub(crate) fn actor_version(&self) -> Option<u64> {
         self.actor.as_ref().map(|a| a.version)
     }
 
     /// Take a new snapshot if it checks out; otherwise keep the last good one.
-    pub fn offer_snapshot(&mut self, snapshot: Arc<ActorSnapshot>) -> Result<(), super::snapshot::SnapshotError> {
+    pub(crate) fn offer_snapshot(
+        &mut self,
+        snapshot: Arc<ActorSnapshot>,
+    ) -> Result<(), super::snapshot::SnapshotError> {
         adopt_if_good(&mut self.actor, snapshot)
     }
 
     /// Take a new critic snapshot if it checks out (a bad one leaves the last good one).
-    pub fn offer_critic(&mut self, snapshot: Arc<ActorSnapshot>) -> Result<(), super::snapshot::SnapshotError> {
+    pub(crate) fn offer_critic(&mut self, snapshot: Arc<ActorSnapshot>) -> Result<(), super::snapshot::SnapshotError> {
         adopt_if_good(&mut self.critic, snapshot)
     }
 
     /// The critic's value of each chunk executed in the current episode, oldest first.
-    pub fn episode_values(&self) -> &[f64] {
+    pub(crate) fn episode_values(&self) -> &[f64] {
         &self.values
     }
 
@@ -208,12 +212,13 @@ impl ResidualServing {
     }
 
     /// Chunks collected in the current episode.
-    pub fn pending_chunks(&self) -> usize {
+    #[cfg(test)]
+    pub(crate) fn pending_chunks(&self) -> usize {
         self.steps.len()
     }
 
     /// Close the episode with the operator's label (`None`: no label was given).
-    pub fn finish_episode(&mut self, success: Option<bool>) -> Result<Episode, LabelError> {
+    pub(crate) fn finish_episode(&mut self, success: Option<bool>) -> Result<Episode, LabelError> {
         let steps = std::mem::take(&mut self.steps);
         self.values.clear();
         match success {

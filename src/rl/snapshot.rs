@@ -52,7 +52,7 @@ impl ActorSnapshot {
 
     /// Copy critic Q1 (the same trunk with one output), for the serving side's live value of the
     /// executed chunks (see [`Self::value`]).
-    pub fn from_critic(critic: &Critic, range: ValueRange, version: u64) -> Result<Self, SnapshotError> {
+    pub(crate) fn from_critic(critic: &Critic, range: ValueRange, version: u64) -> Result<Self, SnapshotError> {
         Self::from_parts(&critic.trunk, &critic.head, version, Some(range))
     }
 

@@ -9,7 +9,7 @@ use crate::retarget::glove::{CalibrationError, CalibrationPose, GloveCalibration
 
 /// How long each pose is sampled, and how long the operator gets to settle into it first.
 #[derive(Clone, Copy, Debug)]
-pub struct CalibrationTiming {
+pub(crate) struct CalibrationTiming {
     pub settle_s: f64,
     pub hold_s: f64,
     pub sample_rate_hz: f64,
@@ -23,7 +23,7 @@ impl Default for CalibrationTiming {
 
 /// Run the three poses on `gloves`, starting at `start_ns`. `prompt` is called as each pose begins
 /// (the GUI shows it; the simulated operator obeys it) and `sleep_until` waits for a time.
-pub fn calibrate_gloves(
+pub(crate) fn calibrate_gloves(
     gloves: &mut dyn Gloves,
     glove_name: &str,
     start_ns: u64,
@@ -66,7 +66,7 @@ pub fn calibrate_gloves(
 
 /// `dexloop calibrate`: the three poses on the rig's simulated operator, saved to `out` (default:
 /// the rig's calibration file). `prompt` hears each pose as it begins. Returns where it saved.
-pub fn calibrate_sim_gloves(
+pub(crate) fn calibrate_sim_gloves(
     rig: &super::station::LoadedRig,
     out: Option<&std::path::Path>,
     mut prompt: impl FnMut(CalibrationPose),

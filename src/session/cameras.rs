@@ -15,7 +15,7 @@ enum Mode {
 }
 
 /// All cameras of the rig, as the loop sees them.
-pub struct CameraHub {
+pub(crate) struct CameraHub {
     mode: Mode,
     latest: Vec<(String, Stamped<Image>)>,
 }
@@ -53,7 +53,7 @@ impl CameraHub {
     }
 
     /// Frames that are new since the last poll.
-    pub fn poll(&mut self, now_ns: u64) -> Vec<(String, Stamped<Image>)> {
+    pub(crate) fn poll(&mut self, now_ns: u64) -> Vec<(String, Stamped<Image>)> {
         let current: Vec<(String, Stamped<Image>)> = match &mut self.mode {
             Mode::Inline(cameras) => {
                 cameras.iter_mut().filter_map(|c| c.latest(now_ns).map(|f| (c.name().to_string(), f))).collect()
@@ -72,7 +72,7 @@ impl CameraHub {
     }
 
     /// The newest frame of every camera, for a policy observation.
-    pub fn latest_images(&self) -> Vec<(String, Arc<Image>)> {
+    pub(crate) fn latest_images(&self) -> Vec<(String, Arc<Image>)> {
         self.latest.iter().map(|(n, f)| (n.clone(), Arc::new(f.value.clone()))).collect()
     }
 

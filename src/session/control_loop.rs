@@ -66,7 +66,7 @@ pub enum LoopCommand {
 const VIRTUAL_POLICY_WAIT: Duration = Duration::from_secs(10);
 
 /// The loop and everything it owns.
-pub struct ControlLoop {
+pub(crate) struct ControlLoop {
     pub core: ControlCore,
     devices: DeviceSet,
     cameras: CameraHub,
@@ -114,34 +114,34 @@ impl ControlLoop {
         }
     }
 
-    pub fn with_policy(mut self, policy: Box<dyn PolicySource>) -> Self {
+    pub(crate) fn with_policy(mut self, policy: Box<dyn PolicySource>) -> Self {
         self.policy = Some(policy);
         self
     }
 
     /// Called when a scenario asks the scripted policy to misbehave.
-    pub fn with_scripted_fault_hook(mut self, hook: Box<dyn FnMut(ScriptedFault) + Send>) -> Self {
+    pub(crate) fn with_scripted_fault_hook(mut self, hook: Box<dyn FnMut(ScriptedFault) + Send>) -> Self {
         self.scripted_fault_hook = Some(hook);
         self
     }
 
-    pub fn with_prompt(mut self, prompt: &str) -> Self {
+    pub(crate) fn with_prompt(mut self, prompt: &str) -> Self {
         self.prompt = prompt.to_string();
         self
     }
 
-    pub fn with_inbox(mut self, inbox: Receiver<LoopCommand>) -> Self {
+    pub(crate) fn with_inbox(mut self, inbox: Receiver<LoopCommand>) -> Self {
         self.inbox = Some(inbox);
         self
     }
 
     /// Record episodes through this recorder.
-    pub fn with_episodes(mut self, episodes: EpisodeRecorder) -> Self {
+    pub(crate) fn with_episodes(mut self, episodes: EpisodeRecorder) -> Self {
         self.episodes = Some(episodes);
         self
     }
 
-    pub fn add_observer(&mut self, observer: Box<dyn TickObserver>) {
+    pub(crate) fn add_observer(&mut self, observer: Box<dyn TickObserver>) {
         self.observers.push(observer);
     }
 
@@ -152,16 +152,12 @@ impl ControlLoop {
         self.schedule.insert(pos, (at, command));
     }
 
-    pub fn start_ns(&self) -> u64 {
+    pub(crate) fn start_ns(&self) -> u64 {
         self.start_ns
     }
 
     pub fn ticks(&self) -> u64 {
         self.ticks
-    }
-
-    pub fn is_stopped(&self) -> bool {
-        self.stopped
     }
 
     fn apply(&mut self, command: LoopCommand, now_ns: u64, requests: &mut Vec<ControlRequest>) {
@@ -304,7 +300,7 @@ impl ControlLoop {
     }
 
     /// Tick at the loop rate until `duration_ns` has passed (or forever), or a Stop command.
-    pub fn run_for(&mut self, duration_ns: Option<u64>) {
+    pub(crate) fn run_for(&mut self, duration_ns: Option<u64>) {
         while !self.stopped {
             let deadline = self.start_ns + self.ticks * self.period_ns;
             if let Some(d) = duration_ns

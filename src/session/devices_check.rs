@@ -13,7 +13,7 @@ use std::sync::Arc;
 
 /// One line of the report.
 #[derive(Clone, Debug, Serialize)]
-pub struct DeviceReport {
+pub(crate) struct DeviceReport {
     pub name: String,
     pub required: bool,
     pub present: bool,
@@ -26,7 +26,7 @@ pub struct DeviceReport {
 
 /// The whole report.
 #[derive(Clone, Debug, Serialize)]
-pub struct CheckReport {
+pub(crate) struct CheckReport {
     pub rig: String,
     pub listen_s: f64,
     pub devices: Vec<DeviceReport>,
@@ -79,7 +79,7 @@ impl CheckReport {
 }
 
 /// Start the devices of `rig`, listen `listen_s` seconds, and report.
-pub fn check_devices(rig: &LoadedRig, listen_s: f64) -> anyhow::Result<CheckReport> {
+pub(crate) fn check_devices(rig: &LoadedRig, listen_s: f64) -> anyhow::Result<CheckReport> {
     let retarget = Retargeter::from_rig(&rig.config, &rig.dir)
         .with_context(|| format!("loading kinematics of rig {}", rig.path.display()))?;
     let clock: Arc<dyn Clock> = Arc::new(RealClock::default());

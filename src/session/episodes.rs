@@ -44,7 +44,7 @@ pub enum EpisodeAction {
 
 /// Identifiers written into every episode's metadata.
 #[derive(Clone, Debug, Default)]
-pub struct EpisodeDefaults {
+pub(crate) struct EpisodeDefaults {
     pub rig: String,
     pub calibration_id: String,
     pub policy_id: String,
@@ -156,7 +156,7 @@ impl Shared {
 }
 
 /// Records the open episode and carries out episode actions.
-pub struct EpisodeRecorder {
+pub(crate) struct EpisodeRecorder {
     shared: Arc<Shared>,
     worker: Option<Sender<(EpisodeAction, u64)>>,
     /// Chunk-start states of outstanding policy requests, to record with their chunks.
@@ -174,7 +174,7 @@ const ROOM_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
 pub struct EpisodeLog(Arc<Shared>);
 
 impl EpisodeLog {
-    pub fn summaries(&self) -> Vec<EpisodeSummary> {
+    pub(crate) fn summaries(&self) -> Vec<EpisodeSummary> {
         self.0.book().summaries.clone()
     }
 
@@ -184,7 +184,7 @@ impl EpisodeLog {
     }
 
     /// Every closed episode of this run with its kind, oldest first (labels given later included).
-    pub fn closed_episodes(&self) -> Vec<(EpisodeSummary, Option<EpisodeKind>)> {
+    pub(crate) fn closed_episodes(&self) -> Vec<(EpisodeSummary, Option<EpisodeKind>)> {
         let book = self.0.book();
         book.summaries.iter().map(|s| (s.clone(), book.kinds.get(&s.episode).copied())).collect()
     }
@@ -228,7 +228,7 @@ impl EpisodeRecorder {
     }
 
     /// Carry out an episode action (queued to the worker on the real clock).
-    pub fn apply(&mut self, action: EpisodeAction, now_ns: u64) {
+    pub(crate) fn apply(&mut self, action: EpisodeAction, now_ns: u64) {
         match &self.worker {
             Some(tx) => {
                 if tx.send((action, now_ns)).is_err() {
@@ -240,7 +240,7 @@ impl EpisodeRecorder {
     }
 
     /// Alarms to raise or clear in the core this tick.
-    pub fn take_alarms(&mut self) -> Vec<(AlarmSource, Option<String>)> {
+    pub(crate) fn take_alarms(&mut self) -> Vec<(AlarmSource, Option<String>)> {
         std::mem::take(&mut self.shared.book().alarms)
     }
 

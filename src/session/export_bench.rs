@@ -7,7 +7,7 @@ use crate::dataset::lerobot::{ExportOptions, ExportReport, ImageStorage, export_
 use std::path::Path;
 
 /// Record `scenario` on `rig` into a temporary folder, export it each way, delete it.
-pub fn bench_export(rig: &Path, scenario: &Path, session: &SessionConfig) -> anyhow::Result<Vec<ExportReport>> {
+pub(crate) fn bench_export(rig: &Path, scenario: &Path, session: &SessionConfig) -> anyhow::Result<Vec<ExportReport>> {
     let dir = std::env::temp_dir().join(format!("dexloop-export-bench-{}", std::process::id()));
     let mut options = HeadlessOptions::new(rig.to_path_buf(), crate::config::paths::project_root().join(scenario));
     options.out = Some(dir.clone());

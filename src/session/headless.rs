@@ -74,7 +74,7 @@ impl HeadlessOptions {
 
 /// The decoder for latent policy actions: the codec in `codec` when given, else one that refuses
 /// latent chunks with a clear fault.
-pub fn latent_decoder(codec: Option<&Path>) -> anyhow::Result<Box<dyn LatentDecoder>> {
+pub(crate) fn latent_decoder(codec: Option<&Path>) -> anyhow::Result<Box<dyn LatentDecoder>> {
     match codec {
         #[cfg(feature = "codec")]
         Some(dir) => Ok(Box::new(
@@ -102,7 +102,7 @@ pub fn remote_policy(
 }
 
 /// Load the session settings, or the defaults when no file is given.
-pub fn load_session(path: Option<&std::path::Path>) -> anyhow::Result<SessionConfig> {
+pub(crate) fn load_session(path: Option<&std::path::Path>) -> anyhow::Result<SessionConfig> {
     Ok(match path {
         Some(p) => crate::config::load_toml(p)?,
         None => SessionConfig::default(),

@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// Collects tick start times.
-pub struct JitterObserver {
+pub(crate) struct JitterObserver {
     starts_ns: Arc<Mutex<Vec<u64>>>,
 }
 
@@ -33,7 +33,7 @@ impl TickObserver for JitterObserver {
 
 /// Percentiles of loop timing, in microseconds.
 #[derive(Clone, Debug, Serialize, PartialEq)]
-pub struct JitterReport {
+pub(crate) struct JitterReport {
     pub ticks: usize,
     pub period_us: f64,
     /// |actual period - nominal period|.
@@ -47,7 +47,7 @@ pub struct JitterReport {
 }
 
 /// The `q`-quantile (0..1) of sorted values.
-pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+pub(crate) fn quantile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
     }
@@ -56,7 +56,7 @@ pub fn quantile(sorted: &[f64], q: f64) -> f64 {
 }
 
 /// Summarise tick start times of a loop that started at `start_ns` with period `period_ns`.
-pub fn jitter_report(starts_ns: &[u64], start_ns: u64, period_ns: u64) -> JitterReport {
+pub(crate) fn jitter_report(starts_ns: &[u64], start_ns: u64, period_ns: u64) -> JitterReport {
     let mut periods: Vec<f64> =
         starts_ns.windows(2).map(|w| ((w[1] as f64 - w[0] as f64) - period_ns as f64).abs() / 1e3).collect();
     let mut late: Vec<f64> = starts_ns
@@ -79,7 +79,7 @@ pub fn jitter_report(starts_ns: &[u64], start_ns: u64, period_ns: u64) -> Jitter
 }
 
 /// What runs beside the loop while `dexloop bench jitter` measures it.
-pub struct JitterBench {
+pub(crate) struct JitterBench {
     pub seconds: f64,
     /// Keep the other core busy with a spinning thread.
     pub load: bool,
@@ -91,7 +91,11 @@ pub struct JitterBench {
 
 /// Teleop on the real clock for `bench.seconds`, with the bench's extra load; the timing of every
 /// tick. Recorded episodes are summarised on stderr and deleted.
-pub fn run_jitter_bench(rig: &LoadedRig, session: SessionConfig, bench: JitterBench) -> anyhow::Result<JitterReport> {
+pub(crate) fn run_jitter_bench(
+    rig: &LoadedRig,
+    session: SessionConfig,
+    bench: JitterBench,
+) -> anyhow::Result<JitterReport> {
     let options =
         StationOptions { session, seed: 1, clock: ClockKind::Real, prompt: String::new(), scripted_latency_s: 0.0 };
     let period_ns = options.session.control.period_ns();

@@ -53,10 +53,10 @@ pub struct ResidualRun {
 }
 
 /// The residual source shared by the loop of each episode's station and its driver.
-pub type SharedSource = crate::control::SharedPolicy<ResidualPolicySource<OpenpiClient>>;
+pub(crate) type SharedSource = crate::control::SharedPolicy<ResidualPolicySource<OpenpiClient>>;
 
 /// The running stack of one run. The scene of each episode goes into `scenes` before it starts.
-pub struct ResidualStack {
+pub(crate) struct ResidualStack {
     pub scenes: LatestSlot<SynergyScene>,
     pub source: SharedSource,
     pub learner: Learner,
@@ -80,7 +80,7 @@ impl ResidualStack {
     }
 
     /// Start everything over a codec already loaded (one load serves every seed of a run).
-    pub fn start_with(
+    pub(crate) fn start_with(
         rig: &LoadedRig,
         run: &ResidualRun,
         codec: Arc<ActionCodec>,

@@ -116,7 +116,7 @@ pub enum PolicyFaultKind {
 
 impl ScenarioAction {
     /// The loop command for this action in `scenario` (which supplies task and prompt).
-    pub fn to_loop_command(&self, scenario: &Scenario) -> LoopCommand {
+    pub(crate) fn to_loop_command(&self, scenario: &Scenario) -> LoopCommand {
         match self {
             ScenarioAction::StartEpisode { episode, dagger_round } => LoopCommand::Episode(EpisodeAction::Start {
                 kind: *episode,
@@ -165,12 +165,12 @@ impl ScenarioAction {
 
 impl Scenario {
     /// The loop command that hands the robot to the operator.
-    pub fn engage_teleop_command() -> LoopCommand {
+    pub(crate) fn engage_teleop_command() -> LoopCommand {
         LoopCommand::Control(ControlRequest::EngageTeleop)
     }
 
     /// Whether any event records episodes.
-    pub fn records_episodes(&self) -> bool {
+    pub(crate) fn records_episodes(&self) -> bool {
         self.events.iter().any(|e| {
             matches!(
                 e.action,

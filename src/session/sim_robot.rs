@@ -11,7 +11,7 @@ use std::sync::Arc;
 
 /// Serve until `seconds` have passed (forever with `None`). `on_event` hears the bound address and
 /// each change between holding (no commands) and following.
-pub fn serve_sim_robot(
+pub(crate) fn serve_sim_robot(
     rig: &LoadedRig,
     bind: &str,
     command_timeout_s: f64,

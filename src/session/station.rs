@@ -23,7 +23,7 @@ pub enum ClockKind {
 }
 
 /// Virtual runs start at 2026-01-01T00:00:00Z so their log times look like real ones.
-pub const VIRTUAL_EPOCH_NS: u64 = 1_767_225_600 * crate::clock::NS_PER_S;
+pub(crate) const VIRTUAL_EPOCH_NS: u64 = 1_767_225_600 * crate::clock::NS_PER_S;
 
 /// A loaded rig file and where its relative paths point.
 pub struct LoadedRig {
@@ -40,10 +40,10 @@ impl LoadedRig {
 }
 
 /// The scripted local policy behind a shared handle, so scenarios can make it misbehave.
-pub type SharedScriptedPolicy = crate::control::SharedPolicy<ScriptedPolicy>;
+pub(crate) type SharedScriptedPolicy = crate::control::SharedPolicy<ScriptedPolicy>;
 
 /// Everything a running station is made of, before its loop starts.
-pub struct Station {
+pub(crate) struct Station {
     pub control_loop: ControlLoop,
     pub sim: Option<SimHandles>,
     pub clock: Arc<dyn Clock>,
@@ -52,7 +52,7 @@ pub struct Station {
 }
 
 /// How to build a station.
-pub struct StationOptions {
+pub(crate) struct StationOptions {
     pub session: SessionConfig,
     pub seed: u64,
     pub clock: ClockKind,

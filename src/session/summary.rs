@@ -62,7 +62,7 @@ pub struct RunSummary {
 }
 
 /// Collects a [`RunSummary`] (and optionally the raw executed-command log) from ticks.
-pub struct SummaryObserver {
+pub(crate) struct SummaryObserver {
     shared: Arc<Mutex<RunSummary>>,
     start_ns: u64,
     last_executed: Option<JointVector>,
@@ -89,7 +89,7 @@ impl SummaryObserver {
     }
 
     /// Also keep every executed command's bytes.
-    pub fn with_command_log(mut self, log: Arc<Mutex<Vec<u8>>>) -> Self {
+    pub(crate) fn with_command_log(mut self, log: Arc<Mutex<Vec<u8>>>) -> Self {
         self.log = Some(log);
         self
     }

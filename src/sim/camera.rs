@@ -24,7 +24,7 @@ pub struct SceneState {
 }
 
 /// One simulated camera.
-pub struct SimCamera {
+pub(crate) struct SimCamera {
     name: String,
     view: SimCameraView,
     width: u32,
@@ -168,7 +168,7 @@ fn wrist_in_head_view(q: &JointVector, side: Side, w: f64, h: f64) -> (f64, f64)
 }
 
 /// Render one view of the scene.
-pub fn render(view: SimCameraView, width: u32, height: u32, scene: &SceneState) -> Image {
+pub(crate) fn render(view: SimCameraView, width: u32, height: u32, scene: &SceneState) -> Image {
     let mut canvas = Canvas::new(width, height);
     let (w, h) = (width as f64, height as f64);
     let q = &scene.robot_q;

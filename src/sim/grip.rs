@@ -55,7 +55,7 @@ impl Grip {
     }
 
     /// Largest distance of a gripping joint from the grip posture.
-    pub fn error_rad(&self, q: &JointVector) -> f64 {
+    pub(crate) fn error_rad(&self, q: &JointVector) -> f64 {
         let hand = q.block(Block::hand(self.side));
         self.gripping_joints().map(|j| (hand[j] - self.posture[j]).abs()).fold(0.0, f64::max)
     }

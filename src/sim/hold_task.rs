@@ -5,22 +5,21 @@
 
 use super::grip::{Grip, GripLimits};
 use super::operator::synergy_posture;
-use crate::clock::{ns_to_secs, secs_to_ns};
+use crate::clock::ns_to_secs;
 use crate::control::{ChunkReply, ChunkRequest, PolicyChunk, PolicySource};
 use crate::layout::{Block, HAND_DOF, JointVector, Side};
 use std::collections::VecDeque;
-use std::sync::{Arc, Mutex};
 
 /// The hand that holds the marker.
-pub const HOLD_SIDE: Side = Side::Right;
+pub(crate) const HOLD_SIDE: Side = Side::Right;
 
 /// The precision grip on the marker: thumb, index and middle carry it.
-pub fn marker_grip_posture() -> [f64; HAND_DOF] {
+pub(crate) fn marker_grip_posture() -> [f64; HAND_DOF] {
     synergy_posture(0.55, 0.0, 0.7)
 }
 
 /// Fingers that carry the marker.
-pub fn marker_grip_fingers() -> Vec<usize> {
+pub(crate) fn marker_grip_fingers() -> Vec<usize> {
     vec![0, 1, 2]
 }
 
@@ -68,7 +67,7 @@ impl HoldTask {
     }
 
     /// The reference policy's intended hand at `t_s` after the start: the grip, drifting open.
-    pub fn reference_hand(spec: &HoldTaskSpec, t_s: f64) -> [f64; HAND_DOF] {
+    pub(crate) fn reference_hand(spec: &HoldTaskSpec, t_s: f64) -> [f64; HAND_DOF] {
         let mut hand = marker_grip_posture();
         let drift = (t_s - spec.drift_start_s).max(0.0) * spec.drift_rad_per_s;
         for f in marker_grip_fingers() {
@@ -78,18 +77,11 @@ impl HoldTask {
         }
         hand
     }
-
-    pub fn elapsed_s(&self, t_ns: u64) -> f64 {
-        self.start_ns.map(|s| ns_to_secs(t_ns.saturating_sub(s))).unwrap_or(0.0)
-    }
 }
-
-/// A task shared by the loop's observers and the task's reference policy.
-pub type SharedHoldTask = Arc<Mutex<HoldTask>>;
 
 /// The frozen reference policy of the hold task, as a local [`PolicySource`]: each chunk moves the
 /// right hand from `q0` onto the (drifting) grip and holds everything else.
-pub struct HoldReferencePolicy {
+pub(crate) struct HoldReferencePolicy {
     spec: HoldTaskSpec,
     horizon: usize,
     period_s: f64,
@@ -108,7 +100,7 @@ const APPROACH_FRAMES: f64 = 10.0;
 
 /// The reference policy's chunk from `q0` at `t0_s` after the start: absolute commands for frames
 /// 1..=horizon that move the holding hand onto the (drifting) grip and keep everything else.
-pub fn reference_chunk(
+pub(crate) fn reference_chunk(
     spec: &HoldTaskSpec,
     t0_s: f64,
     q0: &JointVector,
@@ -146,14 +138,10 @@ impl PolicySource for HoldReferencePolicy {
     }
 }
 
-/// How long the approach to the grip takes at most, for scheduling.
-pub fn acquire_time_ns() -> u64 {
-    secs_to_ns(1.5)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::clock::secs_to_ns;
 
     #[test]
     fn drifting_reference_eventually_drops_the_marker() {

@@ -2,12 +2,12 @@
 //! Simulation is a first-class mode of the same graph: these types implement the device traits.
 
 pub mod camera;
-pub mod grip;
+pub(crate) mod grip;
 pub mod hold_task;
 pub mod noise;
 pub mod operator;
 pub mod robot;
-pub mod scripted_policy;
+pub(crate) mod scripted_policy;
 pub mod synergy_task;
 
 use std::sync::{Arc, Mutex};

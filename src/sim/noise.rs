@@ -2,7 +2,7 @@
 //! device gives the same sample for the same time however often and in whatever order it is read.
 
 /// SplitMix64 finaliser: a well-mixed 64-bit hash.
-pub fn mix64(mut x: u64) -> u64 {
+pub(crate) fn mix64(mut x: u64) -> u64 {
     x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
     x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
@@ -10,12 +10,12 @@ pub fn mix64(mut x: u64) -> u64 {
 }
 
 /// Hash of a seed, a stream id and an index.
-pub fn hash3(seed: u64, stream: u64, index: u64) -> u64 {
+pub(crate) fn hash3(seed: u64, stream: u64, index: u64) -> u64 {
     mix64(seed ^ mix64(stream ^ mix64(index)))
 }
 
 /// Uniform in [0, 1).
-pub fn uniform(seed: u64, stream: u64, index: u64) -> f64 {
+pub(crate) fn uniform(seed: u64, stream: u64, index: u64) -> f64 {
     (hash3(seed, stream, index) >> 11) as f64 / (1u64 << 53) as f64
 }
 

@@ -18,14 +18,14 @@ use std::f64::consts::TAU;
 
 /// Which simulated device a dropout hits.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SimDevice {
+pub(crate) enum SimDevice {
     Tracker(Side),
     Glove(Side),
 }
 
 /// A window in which a device delivers nothing usable.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Dropout {
+pub(crate) struct Dropout {
     pub device: SimDevice,
     pub start_ns: u64,
     pub end_ns: u64,
@@ -33,7 +33,7 @@ pub struct Dropout {
 
 /// What the operator's hand is doing.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub enum HandIntent {
+pub(crate) enum HandIntent {
     /// Free scripted motion through the synergies.
     Free,
     /// Moving towards a target posture at a human speed (rad/s), e.g. to match the robot's hand.
@@ -50,7 +50,7 @@ fn smoothstep(x: f64) -> f64 {
 
 /// Hidden glove sensor model: `sensor = (joint - offset) / gain + noise`.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct GloveSensorModel {
+pub(crate) struct GloveSensorModel {
     pub gain: [f64; HAND_DOF],
     pub offset_rad: [f64; HAND_DOF],
 }
@@ -102,28 +102,29 @@ impl SimOperator {
     }
 
     /// The hidden sensor model of one glove (what a perfect calibration would recover).
-    pub fn sensor_model(&self, side: Side) -> &GloveSensorModel {
+    #[cfg(test)]
+    pub(crate) fn sensor_model(&self, side: Side) -> &GloveSensorModel {
         &self.sensors[side.index()]
     }
 
     /// Add a dropout window (scripted fault injection).
-    pub fn add_dropout(&mut self, dropout: Dropout) {
+    pub(crate) fn add_dropout(&mut self, dropout: Dropout) {
         self.dropouts.push(dropout);
     }
 
     /// Set what one hand is doing from now on.
-    pub fn set_intent(&mut self, side: Side, intent: HandIntent) {
+    pub(crate) fn set_intent(&mut self, side: Side, intent: HandIntent) {
         self.intents[side.index()] = intent;
     }
 
     /// Let one hand go back to free motion, easing out of wherever it is at `now_ns`.
-    pub fn release_to_free(&mut self, side: Side, now_ns: u64) {
+    pub(crate) fn release_to_free(&mut self, side: Side, now_ns: u64) {
         let from = self.hand_joints(side, now_ns);
         self.intents[side.index()] = HandIntent::Return { from, start_ns: now_ns, duration_s: 1.0 };
     }
 
     /// Ask the operator to hold a calibration posture (None: move freely again).
-    pub fn hold_pose(&mut self, pose: Option<CalibrationPose>) {
+    pub(crate) fn hold_pose(&mut self, pose: Option<CalibrationPose>) {
         self.held_pose = pose;
     }
 
@@ -158,7 +159,7 @@ impl SimOperator {
     }
 
     /// The operator's true hand posture (joint angles) at time `t_ns`.
-    pub fn hand_joints(&self, side: Side, t_ns: u64) -> [f64; HAND_DOF] {
+    pub(crate) fn hand_joints(&self, side: Side, t_ns: u64) -> [f64; HAND_DOF] {
         let limits = wuji_hand_limits();
         let t = ns_to_secs(t_ns);
         let mut q = match self.held_pose {
@@ -206,7 +207,7 @@ impl SimOperator {
     }
 
     /// The operator's true wrist pose in tracking space at time `t_ns`.
-    pub fn wrist_pose(&self, side: Side, t_ns: u64) -> (Vector3<f64>, UnitQuaternion<f64>) {
+    pub(crate) fn wrist_pose(&self, side: Side, t_ns: u64) -> (Vector3<f64>, UnitQuaternion<f64>) {
         let t = ns_to_secs(t_ns);
         let s = 200 + side.index() as u64 * 50;
         let lateral = match side {
@@ -246,7 +247,7 @@ impl SimOperator {
     }
 
     /// Latest glove sample at `now_ns`: during a dropout, the last one before it (so it goes stale).
-    pub fn latest_glove(&self, side: Side, now_ns: u64) -> Option<Stamped<GloveSample>> {
+    pub(crate) fn latest_glove(&self, side: Side, now_ns: u64) -> Option<Stamped<GloveSample>> {
         let period = self.glove_period_ns.max(1);
         let mut t = now_ns / period * period;
         if let Some(d) = self.in_dropout(SimDevice::Glove(side), t) {
@@ -259,7 +260,7 @@ impl SimOperator {
     }
 
     /// Latest tracker sample at `now_ns`: during a dropout it keeps arriving but is not valid.
-    pub fn latest_tracker(&self, side: Side, now_ns: u64) -> Option<Stamped<TrackerPose>> {
+    pub(crate) fn latest_tracker(&self, side: Side, now_ns: u64) -> Option<Stamped<TrackerPose>> {
         let period = self.tracker_period_ns.max(1);
         let t = now_ns / period * period;
         let (mut p, q) = self.wrist_pose(side, t);
@@ -274,7 +275,7 @@ impl SimOperator {
 }
 
 /// Combine the three synergies into a hand posture (before tremor and limits).
-pub fn synergy_posture(closure: f64, spread: f64, opposition: f64) -> [f64; HAND_DOF] {
+pub(crate) fn synergy_posture(closure: f64, spread: f64, opposition: f64) -> [f64; HAND_DOF] {
     let mut q = [0.0; HAND_DOF];
     for finger in 0..FINGERS {
         let base = finger * JOINTS_PER_FINGER;
@@ -297,7 +298,7 @@ pub fn synergy_posture(closure: f64, spread: f64, opposition: f64) -> [f64; HAND
 }
 
 /// One operator shared by its tracker and glove views and by the scenario runner.
-pub type SharedOperator = super::Shared<SimOperator>;
+pub(crate) type SharedOperator = super::Shared<SimOperator>;
 
 impl WristTrackers for SharedOperator {
     fn latest(&mut self, side: Side, now_ns: u64) -> Option<Stamped<TrackerPose>> {

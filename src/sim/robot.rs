@@ -11,7 +11,7 @@ const STREAM_STATE_NOISE: u64 = 31;
 
 /// Faults a scenario can inject into the simulated robot.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct RobotFaults {
+pub(crate) struct RobotFaults {
     /// The robot stops reporting state (a dead link) until this time.
     pub silent_until_ns: u64,
     /// The robot's own e-stop is pressed.
@@ -50,7 +50,7 @@ impl SimRobot {
         }
     }
 
-    pub fn faults_mut(&mut self) -> &mut RobotFaults {
+    pub(crate) fn faults_mut(&mut self) -> &mut RobotFaults {
         &mut self.faults
     }
 

@@ -22,7 +22,7 @@ pub enum ScriptedFault {
 }
 
 /// The scripted policy source.
-pub struct ScriptedPolicy {
+pub(crate) struct ScriptedPolicy {
     horizon: usize,
     latency_ns: u64,
     fault: ScriptedFault,
@@ -41,12 +41,12 @@ impl ScriptedPolicy {
         }
     }
 
-    pub fn set_fault(&mut self, fault: ScriptedFault) {
+    pub(crate) fn set_fault(&mut self, fault: ScriptedFault) {
         self.fault = fault;
     }
 
     /// The chunk for a request: the hands follow a slow grasp cycle, the arms a gentle sway.
-    pub fn chunk_for(&self, request: &ChunkRequest) -> Vec<JointVector> {
+    pub(crate) fn chunk_for(&self, request: &ChunkRequest) -> Vec<JointVector> {
         let t0 = request.issued_ns as f64 * 1e-9;
         (1..=self.horizon)
             .map(|k| {

@@ -19,7 +19,7 @@ use crate::layout::{Block, HAND_DOF, JointVector, Side};
 use nalgebra::{Matrix3, Vector3};
 
 /// Synergy coefficients of a hand posture: closure, spread, opposition.
-pub type Synergy = [f64; 3];
+pub(crate) type Synergy = [f64; 3];
 
 /// How far each fitted synergy coefficient (closure, spread, opposition) may be from the
 /// object's. Spread moves the joints about six times less per unit than closure (its synergy
@@ -27,13 +27,13 @@ pub type Synergy = [f64; 3];
 /// spread coefficient error; it gets twice the others' tolerance. At 0.05 the sim codec's own
 /// closed-loop spread error (0.034 on Transfer's flat-spread grasp) left so little margin that the
 /// latent exploration noise alone broke four in five of the reference's good Transfer grasps.
-pub const GOAL_TOLERANCE: Synergy = [0.05, 0.1, 0.05];
+pub(crate) const GOAL_TOLERANCE: Synergy = [0.05, 0.1, 0.05];
 /// The largest unevenness (posture RMS off the synergy plane) a holding grasp tolerates, in rad.
-pub const UNEVEN_TOLERANCE_RAD: f64 = 0.03;
+pub(crate) const UNEVEN_TOLERANCE_RAD: f64 = 0.03;
 /// Control frames of one episode (8 chunks of 25 at 30 Hz).
-pub const EPISODE_FRAMES: usize = 200;
+pub(crate) const EPISODE_FRAMES: usize = 200;
 /// The hold is judged over the frames from this one to the end.
-pub const HOLD_FROM_FRAME: usize = 110;
+pub(crate) const HOLD_FROM_FRAME: usize = 110;
 /// The reference closes the hand from this time (s) ...
 const CLOSE_START_S: f64 = 0.2;
 /// ... over this long.
@@ -74,7 +74,7 @@ impl SynergyTaskKind {
     }
 
     /// The hands whose grasp is judged.
-    pub fn judged(self) -> &'static [Side] {
+    pub(crate) fn judged(self) -> &'static [Side] {
         match self {
             SynergyTaskKind::Transfer => &Side::BOTH,
             SynergyTaskKind::Rotate => &[Side::Right],
@@ -94,7 +94,7 @@ impl SynergyTaskKind {
     }
 
     /// The synergy coefficient a failing reference under-shoots.
-    pub fn deficit_axis(self) -> usize {
+    pub(crate) fn deficit_axis(self) -> usize {
         match self {
             SynergyTaskKind::Transfer => 0,
             SynergyTaskKind::Rotate => 2,
@@ -104,7 +104,7 @@ impl SynergyTaskKind {
 
 /// One episode's scene: the goal grasp of each hand and the reference policy's plan for it.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
-pub struct SynergyScene {
+pub(crate) struct SynergyScene {
     pub kind: SynergyTaskKind,
     /// Indexed by [`Side::index`].
     pub goal: [Synergy; 2],
@@ -138,12 +138,13 @@ impl SynergyScene {
     }
 
     /// Whether the reference's plan misses the goal (the episode fails without a correction).
-    pub fn reference_fails(&self) -> bool {
+    #[cfg(test)]
+    pub(crate) fn reference_fails(&self) -> bool {
         self.goal != self.reference_plan
     }
 
     /// The reference's hand command at `t_s` after the start, from the episode's first hand posture.
-    pub fn reference_hand(&self, side: Side, start: &[f64], t_s: f64) -> [f64; HAND_DOF] {
+    pub(crate) fn reference_hand(&self, side: Side, start: &[f64], t_s: f64) -> [f64; HAND_DOF] {
         let x = ((t_s - CLOSE_START_S) / CLOSE_S).clamp(0.0, 1.0);
         let w = x * x * x * (10.0 - 15.0 * x + 6.0 * x * x);
         let [c, s, o] = self.reference_plan[side.index()];
@@ -154,14 +155,14 @@ impl SynergyScene {
 
 /// A hand posture seen through the synergies.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct SynergyFit {
+pub(crate) struct SynergyFit {
     pub coefficients: Synergy,
     /// RMS over the joints of the posture minus its synergy fit (rad).
     pub uneven_rad: f64,
 }
 
 /// Least-squares fit of `hand` (20 joints) by the affine synergy model of the sim operator.
-pub fn fit_synergy(hand: &[f64]) -> SynergyFit {
+pub(crate) fn fit_synergy(hand: &[f64]) -> SynergyFit {
     let base = synergy_posture(0.0, 0.0, 0.0);
     let axes = [synergy_posture(1.0, 0.0, 0.0), synergy_posture(0.0, 1.0, 0.0), synergy_posture(0.0, 0.0, 1.0)];
     let dirs: [[f64; HAND_DOF]; 3] = std::array::from_fn(|a| std::array::from_fn(|j| axes[a][j] - base[j]));
@@ -181,7 +182,7 @@ pub fn fit_synergy(hand: &[f64]) -> SynergyFit {
 /// Why a grasp did not hold (the first violation met).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
-pub enum GraspMiss {
+pub(crate) enum GraspMiss {
     /// A synergy coefficient was off the object's by more than the tolerance.
     Size { side: Side, axis: usize, error: f64 },
     /// The fingers were uneven.
@@ -192,7 +193,7 @@ pub enum GraspMiss {
 
 /// Judges one episode from the measured states of its frames.
 #[derive(Clone, Debug)]
-pub struct GraspJudge {
+pub(crate) struct GraspJudge {
     scene: SynergyScene,
     frames: usize,
     miss: Option<GraspMiss>,
@@ -218,7 +219,7 @@ impl GraspJudge {
     }
 
     /// Take one frame's measured state.
-    pub fn observe(&mut self, q: &JointVector) {
+    pub(crate) fn observe(&mut self, q: &JointVector) {
         self.frames += 1;
         if self.frames < HOLD_FROM_FRAME {
             return;
@@ -251,14 +252,14 @@ impl GraspJudge {
     /// The largest shortfall on the axis the reference under-shoots, on the hand it under-shoots,
     /// over the hold window (None when the reference does not fail). Success needs it within
     /// `GOAL_TOLERANCE`.
-    pub fn remaining_deficit(&self) -> Option<f64> {
+    pub(crate) fn remaining_deficit(&self) -> Option<f64> {
         let side =
             Side::BOTH.into_iter().find(|s| self.scene.goal[s.index()] != self.scene.reference_plan[s.index()])?;
         Some(self.peak_shortfall[side.index()][self.scene.kind.deficit_axis()])
     }
 
     /// The largest |coefficient error| over the hold window, per axis, over the judged hands.
-    pub fn peak_error_by_axis(&self) -> Synergy {
+    pub(crate) fn peak_error_by_axis(&self) -> Synergy {
         std::array::from_fn(|axis| {
             self.scene.kind.judged().iter().fold(0.0f64, |m, s| m.max(self.peak_error[s.index()][axis]))
         })
@@ -276,7 +277,7 @@ impl GraspJudge {
 /// The `rl_token` features of a chunk (what a camera and the hand's state tell a critic): the
 /// episode phase, and per hand the fitted synergies of `q0`, the object's goal and the gap between
 /// them on every axis. Values are O(1); the rest of the token is zero.
-pub fn token_features(scene: &SynergyScene, q0: &JointVector, t0_s: f64) -> Vec<f32> {
+pub(crate) fn token_features(scene: &SynergyScene, q0: &JointVector, t0_s: f64) -> Vec<f32> {
     let episode_s = EPISODE_FRAMES as f64 / 30.0;
     let mut f = vec![(t0_s / episode_s) as f32];
     for side in Side::BOTH {

@@ -10,7 +10,7 @@ use crate::retarget::kinematics::HandModel;
 use egui::{Align2, Color32, FontId, Rect, Sense, Stroke, StrokeKind, Vec2};
 
 /// Skeleton views of both hands and how to draw them.
-pub struct AlignmentView {
+pub(crate) struct AlignmentView {
     models: [HandModel; 2],
     views: [HandView; 2],
     style: SkeletonStyle,
@@ -23,7 +23,7 @@ impl AlignmentView {
         AlignmentView { models, views, style }
     }
 
-    pub fn alignment_ui(&self, ui: &mut egui::Ui, frame: Option<&Frame>) {
+    pub(crate) fn alignment_ui(&self, ui: &mut egui::Ui, frame: Option<&Frame>) {
         ui.heading("Alignment");
         let Some(frame) = frame else {
             ui.label("waiting for the robot's first state");

@@ -58,7 +58,7 @@ impl ConsoleApp {
     }
 
     /// Hand the session back (the console closes).
-    pub fn into_session(self) -> LiveSession {
+    pub(crate) fn into_session(self) -> LiveSession {
         self.session
     }
 
@@ -77,7 +77,7 @@ impl ConsoleApp {
         self.message.as_deref()
     }
 
-    pub fn frames_drawn(&self) -> u64 {
+    pub(crate) fn frames_drawn(&self) -> u64 {
         self.frames_drawn
     }
 

@@ -6,12 +6,12 @@ use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
 /// Bones per finger drawn from the carpus to the tip.
-pub const BONES_PER_FINGER: usize = 4;
+pub(crate) const BONES_PER_FINGER: usize = 4;
 
 /// `ui-assets/hand_skeleton.toml`.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct SkeletonStyle {
+pub(crate) struct SkeletonStyle {
     pub view_yaw_deg: f64,
     pub view_pitch_deg: f64,
     pub bone_width_pt: [f32; BONES_PER_FINGER],
@@ -24,7 +24,7 @@ pub struct SkeletonStyle {
 }
 
 impl SkeletonStyle {
-    pub const FILE: &'static str = "hand_skeleton.toml";
+    pub(crate) const FILE: &'static str = "hand_skeleton.toml";
 
     pub fn load(assets_dir: &Path) -> Result<SkeletonStyle, ConfigError> {
         load_toml(&assets_dir.join(Self::FILE))
@@ -32,7 +32,7 @@ impl SkeletonStyle {
 }
 
 /// The `ui-assets/` folder of the checkout (or next to the working directory when installed).
-pub fn assets_dir() -> PathBuf {
+pub(crate) fn assets_dir() -> PathBuf {
     crate::config::paths::project_root().join(crate::config::paths::UI_ASSETS_DIR)
 }
 

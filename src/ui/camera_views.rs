@@ -3,7 +3,11 @@
 use super::textures::ImageTextures;
 use crate::devices::{Image, Stamped};
 
-pub fn cameras_ui(ui: &mut egui::Ui, cameras: &[(String, Option<Stamped<Image>>)], textures: &mut ImageTextures) {
+pub(crate) fn cameras_ui(
+    ui: &mut egui::Ui,
+    cameras: &[(String, Option<Stamped<Image>>)],
+    textures: &mut ImageTextures,
+) {
     ui.heading("Cameras");
     let n = cameras.len().max(1) as f32;
     let side = ((ui.available_width() - 8.0 * n) / n).clamp(64.0, 320.0);

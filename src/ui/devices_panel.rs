@@ -14,7 +14,7 @@ fn state_text(state: &DeviceHealth) -> (RichText, Option<&str>) {
     }
 }
 
-pub fn devices_ui(ui: &mut egui::Ui, rows: &[DeviceRow]) {
+pub(crate) fn devices_ui(ui: &mut egui::Ui, rows: &[DeviceRow]) {
     ui.heading("Devices");
     egui::Grid::new("devices").num_columns(4).striped(true).show(ui, |ui| {
         ui.strong("device");
@@ -42,7 +42,7 @@ pub fn devices_ui(ui: &mut egui::Ui, rows: &[DeviceRow]) {
 }
 
 /// The calibration flow; returns the action when the operator starts it.
-pub fn calibration_ui(ui: &mut egui::Ui, status: &CalibrationStatus) -> Option<OperatorAction> {
+pub(crate) fn calibration_ui(ui: &mut egui::Ui, status: &CalibrationStatus) -> Option<OperatorAction> {
     ui.heading("Glove calibration");
     let running = matches!(status, CalibrationStatus::Holding(_));
     let clicked = ui.add_enabled(!running, egui::Button::new("Calibrate gloves")).clicked();

@@ -6,7 +6,11 @@ use crate::record::Outcome;
 use crate::session::live::{EpisodeSettings, LiveSnapshot, OperatorAction};
 use egui::RichText;
 
-pub fn episode_ui(ui: &mut egui::Ui, snapshot: &LiveSnapshot, settings: &mut EpisodeSettings) -> Vec<OperatorAction> {
+pub(crate) fn episode_ui(
+    ui: &mut egui::Ui,
+    snapshot: &LiveSnapshot,
+    settings: &mut EpisodeSettings,
+) -> Vec<OperatorAction> {
     let mut actions = Vec::new();
     ui.heading("Episode");
     let open = snapshot.open_episode.as_ref();

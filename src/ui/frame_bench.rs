@@ -23,7 +23,7 @@ const WARM_UP_S: f64 = 1.0;
 
 /// Frame times (ms) and loop jitter with and without the console.
 #[derive(Clone, Debug, Serialize)]
-pub struct UiBenchReport {
+pub(crate) struct UiBenchReport {
     pub frames: usize,
     pub cameras: usize,
     pub frame_ms_median: f64,
@@ -35,7 +35,7 @@ pub struct UiBenchReport {
 
 /// Run the same teleop + recording session twice for `seconds` each, once with the console drawing
 /// at 60 Hz and once without. `make_options` builds the session options of each run.
-pub fn bench_ui(seconds: f64, mut make_options: impl FnMut() -> LiveOptions) -> anyhow::Result<UiBenchReport> {
+pub(crate) fn bench_ui(seconds: f64, mut make_options: impl FnMut() -> LiveOptions) -> anyhow::Result<UiBenchReport> {
     let (with_gui, frame_ms, cameras) = run(seconds, make_options(), true)?;
     let (headless, _, _) = run(seconds, make_options(), false)?;
     let mut sorted = frame_ms.clone();

@@ -18,7 +18,7 @@ pub enum ConsoleKey {
 }
 
 /// Key, action and what the console says about it.
-pub const KEY_MAP: [(Key, ConsoleKey, &str); 9] = [
+pub(crate) const KEY_MAP: [(Key, ConsoleKey, &str); 9] = [
     (Key::Space, ConsoleKey::Takeover, "take over (blend to your hands)"),
     (Key::Enter, ConsoleKey::ToggleEpisode, "start / stop episode"),
     (Key::S, ConsoleKey::Success, "label success"),
@@ -36,7 +36,7 @@ pub fn pressed(input: &egui::InputState) -> Vec<ConsoleKey> {
 }
 
 /// The key map as a table.
-pub fn key_map_ui(ui: &mut egui::Ui) {
+pub(crate) fn key_map_ui(ui: &mut egui::Ui) {
     egui::Grid::new("key_map").num_columns(2).striped(true).show(ui, |ui| {
         for (key, _, what) in KEY_MAP {
             ui.monospace(key.name());

@@ -2,17 +2,17 @@
 //! ([`crate::session::live`]). Panels only draw the live snapshot and turn keys and clicks into
 //! operator actions; the engine decides what they do, so headless runs lack nothing.
 
-pub mod alignment_view;
+pub(crate) mod alignment_view;
 pub mod app;
 pub mod assets;
-pub mod camera_views;
-pub mod devices_panel;
-pub mod episode_panel;
-pub mod frame_bench;
+pub(crate) mod camera_views;
+pub(crate) mod devices_panel;
+pub(crate) mod episode_panel;
+pub(crate) mod frame_bench;
 pub mod keys;
-pub mod rl_panel;
-pub mod skeleton;
-pub mod textures;
+pub(crate) mod rl_panel;
+pub(crate) mod skeleton;
+pub(crate) mod textures;
 pub mod timeline;
 pub mod window;
 

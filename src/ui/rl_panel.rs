@@ -8,10 +8,10 @@ use crate::session::rl_view::{RlPhase, RlView};
 const PLOT_HEIGHT: f32 = 48.0;
 
 /// Starts joint training; shown in the panel, not in the main key map.
-pub const JOINT_KEY: egui::Key = egui::Key::J;
+pub(crate) const JOINT_KEY: egui::Key = egui::Key::J;
 
 /// The panel; returns the operator's request to start joint training.
-pub fn rl_ui(ui: &mut egui::Ui, view: Option<&RlView>) -> Option<OperatorAction> {
+pub(crate) fn rl_ui(ui: &mut egui::Ui, view: Option<&RlView>) -> Option<OperatorAction> {
     ui.heading("Residual RL");
     let Some(view) = view else {
         ui.label("no RL learner in this session");

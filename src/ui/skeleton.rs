@@ -8,10 +8,10 @@ use egui::{Color32, Pos2, Rect, Stroke};
 use nalgebra::{Point3, Rotation3, Vector3};
 
 /// Points of one hand, thumb first: carpus, three knuckles, tip.
-pub type FingerPoints = [[Point3<f64>; 5]; FINGERS];
+pub(crate) type FingerPoints = [[Point3<f64>; 5]; FINGERS];
 
 /// Projects hand-frame points into a rectangle with the style's view.
-pub struct HandView {
+pub(crate) struct HandView {
     view_from_hand: Rotation3<f64>,
     /// Bounds of the projected hand over its joint range, in view units (x, y).
     min: [f64; 2],
@@ -45,7 +45,7 @@ impl HandView {
     }
 
     /// Where `p` lands in `rect`, keeping the aspect ratio.
-    pub fn to_screen(&self, p: &Point3<f64>, rect: Rect) -> Pos2 {
+    pub(crate) fn to_screen(&self, p: &Point3<f64>, rect: Rect) -> Pos2 {
         let v = self.project_unit(p);
         let span = [(self.max[0] - self.min[0]).max(1e-9), (self.max[1] - self.min[1]).max(1e-9)];
         let scale = (rect.width() as f64 / span[0]).min(rect.height() as f64 / span[1]) * 0.9;
@@ -57,7 +57,7 @@ impl HandView {
 }
 
 /// Draw one hand's skeleton into `rect`.
-pub fn draw_hand(
+pub(crate) fn draw_hand(
     painter: &egui::Painter,
     view: &HandView,
     points: &FingerPoints,
@@ -78,6 +78,6 @@ pub fn draw_hand(
 }
 
 /// An sRGB triple from the style as a colour, optionally see-through.
-pub fn colour(rgb: [u8; 3], alpha: u8) -> Color32 {
+pub(crate) fn colour(rgb: [u8; 3], alpha: u8) -> Color32 {
     Color32::from_rgba_unmultiplied(rgb[0], rgb[1], rgb[2], alpha)
 }

@@ -6,7 +6,7 @@ use std::collections::HashMap;
 
 /// Textures by name, each with the capture time it shows.
 #[derive(Default)]
-pub struct ImageTextures {
+pub(crate) struct ImageTextures {
     entries: HashMap<String, (u64, TextureHandle)>,
 }
 

@@ -8,7 +8,7 @@ use crate::session::live::{LiveSnapshot, OperatorAction};
 use egui::{Color32, Pos2, Rect, Sense, Stroke, Vec2};
 
 /// How far one Left / Right press moves the rollback point (s).
-pub const SCRUB_STEP_S: f64 = 0.1;
+pub(crate) const SCRUB_STEP_S: f64 = 0.1;
 /// The point selected when the console opens (s back).
 const INITIAL_OFFSET_S: f64 = 1.0;
 /// Thumbnails keep every n-th camera pixel.
@@ -17,7 +17,7 @@ const THUMBNAIL_EVERY_PX: usize = 4;
 pub const TIMELINE_LABEL: &str = "rollback timeline";
 
 /// The selected rollback point, as seconds back from now.
-pub struct Timeline {
+pub(crate) struct Timeline {
     pub offset_s: f64,
 }
 
@@ -29,16 +29,16 @@ impl Default for Timeline {
 
 impl Timeline {
     /// The point to roll back to, within what the buffer holds (s back).
-    pub fn point_s(&self, span_s: f64) -> f64 {
+    pub(crate) fn point_s(&self, span_s: f64) -> f64 {
         self.offset_s.min(span_s.max(0.0))
     }
 
     /// Move the point by `steps` presses (positive = earlier), within what the buffer holds.
-    pub fn scrub(&mut self, steps: f64, span_s: f64) {
+    pub(crate) fn scrub(&mut self, steps: f64, span_s: f64) {
         self.offset_s = (self.offset_s + steps * SCRUB_STEP_S).clamp(0.0, span_s.max(0.0));
     }
 
-    pub fn timeline_ui(
+    pub(crate) fn timeline_ui(
         &mut self,
         ui: &mut egui::Ui,
         snapshot: &LiveSnapshot,

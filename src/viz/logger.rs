@@ -22,11 +22,11 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::thread::JoinHandle;
 
 /// Application id of dexloop's recordings in Rerun.
-pub const APPLICATION_ID: &str = "dexloop";
+pub(crate) const APPLICATION_ID: &str = "dexloop";
 /// Timeline of the control tick.
-pub const FRAME_TIMELINE: &str = "frame";
+pub(crate) const FRAME_TIMELINE: &str = "frame";
 /// Timeline of the station clock (ns since the Unix epoch).
-pub const LOG_TIME_TIMELINE: &str = "log_time";
+pub(crate) const LOG_TIME_TIMELINE: &str = "log_time";
 /// JPEG quality of live camera frames sent to Rerun.
 const LIVE_JPEG_QUALITY: u8 = 85;
 

@@ -6,7 +6,7 @@ use super::message::{TickSnapshot, VizImage, VizMessage};
 use crate::record::messages::LogMsg;
 use crate::session::observer::{TickObserver, TickReport};
 
-pub struct VizObserver {
+pub(crate) struct VizObserver {
     sender: VizSender,
 }
 

@@ -8,7 +8,7 @@ use crate::session::station::LoadedRig;
 use std::path::Path;
 
 /// Messages queued for the logging thread before senders drop (about 2 s of ticks at 30 Hz).
-pub const QUEUE_TICKS: usize = 64;
+pub(crate) const QUEUE_TICKS: usize = 64;
 
 /// A running Rerun logger.
 pub struct LiveViz {
@@ -17,7 +17,7 @@ pub struct LiveViz {
 }
 
 /// What a logging run did, as reported in JSON summaries.
-pub type VizReport = serde_json::Value;
+pub(crate) type VizReport = serde_json::Value;
 
 impl LiveViz {
     /// Start logging. `blocking`: wait for queue room instead of dropping (virtual clock and

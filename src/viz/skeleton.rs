@@ -7,7 +7,7 @@ use nalgebra::Isometry3;
 
 /// One side's skeleton.
 #[derive(Clone, Debug, PartialEq)]
-pub struct SideSkeleton {
+pub(crate) struct SideSkeleton {
     /// Base, the 7 joints, flange: world frame (m).
     pub arm_points: Vec<[f32; 3]>,
     pub world_from_flange: Isometry3<f64>,
@@ -20,7 +20,7 @@ fn point(p: &nalgebra::Vector3<f64>) -> [f32; 3] {
 }
 
 /// The skeleton of both sides at `q`, indexed by [`Side::index`].
-pub fn skeletons(retarget: &Retargeter, q: &JointVector) -> [SideSkeleton; 2] {
+pub(crate) fn skeletons(retarget: &Retargeter, q: &JointVector) -> [SideSkeleton; 2] {
     Side::BOTH.map(|side| {
         let arm_q: [f64; ARM_DOF] = crate::control::teleop::block_array(q, Block::arm(side));
         let hand_q: [f64; HAND_DOF] = crate::control::teleop::block_array(q, Block::hand(side));

@@ -41,7 +41,7 @@ impl FromStr for RerunTarget {
 }
 
 /// The default viewer address of the Rerun SDK (`rerun --serve` / a spawned viewer).
-pub const DEFAULT_CONNECT_URL: &str = "rerun+http://127.0.0.1:9876/proxy";
+pub(crate) const DEFAULT_CONNECT_URL: &str = "rerun+http://127.0.0.1:9876/proxy";
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]

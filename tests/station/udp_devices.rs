@@ -163,3 +163,77 @@ fn one_euro_smooths_tracker_jitter_end_to_end() {
     }
     assert!(max_out < 0.0005, "jitter of 2 mm filtered to {max_out} m");
 }
+
+fn left_only() -> Vec<TrackerRoleConfig> {
+    vec![TrackerRoleConfig {
+        serial: "LHR-LEFT".into(),
+        role: TrackerRole::LeftWrist,
+        mounting_offset: MountPose::default(),
+        required: true,
+    }]
+}
+
+#[test]
+fn a_forged_future_time_and_a_restarted_bridge_clock_do_not_lock_a_tracker_out() {
+    let mut t = udp_trackers("127.0.0.1:0", &left_only(), OneEuroConfig::default(), clock()).unwrap();
+    let (to, tx) = (t.local_addr.unwrap(), UdpSocket::bind("127.0.0.1:0").unwrap());
+    let id = [0.0, 0.0, 0.0, 1.0];
+    let stats = t.roles[0].2.clone();
+    let send = |d: Vec<u8>| {
+        tx.send_to(&d, to).unwrap();
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    for k in 0..5u64 {
+        send(pose("LHR-LEFT", 10_000 + k * 10_000, [0.1, 0.2, 0.3], id, true));
+    }
+    // A stranger's datagram from the far future: every genuine time is now "older".
+    send(pose("LHR-LEFT", u64::MAX / 2, [0.1, 0.2, 0.3], id, true));
+    let genuine = 8;
+    for k in 0..genuine {
+        send(pose("LHR-LEFT", 60_000 + k * 10_000, [0.4, 0.5, 0.6], id, true));
+    }
+    let s = wait_for(&stats, "the genuine stream back", |s| s.restarts >= 1 && s.samples >= 7);
+    assert_eq!(s.restarts, 1, "{s:?}");
+    assert_eq!(s.stale_dropped, genuine - 1, "{s:?}");
+    // After the run the stream is followed again, sample by sample.
+    send(pose("LHR-LEFT", 60_000 + genuine * 10_000, [0.4, 0.5, 0.6], id, true));
+    let s = wait_for(&stats, "the next sample", |s| s.samples >= 8);
+    assert_eq!((s.samples, s.restarts), (8, 1), "{s:?}");
+    let p = t.latest(Side::Left, 0).unwrap().value;
+    assert!(p.valid && p.position_m.iter().all(|v| v.is_finite()), "{p:?}");
+    assert!((p.position_m - nalgebra::Vector3::new(0.4, 0.5, 0.6)).norm() < 0.2, "{p:?}");
+}
+
+#[test]
+fn a_huge_finite_tracker_position_is_refused_and_the_filter_stays_finite() {
+    let mut t = udp_trackers("127.0.0.1:0", &left_only(), OneEuroConfig::default(), clock()).unwrap();
+    let (to, tx) = (t.local_addr.unwrap(), UdpSocket::bind("127.0.0.1:0").unwrap());
+    let id = [0.0, 0.0, 0.0, 1.0];
+    for (k, xyz) in [[0.1, 0.2, 0.3], [1e300, 0.0, 0.0], [0.1, -1e200, 0.3], [0.1, 0.2, 0.3]].into_iter().enumerate() {
+        tx.send_to(&pose("LHR-LEFT", 1_000 + k as u64 * 10_000, xyz, id, true), to).unwrap();
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let sock = wait_for(&t.socket.stats.clone(), "two refusals", |s| s.malformed >= 2);
+    assert!(sock.last_error.as_deref().is_some_and(|e| e.contains("outside the tracking range")), "{sock:?}");
+    let s = wait_for(&t.roles[0].2.clone(), "the good samples", |s| s.samples >= 2);
+    assert_eq!(s.samples, 2, "{s:?}");
+    let p = t.latest(Side::Left, 0).unwrap().value;
+    assert!(p.position_m.iter().all(|v| v.is_finite()), "{p:?}");
+    assert!((p.position_m - nalgebra::Vector3::new(0.1, 0.2, 0.3)).norm() < 1e-6, "{p:?}");
+}
+
+#[test]
+fn a_udp_glove_follows_a_restarted_sequence_instead_of_dropping_it() {
+    let mut gloves = udp_gloves("127.0.0.1:0", clock()).unwrap();
+    let (to, tx) = (gloves.local_addr.unwrap(), UdpSocket::bind("127.0.0.1:0").unwrap());
+    let stats = gloves.drivers[0].1.stats.clone();
+    let mut frames: Vec<u32> = (500..505).collect();
+    frames.extend(0..8); // the glove rebooted: its sequence starts at 0 again
+    for seq in frames {
+        tx.send_to(&glove(Side::Left, seq), to).unwrap();
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let s = wait_for(&stats, "the restarted stream", |s| s.restarts >= 1);
+    assert_eq!((s.samples, s.restarts, s.stale_dropped), (6, 1, 7), "{s:?}");
+    assert_eq!(gloves.latest(Side::Left, 0).unwrap().value.angles_rad[0], 7.0);
+}

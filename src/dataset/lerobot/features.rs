@@ -20,7 +20,7 @@ pub enum ImageStorage {
 
 /// One camera's frame size.
 #[derive(Clone, Debug, PartialEq)]
-pub struct CameraShape {
+pub(crate) struct CameraShape {
     pub name: String,
     pub width: u32,
     pub height: u32,
@@ -31,7 +31,7 @@ fn scalar(dtype: &str) -> Value {
 }
 
 /// The features object for the given cameras, storage and latent horizon (`--latent`).
-pub fn features_json(cameras: &[CameraShape], storage: ImageStorage, fps: u32, latent: Option<usize>) -> Value {
+pub(crate) fn features_json(cameras: &[CameraShape], storage: ImageStorage, fps: u32, latent: Option<usize>) -> Value {
     let joints = joint_names();
     let mut f = serde_json::Map::new();
     f.insert("observation.state".into(), json!({"dtype": "float32", "shape": [JOINT_DIM], "names": joints}));

@@ -33,9 +33,9 @@ mod source;
 use source::{SourceEpisode, jpeg_size, read_episode};
 
 /// The LeRobot dataset format written.
-pub const CODEBASE_VERSION: &str = "v3.0";
+pub(crate) const CODEBASE_VERSION: &str = "v3.0";
 /// `robot_type` in info.json.
-pub const ROBOT_TYPE: &str = "dexloop_bimanual_dexterous";
+pub(crate) const ROBOT_TYPE: &str = "dexloop_bimanual_dexterous";
 const CHUNK_FILE: &str = "chunk-000/file-000";
 /// Image frames sampled per episode and camera for the image stats, and the pixel stride in them.
 const IMAGE_STATS_FRAMES: usize = 50;
@@ -80,7 +80,7 @@ fn exported(entry: &EpisodeEntry, round: u32) -> bool {
 }
 
 /// Videos where ffmpeg is installed, unless images are asked for; images otherwise.
-pub fn storage_for(images_asked: bool) -> ImageStorage {
+pub(crate) fn storage_for(images_asked: bool) -> ImageStorage {
     if images_asked || !ffmpeg_available() { ImageStorage::Images } else { ImageStorage::Video }
 }
 

@@ -8,14 +8,14 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 /// What the export needs of one episode file.
-pub struct SourceEpisode {
+pub(crate) struct SourceEpisode {
     pub frames: Vec<RecordedFrame>,
     /// By camera name (`/camera/<name>`).
     pub cameras: BTreeMap<String, CameraTrack>,
 }
 
 /// Read the frames and camera images of an episode file.
-pub fn read_episode(path: &Path) -> anyhow::Result<SourceEpisode> {
+pub(crate) fn read_episode(path: &Path) -> anyhow::Result<SourceEpisode> {
     let frames = read_frames(path)?;
     if frames.is_empty() {
         anyhow::bail!("{}: the episode has no control frames", path.display());
@@ -25,7 +25,7 @@ pub fn read_episode(path: &Path) -> anyhow::Result<SourceEpisode> {
 }
 
 /// Width and height from a baseline or progressive JPEG's frame header.
-pub fn jpeg_size(jpeg: &[u8]) -> Option<(u32, u32)> {
+pub(crate) fn jpeg_size(jpeg: &[u8]) -> Option<(u32, u32)> {
     let mut i = 2;
     while i + 9 < jpeg.len() {
         if jpeg[i] != 0xFF {

@@ -9,7 +9,7 @@ const QUANTILES: [(&str, f64); 5] = [("q01", 0.01), ("q10", 0.10), ("q50", 0.50)
 
 /// Every value seen of one feature, per dimension (exact quantiles need them all).
 #[derive(Clone, Debug, Default)]
-pub struct FeatureStats {
+pub(crate) struct FeatureStats {
     dims: Vec<Vec<f64>>,
     /// Image features report per channel as `[C][1][1]`.
     per_channel: bool,
@@ -44,7 +44,7 @@ impl FeatureStats {
     }
 
     /// The stats object LeRobot's `load_stats` reads; `None` before any sample.
-    pub fn to_json(&self) -> Option<Value> {
+    pub(crate) fn to_json(&self) -> Option<Value> {
         if self.count() == 0 {
             return None;
         }
@@ -79,7 +79,7 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 }
 
 /// All features' stats, by feature key.
-pub fn stats_json(stats: &BTreeMap<String, FeatureStats>) -> Value {
+pub(crate) fn stats_json(stats: &BTreeMap<String, FeatureStats>) -> Value {
     Value::Object(stats.iter().filter_map(|(k, s)| s.to_json().map(|v| (k.clone(), v))).collect())
 }
 

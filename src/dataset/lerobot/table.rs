@@ -17,7 +17,7 @@ use std::sync::Arc;
 
 /// Named columns in order, built up one at a time.
 #[derive(Default)]
-pub struct Columns {
+pub(crate) struct Columns {
     fields: Vec<Field>,
     arrays: Vec<ArrayRef>,
 }
@@ -49,7 +49,7 @@ impl Columns {
     }
 
     /// Rows of `dim` float32 values, given row-major in `flat`.
-    pub fn f32_vectors(&mut self, name: &str, dim: usize, flat: Vec<f32>) -> anyhow::Result<()> {
+    pub(crate) fn f32_vectors(&mut self, name: &str, dim: usize, flat: Vec<f32>) -> anyhow::Result<()> {
         let item = Arc::new(Field::new("item", DataType::Float32, true));
         let size = i32::try_from(dim)?;
         let array = FixedSizeListArray::try_new(item, size, Arc::new(Float32Array::from(flat)), None)?;
@@ -58,7 +58,7 @@ impl Columns {
     }
 
     /// One list of strings per row.
-    pub fn string_lists(&mut self, name: &str, rows: Vec<Vec<String>>) -> anyhow::Result<()> {
+    pub(crate) fn string_lists(&mut self, name: &str, rows: Vec<Vec<String>>) -> anyhow::Result<()> {
         let item = Arc::new(Field::new("item", DataType::Utf8, true));
         let offsets = OffsetBuffer::from_lengths(rows.iter().map(Vec::len));
         let values = StringArray::from(rows.into_iter().flatten().collect::<Vec<_>>());
@@ -95,7 +95,7 @@ impl Columns {
 
 /// The `pandas` schema metadata that makes `pd.read_parquet` restore `index` as the frame's
 /// index (LeRobot looks tasks up by their string index).
-pub fn pandas_index_metadata(index: &str, columns: &[(&str, &str)]) -> HashMap<String, String> {
+pub(crate) fn pandas_index_metadata(index: &str, columns: &[(&str, &str)]) -> HashMap<String, String> {
     let column = |name: &str, pandas_type: &str| {
         let numpy_type = if pandas_type == "unicode" { "object" } else { pandas_type };
         serde_json::json!({"name": name, "field_name": name, "pandas_type": pandas_type, "numpy_type": numpy_type, "metadata": null})

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
 
 /// The codec name written to `info.json` (`video.codec`).
-pub const VIDEO_CODEC: &str = "h264";
-pub const PIX_FMT: &str = "yuv420p";
+pub(crate) const VIDEO_CODEC: &str = "h264";
+pub(crate) const PIX_FMT: &str = "yuv420p";
 
 /// Whether an `ffmpeg` with libx264 can be run.
 pub fn ffmpeg_available() -> bool {
@@ -22,7 +22,7 @@ pub fn ffmpeg_available() -> bool {
 }
 
 /// One mp4 being written by an ffmpeg child process.
-pub struct VideoEncoder {
+pub(crate) struct VideoEncoder {
     path: PathBuf,
     child: Child,
     stdin: Option<ChildStdin>,
@@ -48,7 +48,7 @@ impl VideoEncoder {
     }
 
     /// Append one frame (a complete JPEG image).
-    pub fn push_jpeg(&mut self, jpeg: &[u8]) -> anyhow::Result<()> {
+    pub(crate) fn push_jpeg(&mut self, jpeg: &[u8]) -> anyhow::Result<()> {
         let Some(stdin) = self.stdin.as_mut() else {
             anyhow::bail!("{}: encoder already finished", self.path.display());
         };

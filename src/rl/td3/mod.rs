@@ -8,13 +8,15 @@ mod step;
 pub use step::{Batch, LearnerDims, StepLosses, Td3, UpdateError};
 
 /// Eq. critic-target: `y = r + (1 - d) gamma^C min(Q1', Q2')`.
-pub fn critic_target(reward: f32, done: bool, chunk_discount: f32, q1_next: f32, q2_next: f32) -> f32 {
+#[cfg(test)]
+pub(crate) fn critic_target(reward: f32, done: bool, chunk_discount: f32, q1_next: f32, q2_next: f32) -> f32 {
     let bootstrap = if done { 0.0 } else { chunk_discount * q1_next.min(q2_next) };
     reward + bootstrap
 }
 
 /// Polyak averaging of a target copy: `target <- (1 - tau) target + tau online`.
-pub fn polyak(target: &mut [f32], online: &[f32], tau: f32) {
+#[cfg(test)]
+pub(crate) fn polyak(target: &mut [f32], online: &[f32], tau: f32) {
     for (t, o) in target.iter_mut().zip(online) {
         *t = (1.0 - tau) * *t + tau * o;
     }
@@ -22,7 +24,7 @@ pub fn polyak(target: &mut [f32], online: &[f32], tau: f32) {
 
 /// Rewards of one labelled episode of `chunks` transitions: `failure_reward` on the last chunk
 /// of a failure, 0 everywhere else.
-pub fn episode_rewards(chunks: usize, success: bool, failure_reward: f32) -> Vec<f32> {
+pub(crate) fn episode_rewards(chunks: usize, success: bool, failure_reward: f32) -> Vec<f32> {
     let mut r = vec![0.0; chunks];
     if !success && let Some(last) = r.last_mut() {
         *last = failure_reward;
@@ -36,13 +38,13 @@ pub fn episode_rewards(chunks: usize, success: bool, failure_reward: f32) -> Vec
 /// and the actor chases that extrapolation; bounded, the value's gradient fades where the data
 /// says success.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ValueRange {
+pub(crate) struct ValueRange {
     pub low: f64,
     pub high: f64,
 }
 
 impl ValueRange {
-    pub fn of_rewards(failure_reward: f64) -> Self {
+    pub(crate) fn of_rewards(failure_reward: f64) -> Self {
         ValueRange { low: failure_reward.min(0.0), high: failure_reward.max(0.0) }
     }
 

@@ -131,7 +131,7 @@ impl Td3 {
     }
 
     /// The range the critics' values are mapped into (serving copies map theirs the same way).
-    pub fn value_range(&self) -> ValueRange {
+    pub(crate) fn value_range(&self) -> ValueRange {
         self.value_range
     }
 
@@ -286,7 +286,13 @@ impl Td3 {
 
     /// The actor's pre-tanh output for one observation (the slow burn path; serving uses the
     /// plain-Rust snapshot).
-    pub fn actor_output(&self, token: &[f32], state: &[f32], reference: &[f32]) -> Result<Vec<f32>, UpdateError> {
+    #[cfg(test)]
+    pub(crate) fn actor_output(
+        &self,
+        token: &[f32],
+        state: &[f32],
+        reference: &[f32],
+    ) -> Result<Vec<f32>, UpdateError> {
         let (h, w) = (self.space.horizon, self.space.width());
         let actor = self.actor()?;
         let dev = &self.device;

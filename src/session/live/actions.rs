@@ -58,7 +58,7 @@ pub enum OperatorAction {
 
 impl OperatorAction {
     /// Whether the action throws recorded data away, so the console asks first.
-    pub fn loses_data(&self) -> bool {
+    pub(crate) fn loses_data(&self) -> bool {
         matches!(self, OperatorAction::Discard | OperatorAction::Rerecord)
     }
 }

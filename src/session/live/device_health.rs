@@ -11,8 +11,6 @@ use crate::session::observer::TickReport;
 use crate::session::rig::DeviceStatus;
 use std::collections::BTreeMap;
 
-pub use crate::devices::DeviceHealth as DeviceState;
-
 /// A camera frame older than this many frame periods is stale.
 const CAMERA_STALE_PERIODS: f64 = 3.0;
 

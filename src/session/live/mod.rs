@@ -16,7 +16,7 @@ mod snapshot;
 
 pub use actions::{EpisodeSettings, OperatorAction, commands_for};
 pub use calibration_run::{CalibrationRun, CalibrationStatus};
-pub use device_health::{DeviceRow, DeviceState};
+pub(crate) use device_health::DeviceRow;
 pub use snapshot::{EpisodeRow, LiveSnapshot, OpenEpisode, RecordingStatus, Thumbnail};
 
 use super::control_loop::{ControlLoop, LoopCommand};
@@ -257,12 +257,12 @@ impl LiveSession {
     }
 
     /// When the loop started (session clock, ns).
-    pub fn start_ns(&self) -> u64 {
+    pub(crate) fn start_ns(&self) -> u64 {
         self.start_ns
     }
 
     /// True when the caller steps the loop (virtual clock).
-    pub fn is_stepped(&self) -> bool {
+    pub(crate) fn is_stepped(&self) -> bool {
         matches!(self.driver, Driver::Stepped(_))
     }
 
@@ -274,21 +274,21 @@ impl LiveSession {
         &self.settings
     }
 
-    pub fn settings_mut(&mut self) -> &mut EpisodeSettings {
+    pub(crate) fn settings_mut(&mut self) -> &mut EpisodeSettings {
         &mut self.settings
     }
 
     /// The hand kinematics of the rig, for drawing skeletons.
-    pub fn hand_model(&self) -> &HandModel {
+    pub(crate) fn hand_model(&self) -> &HandModel {
         &self.hand_model
     }
 
     /// The rig's robot is simulated (the console then offers the simulated operator's buttons).
-    pub fn is_simulated(&self) -> bool {
+    pub(crate) fn is_simulated(&self) -> bool {
         self.simulated
     }
 
-    pub fn rig_name(&self) -> &str {
+    pub(crate) fn rig_name(&self) -> &str {
         &self.rig_name
     }
 

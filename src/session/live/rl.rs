@@ -90,12 +90,12 @@ impl LiveRl {
     }
 
     /// The episode was discarded: its chunks are not training data, and no alarm.
-    pub fn discard_episode(&mut self) {
+    pub(crate) fn discard_episode(&mut self) {
         let _ = self.stack.source.with(|s| s.serving().finish_episode(None));
     }
 
     /// The operator's J: actor and critics train together from now on.
-    pub fn start_joint(&mut self) -> anyhow::Result<()> {
+    pub(crate) fn start_joint(&mut self) -> anyhow::Result<()> {
         self.stack.learner.start_joint().map_err(|e| anyhow::anyhow!("starting joint training: {e}"))?;
         self.stack.source.with(|s| s.serving().set_phase(Phase::Joint));
         Ok(())
