@@ -78,6 +78,10 @@ pub struct SafetyConfig {
     pub max_step_rad: f64,
     /// `max_step_rad` above the method's rate limit is refused unless this names the override.
     pub allow_max_step_above_rate_limit: bool,
+    /// Largest distance of any joint command from the measured joint (rad): the command is pulled
+    /// back toward where the robot is, so a command anchored on a stale or wrong state cannot run
+    /// away from the robot.
+    pub max_tracking_error_rad: f64,
 }
 
 /// The method's per-frame rate limit (rad): the default step bound and the largest one accepted
@@ -86,7 +90,11 @@ pub(crate) const RATE_LIMIT_RAD: f64 = std::f64::consts::PI / 18.0;
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        SafetyConfig { max_step_rad: RATE_LIMIT_RAD, allow_max_step_above_rate_limit: false }
+        SafetyConfig {
+            max_step_rad: RATE_LIMIT_RAD,
+            allow_max_step_above_rate_limit: false,
+            max_tracking_error_rad: 0.5,
+        }
     }
 }
 
@@ -516,6 +524,12 @@ impl Validate for SessionConfig {
             file,
             "safety.max_step_rad",
             "must be <= 0.1745 (pi/18, the method's rate limit); set safety.allow_max_step_above_rate_limit = true to go above",
+        )?;
+        ensure(
+            positive(s.max_tracking_error_rad) && s.max_tracking_error_rad >= s.max_step_rad,
+            file,
+            "safety.max_tracking_error_rad",
+            "must be finite and >= safety.max_step_rad",
         )?;
         ensure(positive(self.policy.chunk_timeout_s), file, "policy.chunk_timeout_s", "must be > 0")?;
         let d = &self.dagger;

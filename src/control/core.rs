@@ -95,12 +95,16 @@ pub struct ControlCore {
     rollback: Option<RollbackRun>,
     /// The point the last rollback reached, until a takeover uses it.
     rollback_point_ns: Option<u64>,
+    /// Control resumes (e-stop released, robot state back): seed the safety stage from the
+    /// measured state at the next fresh one, not from the command held meanwhile.
+    reseed: bool,
     tick: u64,
 }
 
 impl ControlCore {
     pub fn new(config: SessionConfig, retarget: Retargeter) -> Self {
-        let safety = SafetyStage::new(retarget.joint_limits(), config.safety.max_step_rad);
+        let safety =
+            SafetyStage::new(retarget.joint_limits(), config.safety.max_step_rad, config.safety.max_tracking_error_rad);
         ControlCore {
             chunks: ChunkExecutor::new(config.chunk, config.policy),
             buffer: RollbackBuffer::new(secs_to_ns(config.dagger.rollback_window_s)),
@@ -112,6 +116,7 @@ impl ControlCore {
             alarms: Alarms::default(),
             rollback: None,
             rollback_point_ns: None,
+            reseed: false,
             tick: 0,
         }
     }
@@ -150,11 +155,16 @@ impl ControlCore {
         self.tick += 1;
 
         let robot = self.fresh_robot_state(inputs, now_ns, &mut events);
-        if self.safety.last().is_none() {
-            match &robot {
-                Some(state) => self.safety.reset_to(&state.value.q),
-                None => return StepOutput { command: None, frame: None, events, policy_request: None },
+        match &robot {
+            Some(state) if self.reseed || self.safety.last().is_none() => {
+                self.safety.reset_to(&state.value.q);
+                self.reseed = false;
             }
+            Some(_) => {}
+            None if self.safety.last().is_none() => {
+                return StepOutput { command: None, frame: None, events, policy_request: None };
+            }
+            None => self.reseed = true,
         }
         let held = self.safety.last().copied().unwrap_or_default();
 
@@ -222,8 +232,12 @@ impl ControlCore {
             self.set_mode(Mode::Teleop, "takeover blend complete", now_ns, &mut events);
         }
 
-        let (executed, safety) =
-            if self.mode == Mode::EStop { (held, SafetyReport::default()) } else { self.safety.apply(&requested) };
+        let measured = robot.as_ref().map(|s| &s.value.q);
+        let (executed, safety) = if self.mode == Mode::EStop {
+            (held, SafetyReport::default())
+        } else {
+            self.safety.apply(&requested, measured)
+        };
         if safety.rejected_non_finite {
             self.alarms.raise(AlarmSource::Safety, "non-finite command rejected; holding", now_ns, &mut events);
         }
@@ -317,6 +331,8 @@ impl ControlCore {
         match request {
             ControlRequest::EStop => self.set_mode(Mode::EStop, "operator e-stop", now_ns, events),
             ControlRequest::ReleaseEStop if self.mode == Mode::EStop => {
+                // The robot may have been moved while stopped: hold where it is now.
+                self.reseed = true;
                 self.set_mode(Mode::Hold, "e-stop released", now_ns, events)
             }
             ControlRequest::ReleaseEStop => Self::refuse(request, "e-stop is not engaged", now_ns, events),

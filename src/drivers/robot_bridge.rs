@@ -175,10 +175,18 @@ impl CommandMsg {
     }
 }
 
+/// The longest fault text a state message carries (bytes); longer text is cut.
+pub(crate) const MAX_FAULT_LEN: usize = 1024;
+
 impl StateMsg {
     pub fn encode(&self) -> Vec<u8> {
-        let fault = self.fault.as_deref().unwrap_or("").as_bytes();
-        let fault = &fault[..fault.len().min(1024)];
+        let fault = self.fault.as_deref().unwrap_or("");
+        // Cut at a character boundary: half a UTF-8 character would make the message undecodable.
+        let mut end = fault.len().min(MAX_FAULT_LEN);
+        while !fault.is_char_boundary(end) {
+            end -= 1;
+        }
+        let fault = &fault.as_bytes()[..end];
         let mut out = Vec::with_capacity(STATE_FIXED_LEN + fault.len() + 4);
         out.extend_from_slice(&STATE_MAGIC);
         let flags = (if self.estop { FLAG_ESTOP } else { 0 }) | (if self.holding { FLAG_HOLDING } else { 0 });
@@ -375,5 +383,28 @@ fn client_loop(
             }
             stats.update(|s| s.connected = false);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_long_fault_text_is_cut_at_a_character_boundary_and_still_decodes() {
+        // 1023 ASCII bytes then a two-byte character: a byte cut at 1024 would split it.
+        let text = format!("{}é and more", "x".repeat(MAX_FAULT_LEN - 1));
+        let msg = StateMsg {
+            estop: false,
+            holding: true,
+            sequence: 7,
+            command_seq: 3,
+            state_time_ns: 42,
+            q: JointVector::zeros(),
+            fault: Some(text),
+        };
+        let back = StateMsg::decode(&msg.encode()).unwrap();
+        assert_eq!(back.fault.as_deref(), Some("x".repeat(MAX_FAULT_LEN - 1).as_str()));
+        assert_eq!((back.sequence, back.holding), (7, true));
     }
 }

@@ -154,7 +154,13 @@ pub enum NdArrayError {
     Decode(String),
     #[error("{0} trailing bytes after the msgpack value")]
     TrailingBytes(usize),
+    #[error("msgpack message holds more than {MAX_ELEMENTS} values (an observation or result has a few dozen)")]
+    TooManyElements,
 }
+
+/// The most msgpack values one message may hold. Decoding makes one tree node per value, so
+/// without a bound a 16 MiB message of one-byte nils would take about a gigabyte.
+pub const MAX_ELEMENTS: u64 = 1 << 20;
 
 /// An owned n-dimensional array in numpy's C order.
 #[derive(Clone, Debug, PartialEq)]
@@ -479,12 +485,68 @@ impl MsgpackWriter {
 /// Decode one msgpack value that must fill `bytes` exactly (trailing bytes are an error, as in
 /// msgpack-python's `unpackb`).
 pub(crate) fn unpack(bytes: &[u8]) -> Result<ValueRef<'_>, NdArrayError> {
+    check_element_count(bytes)?;
     let mut rest = bytes;
     let value = rmpv::decode::read_value_ref(&mut rest).map_err(|e| NdArrayError::Decode(e.to_string()))?;
     if !rest.is_empty() {
         return Err(NdArrayError::TrailingBytes(rest.len()));
     }
     Ok(value)
+}
+
+/// Walk the message's markers without building anything, and refuse it when it holds more than
+/// [`MAX_ELEMENTS`] values. Malformed input is left to the decoder, which names the problem.
+fn check_element_count(bytes: &[u8]) -> Result<(), NdArrayError> {
+    let (mut at, mut pending, mut seen) = (0usize, 1u64, 0u64);
+    let len_at = |at: usize, n: usize| -> Option<u64> {
+        let b = bytes.get(at..at + n)?;
+        Some(b.iter().fold(0u64, |v, &x| (v << 8) | u64::from(x)))
+    };
+    while pending > 0 && at < bytes.len() {
+        pending -= 1;
+        seen += 1;
+        if seen > MAX_ELEMENTS {
+            return Err(NdArrayError::TooManyElements);
+        }
+        let m = bytes[at];
+        at += 1;
+        // (bytes to skip, values contained) for each marker
+        let (skip, children): (u64, u64) = match m {
+            0x00..=0x7f | 0xe0..=0xff | 0xc0 | 0xc2 | 0xc3 => (0, 0),
+            0x80..=0x8f => (0, 2 * u64::from(m & 0x0f)),
+            0x90..=0x9f => (0, u64::from(m & 0x0f)),
+            0xa0..=0xbf => (u64::from(m & 0x1f), 0),
+            0xcc | 0xd0 => (1, 0),
+            0xcd | 0xd1 => (2, 0),
+            0xca | 0xce | 0xd2 => (4, 0),
+            0xcb | 0xcf | 0xd3 => (8, 0),
+            0xd4 => (2, 0),
+            0xd5 => (3, 0),
+            0xd6 => (5, 0),
+            0xd7 => (9, 0),
+            0xd8 => (17, 0),
+            0xc4 | 0xd9 | 0xc5 | 0xda | 0xc6 | 0xdb | 0xc7 | 0xc8 | 0xc9 => {
+                let n = match m {
+                    0xc4 | 0xd9 | 0xc7 => 1,
+                    0xc5 | 0xda | 0xc8 => 2,
+                    _ => 4,
+                };
+                let Some(len) = len_at(at, n) else { return Ok(()) };
+                at += n;
+                (len + u64::from(matches!(m, 0xc7..=0xc9)), 0)
+            }
+            0xdc | 0xdd | 0xde | 0xdf => {
+                let n = if matches!(m, 0xdc | 0xde) { 2 } else { 4 };
+                let Some(len) = len_at(at, n) else { return Ok(()) };
+                at += n;
+                (0, if m >= 0xde { 2 * len } else { len })
+            }
+            _ => return Ok(()), // 0xc1, never used: the decoder reports it
+        };
+        at = at.saturating_add(usize::try_from(skip).unwrap_or(usize::MAX));
+        pending = pending.saturating_add(children);
+    }
+    Ok(())
 }
 
 /// The value under bin key `key` of a msgpack map's entries.
@@ -710,6 +772,35 @@ mod tests {
         w.bool(true);
         let bytes = w.into_bytes();
         assert!(decode_ndarray(&unpack(&bytes).unwrap()).unwrap().is_none());
+    }
+
+    #[test]
+    fn an_element_bomb_is_refused_before_it_is_built() {
+        // An array32 of 4 Mi nils: 4 MiB on the wire, about 200 MiB as a value tree.
+        let n: u32 = 4 << 20;
+        let mut bomb = vec![0xdd];
+        bomb.extend_from_slice(&n.to_be_bytes());
+        bomb.resize(bomb.len() + n as usize, 0xc0);
+        assert!(matches!(unpack(&bomb), Err(NdArrayError::TooManyElements)));
+        // Nested maps count their keys and values too.
+        let mut maps = vec![0xdf];
+        maps.extend_from_slice(&(1u32 << 20).to_be_bytes());
+        maps.resize(maps.len() + (2 << 20), 0xc0);
+        assert!(matches!(unpack(&maps), Err(NdArrayError::TooManyElements)));
+        // Just under the bound decodes.
+        let ok: u32 = (MAX_ELEMENTS - 1) as u32;
+        let mut fine = vec![0xdd];
+        fine.extend_from_slice(&ok.to_be_bytes());
+        fine.resize(fine.len() + ok as usize, 0xc0);
+        assert!(unpack(&fine).is_ok());
+    }
+
+    #[test]
+    fn a_deeply_nested_message_is_an_error_not_a_stack_overflow() {
+        let mut deep = vec![0x91; 200_000]; // [[[[...]]]]
+        deep.push(0xc0);
+        let err = unpack(&deep).unwrap_err().to_string();
+        assert!(err.contains("msgpack decode failed"), "{err}");
     }
 
     #[test]

@@ -212,6 +212,7 @@ fn encode_frame(f: &Frame, out: &mut Encoded) -> Result<(), String> {
             rejected_non_finite: f.safety.rejected_non_finite,
             clamped_joints: u32::try_from(f.safety.clamped_joints).unwrap_or(u32::MAX),
             rate_limited_joints: u32::try_from(f.safety.rate_limited_joints).unwrap_or(u32::MAX),
+            tracking_limited_joints: u32::try_from(f.safety.tracking_limited_joints).unwrap_or(u32::MAX),
         },
     };
     push(out, TOPIC_COMMAND.to_string(), SchemaKind::JointCommand, f.time_ns, &command)?;

@@ -39,6 +39,7 @@ pub fn synthetic_frame(tick: u64, time_ns: u64) -> Frame {
             rejected_non_finite: false,
             clamped_joints: (tick % 3) as usize,
             rate_limited_joints: 0,
+            tracking_limited_joints: 0,
         },
         policy_frame: policy.then_some((tick / 25, (tick % 25) as usize)),
         alignment: crate::control::alignment::align(&op, &cmd, !policy, 0.15),

@@ -99,6 +99,9 @@ pub(crate) struct SafetyMsg {
     pub rejected_non_finite: bool,
     pub clamped_joints: u32,
     pub rate_limited_joints: u32,
+    /// Absent in recordings made before the tracking bound existed.
+    #[serde(default)]
+    pub tracking_limited_joints: u32,
 }
 
 /// `/robot/command`: `dexloop.JointCommand`.

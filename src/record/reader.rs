@@ -273,6 +273,7 @@ pub fn read_frames(path: &Path) -> Result<Vec<RecordedFrame>, RecordError> {
                 rejected_non_finite: command.safety.rejected_non_finite,
                 clamped_joints: command.safety.clamped_joints as usize,
                 rate_limited_joints: command.safety.rate_limited_joints as usize,
+                tracking_limited_joints: command.safety.tracking_limited_joints as usize,
             },
             policy_frame: mode.policy_frame.map(|p| (p.request_id, p.frame_index as usize)),
             alignment: mode.alignment,

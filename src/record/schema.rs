@@ -124,6 +124,7 @@ impl SchemaKind {
                             "rejected_non_finite": {"type": "boolean"},
                             "clamped_joints": {"type": "integer", "minimum": 0},
                             "rate_limited_joints": {"type": "integer", "minimum": 0},
+                            "tracking_limited_joints": {"type": "integer", "minimum": 0, "description": "Joints pulled back to within safety.max_tracking_error_rad of the measured state"},
                         },
                     },
                 }),

@@ -19,6 +19,7 @@ use crate::sim::scripted_policy::ScriptedFault;
 use crossbeam_channel::Receiver;
 use std::collections::VecDeque;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// A fault a scenario injects into the simulated rig.
@@ -75,6 +76,8 @@ pub(crate) struct ControlLoop {
     clock: Arc<dyn Clock>,
     schedule: VecDeque<(u64, LoopCommand)>,
     inbox: Option<Receiver<LoopCommand>>,
+    /// Set by anyone, taken every tick: an e-stop that no full inbox can refuse.
+    estop_line: Option<Arc<AtomicBool>>,
     observers: Vec<Box<dyn TickObserver>>,
     period_ns: u64,
     start_ns: u64,
@@ -101,6 +104,7 @@ impl ControlLoop {
             clock,
             schedule: VecDeque::new(),
             inbox: None,
+            estop_line: None,
             observers: Vec::new(),
             period_ns,
             start_ns,
@@ -127,6 +131,12 @@ impl ControlLoop {
 
     pub(crate) fn with_prompt(mut self, prompt: &str) -> Self {
         self.prompt = prompt.to_string();
+        self
+    }
+
+    /// An e-stop line beside the inbox: setting it e-stops the robot at the next tick.
+    pub(crate) fn with_estop_line(mut self, line: Arc<AtomicBool>) -> Self {
+        self.estop_line = Some(line);
         self
     }
 
@@ -216,6 +226,10 @@ impl ControlLoop {
     pub fn tick(&mut self) {
         let now_ns = self.clock.now_ns();
         let mut requests = Vec::new();
+        // First, so nothing queued in the same tick can act before it.
+        if self.estop_line.as_ref().is_some_and(|l| l.swap(false, Ordering::AcqRel)) {
+            requests.push(ControlRequest::EStop);
+        }
         while let Some((at, _)) = self.schedule.front() {
             if *at > now_ns {
                 break;

@@ -117,13 +117,95 @@ proptest! {
                 prop_assert!(cmd.is_finite(), "non-finite command at tick {}", k);
                 prop_assert!(limits.contains(&cmd), "command outside limits at tick {}", k);
                 if let Some(prev) = last {
+                    // A bigger step is only a re-seed: control resumed and the command starts at
+                    // the measured state (sanitised into the limits), where the robot is.
                     let step = cmd.max_abs_diff(&prev);
-                    prop_assert!(step <= max_step + 1e-9, "step {} > {} at tick {}", step, max_step, k);
+                    let reseeded = inputs.robot.as_ref().is_some_and(|r| cmd.max_abs_diff(&seeded(&r.value.q, &limits)) <= 1e-9);
+                    prop_assert!(step <= max_step + 1e-9 || reseeded, "step {} > {} at tick {}", step, max_step, k);
                 }
                 last = Some(cmd);
             }
         }
     }
+}
+
+/// The measured state as the safety stage seeds from it: non-finite joints at mid-range, clamped.
+fn seeded(q: &JointVector, limits: &dexloop::layout::JointLimits) -> JointVector {
+    let mut s = *q;
+    for i in 0..JOINT_DIM {
+        if !s[i].is_finite() {
+            s[i] = 0.5 * (limits.lower[i] + limits.upper[i]);
+        }
+    }
+    limits.clamp(&mut s);
+    s
+}
+
+#[test]
+fn after_an_estop_release_the_command_starts_where_the_robot_was_moved_to() {
+    let mut core = core();
+    let period = core.config().control.period_ns();
+    let state = |now: u64, q: JointVector| Stamped::new(now, RobotState { q, estop: false, fault: None });
+    let home = JointVector::zeros();
+    core.step(&ControlInputs { robot: Some(state(0, home)), ..Default::default() }, 0);
+    core.step(
+        &ControlInputs {
+            robot: Some(state(period, home)),
+            requests: vec![ControlRequest::EStop],
+            ..Default::default()
+        },
+        period,
+    );
+    // While stopped, someone pushes the arm 0.8 rad away on every arm joint.
+    let mut pushed = home;
+    for i in 0..7 {
+        pushed[i] = -0.8;
+        pushed[27 + i] = 0.6;
+    }
+    let pushed = seeded(&pushed, &core.retargeter().joint_limits());
+    for k in 2..10u64 {
+        core.step(&ControlInputs { robot: Some(state(k * period, pushed)), ..Default::default() }, k * period);
+    }
+    let release = ControlInputs {
+        robot: Some(state(10 * period, pushed)),
+        requests: vec![ControlRequest::ReleaseEStop],
+        ..Default::default()
+    };
+    core.step(&release, 10 * period);
+    let max_step = core.config().safety.max_step_rad;
+    for k in 11..20u64 {
+        let cmd = core
+            .step(&ControlInputs { robot: Some(state(k * period, pushed)), ..Default::default() }, k * period)
+            .command
+            .unwrap();
+        // Held where the robot is, not driven back to where the e-stop froze the command.
+        assert!(
+            cmd.max_abs_diff(&pushed) <= max_step + 1e-9,
+            "tick {k}: {} rad from the robot",
+            cmd.max_abs_diff(&pushed)
+        );
+    }
+}
+
+#[test]
+fn a_command_is_kept_near_the_measured_state() {
+    let mut core = core();
+    let period = core.config().control.period_ns();
+    let bound = core.config().safety.max_tracking_error_rad;
+    let state = |now: u64, q: JointVector| Stamped::new(now, RobotState { q, estop: false, fault: None });
+    let mut inputs = ControlInputs { robot: Some(state(0, JointVector::zeros())), ..Default::default() };
+    core.step(&inputs, 0);
+    // The robot is held back (a collision, a slipping joint): its left shoulder stays at 0.9 rad
+    // below the held command while the command holds. The command follows it to the bound.
+    let mut lagging = JointVector::zeros();
+    lagging[1] = -0.9;
+    let lagging = seeded(&lagging, &core.retargeter().joint_limits());
+    let mut cmd = JointVector::zeros();
+    for k in 1..30u64 {
+        inputs.robot = Some(state(k * period, lagging));
+        cmd = core.step(&inputs, k * period).command.unwrap();
+    }
+    assert!((cmd[1] - lagging[1]).abs() <= bound + 1e-9, "{} rad from the robot", (cmd[1] - lagging[1]).abs());
 }
 
 #[test]

@@ -15,6 +15,7 @@ mod determinism;
 mod devices_check;
 mod kill_recover;
 mod lerobot_export;
+mod live_estop;
 mod mcap_conformance;
 mod openpi_conformance;
 mod policy_competence;

@@ -89,6 +89,8 @@ enum Driver {
 /// A running interactive session.
 pub struct LiveSession {
     commands: Sender<LoopCommand>,
+    /// E-stop beside the inbox: never refused, taken by the loop at its next tick.
+    estop_line: Arc<std::sync::atomic::AtomicBool>,
     snapshot: LatestSlot<Arc<LiveSnapshot>>,
     driver: Driver,
     episodes: EpisodeLog,
@@ -164,7 +166,9 @@ impl LiveSession {
         );
         let clock = station.clock.clone();
         let simulated = station.sim.is_some();
-        let mut control_loop = station.control_loop.with_inbox(rx).with_episodes(episodes);
+        let estop_line = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let mut control_loop =
+            station.control_loop.with_inbox(rx).with_estop_line(estop_line.clone()).with_episodes(episodes);
         let start_ns = control_loop.start_ns();
         control_loop.add_observer(Box::new(observer));
         for extra in options.observers {
@@ -177,6 +181,7 @@ impl LiveSession {
         };
         let mut session = LiveSession {
             commands: tx,
+            estop_line,
             snapshot,
             driver,
             episodes: log,
@@ -232,13 +237,22 @@ impl LiveSession {
         self.live_rl.as_mut()
     }
 
-    /// Hand one command to the loop's inbox.
+    /// Hand one command to the loop's inbox. An e-stop takes its own line and is never refused.
     pub fn send(&self, command: LoopCommand) -> anyhow::Result<()> {
+        if command == LoopCommand::Control(crate::control::ControlRequest::EStop) {
+            self.estop();
+            return Ok(());
+        }
         match self.commands.try_send(command) {
             Ok(()) => Ok(()),
             Err(TrySendError::Full(c)) => anyhow::bail!("the control loop's inbox is full; {c:?} not sent"),
             Err(TrySendError::Disconnected(c)) => anyhow::bail!("the control loop has stopped; {c:?} not sent"),
         }
+    }
+
+    /// E-stop the robot at the loop's next tick, whatever the inbox holds.
+    pub fn estop(&self) {
+        self.estop_line.store(true, std::sync::atomic::Ordering::Release);
     }
 
     /// Virtual clock: run the loop for `seconds` of simulated time (at least one tick). Real clock:
