@@ -220,7 +220,9 @@ fn write_recovered(source: &Path, bytes: &[u8], tmp: &Path, file: std::fs::File)
     Ok(report)
 }
 
-/// Mark the episode `recovered` in the session index beside the file, if there is one.
+/// Mark the episode `recovered` in the session index beside the file, if there is one. A policy
+/// episode whose frames show the operator in control (a takeover the index never heard of, from
+/// a crash before it was written) becomes the correction it was.
 fn update_session_index(output: &Path, report: &RecoverReport) -> Result<bool, RecordError> {
     let Some(dir) = output.parent() else {
         return Ok(false);
@@ -229,9 +231,11 @@ fn update_session_index(output: &Path, report: &RecoverReport) -> Result<bool, R
     let Some(index) = SessionIndex::load(dir)? else {
         return Ok(false);
     };
-    if !index.episodes.iter().any(|e| e.file == name) {
+    let Some(kind) = index.episodes.iter().find(|e| e.file == name).map(|e| e.kind) else {
         return Ok(false);
-    }
+    };
+    let took_over = kind == super::EpisodeKind::Policy
+        && super::read_frames(output).is_ok_and(|frames| frames.iter().any(|f| f.intervention));
     update_index(
         dir,
         || index.clone(),
@@ -240,6 +244,9 @@ fn update_session_index(output: &Path, report: &RecoverReport) -> Result<bool, R
             if let Some(entry) = index.episodes.iter_mut().find(|e| e.file == name) {
                 entry.state = FileState::Recovered;
                 entry.frames = report.frames_kept;
+                if took_over {
+                    entry.kind = super::EpisodeKind::Correction;
+                }
                 updated = true;
             }
             Ok(updated)

@@ -113,6 +113,30 @@ impl Shared {
         }
     }
 
+    /// A DAgger takeover in the open episode: a policy episode becomes a correction now, in the
+    /// session index, so a crash before it closes cannot leave it a policy episode.
+    fn mark_takeover(&self) {
+        let open = self.book().open.as_ref().map(|(index, meta)| (*index, meta.kind));
+        let Some((index, EpisodeKind::Policy)) = open else { return };
+        match reclassify(self.recorder.session_dir(), index, EpisodeKind::Correction) {
+            Ok(_) => {
+                let mut book = self.book();
+                book.kinds.insert(index, EpisodeKind::Correction);
+                if let Some((_, meta)) = book.open.as_mut() {
+                    meta.kind = EpisodeKind::Correction;
+                }
+            }
+            Err(e) => self.fail("reclassify", e),
+        }
+    }
+
+    fn run(&self, job: Job) {
+        match job {
+            Job::Action(action, now_ns) => self.execute(action, now_ns),
+            Job::Takeover => self.mark_takeover(),
+        }
+    }
+
     /// Carry out one action; may block on the disk.
     fn execute(&self, action: EpisodeAction, now_ns: u64) {
         match action {
@@ -155,10 +179,16 @@ impl Shared {
     }
 }
 
+/// Disk work for the `episodes` worker.
+enum Job {
+    Action(EpisodeAction, u64),
+    Takeover,
+}
+
 /// Records the open episode and carries out episode actions.
 pub(crate) struct EpisodeRecorder {
     shared: Arc<Shared>,
-    worker: Option<Sender<(EpisodeAction, u64)>>,
+    worker: Option<Sender<Job>>,
     /// Chunk-start states of outstanding policy requests, to record with their chunks.
     request_q0: BTreeMap<u64, JointVector>,
     refusing: bool,
@@ -209,12 +239,11 @@ impl EpisodeRecorder {
             takeover: AtomicBool::new(false),
         });
         let worker = if threaded {
-            let (tx, rx): (Sender<(EpisodeAction, u64)>, Receiver<(EpisodeAction, u64)>) =
-                crossbeam_channel::unbounded();
+            let (tx, rx): (Sender<Job>, Receiver<Job>) = crossbeam_channel::unbounded();
             let s = shared.clone();
             std::thread::Builder::new().name("episodes".into()).spawn(move || {
-                for (action, now_ns) in rx {
-                    s.execute(action, now_ns);
+                for job in rx {
+                    s.run(job);
                 }
             })?;
             Some(tx)
@@ -229,13 +258,17 @@ impl EpisodeRecorder {
 
     /// Carry out an episode action (queued to the worker on the real clock).
     pub(crate) fn apply(&mut self, action: EpisodeAction, now_ns: u64) {
+        self.dispatch(Job::Action(action, now_ns));
+    }
+
+    fn dispatch(&mut self, job: Job) {
         match &self.worker {
             Some(tx) => {
-                if tx.send((action, now_ns)).is_err() {
+                if tx.send(job).is_err() {
                     self.shared.fail("action", "the episode worker has stopped");
                 }
             }
-            None => self.shared.execute(action, now_ns),
+            None => self.shared.run(job),
         }
     }
 
@@ -277,8 +310,8 @@ impl TickObserver for EpisodeRecorder {
             self.request_q0.insert(request.id, request.q0);
         }
         for e in &out.events {
-            if matches!(e.kind, EventKind::Takeover { .. }) {
-                self.shared.takeover.store(true, Ordering::SeqCst);
+            if matches!(e.kind, EventKind::Takeover { .. }) && !self.shared.takeover.swap(true, Ordering::SeqCst) {
+                self.dispatch(Job::Takeover);
             }
         }
         if let Some(ChunkReply::Chunk(chunk)) = report.policy_reply {

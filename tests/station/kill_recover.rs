@@ -70,3 +70,57 @@ fn sigkill_then_recover_loses_at_most_the_last_second() {
         }
     }
 }
+
+#[test]
+fn sigkill_during_a_dagger_correction_keeps_it_a_correction() {
+    use dexloop::dataset::manifest::build_manifest;
+    use dexloop::record::{EpisodeKind, SessionIndex};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dexloop"))
+        .args(["headless", "--clock", "real", "--progress", "--scenario"])
+        .arg(root.join("tests/scenarios/kill_correction.toml"))
+        .arg("--rig")
+        .arg(root.join("devices/sim.toml"))
+        .arg("--out")
+        .arg(dir.path())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The takeover is at 2 s; kill 3 s into the correction.
+    let stderr = BufReader::new(child.stderr.take().unwrap());
+    let started = Instant::now();
+    for line in stderr.lines().map_while(Result::ok) {
+        if line
+            .strip_prefix("progress tick=")
+            .and_then(|r| r.split_whitespace().next()?.parse::<u64>().ok())
+            .is_some_and(|t| t >= 150)
+        {
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(120), "child made no progress");
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+
+    let session = dir.path().join("kill_correction");
+    // Durable from the takeover on: the index already says so before anything is recovered.
+    let index = SessionIndex::load(&session).unwrap().unwrap();
+    assert_eq!(index.episodes[0].kind, EpisodeKind::Correction, "{:?}", index.episodes[0]);
+    // Had the crash come before that index write, `recover` would still find the takeover in the
+    // frames (the operator in control): set the entry back to "policy" and recover.
+    let json = session.join("session.json");
+    let text = std::fs::read_to_string(&json).unwrap();
+    assert!(text.contains("\"correction\""), "{text}");
+    std::fs::write(&json, text.replacen("\"correction\"", "\"policy\"", 1)).unwrap();
+    assert_eq!(SessionIndex::load(&session).unwrap().unwrap().episodes[0].kind, EpisodeKind::Policy);
+    let report = recover(&session.join("0000.mcap.partial")).unwrap();
+    assert!(report.index_updated);
+    assert_eq!(SessionIndex::load(&session).unwrap().unwrap().episodes[0].kind, EpisodeKind::Correction);
+    let manifest = build_manifest(&[session.clone()], 1, 0.5).unwrap();
+    let episode = &manifest.episodes[0];
+    assert_eq!(episode.kind, EpisodeKind::Correction);
+    assert!(episode.supervised_frames > 60, "supervised {} frames", episode.supervised_frames);
+    assert_eq!(manifest.new_correction_frames, episode.supervised_frames);
+}
