@@ -394,29 +394,54 @@ fn positive(v: f64) -> bool {
     v.is_finite() && v > 0.0
 }
 
+/// Finite and in `lo..=hi`.
+fn within(v: f64, lo: f64, hi: f64) -> bool {
+    v.is_finite() && (lo..=hi).contains(&v)
+}
+
+/// Positive and at most `hi`.
+fn up_to(v: f64, hi: f64) -> bool {
+    positive(v) && v <= hi
+}
+
+/// The fastest device stream the station reads (Hz).
+const MAX_DEVICE_RATE_HZ: f64 = 10_000.0;
+/// The largest image side a camera may produce for the policy, and capture (pixels).
+const MAX_IMAGE_SIDE: u32 = 4096;
+const MAX_CAPTURE_SIDE: u32 = 8192;
+
 impl Validate for RigConfig {
     fn validate(&self, file: &Path) -> Result<(), ConfigError> {
         ensure(!self.name.trim().is_empty(), file, "name", "must not be empty")?;
         let k = &self.kinematics;
         ensure(k.rest_posture_left.len() == 7, file, "kinematics.rest_posture_left", "needs 7 values")?;
         ensure(k.rest_posture_right.len() == 7, file, "kinematics.rest_posture_right", "needs 7 values")?;
-        ensure(positive(k.ik.damping), file, "kinematics.ik.damping", "must be > 0")?;
-        ensure(k.ik.max_iterations > 0, file, "kinematics.ik.max_iterations", "must be > 0")?;
+        ensure(up_to(k.ik.damping, 10.0), file, "kinematics.ik.damping", "must be > 0 and at most 10")?;
+        // The solver runs inside the 30 Hz tick: its work must stay bounded.
+        ensure((1..=1000).contains(&k.ik.max_iterations), file, "kinematics.ik.max_iterations", "must be in 1..=1000")?;
+        ensure(up_to(k.ik.tolerance_m, 0.1), file, "kinematics.ik.tolerance_m", "must be > 0 and at most 0.1")?;
+        ensure(up_to(k.ik.tolerance_rad, 0.5), file, "kinematics.ik.tolerance_rad", "must be > 0 and at most 0.5")?;
+        ensure(within(k.ik.null_space_gain, 0.0, 10.0), file, "kinematics.ik.null_space_gain", "must be in [0, 10]")?;
+        let w = k.ik.rotation_weight_m_per_rad;
+        ensure(up_to(w, 10.0), file, "kinematics.ik.rotation_weight_m_per_rad", "must be > 0 and at most 10")?;
         match &self.robot {
             RobotConfig::Sim(r) => {
-                ensure(positive(r.lag_s), file, "robot.lag_s", "must be > 0")?;
-                ensure(r.noise_rad >= 0.0, file, "robot.noise_rad", "must be >= 0")?;
-                ensure(positive(r.state_rate_hz), file, "robot.state_rate_hz", "must be > 0")?;
+                ensure(up_to(r.lag_s, 10.0), file, "robot.lag_s", "must be > 0 and at most 10")?;
+                ensure(within(r.noise_rad, 0.0, 1.0), file, "robot.noise_rad", "must be in [0, 1]")?;
+                let rate_ok = up_to(r.state_rate_hz, MAX_DEVICE_RATE_HZ);
+                ensure(rate_ok, file, "robot.state_rate_hz", "must be > 0 and at most 10000")?;
             }
             RobotConfig::Bridge { addr, heartbeat_s, watchdog_s } => {
                 ensure(socket_addr(addr), file, "robot.addr", "must be host:port")?;
-                ensure(positive(*heartbeat_s), file, "robot.heartbeat_s", "must be > 0")?;
-                ensure(positive(*watchdog_s), file, "robot.watchdog_s", "must be > 0")?;
+                ensure(up_to(*heartbeat_s, 60.0), file, "robot.heartbeat_s", "must be > 0 and at most 60")?;
+                ensure(up_to(*watchdog_s, 60.0), file, "robot.watchdog_s", "must be > 0 and at most 60")?;
                 ensure(watchdog_s > heartbeat_s, file, "robot.watchdog_s", "must be longer than robot.heartbeat_s")?;
             }
         }
         match &self.trackers {
-            TrackersConfig::Sim { rate_hz } => ensure(positive(*rate_hz), file, "trackers.rate_hz", "must be > 0")?,
+            TrackersConfig::Sim { rate_hz } => {
+                ensure(up_to(*rate_hz, MAX_DEVICE_RATE_HZ), file, "trackers.rate_hz", "must be > 0 and at most 10000")?
+            }
             TrackersConfig::Udp { bind, roles, one_euro } => {
                 ensure(socket_addr(bind), file, "trackers.bind", "must be host:port")?;
                 let mut serials = std::collections::BTreeSet::new();
@@ -435,18 +460,32 @@ impl Validate for RigConfig {
                         "needs a left_wrist and a right_wrist tracker",
                     )?;
                 }
-                ensure(positive(one_euro.min_cutoff), file, "trackers.one_euro.min_cutoff", "must be > 0")?;
-                ensure(one_euro.beta >= 0.0, file, "trackers.one_euro.beta", "must be >= 0")?;
-                ensure(positive(one_euro.d_cutoff), file, "trackers.one_euro.d_cutoff", "must be > 0")?;
+                let e = one_euro;
+                ensure(
+                    up_to(e.min_cutoff, 1000.0),
+                    file,
+                    "trackers.one_euro.min_cutoff",
+                    "must be > 0 and at most 1000 Hz",
+                )?;
+                ensure(within(e.beta, 0.0, 1000.0), file, "trackers.one_euro.beta", "must be in [0, 1000]")?;
+                ensure(
+                    up_to(e.d_cutoff, 1000.0),
+                    file,
+                    "trackers.one_euro.d_cutoff",
+                    "must be > 0 and at most 1000 Hz",
+                )?;
             }
         }
         match &self.gloves {
-            GlovesConfig::Sim { rate_hz } => ensure(positive(*rate_hz), file, "gloves.rate_hz", "must be > 0")?,
+            GlovesConfig::Sim { rate_hz } => {
+                ensure(up_to(*rate_hz, MAX_DEVICE_RATE_HZ), file, "gloves.rate_hz", "must be > 0 and at most 10000")?
+            }
             GlovesConfig::Serial { left, right } => {
                 for (name, p) in [("left", left), ("right", right)] {
                     let path = p.path.to_string_lossy();
                     ensure(!path.trim().is_empty(), file, &format!("gloves.{name}.path"), "must not be empty")?;
-                    ensure(p.baud > 0, file, &format!("gloves.{name}.baud"), "must be > 0")?;
+                    let baud_ok = (1..=12_000_000).contains(&p.baud);
+                    ensure(baud_ok, file, &format!("gloves.{name}.baud"), "must be in 1..=12000000")?;
                 }
                 ensure(left.path != right.path, file, "gloves.right.path", "must differ from gloves.left.path")?;
             }
@@ -456,19 +495,31 @@ impl Validate for RigConfig {
         for (i, c) in self.cameras.iter().enumerate() {
             let field = format!("cameras[{i}]");
             ensure(names.insert(c.name.clone()), file, &format!("{field}.name"), "duplicate camera name")?;
-            ensure(c.width > 0 && c.height > 0, file, &format!("{field}.width"), "size must be > 0")?;
-            ensure(positive(c.rate_hz), file, &format!("{field}.rate_hz"), "must be > 0")?;
+            let side_ok = |v: u32| (1..=MAX_IMAGE_SIDE).contains(&v);
+            ensure(side_ok(c.width), file, &format!("{field}.width"), "must be in 1..=4096")?;
+            ensure(side_ok(c.height), file, &format!("{field}.height"), "must be in 1..=4096")?;
+            ensure(up_to(c.rate_hz, 1000.0), file, &format!("{field}.rate_hz"), "must be > 0 and at most 1000")?;
             if let CameraSource::V4l2(v) = &c.source {
                 ensure(!v.device.trim().is_empty(), file, &format!("{field}.source.device"), "must not be empty")?;
-                let size_ok = v.capture_width > 0 && v.capture_height > 0;
-                ensure(size_ok, file, &format!("{field}.source.capture_width"), "capture size must be > 0")?;
-                let stall_ok = positive(v.stall_timeout_s);
-                ensure(stall_ok, file, &format!("{field}.source.stall_timeout_s"), "must be > 0")?;
+                let capture_ok = |v: u32| (1..=MAX_CAPTURE_SIDE).contains(&v);
+                let (cw, ch) = (v.capture_width, v.capture_height);
+                ensure(capture_ok(cw), file, &format!("{field}.source.capture_width"), "must be in 1..=8192")?;
+                ensure(capture_ok(ch), file, &format!("{field}.source.capture_height"), "must be in 1..=8192")?;
+                let stall_ok = up_to(v.stall_timeout_s, 60.0);
+                ensure(stall_ok, file, &format!("{field}.source.stall_timeout_s"), "must be > 0 and at most 60")?;
             }
         }
         let o = &self.operator;
-        ensure(o.dropouts_per_min >= 0.0, file, "operator.dropouts_per_min", "must be >= 0")?;
-        ensure(positive(o.tremor_hz), file, "operator.tremor_hz", "must be > 0")?;
+        ensure(within(o.dropouts_per_min, 0.0, 600.0), file, "operator.dropouts_per_min", "must be in [0, 600]")?;
+        ensure(up_to(o.tremor_hz, 100.0), file, "operator.tremor_hz", "must be > 0 and at most 100")?;
+        ensure(within(o.tremor_rad, 0.0, 0.5), file, "operator.tremor_rad", "must be in [0, 0.5]")?;
+        ensure(within(o.tremor_m, 0.0, 0.1), file, "operator.tremor_m", "must be in [0, 0.1]")?;
+        ensure(up_to(o.dropout_mean_s, 60.0), file, "operator.dropout_mean_s", "must be > 0 and at most 60")?;
+        ensure(up_to(o.wrist_speed_m_per_s, 10.0), file, "operator.wrist_speed_m_per_s", "must be > 0 and at most 10")?;
+        ensure(within(o.glove_gain_spread, 0.0, 1.0), file, "operator.glove_gain_spread", "must be in [0, 1]")?;
+        let spread = o.glove_offset_spread_rad;
+        ensure(within(spread, 0.0, 1.0), file, "operator.glove_offset_spread_rad", "must be in [0, 1]")?;
+        ensure(within(o.glove_noise_rad, 0.0, 0.5), file, "operator.glove_noise_rad", "must be in [0, 0.5]")?;
         ensure(
             self.policy.url.starts_with("ws://") || self.policy.url.starts_with("wss://"),
             file,

@@ -451,8 +451,8 @@ impl RlConfig {
         ensure(positive(self.critic_lr), file, "rl.critic_lr", "must be > 0")?;
         ensure(positive(self.actor_adam_epsilon), file, "rl.actor_adam_epsilon", "must be > 0")?;
         ensure(self.batch_size >= 1, file, "rl.batch_size", "must be >= 1")?;
-        ensure(self.gamma > 0.0 && self.gamma <= 1.0, file, "rl.gamma", "must be in (0, 1]")?;
-        ensure(self.polyak > 0.0 && self.polyak <= 1.0, file, "rl.polyak", "must be in (0, 1]")?;
+        ensure(self.gamma > 0.0 && self.gamma <= 1.0, file, "rl.gamma", "must be > 0 and at most 1")?;
+        ensure(self.polyak > 0.0 && self.polyak <= 1.0, file, "rl.polyak", "must be > 0 and at most 1")?;
         ensure(self.replay_capacity >= 1, file, "rl.replay_capacity", "must be >= 1")?;
         ensure(
             !self.recency_weights.is_empty() && self.recency_weights.iter().all(|w| positive(*w)),
@@ -495,22 +495,28 @@ fn positive(v: f64) -> bool {
     v.is_finite() && v > 0.0
 }
 
+/// Positive and at most `hi`.
+fn up_to(v: f64, hi: f64) -> bool {
+    positive(v) && v <= hi
+}
+
 impl Validate for SessionConfig {
     fn validate(&self, file: &Path) -> Result<(), ConfigError> {
         let c = &self.control;
-        ensure(positive(c.rate_hz) && c.rate_hz <= 1000.0, file, "control.rate_hz", "must be in (0, 1000]")?;
-        ensure(positive(c.tracker_stale_s), file, "control.tracker_stale_s", "must be > 0")?;
-        ensure(positive(c.glove_stale_s), file, "control.glove_stale_s", "must be > 0")?;
-        ensure(positive(c.robot_stale_s), file, "control.robot_stale_s", "must be > 0")?;
+        ensure(positive(c.rate_hz) && c.rate_hz <= 1000.0, file, "control.rate_hz", "must be > 0 and at most 1000")?;
+        ensure(up_to(c.tracker_stale_s, 60.0), file, "control.tracker_stale_s", "must be > 0 and at most 60")?;
+        ensure(up_to(c.glove_stale_s, 60.0), file, "control.glove_stale_s", "must be > 0 and at most 60")?;
+        ensure(up_to(c.robot_stale_s, 60.0), file, "control.robot_stale_s", "must be > 0 and at most 60")?;
         ensure(
             (0.0..=1.0).contains(&c.glove_min_confidence),
             file,
             "control.glove_min_confidence",
             "must be in [0, 1]",
         )?;
-        ensure(c.resume_blend_s >= 0.0, file, "control.resume_blend_s", "must be >= 0")?;
+        let blend_ok = c.resume_blend_s.is_finite() && (0.0..=60.0).contains(&c.resume_blend_s);
+        ensure(blend_ok, file, "control.resume_blend_s", "must be in [0, 60]")?;
         let k = &self.chunk;
-        ensure(k.horizon >= 3, file, "chunk.horizon", "must be >= 3")?;
+        ensure((3..=1000).contains(&k.horizon), file, "chunk.horizon", "must be in 3..=1000")?;
         ensure(
             k.executed >= 1 && k.executed <= k.horizon,
             file,
@@ -518,7 +524,8 @@ impl Validate for SessionConfig {
             "must be between 1 and chunk.horizon",
         )?;
         let s = &self.safety;
-        ensure(positive(s.max_step_rad), file, "safety.max_step_rad", "must be > 0")?;
+        // A tiny step would make a rollback path of millions of frames.
+        ensure(s.max_step_rad.is_finite() && s.max_step_rad >= 1e-4, file, "safety.max_step_rad", "must be >= 0.0001")?;
         ensure(
             s.max_step_rad <= RATE_LIMIT_RAD || s.allow_max_step_above_rate_limit,
             file,
@@ -526,16 +533,23 @@ impl Validate for SessionConfig {
             "must be <= 0.1745 (pi/18, the method's rate limit); set safety.allow_max_step_above_rate_limit = true to go above",
         )?;
         ensure(
-            positive(s.max_tracking_error_rad) && s.max_tracking_error_rad >= s.max_step_rad,
+            up_to(s.max_tracking_error_rad, std::f64::consts::TAU) && s.max_tracking_error_rad >= s.max_step_rad,
             file,
             "safety.max_tracking_error_rad",
-            "must be finite and >= safety.max_step_rad",
+            "must be in [safety.max_step_rad, 2 pi]",
         )?;
-        ensure(positive(self.policy.chunk_timeout_s), file, "policy.chunk_timeout_s", "must be > 0")?;
+        ensure(
+            up_to(self.policy.chunk_timeout_s, 600.0),
+            file,
+            "policy.chunk_timeout_s",
+            "must be > 0 and at most 600",
+        )?;
         let d = &self.dagger;
-        ensure(positive(d.rollback_window_s), file, "dagger.rollback_window_s", "must be > 0")?;
-        ensure(positive(d.blend_s), file, "dagger.blend_s", "must be > 0")?;
-        ensure(positive(d.align_threshold_rad), file, "dagger.align_threshold_rad", "must be > 0")?;
+        // The window is kept in memory, one frame per tick.
+        ensure(up_to(d.rollback_window_s, 600.0), file, "dagger.rollback_window_s", "must be > 0 and at most 600")?;
+        ensure(up_to(d.blend_s, 60.0), file, "dagger.blend_s", "must be > 0 and at most 60")?;
+        let align_ok = up_to(d.align_threshold_rad, std::f64::consts::PI);
+        ensure(align_ok, file, "dagger.align_threshold_rad", "must be > 0 and at most pi")?;
         ensure((0.0..=1.0).contains(&d.alpha_new), file, "dagger.alpha_new", "must be in [0, 1]")?;
         self.codec.validate(file)?;
         self.rl.validate(file)?;

@@ -138,3 +138,36 @@ fn rl_section_parses_scopes_and_names_bad_fields() {
     let err = parse_toml::<SessionConfig>("[rl]\nactor_adam_epsilon = 0.0\n", path).unwrap_err().to_string();
     assert!(err.contains("rl.actor_adam_epsilon") && err.contains("> 0"), "{err}");
 }
+
+#[test]
+fn sizes_rates_and_gains_are_bounded_and_name_their_field() {
+    let session_path = Path::new("session.toml");
+    for (toml, field) in [
+        ("[chunk]\nhorizon = 100000000\n", "chunk.horizon"),
+        ("[dagger]\nrollback_window_s = 1e9\n", "dagger.rollback_window_s"),
+        ("[safety]\nmax_step_rad = 1e-300\n", "safety.max_step_rad"),
+        ("[safety]\nmax_tracking_error_rad = inf\n", "safety.max_tracking_error_rad"),
+        ("[control]\nresume_blend_s = inf\n", "control.resume_blend_s"),
+        ("[policy]\nchunk_timeout_s = 1e12\n", "policy.chunk_timeout_s"),
+    ] {
+        let err = parse_toml::<SessionConfig>(toml, session_path).unwrap_err().to_string();
+        assert!(err.contains(field), "{toml}: {err}");
+    }
+    for (from, to, field) in [
+        ("noise_rad = ", "noise_rad = inf #", "robot.noise_rad"),
+        ("width = 224", "width = 100000", "cameras[0].width"),
+        ("height = 224", "height = 0", "cameras[0].height"),
+    ] {
+        let e = rig_error(|t| {
+            assert!(t.contains(from), "sim.toml has no `{from}`");
+            t.replacen(from, to, 1)
+        });
+        assert!(e.contains(field), "{to}: {e}");
+    }
+    let e = rig_error(|t| format!("{t}\n[kinematics.ik]\nmax_iterations = 1000000000\n"));
+    assert!(e.contains("kinematics.ik.max_iterations"), "{e}");
+    let e = real_rig_error(|t| t.replace("beta = 0.5", "beta = inf"));
+    assert!(e.contains("trackers.one_euro.beta"), "{e}");
+    let e = real_rig_error(|t| t.replacen("capture_width = 640", "capture_width = 100000", 1));
+    assert!(e.contains("cameras[0].source.capture_width"), "{e}");
+}
