@@ -14,23 +14,30 @@ fn kill_point(k: u64) -> (u64, u64) {
     (2 + h % 3, h % 1000)
 }
 
+/// A headless run of `tests/scenarios/<scenario>.toml` on the real clock, recording under `out`,
+/// with one progress line per second on its stderr.
+fn recording_child(scenario: &str, out: &Path) -> std::process::Child {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    Command::new(env!("CARGO_BIN_EXE_dexloop"))
+        .args(["headless", "--clock", "real", "--progress", "--scenario"])
+        .arg(root.join(format!("tests/scenarios/{scenario}.toml")))
+        .arg("--rig")
+        .arg(root.join("devices/sim.toml"))
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
 #[test]
 fn sigkill_then_recover_loses_at_most_the_last_second() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let python = crate::common::python_peers("the recovered files read by the official mcap reader");
     for k in 0..20u64 {
         let dir = tempfile::tempdir().unwrap();
-        let mut child = Command::new(env!("CARGO_BIN_EXE_dexloop"))
-            .args(["headless", "--clock", "real", "--progress", "--scenario"])
-            .arg(root.join("tests/scenarios/kill_long.toml"))
-            .arg("--rig")
-            .arg(root.join("devices/sim.toml"))
-            .arg("--out")
-            .arg(dir.path())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
+        let mut child = recording_child("kill_long", dir.path());
         let (lines_before_kill, extra_ms) = kill_point(k);
         let stderr = BufReader::new(child.stderr.take().unwrap());
         let mut last_tick = 0u64;
@@ -75,19 +82,8 @@ fn sigkill_then_recover_loses_at_most_the_last_second() {
 fn sigkill_during_a_dagger_correction_keeps_it_a_correction() {
     use dexloop::dataset::manifest::build_manifest;
     use dexloop::record::{EpisodeKind, SessionIndex};
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let dir = tempfile::tempdir().unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_dexloop"))
-        .args(["headless", "--clock", "real", "--progress", "--scenario"])
-        .arg(root.join("tests/scenarios/kill_correction.toml"))
-        .arg("--rig")
-        .arg(root.join("devices/sim.toml"))
-        .arg("--out")
-        .arg(dir.path())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = recording_child("kill_correction", dir.path());
     // The takeover is at 2 s; kill 3 s into the correction.
     let stderr = BufReader::new(child.stderr.take().unwrap());
     let started = Instant::now();
