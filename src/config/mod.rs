@@ -66,3 +66,18 @@ pub fn to_toml<T: Serialize>(value: &T) -> Result<String, toml::ser::Error> {
 pub(crate) fn ensure(ok: bool, file: &Path, field: &str, reason: &str) -> Result<(), ConfigError> {
     if ok { Ok(()) } else { Err(ConfigError::invalid(file, field, reason)) }
 }
+
+/// Finite and above zero.
+pub(crate) fn positive(v: f64) -> bool {
+    v.is_finite() && v > 0.0
+}
+
+/// Positive and at most `hi`.
+pub(crate) fn up_to(v: f64, hi: f64) -> bool {
+    positive(v) && v <= hi
+}
+
+/// Finite and in `lo..=hi`.
+pub(crate) fn within(v: f64, lo: f64, hi: f64) -> bool {
+    v.is_finite() && (lo..=hi).contains(&v)
+}

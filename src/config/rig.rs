@@ -1,7 +1,7 @@
 //! The rig description: which devices feed the station, their kinematics and calibrations.
 //! `devices/sim.toml` is the default rig; a real rig names its drivers the same way.
 
-use super::{ConfigError, Validate, ensure};
+use super::{ConfigError, Validate, ensure, up_to, within};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -388,20 +388,6 @@ fn socket_addr(s: &str) -> bool {
         Some((host, port)) => !host.is_empty() && port.parse::<u16>().is_ok(),
         None => false,
     }
-}
-
-fn positive(v: f64) -> bool {
-    v.is_finite() && v > 0.0
-}
-
-/// Finite and in `lo..=hi`.
-fn within(v: f64, lo: f64, hi: f64) -> bool {
-    v.is_finite() && (lo..=hi).contains(&v)
-}
-
-/// Positive and at most `hi`.
-fn up_to(v: f64, hi: f64) -> bool {
-    positive(v) && v <= hi
 }
 
 /// The fastest device stream the station reads (Hz).

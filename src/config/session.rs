@@ -1,7 +1,7 @@
 //! Session settings. The defaults here are the paper's constants (seed appendix tables); this is the
 //! only place they are written down. A session file may override any of them.
 
-use super::{ConfigError, Validate, ensure};
+use super::{ConfigError, Validate, ensure, positive, up_to, within};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -491,15 +491,6 @@ impl RlConfig {
     }
 }
 
-fn positive(v: f64) -> bool {
-    v.is_finite() && v > 0.0
-}
-
-/// Positive and at most `hi`.
-fn up_to(v: f64, hi: f64) -> bool {
-    positive(v) && v <= hi
-}
-
 impl Validate for SessionConfig {
     fn validate(&self, file: &Path) -> Result<(), ConfigError> {
         let c = &self.control;
@@ -513,8 +504,7 @@ impl Validate for SessionConfig {
             "control.glove_min_confidence",
             "must be in [0, 1]",
         )?;
-        let blend_ok = c.resume_blend_s.is_finite() && (0.0..=60.0).contains(&c.resume_blend_s);
-        ensure(blend_ok, file, "control.resume_blend_s", "must be in [0, 60]")?;
+        ensure(within(c.resume_blend_s, 0.0, 60.0), file, "control.resume_blend_s", "must be in [0, 60]")?;
         let k = &self.chunk;
         ensure((3..=1000).contains(&k.horizon), file, "chunk.horizon", "must be in 3..=1000")?;
         ensure(

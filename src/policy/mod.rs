@@ -3,8 +3,8 @@
 //! protocol. The wire format is documented in devices/PROTOCOLS.md, "Policy server (openpi
 //! websocket)".
 //!
-//! Files: `msgpack_numpy` (the numpy-in-msgpack encoding), `protocol` (metadata, observation,
-//! result), `actions` (results to executable commands, the latent decoder seam), `client`,
+//! Files: `msgpack_numpy` (the numpy-in-msgpack encoding), `msgpack_bound` (the element bound), `protocol` (metadata, observation,
+//! result), `actions` (results to executable commands), `client`,
 //! `client_shared` and `connection` (the client), `server`, `fault_plan`, `sim_policy` and `scripted_reference` (the sim
 //! server).
 
@@ -14,6 +14,7 @@ pub mod client_shared;
 mod connection;
 pub mod fault_plan;
 pub(crate) mod marker_hold_policy;
+pub mod msgpack_bound;
 pub mod msgpack_numpy;
 pub mod protocol;
 pub mod scripted_reference;
