@@ -29,6 +29,16 @@ pub enum BenchCommand {
         #[arg(long)]
         learner: bool,
     },
+    /// Teleop on the real clock with a recorder running and a policy fault every period: memory
+    /// growth, lost frames, loop timing.
+    Soak {
+        /// Total length (an hour by default).
+        #[arg(long, default_value_t = 3600.0)]
+        seconds: f64,
+        /// One demonstration, one policy episode and one injected fault per period.
+        #[arg(long, default_value_t = 60.0)]
+        period: f64,
+    },
     /// LeRobot export throughput (frames/s) with videos and with images, on a recorded scenario.
     Export {
         /// The scenario to record first.
@@ -67,6 +77,10 @@ pub(super) fn bench(what: &BenchCommand, rig: &Path, session: Option<&Path>) -> 
         #[cfg(not(feature = "codec"))]
         BenchCommand::Jitter { seconds, load, record, rerun } => {
             jitter(rig, load_session(session)?, *seconds, *load, *record, rerun.as_ref())
+        }
+        BenchCommand::Soak { seconds, period } => {
+            let bench = crate::session::soak::SoakBench { seconds: *seconds, period_s: *period };
+            print_json(&crate::session::soak::run_soak_bench(&LoadedRig::load(rig)?, load_session(session)?, bench)?)
         }
         BenchCommand::Export { scenario } => {
             print_json(&crate::session::export_bench::bench_export(rig, scenario, &load_session(None)?)?)

@@ -113,6 +113,10 @@ pub enum RobotConfig {
         /// No state for this long (s) and the client reports the link down and its state stale.
         #[serde(default = "default_watchdog_s")]
         watchdog_s: f64,
+        /// Shared key of the link (devices/PROTOCOLS.md, "Authenticated datagrams"), relative to
+        /// the rig file; needed for an endpoint off this machine.
+        #[serde(default)]
+        auth_key: Option<PathBuf>,
     },
 }
 
@@ -204,6 +208,9 @@ pub enum TrackersConfig {
         roles: Vec<TrackerRoleConfig>,
         #[serde(default)]
         one_euro: OneEuroConfig,
+        /// Shared key of the link, relative to the rig file; needed to bind off loopback.
+        #[serde(default)]
+        auth_key: Option<PathBuf>,
     },
 }
 
@@ -223,6 +230,9 @@ pub enum GlovesConfig {
     Udp {
         /// Local address to listen on, `host:port`.
         bind: String,
+        /// Shared key of the link, relative to the rig file; needed to bind off loopback.
+        #[serde(default)]
+        auth_key: Option<PathBuf>,
     },
 }
 
@@ -376,9 +386,29 @@ impl Default for PolicyEndpointConfig {
 impl RigConfig {
     /// Load a rig file; relative paths inside it are made relative to its folder.
     pub fn load(file: &Path) -> Result<(RigConfig, PathBuf), ConfigError> {
-        let rig: RigConfig = super::load_toml(file)?;
+        let mut rig: RigConfig = super::load_toml(file)?;
         let dir = file.parent().map(Path::to_path_buf).unwrap_or_default();
+        for key in rig.auth_keys_mut() {
+            *key = dir.join(&*key);
+        }
         Ok((rig, dir))
+    }
+
+    /// The link key paths, to resolve against the rig file's folder.
+    fn auth_keys_mut(&mut self) -> impl Iterator<Item = &mut PathBuf> {
+        let robot = match &mut self.robot {
+            RobotConfig::Bridge { auth_key, .. } => auth_key.as_mut(),
+            RobotConfig::Sim(_) => None,
+        };
+        let trackers = match &mut self.trackers {
+            TrackersConfig::Udp { auth_key, .. } => auth_key.as_mut(),
+            TrackersConfig::Sim { .. } => None,
+        };
+        let gloves = match &mut self.gloves {
+            GlovesConfig::Udp { auth_key, .. } => auth_key.as_mut(),
+            _ => None,
+        };
+        [robot, trackers, gloves].into_iter().flatten()
     }
 }
 
@@ -389,6 +419,20 @@ fn socket_addr(s: &str) -> bool {
         None => false,
     }
 }
+
+/// A link that leaves this machine must be keyed: `addr` is loopback, or `key` is set.
+fn keyed_off_loopback(addr: &str, key: &Option<PathBuf>) -> bool {
+    key.is_some() || loopback(addr)
+}
+
+/// `addr`'s host is a loopback address or `localhost`.
+pub(crate) fn loopback(addr: &str) -> bool {
+    let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h).trim_start_matches('[').trim_end_matches(']');
+    host == "localhost" || host.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback())
+}
+
+const UNKEYED: &str = "is off this machine, so the link needs an auth_key (devices/PROTOCOLS.md, \
+    \"Authenticated datagrams\"); bind 127.0.0.1 to keep it local";
 
 /// The fastest device stream the station reads (Hz).
 const MAX_DEVICE_RATE_HZ: f64 = 10_000.0;
@@ -417,8 +461,9 @@ impl Validate for RigConfig {
                 let rate_ok = up_to(r.state_rate_hz, MAX_DEVICE_RATE_HZ);
                 ensure(rate_ok, file, "robot.state_rate_hz", "must be > 0 and at most 10000")?;
             }
-            RobotConfig::Bridge { addr, heartbeat_s, watchdog_s } => {
+            RobotConfig::Bridge { addr, heartbeat_s, watchdog_s, auth_key } => {
                 ensure(socket_addr(addr), file, "robot.addr", "must be host:port")?;
+                ensure(keyed_off_loopback(addr, auth_key), file, "robot.addr", UNKEYED)?;
                 ensure(up_to(*heartbeat_s, 60.0), file, "robot.heartbeat_s", "must be > 0 and at most 60")?;
                 ensure(up_to(*watchdog_s, 60.0), file, "robot.watchdog_s", "must be > 0 and at most 60")?;
                 ensure(watchdog_s > heartbeat_s, file, "robot.watchdog_s", "must be longer than robot.heartbeat_s")?;
@@ -428,8 +473,9 @@ impl Validate for RigConfig {
             TrackersConfig::Sim { rate_hz } => {
                 ensure(up_to(*rate_hz, MAX_DEVICE_RATE_HZ), file, "trackers.rate_hz", "must be > 0 and at most 10000")?
             }
-            TrackersConfig::Udp { bind, roles, one_euro } => {
+            TrackersConfig::Udp { bind, roles, one_euro, auth_key } => {
                 ensure(socket_addr(bind), file, "trackers.bind", "must be host:port")?;
+                ensure(keyed_off_loopback(bind, auth_key), file, "trackers.bind", UNKEYED)?;
                 let mut serials = std::collections::BTreeSet::new();
                 let mut seen = std::collections::BTreeSet::new();
                 for (i, r) in roles.iter().enumerate() {
@@ -475,7 +521,10 @@ impl Validate for RigConfig {
                 }
                 ensure(left.path != right.path, file, "gloves.right.path", "must differ from gloves.left.path")?;
             }
-            GlovesConfig::Udp { bind } => ensure(socket_addr(bind), file, "gloves.bind", "must be host:port")?,
+            GlovesConfig::Udp { bind, auth_key } => {
+                ensure(socket_addr(bind), file, "gloves.bind", "must be host:port")?;
+                ensure(keyed_off_loopback(bind, auth_key), file, "gloves.bind", UNKEYED)?;
+            }
         }
         let mut names = std::collections::BTreeSet::new();
         for (i, c) in self.cameras.iter().enumerate() {

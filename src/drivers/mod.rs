@@ -6,6 +6,7 @@
 pub(crate) mod frame_convert;
 pub mod glove_frame;
 pub mod glove_sink;
+pub mod link_auth;
 pub mod one_euro;
 pub mod robot_bridge;
 pub mod serial_glove;

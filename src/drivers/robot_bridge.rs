@@ -41,13 +41,14 @@
 //! carries a fault. No clock synchronisation between the hosts is needed. The endpoint holds the robot when
 //! no command or heartbeat arrived within its own timeout.
 
+use super::link_auth::{LinkKey, Opener, Sealer, admit};
 use super::stats::StatsHandle;
 use super::thread::{DriverError, DriverThread, sleep_unless_stopped};
 use crate::clock::{Clock, ns_to_secs, secs_to_ns};
 use crate::devices::slot::LatestSlot;
 use crate::devices::{Robot, RobotState, Stamped};
 use crate::layout::{JOINT_DIM, JointVector};
-use std::net::UdpSocket;
+use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -224,6 +225,8 @@ pub struct BridgeClientConfig {
     pub addr: String,
     pub heartbeat_s: f64,
     pub watchdog_s: f64,
+    /// Seal commands and accept only authenticated states (devices/PROTOCOLS.md).
+    pub key: Option<LinkKey>,
 }
 
 /// The station side of the bridge: a [`Robot`] whose I/O runs on the `robot-bridge` thread.
@@ -237,7 +240,13 @@ pub struct BridgeRobot {
 impl BridgeRobot {
     pub fn connect(config: BridgeClientConfig, clock: Arc<dyn Clock>) -> Result<BridgeRobot, DriverError> {
         let err = |what, source| DriverError::Socket { what, addr: config.addr.clone(), source };
-        let socket = UdpSocket::bind("0.0.0.0:0").map_err(|e| err("binding a socket for", e))?;
+        // A loopback endpoint gets a loopback socket: nothing off this machine can reach it.
+        let local = match config.addr.to_socket_addrs().map(|mut a| a.next()) {
+            Ok(Some(a)) if a.ip().is_loopback() => SocketAddr::new(a.ip(), 0),
+            Ok(Some(a)) if a.is_ipv6() => SocketAddr::from((std::net::Ipv6Addr::UNSPECIFIED, 0)),
+            _ => SocketAddr::from((std::net::Ipv4Addr::UNSPECIFIED, 0)),
+        };
+        let socket = UdpSocket::bind(local).map_err(|e| err("binding a socket for", e))?;
         socket.connect(&config.addr).map_err(|e| err("connecting to", e))?;
         socket.set_read_timeout(Some(POLL)).map_err(|e| err("setting a timeout on", e))?;
         let commands = LatestSlot::default();
@@ -286,6 +295,8 @@ fn client_loop(
     // Send times of recent datagrams by sequence, to measure the round trip a state echoes.
     let mut sent_ns = vec![0u64; SENT_RING];
     let mut delayed = false;
+    let mut sealer = config.key.clone().map(Sealer::new);
+    let mut opener = config.key.clone().map(Opener::new);
     let mut buf = vec![0u8; 4096];
     while !stop.load(Ordering::Relaxed) {
         let now_ns = clock.now_ns();
@@ -304,63 +315,71 @@ fn client_loop(
             sequence = sequence.wrapping_add(1);
             sent_count = count;
             last_send_ns = now_ns;
-            if let Err(e) = socket.send(&msg.encode()) {
+            let bytes = msg.encode();
+            let bytes = match sealer.as_mut() {
+                Some(sealer) => sealer.seal(&bytes),
+                None => bytes,
+            };
+            if let Err(e) = socket.send(&bytes) {
                 stats.error(format!("sending to {}: {e}", config.addr));
             }
         }
         match socket.recv(&mut buf) {
-            Ok(n) => match buf.get(..n).map(StateMsg::decode) {
-                Some(Ok(m)) => {
-                    let rx_ns = clock.now_ns();
-                    if last_state_seq.is_some_and(|l| m.sequence.wrapping_sub(l) > u32::MAX / 2 || m.sequence == l) {
-                        stats.update(|s| s.stale_dropped += 1);
-                    } else {
-                        last_state_seq = Some(m.sequence);
-                        last_state_ns = rx_ns;
-                        // The round trip of the newest command the endpoint had seen. Within
-                        // SENT_RING datagrams of ours, the echo is recent enough to look up.
-                        let echoed_ns = (sequence.wrapping_sub(m.command_seq) < SENT_RING as u32)
-                            .then(|| sent_ns.get(m.command_seq as usize % SENT_RING).copied())
-                            .flatten();
-                        let round_trip_ns = echoed_ns.map(|t| rx_ns.saturating_sub(t)).unwrap_or(0);
-                        let mut fault = match (m.fault, m.holding) {
-                            (Some(f), _) => Some(f),
-                            (None, true) => Some("endpoint holding: its command watchdog tripped".to_string()),
-                            (None, false) => None,
-                        };
-                        // A state that answers a command older than the watchdog is as old as that
-                        // command: stamp it so, and the control core sees it stale.
-                        let mut capture_ns = rx_ns;
-                        if round_trip_ns > watchdog_ns {
-                            capture_ns = echoed_ns.unwrap_or(rx_ns);
-                            let msg = format!(
-                                "robot bridge: link delayed, round trip {:.0} ms",
-                                ns_to_secs(round_trip_ns) * 1e3
-                            );
-                            if !delayed {
-                                delayed = true;
-                                stats.update(|s| {
-                                    s.watchdog_trips += 1;
-                                    s.last_error = Some(msg.clone());
-                                });
-                            }
-                            fault.get_or_insert(msg);
+            Ok(n) => {
+                match buf.get(..n).and_then(|b| admit(opener.as_mut(), b, &config.addr, stats)).map(StateMsg::decode) {
+                    Some(Ok(m)) => {
+                        let rx_ns = clock.now_ns();
+                        if last_state_seq.is_some_and(|l| m.sequence.wrapping_sub(l) > u32::MAX / 2 || m.sequence == l)
+                        {
+                            stats.update(|s| s.stale_dropped += 1);
                         } else {
-                            delayed = false;
-                        }
-                        state.put(Stamped::new(capture_ns, RobotState { q: m.q, estop: m.estop, fault }));
-                        stats.sample(rx_ns);
-                        if !link_up {
-                            link_up = true;
+                            last_state_seq = Some(m.sequence);
+                            last_state_ns = rx_ns;
+                            // The round trip of the newest command the endpoint had seen. Within
+                            // SENT_RING datagrams of ours, the echo is recent enough to look up.
+                            let echoed_ns = (sequence.wrapping_sub(m.command_seq) < SENT_RING as u32)
+                                .then(|| sent_ns.get(m.command_seq as usize % SENT_RING).copied())
+                                .flatten();
+                            let round_trip_ns = echoed_ns.map(|t| rx_ns.saturating_sub(t)).unwrap_or(0);
+                            let mut fault = match (m.fault, m.holding) {
+                                (Some(f), _) => Some(f),
+                                (None, true) => Some("endpoint holding: its command watchdog tripped".to_string()),
+                                (None, false) => None,
+                            };
+                            // A state that answers a command older than the watchdog is as old as that
+                            // command: stamp it so, and the control core sees it stale.
+                            let mut capture_ns = rx_ns;
+                            if round_trip_ns > watchdog_ns {
+                                capture_ns = echoed_ns.unwrap_or(rx_ns);
+                                let msg = format!(
+                                    "robot bridge: link delayed, round trip {:.0} ms",
+                                    ns_to_secs(round_trip_ns) * 1e3
+                                );
+                                if !delayed {
+                                    delayed = true;
+                                    stats.update(|s| {
+                                        s.watchdog_trips += 1;
+                                        s.last_error = Some(msg.clone());
+                                    });
+                                }
+                                fault.get_or_insert(msg);
+                            } else {
+                                delayed = false;
+                            }
+                            state.put(Stamped::new(capture_ns, RobotState { q: m.q, estop: m.estop, fault }));
+                            stats.sample(rx_ns);
+                            if !link_up {
+                                link_up = true;
+                            }
                         }
                     }
+                    Some(Err(e)) => stats.update(|s| {
+                        s.malformed += 1;
+                        s.last_error = Some(format!("state from {}: {e}", config.addr));
+                    }),
+                    None => {}
                 }
-                Some(Err(e)) => stats.update(|s| {
-                    s.malformed += 1;
-                    s.last_error = Some(format!("state from {}: {e}", config.addr));
-                }),
-                None => {}
-            },
+            }
             Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
             Err(e) => {
                 // On loopback an absent endpoint shows up as "connection refused"; keep trying.

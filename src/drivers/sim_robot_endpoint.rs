@@ -6,6 +6,7 @@
 //! heartbeat arrived for `command_timeout_s`. Faults can be injected to test the client: drop all
 //! traffic (a dead link) or delay every state datagram.
 
+use super::link_auth::{LinkKey, Opener, Sealer, admit};
 use super::robot_bridge::{CommandMsg, FLAG_NO_COMMAND, StateMsg};
 use super::stats::StatsHandle;
 use super::thread::{DriverError, DriverThread};
@@ -27,11 +28,13 @@ pub struct EndpointConfig {
     pub command_timeout_s: f64,
     /// State datagrams per second.
     pub state_rate_hz: f64,
+    /// Accept only authenticated commands and seal every state (devices/PROTOCOLS.md).
+    pub key: Option<LinkKey>,
 }
 
 impl Default for EndpointConfig {
     fn default() -> Self {
-        EndpointConfig { bind: "127.0.0.1:9870".into(), command_timeout_s: 0.25, state_rate_hz: 100.0 }
+        EndpointConfig { bind: "127.0.0.1:9870".into(), command_timeout_s: 0.25, state_rate_hz: 100.0, key: None }
     }
 }
 
@@ -109,34 +112,38 @@ fn endpoint_loop(
     let mut holding = false;
     let mut last_command: Option<crate::layout::JointVector> = None;
     let mut outbox: VecDeque<(u64, SocketAddr, Vec<u8>)> = VecDeque::new();
+    let mut sealer = config.key.clone().map(Sealer::new);
+    let mut opener = config.key.clone().map(Opener::new);
     let mut buf = vec![0u8; 2048];
     while !stop.load(Ordering::Relaxed) {
         let f = faults.lock().unwrap_or_else(|p| p.into_inner()).clone();
         match socket.recv_from(&mut buf) {
-            Ok((n, from)) if !f.mute => match buf.get(..n).map(CommandMsg::decode) {
-                Some(Ok(cmd)) => {
-                    let now_ns = clock.now_ns();
-                    peer = Some(from);
-                    last_cmd_ns = Some(now_ns);
-                    command_seq = cmd.sequence;
-                    if cmd.flags & FLAG_NO_COMMAND == 0 {
-                        robot.with(|r| r.send_command(&cmd.q, now_ns));
-                        last_command = Some(cmd.q);
-                        if holding {
-                            holding = false;
+            Ok((n, from)) if !f.mute => {
+                match buf.get(..n).and_then(|b| admit(opener.as_mut(), b, from, stats)).map(CommandMsg::decode) {
+                    Some(Ok(cmd)) => {
+                        let now_ns = clock.now_ns();
+                        peer = Some(from);
+                        last_cmd_ns = Some(now_ns);
+                        command_seq = cmd.sequence;
+                        if cmd.flags & FLAG_NO_COMMAND == 0 {
+                            robot.with(|r| r.send_command(&cmd.q, now_ns));
+                            last_command = Some(cmd.q);
+                            if holding {
+                                holding = false;
+                            }
                         }
+                        stats.sample(now_ns);
+                        let mut s = status.lock().unwrap_or_else(|p| p.into_inner());
+                        s.commands += 1;
+                        s.holding = holding;
                     }
-                    stats.sample(now_ns);
-                    let mut s = status.lock().unwrap_or_else(|p| p.into_inner());
-                    s.commands += 1;
-                    s.holding = holding;
+                    Some(Err(e)) => stats.update(|s| {
+                        s.malformed += 1;
+                        s.last_error = Some(format!("command from {from}: {e}"));
+                    }),
+                    None => {}
                 }
-                Some(Err(e)) => stats.update(|s| {
-                    s.malformed += 1;
-                    s.last_error = Some(format!("command from {from}: {e}"));
-                }),
-                None => {}
-            },
+            }
             Ok(_) => {}
             Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
             Err(e) => stats.error(format!("receiving commands: {e}")),
@@ -181,7 +188,12 @@ fn endpoint_loop(
                     fault: st.value.fault,
                 };
                 sequence = sequence.wrapping_add(1);
-                outbox.push_back((now_ns + secs_to_ns(f.state_delay_s), to, msg.encode()));
+                let bytes = msg.encode();
+                let bytes = match sealer.as_mut() {
+                    Some(sealer) => sealer.seal(&bytes),
+                    None => bytes,
+                };
+                outbox.push_back((now_ns + secs_to_ns(f.state_delay_s), to, bytes));
             }
         }
         while outbox.front().is_some_and(|(due, _, _)| *due <= now_ns) {

@@ -30,6 +30,8 @@ pub struct DriverStats {
     /// Times the device's sequence number or clock started over (a restart, or a forged sample
     /// that ran the stream ahead) and the driver followed the new stream.
     pub restarts: u64,
+    /// Datagrams refused on a keyed link: unauthenticated, forged, replayed or too old.
+    pub rejected_auth: u64,
     /// The device is open (serial) or has been heard from within the last second (UDP).
     pub connected: bool,
     /// Station time of the newest published sample (0 = never).

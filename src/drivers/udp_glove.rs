@@ -5,6 +5,7 @@
 
 use super::glove_frame::{FrameError, decode};
 use super::glove_sink::{GloveSink, GloveSlot, SlotGloves};
+use super::link_auth::{LinkKey, Opener, admit};
 use super::stats::{SequenceTracker, StatsHandle};
 use super::thread::{DriverError, DriverThread};
 use crate::clock::Clock;
@@ -19,14 +20,15 @@ const RECV_TIMEOUT: Duration = Duration::from_millis(20);
 /// Silence after which the driver reports itself disconnected.
 const SILENT_NS: u64 = crate::clock::NS_PER_S;
 
-/// Bind `bind` and start the receiver thread `glove-udp`.
-pub fn udp_gloves(bind: &str, clock: Arc<dyn Clock>) -> Result<SlotGloves, DriverError> {
+/// Bind `bind` and start the receiver thread `glove-udp`; with `key`, only authenticated datagrams
+/// are read.
+pub fn udp_gloves(bind: &str, key: Option<LinkKey>, clock: Arc<dyn Clock>) -> Result<SlotGloves, DriverError> {
     let socket = bind_udp(bind, RECV_TIMEOUT)?;
     let local_addr = socket.local_addr().ok();
     let (l, r) = (GloveSlot::default(), GloveSlot::default());
     let (ls, rs) = (l.clone(), r.clone());
     let thread = DriverThread::spawn("glove-udp", move |stop, stats| {
-        udp_loop(&socket, [&ls, &rs], clock.as_ref(), &stop, &stats)
+        udp_loop(&socket, key.clone().map(Opener::new), [&ls, &rs], clock.as_ref(), &stop, &stats)
     })?;
     Ok(SlotGloves { left: l, right: r, drivers: vec![("gloves.udp".into(), thread)], local_addr })
 }
@@ -39,7 +41,14 @@ pub(crate) fn bind_udp(bind: &str, timeout: Duration) -> Result<UdpSocket, Drive
     Ok(socket)
 }
 
-fn udp_loop(socket: &UdpSocket, slots: [&GloveSlot; 2], clock: &dyn Clock, stop: &AtomicBool, stats: &StatsHandle) {
+fn udp_loop(
+    socket: &UdpSocket,
+    mut opener: Option<Opener>,
+    slots: [&GloveSlot; 2],
+    clock: &dyn Clock,
+    stop: &AtomicBool,
+    stats: &StatsHandle,
+) {
     let mut sinks = [Side::Left, Side::Right].map(|hand| GloveSink {
         hand,
         sequence: SequenceTracker::default(),
@@ -51,6 +60,7 @@ fn udp_loop(socket: &UdpSocket, slots: [&GloveSlot; 2], clock: &dyn Clock, stop:
             Ok((n, from)) => {
                 let now_ns = clock.now_ns();
                 let Some(bytes) = buf.get(..n) else { continue };
+                let Some(bytes) = admit(opener.as_mut(), bytes, from, stats) else { continue };
                 match decode(bytes) {
                     Ok(frame) => {
                         let i = usize::from(frame.hand == Side::Right);

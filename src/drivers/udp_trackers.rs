@@ -23,6 +23,7 @@
 //! offset is applied (`space_from_wrist = space_from_tracker * tracker_from_wrist`) and the pose is
 //! One-Euro filtered on device time. The sample's `capture_ns` is the station time of arrival.
 
+use super::link_auth::{LinkKey, Opener, admit};
 use super::one_euro::PoseFilter;
 use super::stats::{BehindRun, StatsHandle};
 use super::thread::{DriverError, DriverThread};
@@ -199,9 +200,10 @@ struct Bound {
     stats: StatsHandle,
 }
 
-/// Bind `bind` and start the receiver thread.
+/// Bind `bind` and start the receiver thread; with `key`, only authenticated datagrams are read.
 pub fn udp_trackers(
     bind: &str,
+    key: Option<LinkKey>,
     roles: &[TrackerRoleConfig],
     one_euro: OneEuroConfig,
     clock: Arc<dyn Clock>,
@@ -230,12 +232,19 @@ pub fn udp_trackers(
         });
     }
     let socket = DriverThread::spawn("trackers-udp", move |stop, stats| {
-        tracker_loop(&socket, &mut bound, clock.as_ref(), &stop, &stats)
+        tracker_loop(&socket, key.clone().map(Opener::new), &mut bound, clock.as_ref(), &stop, &stats)
     })?;
     Ok(UdpTrackers { left, right, chest, socket, roles: role_stats, local_addr })
 }
 
-fn tracker_loop(socket: &UdpSocket, bound: &mut [Bound], clock: &dyn Clock, stop: &AtomicBool, stats: &StatsHandle) {
+fn tracker_loop(
+    socket: &UdpSocket,
+    mut opener: Option<Opener>,
+    bound: &mut [Bound],
+    clock: &dyn Clock,
+    stop: &AtomicBool,
+    stats: &StatsHandle,
+) {
     let mut buf = vec![0u8; 2048];
     while !stop.load(Ordering::Relaxed) {
         let (n, from) = match socket.recv_from(&mut buf) {
@@ -247,10 +256,12 @@ fn tracker_loop(socket: &UdpSocket, bound: &mut [Bound], clock: &dyn Clock, stop
                 continue;
             }
         };
+        let Some(bytes) = buf.get(..n) else { continue };
+        let Some(bytes) = admit(opener.as_mut(), bytes, from, stats) else { continue };
         let now_ns = clock.now_ns();
-        // The socket's own counters: every datagram heard, good or bad.
+        // The socket's own counters: every authentic datagram heard, good or bad.
         stats.sample(now_ns);
-        let d = match buf.get(..n).map(TrackerDatagram::decode) {
+        let d = match Some(bytes).map(TrackerDatagram::decode) {
             Some(Ok(d)) => d,
             Some(Err(e)) => {
                 stats.update(|s| {

@@ -55,7 +55,6 @@ impl FaultState {
     }
 
     /// Queue a fault for the next request that has none scheduled.
-    #[cfg(test)]
     pub(crate) fn inject_next(&self, fault: InjectedFault) {
         self.queued.lock().unwrap_or_else(|p| p.into_inner()).push_back(fault);
     }

@@ -112,6 +112,11 @@ impl ServerHandle {
         self.shared.faults.requests()
     }
 
+    /// Make the next request that has no scheduled fault suffer `fault` (the soak bench's faults).
+    pub(crate) fn inject_next(&self, fault: super::InjectedFault) {
+        self.shared.faults.inject_next(fault);
+    }
+
     /// Websocket connections accepted so far.
     pub fn connections(&self) -> u64 {
         self.shared.connections.load(Ordering::Relaxed)

@@ -19,8 +19,9 @@ pub(crate) struct JitterObserver {
 }
 
 impl JitterObserver {
-    pub fn new() -> (Self, Arc<Mutex<Vec<u64>>>) {
-        let starts = Arc::new(Mutex::new(Vec::with_capacity(4096)));
+    /// Room for `ticks` starts before the log grows (a long bench allocates it all up front).
+    pub fn new(ticks: usize) -> (Self, Arc<Mutex<Vec<u64>>>) {
+        let starts = Arc::new(Mutex::new(Vec::with_capacity(ticks)));
         (JitterObserver { starts_ns: starts.clone() }, starts)
     }
 }
@@ -100,7 +101,7 @@ pub(crate) fn run_jitter_bench(
         StationOptions { session, seed: 1, clock: ClockKind::Real, prompt: String::new(), scripted_latency_s: 0.0 };
     let period_ns = options.session.control.period_ns();
     let mut station = Station::build(rig, options, None)?;
-    let (observer, starts) = JitterObserver::new();
+    let (observer, starts) = JitterObserver::new(4096);
     station.control_loop.add_observer(Box::new(observer));
     for o in bench.observers {
         station.control_loop.add_observer(o);

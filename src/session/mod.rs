@@ -19,5 +19,6 @@ pub mod rl_stack;
 pub mod rl_view;
 pub mod scenario;
 pub(crate) mod sim_robot;
+pub(crate) mod soak;
 pub mod station;
 pub mod summary;

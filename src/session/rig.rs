@@ -5,6 +5,7 @@ use crate::clock::Clock;
 use crate::config::{CameraSource, GlovesConfig, RigConfig, RobotConfig, TrackersConfig};
 use crate::devices::slot::LatestSlot;
 use crate::devices::{Camera, Gloves, Robot, WristTrackers};
+use crate::drivers::link_auth::LinkKey;
 use crate::drivers::robot_bridge::{BridgeClientConfig, BridgeRobot};
 use crate::drivers::stats::StatsHandle;
 use crate::drivers::v4l2_camera::{CaptureSpec, spawn_v4l2_camera};
@@ -86,8 +87,9 @@ pub fn build_devices(
     let mut status = Vec::new();
     let trackers: Box<dyn WristTrackers> = match &rig.trackers {
         TrackersConfig::Sim { .. } => Box::new(operator.clone()),
-        TrackersConfig::Udp { bind, roles, one_euro } => {
-            let t = crate::drivers::udp_trackers::udp_trackers(bind, roles, *one_euro, clock.clone())
+        TrackersConfig::Udp { bind, roles, one_euro, auth_key } => {
+            let key = link_key(auth_key.as_deref(), "trackers.auth_key")?;
+            let t = crate::drivers::udp_trackers::udp_trackers(bind, key, roles, *one_euro, clock.clone())
                 .context("starting the UDP tracker receiver (trackers.bind)")?;
             status.push(DeviceStatus { name: "trackers.udp".into(), required: false, stats: t.socket.stats.clone() });
             for (name, required, stats) in &t.roles {
@@ -106,8 +108,9 @@ pub fn build_devices(
             }
             Box::new(g)
         }
-        GlovesConfig::Udp { bind } => {
-            let g = crate::drivers::udp_glove::udp_gloves(bind, clock.clone())
+        GlovesConfig::Udp { bind, auth_key } => {
+            let key = link_key(auth_key.as_deref(), "gloves.auth_key")?;
+            let g = crate::drivers::udp_glove::udp_gloves(bind, key, clock.clone())
                 .context("starting the UDP glove receiver (gloves.bind)")?;
             for (name, d) in &g.drivers {
                 status.push(DeviceStatus { name: name.clone(), required: true, stats: d.stats.clone() });
@@ -124,8 +127,10 @@ pub fn build_devices(
                 SharedRobot::new(SimRobot::new(robot_cfg.clone(), seed ^ 0x5EED, limits.clone(), start, start_ns));
             (Box::new(robot.clone()), Some(SimHandles { operator: operator.clone(), robot, scene: scene.clone() }))
         }
-        RobotConfig::Bridge { addr, heartbeat_s, watchdog_s } => {
-            let cfg = BridgeClientConfig { addr: addr.clone(), heartbeat_s: *heartbeat_s, watchdog_s: *watchdog_s };
+        RobotConfig::Bridge { addr, heartbeat_s, watchdog_s, auth_key } => {
+            let key = link_key(auth_key.as_deref(), "robot.auth_key")?;
+            let cfg =
+                BridgeClientConfig { addr: addr.clone(), heartbeat_s: *heartbeat_s, watchdog_s: *watchdog_s, key };
             let r =
                 BridgeRobot::connect(cfg, clock.clone()).context("starting the robot bridge client (robot.addr)")?;
             status.push(DeviceStatus {
@@ -159,4 +164,9 @@ pub fn build_devices(
         }
     }
     Ok(DeviceSet { trackers, gloves, robot, cameras, sim, status })
+}
+
+/// The link key at `path` (a rig field named `field`), if the rig keys that link.
+fn link_key(path: Option<&std::path::Path>, field: &str) -> anyhow::Result<Option<LinkKey>> {
+    path.map(|p| LinkKey::load(p).with_context(|| format!("loading {field}"))).transpose()
 }

@@ -4,6 +4,7 @@
 use super::station::LoadedRig;
 use crate::clock::{Clock, RealClock, secs_to_ns};
 use crate::config::{RobotConfig, SimRobotConfig};
+use crate::drivers::link_auth::LinkKey;
 use crate::drivers::sim_robot_endpoint::{EndpointConfig, SimRobotEndpoint};
 use crate::sim::robot::{SharedRobot, SimRobot};
 use anyhow::Context;
@@ -29,7 +30,18 @@ pub(crate) fn serve_sim_robot(
     let start = super::rig::start_posture(&rig.config, &limits);
     let rate = robot_cfg.state_rate_hz;
     let robot = SharedRobot::new(SimRobot::new(robot_cfg, 0x5EED, limits, start, clock.now_ns()));
-    let config = EndpointConfig { bind: bind.to_string(), command_timeout_s, state_rate_hz: rate };
+    // The rig's own bridge key keys this end too; off loopback, a key is required.
+    let key = match &rig.config.robot {
+        RobotConfig::Bridge { auth_key: Some(path), .. } => {
+            Some(LinkKey::load(path).context("loading the robot bridge key (robot.auth_key)")?)
+        }
+        _ => None,
+    };
+    anyhow::ensure!(
+        key.is_some() || crate::config::loopback(bind),
+        "--bind {bind} is off this machine: give the rig a robot.auth_key (devices/PROTOCOLS.md) or bind 127.0.0.1"
+    );
+    let config = EndpointConfig { bind: bind.to_string(), command_timeout_s, state_rate_hz: rate, key };
     let endpoint = SimRobotEndpoint::spawn(config, robot, clock.clone())?;
     on_event(&format!("serving the robot bridge on udp://{}", endpoint.local_addr));
     let deadline = seconds.map(|s| clock.now_ns() + secs_to_ns(s));

@@ -52,7 +52,7 @@ pub(crate) fn bench_ui(seconds: f64, mut make_options: impl FnMut() -> LiveOptio
 }
 
 fn run(seconds: f64, mut options: LiveOptions, draw: bool) -> anyhow::Result<(JitterReport, Vec<f64>, usize)> {
-    let (observer, starts) = JitterObserver::new();
+    let (observer, starts) = JitterObserver::new(4096);
     options.observers.push(Box::new(observer));
     let period_ns = options.session.control.period_ns();
     let mut session = LiveSession::open(options)?;

@@ -124,6 +124,19 @@ fn real_device_errors_name_the_field() {
 }
 
 #[test]
+fn a_device_link_off_this_machine_needs_a_key() {
+    let e = real_rig_error(|t| t.replace("bind = \"127.0.0.1:9871\"", "bind = \"0.0.0.0:9871\""));
+    assert!(e.contains("trackers.bind") && e.contains("auth_key"), "{e}");
+    let e = real_rig_error(|t| t.replace("addr = \"127.0.0.1:9870\"", "addr = \"192.168.1.20:9870\""));
+    assert!(e.contains("robot.addr") && e.contains("auth_key"), "{e}");
+    let keyed =
+        |t: &str| t.replace("bind = \"127.0.0.1:9871\"", "bind = \"0.0.0.0:9871\"\nauth_key = \"keys/trackers.key\"");
+    let path = devices().join("example_real.toml");
+    let text = keyed(&std::fs::read_to_string(&path).unwrap());
+    assert!(parse_toml::<RigConfig>(&text, &path).is_ok());
+}
+
+#[test]
 fn rl_section_parses_scopes_and_names_bad_fields() {
     let path = Path::new("session.toml");
     let cfg = parse_toml::<SessionConfig>("[rl]\nscope = \"right_hand\"\nbatch_size = 64\n", path).unwrap();

@@ -76,7 +76,7 @@ fn a_present_robot_bridge_passes() {
         clock.now_ns(),
     ));
     let ep = SimRobotEndpoint::spawn(
-        EndpointConfig { bind: "127.0.0.1:0".into(), command_timeout_s: 0.25, state_rate_hz: 100.0 },
+        EndpointConfig { bind: "127.0.0.1:0".into(), command_timeout_s: 0.25, state_rate_hz: 100.0, key: None },
         robot,
         clock,
     )

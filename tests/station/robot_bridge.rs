@@ -6,6 +6,7 @@ use dexloop::clock::{Clock, RealClock, ns_to_secs, secs_to_ns};
 use dexloop::config::{RigConfig, RobotConfig, SessionConfig, SimRobotConfig};
 use dexloop::control::{ControlCore, ControlInputs, ControlRequest, Mode};
 use dexloop::devices::Robot;
+use dexloop::drivers::link_auth::LinkKey;
 use dexloop::drivers::robot_bridge::{BridgeClientConfig, BridgeRobot};
 use dexloop::drivers::sim_robot_endpoint::{EndpointConfig, LinkFaults, SimRobotEndpoint};
 use dexloop::layout::{JointVector, Side};
@@ -33,19 +34,28 @@ fn rig() -> Rig {
 }
 
 fn endpoint(r: &Rig, lag_s: f64) -> SimRobotEndpoint {
+    keyed_endpoint(r, lag_s, None)
+}
+
+fn keyed_endpoint(r: &Rig, lag_s: f64, key: Option<LinkKey>) -> SimRobotEndpoint {
     let limits = r.retarget.joint_limits();
     let start = start_posture(&r.config, &limits);
     let cfg = SimRobotConfig { lag_s, noise_rad: 0.0, state_rate_hz: 100.0 };
     let robot = SharedRobot::new(SimRobot::new(cfg, 1, limits, start, r.clock.now_ns()));
     let config =
-        EndpointConfig { bind: "127.0.0.1:0".into(), command_timeout_s: COMMAND_TIMEOUT_S, state_rate_hz: 100.0 };
+        EndpointConfig { bind: "127.0.0.1:0".into(), command_timeout_s: COMMAND_TIMEOUT_S, state_rate_hz: 100.0, key };
     SimRobotEndpoint::spawn(config, robot, r.clock.clone()).unwrap()
+}
+
+fn client_config(addr: &str, key: Option<LinkKey>) -> BridgeClientConfig {
+    BridgeClientConfig { addr: addr.to_string(), heartbeat_s: 0.05, watchdog_s: WATCHDOG_S, key }
 }
 
 /// Sim operator devices with the robot behind the bridge, built the way a station builds them.
 fn devices(r: &Rig, addr: std::net::SocketAddr) -> DeviceSet {
     let mut config = r.config.clone();
-    config.robot = RobotConfig::Bridge { addr: addr.to_string(), heartbeat_s: 0.05, watchdog_s: WATCHDOG_S };
+    config.robot =
+        RobotConfig::Bridge { addr: addr.to_string(), heartbeat_s: 0.05, watchdog_s: WATCHDOG_S, auth_key: None };
     build_devices(&config, &r.retarget.joint_limits(), 1, r.clock.clone()).unwrap()
 }
 
@@ -171,11 +181,7 @@ fn endpoint_watchdog_holds_the_robot_when_commands_stop() {
     let start = ep.robot.with(|rb| *rb.true_q());
     let mut target = start;
     target.0[1] -= 0.6;
-    let mut client = BridgeRobot::connect(
-        BridgeClientConfig { addr: ep.local_addr.to_string(), heartbeat_s: 0.05, watchdog_s: WATCHDOG_S },
-        r.clock.clone(),
-    )
-    .unwrap();
+    let mut client = BridgeRobot::connect(client_config(&ep.local_addr.to_string(), None), r.clock.clone()).unwrap();
     for _ in 0..6 {
         client.send_command(&target, r.clock.now_ns());
         std::thread::sleep(Duration::from_millis(33));
@@ -213,11 +219,7 @@ fn the_sim_robot_command_serves_the_bridge() {
         .spawn()
         .unwrap();
     let r = rig();
-    let mut client = BridgeRobot::connect(
-        BridgeClientConfig { addr: format!("127.0.0.1:{port}"), heartbeat_s: 0.05, watchdog_s: WATCHDOG_S },
-        r.clock.clone(),
-    )
-    .unwrap();
+    let mut client = BridgeRobot::connect(client_config(&format!("127.0.0.1:{port}"), None), r.clock.clone()).unwrap();
     let t0 = std::time::Instant::now();
     let state = loop {
         let now = r.clock.now_ns();
@@ -232,4 +234,52 @@ fn the_sim_robot_command_serves_the_bridge() {
     assert!(!state.value.estop);
     child.kill().ok();
     child.wait().unwrap();
+}
+
+/// A fresh state from `client` within `limit`, if any.
+fn fresh_state(client: &mut BridgeRobot, clock: &dyn Clock, limit: Duration) -> Option<JointVector> {
+    let t0 = std::time::Instant::now();
+    while t0.elapsed() < limit {
+        let now = clock.now_ns();
+        if let Some(s) = client.state(now).filter(|s| s.age_ns(now) < secs_to_ns(0.05)) {
+            return Some(s.value.q);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    None
+}
+
+#[test]
+fn a_keyed_bridge_obeys_only_its_station() {
+    let r = rig();
+    let link = LinkKey::from_bytes(&[0x5a; 32]).unwrap();
+    let ep = keyed_endpoint(&r, 0.05, Some(link.clone()));
+    let addr = ep.local_addr.to_string();
+    let start = ep.robot.with(|rb| *rb.true_q());
+    let mut away = start;
+    away.0[1] -= 0.5;
+    // Strangers without the key, and with a wrong one, command the robot away: nothing moves, and
+    // they hear no state.
+    for key in [None, Some(LinkKey::from_bytes(&[0xa5; 32]).unwrap())] {
+        let mut stranger = BridgeRobot::connect(client_config(&addr, key), r.clock.clone()).unwrap();
+        for _ in 0..10 {
+            stranger.send_command(&away, r.clock.now_ns());
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        assert!(fresh_state(&mut stranger, r.clock.as_ref(), Duration::from_millis(200)).is_none());
+    }
+    let now = r.clock.now_ns();
+    ep.robot.with(|rb| rb.state(now));
+    assert!(ep.robot.with(|rb| rb.true_q().max_abs_diff(&start)) < 1e-9, "a stranger moved the robot");
+    assert_eq!(ep.status().commands, 0);
+    let s = ep.thread.stats.snapshot();
+    assert!(s.rejected_auth >= 10, "{s:?}");
+    assert!(s.last_error.as_deref().is_some_and(|e| e.contains("forged")), "{s:?}");
+    // The station with the key drives it, and reads its sealed state.
+    let mut station = BridgeRobot::connect(client_config(&addr, Some(link)), r.clock.clone()).unwrap();
+    station.send_command(&start, r.clock.now_ns());
+    let q = fresh_state(&mut station, r.clock.as_ref(), Duration::from_secs(2)).expect("no state on the keyed link");
+    assert!(q.max_abs_diff(&start) < 0.01);
+    assert!(ep.status().commands >= 1);
+    assert_eq!(station.thread.stats.snapshot().rejected_auth, 0);
 }

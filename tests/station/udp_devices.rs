@@ -1,9 +1,11 @@
-//! UDP gloves and trackers over loopback: reordered, duplicated and malformed datagrams.
+//! UDP gloves and trackers over loopback: reordered, duplicated, malformed, forged and replayed
+//! datagrams.
 
 use dexloop::clock::{Clock, RealClock};
 use dexloop::config::{MountPose, OneEuroConfig, TrackerRole, TrackerRoleConfig};
 use dexloop::devices::{Gloves, WristTrackers};
 use dexloop::drivers::glove_frame::GloveFrame;
+use dexloop::drivers::link_auth::{LinkKey, Sealer, seal_with};
 use dexloop::drivers::stats::{DriverStats, StatsHandle};
 use dexloop::drivers::udp_glove::udp_gloves;
 use dexloop::drivers::udp_trackers::{TrackerDatagram, udp_trackers};
@@ -36,7 +38,7 @@ fn glove(hand: Side, seq: u32) -> Vec<u8> {
 
 #[test]
 fn udp_gloves_drop_old_and_duplicate_and_count_malformed() {
-    let mut gloves = udp_gloves("127.0.0.1:0", clock()).unwrap();
+    let mut gloves = udp_gloves("127.0.0.1:0", None, clock()).unwrap();
     let to = gloves.local_addr.unwrap();
     let stats = gloves.drivers[0].1.stats.clone();
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -89,7 +91,7 @@ fn udp_trackers_bind_roles_apply_offsets_and_reject_bad_datagrams() {
             required: true,
         },
     ];
-    let mut t = udp_trackers("127.0.0.1:0", &roles, OneEuroConfig::default(), clock()).unwrap();
+    let mut t = udp_trackers("127.0.0.1:0", None, &roles, OneEuroConfig::default(), clock()).unwrap();
     let to = t.local_addr.unwrap();
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
     let s = std::f64::consts::FRAC_1_SQRT_2;
@@ -148,7 +150,7 @@ fn one_euro_smooths_tracker_jitter_end_to_end() {
         },
     ];
     let cfg = OneEuroConfig { min_cutoff: 1.0, beta: 0.0, d_cutoff: 1.0 };
-    let mut t = udp_trackers("127.0.0.1:0", &roles, cfg, clock()).unwrap();
+    let mut t = udp_trackers("127.0.0.1:0", None, &roles, cfg, clock()).unwrap();
     let to = t.local_addr.unwrap();
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
     let mut max_out: f64 = 0.0;
@@ -175,7 +177,7 @@ fn left_only() -> Vec<TrackerRoleConfig> {
 
 #[test]
 fn a_forged_future_time_and_a_restarted_bridge_clock_do_not_lock_a_tracker_out() {
-    let mut t = udp_trackers("127.0.0.1:0", &left_only(), OneEuroConfig::default(), clock()).unwrap();
+    let mut t = udp_trackers("127.0.0.1:0", None, &left_only(), OneEuroConfig::default(), clock()).unwrap();
     let (to, tx) = (t.local_addr.unwrap(), UdpSocket::bind("127.0.0.1:0").unwrap());
     let id = [0.0, 0.0, 0.0, 1.0];
     let stats = t.roles[0].2.clone();
@@ -206,7 +208,7 @@ fn a_forged_future_time_and_a_restarted_bridge_clock_do_not_lock_a_tracker_out()
 
 #[test]
 fn a_huge_finite_tracker_position_is_refused_and_the_filter_stays_finite() {
-    let mut t = udp_trackers("127.0.0.1:0", &left_only(), OneEuroConfig::default(), clock()).unwrap();
+    let mut t = udp_trackers("127.0.0.1:0", None, &left_only(), OneEuroConfig::default(), clock()).unwrap();
     let (to, tx) = (t.local_addr.unwrap(), UdpSocket::bind("127.0.0.1:0").unwrap());
     let id = [0.0, 0.0, 0.0, 1.0];
     for (k, xyz) in [[0.1, 0.2, 0.3], [1e300, 0.0, 0.0], [0.1, -1e200, 0.3], [0.1, 0.2, 0.3]].into_iter().enumerate() {
@@ -224,7 +226,7 @@ fn a_huge_finite_tracker_position_is_refused_and_the_filter_stays_finite() {
 
 #[test]
 fn a_udp_glove_follows_a_restarted_sequence_instead_of_dropping_it() {
-    let mut gloves = udp_gloves("127.0.0.1:0", clock()).unwrap();
+    let mut gloves = udp_gloves("127.0.0.1:0", None, clock()).unwrap();
     let (to, tx) = (gloves.local_addr.unwrap(), UdpSocket::bind("127.0.0.1:0").unwrap());
     let stats = gloves.drivers[0].1.stats.clone();
     let mut frames: Vec<u32> = (500..505).collect();
@@ -235,5 +237,64 @@ fn a_udp_glove_follows_a_restarted_sequence_instead_of_dropping_it() {
     }
     let s = wait_for(&stats, "the restarted stream", |s| s.restarts >= 1);
     assert_eq!((s.samples, s.restarts, s.stale_dropped), (6, 1, 7), "{s:?}");
+    assert_eq!(gloves.latest(Side::Left, 0).unwrap().value.angles_rad[0], 7.0);
+}
+
+fn key(byte: u8) -> LinkKey {
+    LinkKey::from_bytes(&[byte; 32]).unwrap()
+}
+
+#[test]
+fn a_keyed_tracker_link_reads_only_sealed_fresh_datagrams() {
+    let link = key(7);
+    let mut t =
+        udp_trackers("127.0.0.1:0", Some(link.clone()), &left_only(), OneEuroConfig::default(), clock()).unwrap();
+    let (to, tx) = (t.local_addr.unwrap(), UdpSocket::bind("127.0.0.1:0").unwrap());
+    let id = [0.0, 0.0, 0.0, 1.0];
+    let send = |d: &[u8]| {
+        tx.send_to(d, to).unwrap();
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    let mut sealer = Sealer::new(link.clone());
+    let genuine = sealer.seal(&pose("LHR-LEFT", 10_000, [0.1, 0.2, 0.3], id, true));
+    send(&genuine);
+    // A stranger who knows the serial but not the key, one with the wrong key, and a replay.
+    send(&pose("LHR-LEFT", 20_000, [0.9, 0.9, 0.9], id, true));
+    send(&seal_with(&key(8), u64::MAX, &pose("LHR-LEFT", 30_000, [0.9, 0.9, 0.9], id, true)));
+    send(&genuine);
+    let sock = wait_for(&t.socket.stats.clone(), "three refusals", |s| s.rejected_auth >= 3);
+    assert_eq!(sock.rejected_auth, 3, "{sock:?}");
+    send(&sealer.seal(&pose("LHR-LEFT", 40_000, [0.1, 0.2, 0.3], id, true)));
+    let s = wait_for(&t.roles[0].2.clone(), "the genuine samples", |s| s.samples >= 2);
+    assert_eq!((s.samples, s.stale_dropped), (2, 0), "{s:?}");
+    let p = t.latest(Side::Left, 0).unwrap().value;
+    assert!((p.position_m - nalgebra::Vector3::new(0.1, 0.2, 0.3)).norm() < 1e-6, "moved by a stranger: {p:?}");
+    let sock = t.socket.stats.snapshot();
+    assert!(sock.last_error.as_deref().is_some_and(|e| e.contains("replayed")), "{sock:?}");
+}
+
+#[test]
+fn a_keyed_glove_link_refuses_unauthenticated_frames_and_follows_a_restarted_sender() {
+    let link = key(9);
+    let mut gloves = udp_gloves("127.0.0.1:0", Some(link.clone()), clock()).unwrap();
+    let (to, tx) = (gloves.local_addr.unwrap(), UdpSocket::bind("127.0.0.1:0").unwrap());
+    let stats = gloves.drivers[0].1.stats.clone();
+    let send = |d: &[u8]| {
+        tx.send_to(d, to).unwrap();
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    let mut sealer = Sealer::new(link.clone());
+    send(&sealer.seal(&glove(Side::Left, 500)));
+    send(&glove(Side::Left, 501));
+    let s = wait_for(&stats, "one sample, one refusal", |s| s.samples >= 1 && s.rejected_auth >= 1);
+    assert_eq!((s.samples, s.rejected_auth), (1, 1), "{s:?}");
+    // The glove restarts: a new sealer counts on from a later wall clock, its sequence from 0.
+    std::thread::sleep(Duration::from_millis(2));
+    let mut restarted = Sealer::new(link);
+    for seq in 0..8 {
+        send(&restarted.seal(&glove(Side::Left, seq)));
+    }
+    let s = wait_for(&stats, "the restarted glove", |s| s.restarts >= 1);
+    assert_eq!(s.rejected_auth, 1, "{s:?}");
     assert_eq!(gloves.latest(Side::Left, 0).unwrap().value.angles_rad[0], 7.0);
 }
