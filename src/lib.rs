@@ -20,6 +20,7 @@ pub mod retarget;
 pub mod rl;
 pub mod session;
 pub mod sim;
+pub(crate) mod thread_panic;
 #[cfg(feature = "gui")]
 pub mod ui;
 pub mod viz;

@@ -9,6 +9,8 @@ use super::client_shared::{ClientError, ClientMonitor, ClientOptions};
 use super::connection::{self, Mailbox, Queued};
 use crate::control::{ChunkReply, ChunkRequest, PolicySource};
 use crate::latent::LatentDecoder;
+use crate::thread_panic::panic_message;
+use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
@@ -16,6 +18,12 @@ use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
 /// Replies waiting for the control side; more than this means it stopped polling.
 const REPLY_CAPACITY: usize = 16;
+/// Pause before a panicked worker runs again, so a worker that panics at once cannot spin.
+const RESTART_PAUSE: Duration = Duration::from_millis(50);
+
+fn new_runtime() -> std::io::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_current_thread().enable_all().build()
+}
 
 /// The openpi websocket client. Dropping it stops its thread.
 pub struct OpenpiClient {
@@ -42,18 +50,33 @@ impl OpenpiClient {
             connection::api_key_header(key).map_err(ClientError::InvalidApiKey)?;
         }
 
-        let runtime =
-            tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(ClientError::Runtime)?;
+        let runtime = new_runtime().map_err(ClientError::Runtime)?;
         let mailbox = Arc::new(Mailbox::default());
         let (reply_tx, replies) = crossbeam_channel::bounded(REPLY_CAPACITY);
         let monitor = ClientMonitor::default();
         let (shutdown, shutdown_rx) = tokio::sync::watch::channel(false);
         let decoder_name = decoder.describe();
-        let worker = connection::Worker::new(options, decoder, mailbox.clone(), reply_tx, monitor.clone(), shutdown_rx);
+        let mut worker =
+            connection::Worker::new(options, decoder, mailbox.clone(), reply_tx, monitor.clone(), shutdown_rx);
         let thread = std::thread::Builder::new()
             .name("policy-client".into())
             .spawn(move || {
-                runtime.block_on(worker.run());
+                let mut runtime = runtime;
+                // A panic in the worker (a decoder bug, a library assertion) must not leave the
+                // station with a dead client that only ever times out: fault its request, restart.
+                loop {
+                    let ran = std::panic::catch_unwind(AssertUnwindSafe(|| runtime.block_on(worker.run())));
+                    let Err(panic) = ran else { break };
+                    worker.recover_from_panic(&panic_message(panic.as_ref()));
+                    std::thread::sleep(RESTART_PAUSE);
+                    match new_runtime() {
+                        Ok(fresh) => std::mem::replace(&mut runtime, fresh).shutdown_background(),
+                        Err(e) => {
+                            tracing::error!(error = %e, "policy client cannot restart its runtime");
+                            break;
+                        }
+                    }
+                }
                 // Bounded: a DNS lookup still running on the blocking pool must not hold us.
                 runtime.shutdown_timeout(Duration::from_millis(100));
             })

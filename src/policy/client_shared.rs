@@ -91,6 +91,8 @@ pub struct ClientStats {
     pub superseded_requests: u64,
     /// Replies dropped because the control side stopped polling (reply channel full).
     pub dropped_replies: u64,
+    /// Times the network worker panicked and was started again (its request got a fault).
+    pub worker_restarts: u64,
     pub last_error: Option<String>,
     /// Metadata of the current (or last) connection.
     pub metadata: Option<ServerMetadata>,

@@ -93,6 +93,8 @@ pub(crate) struct Worker {
     replies: crossbeam_channel::Sender<ChunkReply>,
     monitor: ClientMonitor,
     shutdown: watch::Receiver<bool>,
+    /// The request being served, so a panic in the middle of it still answers it.
+    in_flight: Option<u64>,
 }
 
 /// A live connection and what its server declared.
@@ -112,10 +114,27 @@ impl Worker {
         monitor: ClientMonitor,
         shutdown: watch::Receiver<bool>,
     ) -> Worker {
-        Worker { options, decoder, mailbox, replies, monitor, shutdown }
+        Worker { options, decoder, mailbox, replies, monitor, shutdown, in_flight: None }
     }
 
-    pub(crate) async fn run(self) {
+    /// After a panic unwound out of [`Worker::run`]: count it, fault the request it was serving,
+    /// and leave the worker ready to run again (its connection went with the unwind).
+    pub(crate) fn recover_from_panic(&mut self, message: &str) {
+        let error = format!("policy client worker panicked ({message}); restarted");
+        tracing::error!("{error}");
+        let err = error.clone();
+        self.monitor.update(|s| {
+            s.stats.worker_restarts += 1;
+            s.stats.connected = false;
+            s.stats.last_error = Some(err);
+        });
+        if let Some(request_id) = self.in_flight.take() {
+            let reply = ChunkReply::Fault { request_id, fault: PolicyFault::Unreachable(error) };
+            send_reply(&self.replies, &self.monitor, reply, None);
+        }
+    }
+
+    pub(crate) async fn run(&mut self) {
         let mut shutdown = self.shutdown.clone();
         let mut backoff = self.options.backoff_initial;
         let mut retry_at = Instant::now();
@@ -190,10 +209,15 @@ impl Worker {
             let keep = tokio::select! {
                 _ = shutdown.changed() => break,
                 _ = self.mailbox.wake.notified() => match self.mailbox.take() {
-                    Some(q) => tokio::select! {
-                        _ = shutdown.changed() => break,
-                        keep = serve(live, q, &self.options, self.decoder.as_ref(), &self.replies, &self.monitor) => keep,
-                    },
+                    Some(q) => {
+                        self.in_flight = Some(q.request.id);
+                        let keep = tokio::select! {
+                            _ = shutdown.changed() => break,
+                            keep = serve(live, q, &self.options, self.decoder.as_ref(), &self.replies, &self.monitor) => keep,
+                        };
+                        self.in_flight = None;
+                        keep
+                    }
                     None => Keep::Connection,
                 },
                 idle = live.ws.next() => idle_frame(idle),

@@ -9,7 +9,7 @@ use super::sim_policy::{InferOutput, SimPolicy};
 use crate::config::PolicyEndpointConfig;
 use futures_util::{SinkExt, StreamExt};
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -38,7 +38,15 @@ pub struct ServeOptions {
     /// Largest websocket frame and message accepted from a client (bytes); a larger one ends that
     /// connection before anything is allocated for it.
     pub max_message_bytes: usize,
+    /// A connected client that sends nothing for this long is closed, freeing its place.
+    pub idle_timeout: Duration,
+    /// Connections open at once (handshakes included); one more is answered 503 and closed.
+    pub max_connections: usize,
 }
+
+/// Defaults of [`ServeOptions`]: an openpi client idles between episodes, so minutes, not seconds.
+pub const DEFAULT_IDLE_TIMEOUT: Duration = Duration::from_secs(300);
+pub const DEFAULT_MAX_CONNECTIONS: usize = 8;
 
 impl ServeOptions {
     /// Options matching a rig's observation keys.
@@ -50,6 +58,8 @@ impl ServeOptions {
             faults: FaultPlan::none(),
             handshake_timeout: Duration::from_secs(5),
             max_message_bytes: endpoint.max_message_bytes,
+            idle_timeout: DEFAULT_IDLE_TIMEOUT,
+            max_connections: DEFAULT_MAX_CONNECTIONS,
         }
     }
 }
@@ -81,6 +91,17 @@ struct Shared {
     options: ServeOptions,
     faults: FaultState,
     connections: AtomicU64,
+    /// Connections open now, against `options.max_connections`.
+    open: AtomicUsize,
+}
+
+/// Holds one place of `Shared::open` while a connection lives.
+struct OpenSlot(Arc<Shared>);
+
+impl Drop for OpenSlot {
+    fn drop(&mut self) {
+        self.0.open.fetch_sub(1, Ordering::Relaxed);
+    }
 }
 
 /// A running server. Dropping it (or [`ServerHandle::shutdown`]) stops it and drops every
@@ -160,6 +181,7 @@ pub fn serve(addr: SocketAddr, policy: Box<dyn SimPolicy>, options: ServeOptions
         faults: FaultState::new(options.faults.clone()),
         options,
         connections: AtomicU64::new(0),
+        open: AtomicUsize::new(0),
     });
     let (shutdown, shutdown_rx) = watch::channel(false);
     let thread_shared = shared.clone();
@@ -188,7 +210,17 @@ async fn accept_loop(listener: std::net::TcpListener, shared: Arc<Shared>, mut s
             _ = shutdown.changed() => break,
             accepted = listener.accept() => match accepted {
                 Ok((stream, peer)) => {
-                    tokio::spawn(handle_connection(stream, peer, shared.clone(), shutdown.clone()));
+                    if shared.open.fetch_add(1, Ordering::Relaxed) >= shared.options.max_connections {
+                        shared.open.fetch_sub(1, Ordering::Relaxed);
+                        tracing::warn!(%peer, limit = shared.options.max_connections, "policy server full: connection refused");
+                        tokio::spawn(refuse_busy(stream));
+                        continue;
+                    }
+                    let (slot, shutdown) = (OpenSlot(shared.clone()), shutdown.clone());
+                    tokio::spawn(async move {
+                        handle_connection(stream, peer, slot.0.clone(), shutdown).await;
+                        drop(slot);
+                    });
                 }
                 Err(e) => {
                     // Typically out of file descriptors; do not spin.
@@ -198,6 +230,14 @@ async fn accept_loop(listener: std::net::TcpListener, shared: Arc<Shared>, mut s
             },
         }
     }
+}
+
+/// Tell a client over the connection limit why, then close (bounded: it may not read).
+async fn refuse_busy(mut stream: TcpStream) {
+    let response = b"HTTP/1.1 503 Service Unavailable\r\nContent-Type: text/plain\r\nContent-Length: 12\r\n\
+        Connection: close\r\n\r\nserver full\n";
+    let _ = tokio::time::timeout(Duration::from_millis(200), stream.write_all(response)).await;
+    let _ = tokio::time::timeout(Duration::from_millis(200), stream.shutdown()).await;
 }
 
 /// What an incoming HTTP request asks for.
@@ -327,7 +367,14 @@ async fn session(mut ws: ServerWs, shared: &Shared) -> Result<(), String> {
     };
     ws.send(Message::Binary(Bytes::from(metadata.encode()))).await.map_err(|e| format!("sending metadata: {e}"))?;
     let mut prev_total_ms = None;
-    while let Some(message) = ws.next().await {
+    loop {
+        let Ok(next) = tokio::time::timeout(shared.options.idle_timeout, ws.next()).await else {
+            let reason = format!("idle for {} s", shared.options.idle_timeout.as_secs_f64());
+            let close = CloseFrame { code: CloseCode::Away, reason: reason.clone().into() };
+            let _ = tokio::time::timeout(Duration::from_millis(200), ws.close(Some(close))).await;
+            return Err(reason);
+        };
+        let Some(message) = next else { break };
         let bytes = match message.map_err(|e| e.to_string())? {
             Message::Binary(b) => b,
             Message::Text(_) => {

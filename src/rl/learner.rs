@@ -279,11 +279,7 @@ impl Worker {
             }
         }));
         if let Err(panic) = outcome {
-            let message = panic
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "unknown panic".into());
+            let message = crate::thread_panic::panic_message(panic.as_ref());
             let mut last = status.get().unwrap_or(LearnerStatus {
                 phase: Phase::Warmup,
                 episodes: 0,

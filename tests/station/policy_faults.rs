@@ -432,3 +432,68 @@ fn a_client_announcing_a_huge_frame_leaves_serve_policy_serving() {
     let mut client = client_for(&server);
     assert_chunk(ask(&mut client, 1));
 }
+
+/// Decodes latents to the chunk-start state, but panics on its first call (a decoder bug).
+struct PanicsOnce(std::sync::atomic::AtomicBool);
+
+impl dexloop::latent::LatentDecoder for PanicsOnce {
+    fn decode(&self, latent: &[[f32; LATENT_DIM]], q0: &JointVector) -> Result<Vec<JointVector>, String> {
+        if !self.0.swap(true, std::sync::atomic::Ordering::SeqCst) {
+            panic!("decoder bug on the first chunk");
+        }
+        Ok(vec![*q0; latent.len()])
+    }
+
+    fn describe(&self) -> String {
+        "panics-once".into()
+    }
+}
+
+#[test]
+fn a_panic_in_the_client_worker_is_a_fault_and_the_worker_restarts() {
+    let server = serve(loopback(0), Box::new(LatentZeros), ServeOptions::default()).unwrap();
+    let decoder = PanicsOnce(std::sync::atomic::AtomicBool::new(false));
+    let mut client = OpenpiClient::start(options_for(server.url()), Box::new(decoder)).unwrap();
+    let monitor = client.monitor();
+    let fault = fault_of(ask(&mut client, 1)).to_string();
+    assert!(fault.contains("panicked") && fault.contains("decoder bug"), "{fault}");
+    // The worker is back: it reconnects and serves the next requests.
+    ask_until_chunk(&mut client, 2);
+    let stats = monitor.stats();
+    assert_eq!(stats.worker_restarts, 1, "{stats:?}");
+    assert!(stats.connects >= 2, "{stats:?}");
+}
+
+/// Open a raw TCP connection and read what the server says to a websocket upgrade, if anything.
+fn upgrade_reply(addr: SocketAddr) -> (std::net::TcpStream, String) {
+    let mut stream = std::net::TcpStream::connect(addr).unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let upgrade = "GET / HTTP/1.1\r\nHost: localhost\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+                   Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n";
+    stream.write_all(upgrade.as_bytes()).unwrap();
+    let head = read_head(&mut stream);
+    (stream, head)
+}
+
+#[test]
+fn serve_policy_limits_its_connections_and_closes_idle_ones() {
+    let options =
+        ServeOptions { max_connections: 2, idle_timeout: Duration::from_millis(600), ..ServeOptions::default() };
+    let server = serve(loopback(0), Box::new(ScriptedSimPolicy::new("pick_cube", 7)), options).unwrap();
+    // Two strangers upgrade and then say nothing: they hold both places.
+    let (_a, head_a) = upgrade_reply(server.local_addr());
+    let (_b, head_b) = upgrade_reply(server.local_addr());
+    assert!(head_a.starts_with("HTTP/1.1 101") && head_b.starts_with("HTTP/1.1 101"));
+    let (_c, head_c) = upgrade_reply(server.local_addr());
+    assert!(head_c.starts_with("HTTP/1.1 503"), "{head_c}");
+    // The idle timeout frees the places; a real client is then served.
+    std::thread::sleep(Duration::from_millis(900));
+    let mut client = client_for(&server);
+    assert_chunk(ask(&mut client, 1));
+    // While it works, it is never idle-closed: requests keep the connection alive.
+    for id in 2..6 {
+        std::thread::sleep(Duration::from_millis(300));
+        assert_chunk(ask(&mut client, id));
+    }
+    assert_eq!(server.connections(), 3, "two strangers and one client, no reconnect");
+}
