@@ -108,6 +108,7 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
                 transitions: transitions.unwrap_or(session.rl.budget_transitions),
                 joint_at_transitions: *joint_at,
                 session,
+                replay_dir: Some(out.join("replay")),
             };
             let report = run_experiment(&LoadedRig::load(rig)?, &codec_dir, &options, &mut |p| {
                 eprintln!(

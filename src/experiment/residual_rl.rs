@@ -24,7 +24,7 @@ use crate::sim::synergy_task::{EPISODE_FRAMES, GraspJudge, GraspMiss, SynergySce
 use anyhow::Context;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -39,6 +39,9 @@ pub struct RlExperimentOptions {
     /// When the joint phase starts (the operator's J, here automatic).
     pub joint_at_transitions: usize,
     pub session: SessionConfig,
+    /// Each seed's replay buffer is written here (`<task>-<variant>-seed<N>.dxrb`), started
+    /// afresh: a run's result must not depend on an earlier run's data. `None`: memory only.
+    pub replay_dir: Option<PathBuf>,
 }
 
 /// One evaluation of one seed.
@@ -332,9 +335,24 @@ fn run_seed(
     session.rl.scope = options.task.scope();
     let options = &RlExperimentOptions { session: session.clone(), ..options.clone() };
     let rl = &session.rl;
-    let run = ResidualRun { task: options.task, variant: options.variant, codec: codec_dir.to_path_buf() };
+    let replay = options.replay_dir.as_ref().map(|dir| {
+        let variant = match options.variant {
+            ResidualVariant::Latent => "latent",
+            ResidualVariant::Raw => "raw",
+        };
+        dir.join(format!("{}-{variant}-seed{seed}.dxrb", options.task.name()))
+    });
+    if let Some(path) = &replay {
+        match std::fs::remove_file(path) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(anyhow::anyhow!("removing the earlier replay file {}: {e}", path.display()));
+            }
+            _ => {}
+        }
+    }
+    let run = ResidualRun { task: options.task, variant: options.variant, codec: codec_dir.to_path_buf(), replay };
     let stack = ResidualStack::start_with(rig, &run, codec.clone(), &session, seed, LearnerFaultPlan::default())?;
-    let ResidualStack { scenes, source, mut learner, server, matched } = stack;
+    let ResidualStack { scenes, source, mut learner, server, matched, .. } = stack;
     let mut seed_rig =
         SeedRig { rig, session: session.clone(), task: options.task, scenes, source, alarms: Vec::new() };
 

@@ -11,7 +11,10 @@
 //! appended when it is labelled: `EPIS`, payload length u32, payload, CRC-32 of the payload.
 //! Payload: steps u32, success u8, then per step the token, state, reference chunk and residual
 //! chunk as f32. A record cut short at the end of the file (a crash while appending) is dropped
-//! and reported; anything else that does not check out is an error naming the file and offset.
+//! and reported. A record that does not check out in the middle (a flipped length or payload bit)
+//! is skipped: the reader resynchronises on the next `EPIS` whose record passes its CRC, so one bad
+//! record never takes the valid ones behind it. Before such a file is rewritten, the original is
+//! kept beside it as `<name>.corrupt-<unix time>`. A bad header is an error naming the file.
 
 use super::td3::episode_rewards;
 use rand::{Rng, RngExt};
@@ -99,6 +102,11 @@ pub struct LoadReport {
     pub transitions: usize,
     /// Bytes of an incomplete last record that were dropped (an interrupted append).
     pub dropped_tail_bytes: usize,
+    /// Damaged stretches skipped in the middle of the file, and their bytes.
+    pub skipped_regions: usize,
+    pub skipped_bytes: usize,
+    /// Where the damaged original was kept, when there was damage.
+    pub kept_original: Option<PathBuf>,
 }
 
 /// Labelled episodes in arrival order, optionally mirrored to a file.
@@ -137,16 +145,35 @@ impl ReplayBuffer {
         let mut report = LoadReport::default();
         if path.exists() {
             let bytes = std::fs::read(path).map_err(|e| io(path, "read", e))?;
-            let (episodes, dropped) = decode_file(&bytes, dims, path)?;
-            report.dropped_tail_bytes = dropped;
-            for e in episodes {
+            let decoded = decode_file(&bytes, dims, path)?;
+            report.dropped_tail_bytes = decoded.dropped_tail_bytes;
+            report.skipped_regions = decoded.skipped_regions;
+            report.skipped_bytes = decoded.skipped_bytes;
+            if decoded.skipped_regions > 0 {
+                let unix_s =
+                    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+                let kept = path.with_extension(format!("dxrb.corrupt-{unix_s}"));
+                std::fs::copy(path, &kept).map_err(|e| io(&kept, "keep the damaged original as", e))?;
+                tracing::warn!(
+                    file = %path.display(),
+                    kept = %kept.display(),
+                    regions = decoded.skipped_regions,
+                    bytes = decoded.skipped_bytes,
+                    "replay file damaged: skipped what does not check out, kept the rest"
+                );
+                report.kept_original = Some(kept);
+            }
+            for e in decoded.episodes {
                 buffer.push_in_memory(e);
             }
-            if dropped > 0 || buffer.evicted_since_compaction > 0 {
+            if report.dropped_tail_bytes > 0 || report.skipped_regions > 0 || buffer.evicted_since_compaction > 0 {
                 buffer.file = Some(path.to_path_buf());
                 buffer.rewrite()?;
             }
         } else {
+            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|e| io(dir, "create the folder of", e))?;
+            }
             write_atomic(path, &encode_header(dims))?;
         }
         buffer.file = Some(path.to_path_buf());
@@ -326,8 +353,16 @@ fn u32_at(bytes: &[u8], at: usize) -> u32 {
     u32::from_le_bytes(b)
 }
 
-/// The episodes of a file and how many bytes of an interrupted last record were dropped.
-fn decode_file(bytes: &[u8], expected: StepDims, path: &Path) -> Result<(Vec<Episode>, usize), ReplayError> {
+/// What a file held: its valid episodes, and what did not check out.
+struct Decoded {
+    episodes: Vec<Episode>,
+    dropped_tail_bytes: usize,
+    skipped_regions: usize,
+    skipped_bytes: usize,
+}
+
+/// The episodes of a file, skipping damaged records (see the module doc).
+fn decode_file(bytes: &[u8], expected: StepDims, path: &Path) -> Result<Decoded, ReplayError> {
     let corrupt = |offset: usize, reason: String| ReplayError::Corrupt { path: path.to_path_buf(), offset, reason };
     if bytes.len() < HEADER_LEN || &bytes[..4] != FILE_MAGIC {
         return Err(corrupt(0, "not a dexloop replay file (no DXRB header)".into()));
@@ -341,54 +376,76 @@ fn decode_file(bytes: &[u8], expected: StepDims, path: &Path) -> Result<(Vec<Epi
     if found != expected {
         return Err(ReplayError::Shape { path: path.to_path_buf(), found, expected });
     }
-    let step_bytes = 4 * found.floats();
-    let mut episodes = Vec::new();
+    let mut out = Decoded { episodes: Vec::new(), dropped_tail_bytes: 0, skipped_regions: 0, skipped_bytes: 0 };
     let mut at = HEADER_LEN;
     while at < bytes.len() {
-        if bytes.len() - at < 8 {
-            return Ok((episodes, bytes.len() - at));
+        match decode_record(bytes, at, found) {
+            Ok((episode, end)) => {
+                out.episodes.push(episode);
+                at = end;
+            }
+            Err(reason) => {
+                // Resynchronise: the next record that checks out. None: an interrupted append.
+                let next = (at + 1..bytes.len()).find(|&k| {
+                    bytes.get(k..k + 4) == Some(&RECORD_MAGIC[..]) && decode_record(bytes, k, found).is_ok()
+                });
+                match next {
+                    Some(k) => {
+                        tracing::warn!(file = %path.display(), offset = at, skipped = k - at, %reason, "replay record skipped");
+                        out.skipped_regions += 1;
+                        out.skipped_bytes += k - at;
+                        at = k;
+                    }
+                    None => {
+                        out.dropped_tail_bytes = bytes.len() - at;
+                        break;
+                    }
+                }
+            }
         }
-        if &bytes[at..at + 4] != RECORD_MAGIC {
-            return Err(corrupt(at, "expected an episode record (EPIS)".into()));
-        }
-        let len = u32_at(bytes, at + 4) as usize;
-        let end = at + 8 + len + 4;
-        if end > bytes.len() {
-            return Ok((episodes, bytes.len() - at));
-        }
-        let payload = &bytes[at + 8..at + 8 + len];
-        if crc32fast::hash(payload) != u32_at(bytes, at + 8 + len) {
-            return Err(corrupt(at, "episode record fails its CRC-32 check".into()));
-        }
-        if len < 5 {
-            return Err(corrupt(at, format!("episode record of {len} bytes is too short")));
-        }
-        let steps = u32_at(payload, 0) as usize;
-        if len != 5 + steps * step_bytes {
-            return Err(corrupt(
-                at,
-                format!("{steps} steps need {} bytes, the record has {len}", 5 + steps * step_bytes),
-            ));
-        }
-        let success = match payload[4] {
-            0 => false,
-            1 => true,
-            other => return Err(corrupt(at + 12, format!("outcome byte {other} is neither 0 nor 1"))),
-        };
-        let mut floats = payload[5..].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
-        let mut take = |n: usize| -> Vec<f32> { floats.by_ref().take(n).collect() };
-        let steps = (0..steps)
-            .map(|_| Step {
-                token: take(found.token),
-                state: take(found.state),
-                reference: take(found.horizon * found.reference),
-                residual: take(found.horizon * found.residual),
-            })
-            .collect();
-        episodes.push(Episode { steps, success });
-        at = end;
     }
-    Ok((episodes, 0))
+    Ok(out)
+}
+
+/// The record at `at` and the offset after it, or why it does not check out.
+fn decode_record(bytes: &[u8], at: usize, dims: StepDims) -> Result<(Episode, usize), String> {
+    let head = bytes.get(at..at + 8).ok_or("cut short before its length")?;
+    if &head[..4] != RECORD_MAGIC {
+        return Err("expected an episode record (EPIS)".into());
+    }
+    let len = u32_at(head, 4) as usize;
+    let end = at + 8 + len + 4;
+    if end > bytes.len() {
+        return Err(format!("a length of {len} bytes runs past the end of the file"));
+    }
+    let payload = &bytes[at + 8..at + 8 + len];
+    if crc32fast::hash(payload) != u32_at(bytes, at + 8 + len) {
+        return Err("fails its CRC-32 check".into());
+    }
+    if len < 5 {
+        return Err(format!("{len} bytes are too short for an episode"));
+    }
+    let steps = u32_at(payload, 0) as usize;
+    let step_bytes = 4 * dims.floats();
+    if Some(len) != steps.checked_mul(step_bytes).map(|b| b + 5) {
+        return Err(format!("{steps} steps do not fill its {len} bytes"));
+    }
+    let success = match payload[4] {
+        0 => false,
+        1 => true,
+        other => return Err(format!("outcome byte {other} is neither 0 nor 1")),
+    };
+    let mut floats = payload[5..].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+    let mut take = |n: usize| -> Vec<f32> { floats.by_ref().take(n).collect() };
+    let steps = (0..steps)
+        .map(|_| Step {
+            token: take(dims.token),
+            state: take(dims.state),
+            reference: take(dims.horizon * dims.reference),
+            residual: take(dims.horizon * dims.residual),
+        })
+        .collect();
+    Ok((Episode { steps, success }, end))
 }
 
 #[cfg(test)]
@@ -531,6 +588,43 @@ mod tests {
     }
 
     #[test]
+    fn a_flipped_length_or_payload_bit_skips_one_record_and_keeps_the_rest() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("replay.dxrb");
+        let rl = RlConfig::default();
+        {
+            let (mut buf, _) = ReplayBuffer::open(&path, DIMS, &rl).unwrap();
+            for e in 0..5 {
+                buf.push(episode(3, e as f32, true)).unwrap();
+            }
+        }
+        let good = std::fs::read(&path).unwrap();
+        let record = (good.len() - HEADER_LEN) / 5;
+        for (what, offset, bit) in
+            [("length", HEADER_LEN + record + 6, 0x10), ("payload", HEADER_LEN + 2 * record + 30, 1)]
+        {
+            let mut bad = good.clone();
+            bad[offset] ^= bit;
+            std::fs::write(&path, &bad).unwrap();
+            let (buf, report) = ReplayBuffer::open(&path, DIMS, &rl).unwrap();
+            assert_eq!(
+                (report.episodes, report.skipped_regions, report.skipped_bytes),
+                (4, 1, record),
+                "{what}: {report:?}"
+            );
+            assert_eq!(report.dropped_tail_bytes, 0, "{what}");
+            let kept: Vec<f32> = (0..4).map(|i| buf.episode(i).unwrap().steps[0].token[0]).collect();
+            let lost = if what == "length" { 1.0 } else { 2.0 };
+            assert!(!kept.contains(&lost) && kept.len() == 4, "{what}: {kept:?}");
+            // The damaged original is kept; the rewritten file is clean.
+            assert_eq!(std::fs::read(report.kept_original.as_ref().unwrap()).unwrap(), bad);
+            let (_, again) = ReplayBuffer::open(&path, DIMS, &rl).unwrap();
+            assert_eq!((again.episodes, again.skipped_regions, again.kept_original), (4, 0, None), "{what}");
+            std::fs::write(&path, &good).unwrap();
+        }
+    }
+
+    #[test]
     fn corrupt_files_are_clear_errors() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("replay.dxrb");
@@ -540,12 +634,6 @@ mod tests {
             buf.push(episode(2, 1.0, true)).unwrap();
         }
         let good = std::fs::read(&path).unwrap();
-        let mut flipped = good.clone();
-        flipped[HEADER_LEN + 20] ^= 0x40;
-        std::fs::write(&path, &flipped).unwrap();
-        let err = ReplayBuffer::open(&path, DIMS, &rl).unwrap_err().to_string();
-        assert!(err.contains("replay.dxrb") && err.contains("byte 28") && err.contains("CRC-32"), "{err}");
-
         std::fs::write(&path, b"hello world, not a replay file").unwrap();
         let err = ReplayBuffer::open(&path, DIMS, &rl).unwrap_err().to_string();
         assert!(err.contains("no DXRB header"), "{err}");

@@ -16,7 +16,7 @@ use crate::rl::learner::{Learner, LearnerFaultPlan};
 use crate::rl::matching::{RawMatch, match_raw_to_latent};
 use crate::rl::noise::ExplorationNoise;
 use crate::rl::policy_source::ResidualPolicySource;
-use crate::rl::replay::{ReplayBuffer, StepDims};
+use crate::rl::replay::{LoadReport, ReplayBuffer, StepDims};
 use crate::rl::residual::ResidualSpace;
 use crate::rl::serving::ResidualServing;
 use crate::rl::td3::{LearnerDims, Td3};
@@ -50,6 +50,9 @@ pub struct ResidualRun {
     pub task: SynergyTaskKind,
     pub variant: ResidualVariant,
     pub codec: PathBuf,
+    /// The learner's replay file: loaded when it exists (a resumed run), appended to after every
+    /// labelled episode. `None` keeps the buffer in memory only.
+    pub replay: Option<PathBuf>,
 }
 
 /// The residual source shared by the loop of each episode's station and its driver.
@@ -62,6 +65,8 @@ pub(crate) struct ResidualStack {
     pub learner: Learner,
     pub server: ServerHandle,
     pub matched: Option<RawMatch>,
+    /// What the replay file held at start (all zero for a fresh run).
+    pub resumed: LoadReport,
 }
 
 impl ResidualStack {
@@ -115,12 +120,16 @@ impl ResidualStack {
             horizon: session.chunk.horizon,
             residual: width,
         };
-        let learner = Learner::spawn(td3, ReplayBuffer::new(dims, rl), rl, seed, faults)
-            .context("starting the rl-learner thread")?;
+        let (buffer, resumed) = match &run.replay {
+            Some(path) => ReplayBuffer::open(path, dims, rl)
+                .with_context(|| format!("opening the replay file {}", path.display()))?,
+            None => (ReplayBuffer::new(dims, rl), LoadReport::default()),
+        };
+        let learner = Learner::spawn(td3, buffer, rl, seed, faults).context("starting the rl-learner thread")?;
         let (actors, critics) = (learner.snapshot_slot(), learner.critic_slot());
         let source = ResidualPolicySource::new(client, serving, Box::new(codec), Box::new(move || actors.get()))
             .with_critic(Box::new(move || critics.get()));
-        Ok(ResidualStack { scenes, source: SharedSource::new(source), learner, server, matched })
+        Ok(ResidualStack { scenes, source: SharedSource::new(source), learner, server, matched, resumed })
     }
 }
 

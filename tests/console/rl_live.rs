@@ -37,7 +37,12 @@ fn open(dir: &Path) -> LiveSession {
         episode: Default::default(),
         calibration_out: Some(dir.join("calibration.toml")),
         observers: Vec::new(),
-        rl: Some(LiveRlOptions { task: SynergyTaskKind::Rotate, variant: ResidualVariant::Latent, codec }),
+        rl: Some(LiveRlOptions {
+            task: SynergyTaskKind::Rotate,
+            variant: ResidualVariant::Latent,
+            codec,
+            replay: None,
+        }),
     })
     .unwrap()
 }
@@ -120,4 +125,14 @@ fn an_operator_trains_the_residual_in_a_live_session() {
     let index = SessionIndex::load(&dir.path().join("rl-live")).unwrap().unwrap();
     let labelled = index.episodes.iter().filter(|e| matches!(e.outcome, Outcome::Success | Outcome::Failure)).count();
     assert_eq!(labelled, 6, "{:?}", index.episodes.iter().map(|e| e.outcome).collect::<Vec<_>>());
+
+    // A restarted session (same folder, same name) resumes the learner's replay file: the four
+    // labelled training episodes are there, and the run starts with an evaluation.
+    assert!(dir.path().join("rl-live").join(dexloop::session::live::rl::REPLAY_FILE).is_file());
+    let mut live = open(dir.path());
+    let view = live.rl_view().unwrap();
+    assert_eq!(view.episodes, 4, "{view:?}");
+    assert!((28..=36).contains(&view.transitions), "four episodes of 7 to 9 chunks: {view:?}");
+    assert_eq!(view.phase, RlPhase::Evaluating);
+    live.shutdown().unwrap();
 }

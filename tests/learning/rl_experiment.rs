@@ -31,6 +31,8 @@ fn rig() -> LoadedRig {
 fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
     let session = shortened_session(24, 20, 4);
     let codec_dir = sim_codec(&session);
+    // Each run writes its replay file; the second run of a seed must start afresh, not resume.
+    let replay = tempfile::tempdir().unwrap();
     let run = |variant| {
         let options = RlExperimentOptions {
             task: SynergyTaskKind::Rotate,
@@ -39,6 +41,7 @@ fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
             transitions: 48,
             joint_at_transitions: 32,
             session: session.clone(),
+            replay_dir: Some(replay.path().to_path_buf()),
         };
         run_experiment(&rig(), &codec_dir, &options, &mut |_| {}).unwrap()
     };
@@ -57,6 +60,8 @@ fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
         r.runs[0].curve.iter().map(|p| (p.transitions, p.success_rate, p.losses)).collect::<Vec<_>>()
     };
     assert_eq!(strip(&latent), strip(&again), "the same seed replays to the same curve and losses");
+    let file = std::fs::read(replay.path().join("rotate-latent-seed3.dxrb")).expect("the seed's replay file");
+    assert!(file.starts_with(b"DXRB") && file.len() > 1000, "{} bytes", file.len());
 
     let raw = run(ResidualVariant::Raw);
     let matched = raw.runs[0].raw_match.expect("the raw baseline reports its matched scales");
@@ -98,6 +103,7 @@ fn the_latent_residual_improves_on_the_frozen_reference() {
         transitions,
         joint_at_transitions: transitions * 3 / 4,
         session,
+        replay_dir: None,
     };
     let report = run_experiment(&rig(), &codec_dir, &options, &mut |p| {
         eprintln!("{} transitions: eval success {:.2} [{:.0} s]", p.transitions, p.success_rate, p.wall_s)

@@ -121,7 +121,12 @@ impl LiveSession {
         };
         #[cfg(feature = "codec")]
         let live_rl = match &options.rl {
-            Some(rl_options) => Some(rl::LiveRl::start(&rig, rl_options, &options.session, options.seed)?),
+            Some(rl_options) => {
+                // The session folder keeps the replay file, so a restarted session resumes it.
+                let mut run = rl_options.clone();
+                run.replay.get_or_insert_with(|| options.recordings.join(&options.session_name).join(rl::REPLAY_FILE));
+                Some(rl::LiveRl::start(&rig, &run, &options.session, options.seed)?)
+            }
             None => None,
         };
         #[cfg(feature = "codec")]

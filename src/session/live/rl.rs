@@ -20,6 +20,9 @@ use crate::sim::synergy_task::{SynergyScene, SynergyTaskKind};
 /// Which residual to train in the session.
 pub type LiveRlOptions = ResidualRun;
 
+/// The replay file's name inside the session folder, when the options name none.
+pub const REPLAY_FILE: &str = "rl-replay.dxrb";
+
 /// An evaluation in progress.
 #[derive(Clone, Copy, Debug, Default)]
 struct EvalRun {
@@ -50,18 +53,29 @@ impl LiveRl {
         let mut session = session.clone();
         session.rl.scope = options.task.scope();
         let stack = ResidualStack::start(rig, options, &session, seed, LearnerFaultPlan::default())?;
+        // A resumed run goes on counting from its replay file (the nets start afresh and train on
+        // it), and begins with an evaluation of where it stands.
+        let resumed = stack.resumed.clone();
+        let alarm = resumed.kept_original.as_ref().map(|kept| {
+            format!(
+                "replay file damaged: {} stretch(es), {} bytes skipped; the original is kept at {}",
+                resumed.skipped_regions,
+                resumed.skipped_bytes,
+                kept.display()
+            )
+        });
         let mut live = LiveRl {
             stack,
             task: options.task,
             session,
             seed,
-            scenes_drawn: 0,
-            transitions: 0,
-            episodes: 0,
-            next_eval: 0,
+            scenes_drawn: resumed.episodes as u64,
+            transitions: resumed.transitions as u64,
+            episodes: resumed.episodes as u64,
+            next_eval: resumed.transitions as u64,
             evaluation: None,
             success_rate: Vec::new(),
-            alarm: None,
+            alarm,
         };
         live.begin_episode();
         Ok(live)
