@@ -70,8 +70,13 @@ pub enum Command {
         path: PathBuf,
         #[arg(long)]
         json: bool,
+        /// For a session folder: set its index right from its finished files (an entry left
+        /// `recording` by a crash, a kind the file records differently).
+        #[arg(long)]
+        repair: bool,
     },
-    /// Turn a `.mcap.partial` left by a crash into a valid file with every complete chunk.
+    /// Turn a `.mcap.partial` left by a crash into a valid file with every complete chunk; for a
+    /// session folder, every unfinished episode, then the index repair of `inspect --repair`.
     Recover {
         path: PathBuf,
         #[arg(long)]
@@ -200,7 +205,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::ServePolicy { port, task, seed, competence } => {
             Ok(crate::policy::run_serve_policy(*port, task, *seed, *competence)?)
         }
-        Command::Inspect { path, json } => data::print_report(&crate::record::inspect(path)?, *json),
+        Command::Inspect { path, json, repair: false } => data::print_report(&crate::record::inspect(path)?, *json),
+        Command::Inspect { path, json, repair: true } => data::print_report(&crate::record::repair_index(path)?, *json),
+        Command::Recover { path, json } if path.is_dir() => {
+            data::print_report(&crate::record::recover_session(path)?, *json)
+        }
         Command::Recover { path, json } => data::print_report(&crate::record::recover(path)?, *json),
         Command::Label { session_dir, episode, outcome } => data::label(session_dir, *episode, *outcome),
         Command::Dataset { what } => data::dataset(what, session),

@@ -14,16 +14,18 @@ pub(crate) fn sync_dir(dir: &Path) -> Result<(), RecordError> {
 
 /// Replace `path` with `bytes` so that a reader (or a crash) sees either the old or the new
 /// content, never a mix: write a temporary file beside it, fsync, rename over, fsync the directory.
+/// The temporary name is unique to this process and call, so two writers never share one.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RecordError> {
+    static WRITES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let dir = path.parent().unwrap_or_else(|| Path::new("."));
     let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
-    tmp_name.push(".tmp");
+    let n = WRITES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    tmp_name.push(format!(".{}-{n}.tmp", std::process::id()));
     let tmp = dir.join(tmp_name);
     {
         let mut f = OpenOptions::new()
             .write(true)
-            .create(true)
-            .truncate(true)
+            .create_new(true)
             .open(&tmp)
             .map_err(|e| RecordError::io(&tmp, "create", e))?;
         f.write_all(bytes).map_err(|e| RecordError::io(&tmp, "write", e))?;
@@ -62,7 +64,8 @@ mod tests {
         write_atomic(&p, b"one").unwrap();
         write_atomic(&p, b"two").unwrap();
         assert_eq!(std::fs::read(&p).unwrap(), b"two");
-        assert!(!dir.path().join("session.json.tmp").exists());
+        let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("session.json")], "no temporary file left");
     }
 
     #[test]

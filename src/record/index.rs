@@ -15,8 +15,12 @@ pub(crate) const INDEX_FILE: &str = "session.json";
 pub(crate) const INDEX_FORMAT: u32 = 1;
 
 /// Serializes read-modify-write cycles of index files within this process (the recorder thread
-/// and `label` may race). Other processes must not edit a session that is being recorded.
+/// and `label` may race). Across processes (a `dexloop label` beside a running console) the
+/// advisory lock on [`LOCK_FILE`] does the same.
 static INDEX_LOCK: Mutex<()> = Mutex::new(());
+
+/// Held (exclusively, `flock`) by whoever rewrites the session index.
+pub const LOCK_FILE: &str = "session.json.lock";
 
 /// Where an episode's file stands.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -140,6 +144,15 @@ pub(crate) fn update_index<T>(
     change: impl FnOnce(&mut SessionIndex) -> Result<T, RecordError>,
 ) -> Result<T, RecordError> {
     let _guard = INDEX_LOCK.lock().unwrap_or_else(|p| p.into_inner());
+    let lock_path = session_dir.join(LOCK_FILE);
+    let lock = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .map_err(|e| RecordError::io(&lock_path, "open the index lock", e))?;
+    // Released when `lock` is closed at the end of this call (or when the process dies).
+    lock.lock().map_err(|e| RecordError::io(&lock_path, "take the index lock", e))?;
     let mut index = SessionIndex::load(session_dir)?.unwrap_or_else(new_index);
     let out = change(&mut index)?;
     index.save(session_dir)?;
@@ -238,7 +251,10 @@ mod tests {
         assert!(matches!(label(dir.path(), 0, Outcome::Discarded), Err(RecordError::Refused { .. })));
         assert!(matches!(label(dir.path(), 7, Outcome::Failure), Err(RecordError::NoSuchEpisode { episode: 7, .. })));
         // No temporary file is left behind by the atomic rewrite.
-        assert!(!dir.path().join("session.json.tmp").exists());
+        let tmp = std::fs::read_dir(dir.path())
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().path().extension() == Some("tmp".as_ref()));
+        assert_eq!(tmp.count(), 0);
     }
 
     #[test]

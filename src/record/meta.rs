@@ -10,6 +10,9 @@ use std::fmt;
 pub(crate) const EPISODE_METADATA: &str = "dexloop.episode";
 /// Name of the metadata record written when an episode finishes cleanly.
 pub(crate) const EPISODE_END_METADATA: &str = "dexloop.episode_end";
+/// Name of the metadata record written when an open episode changes kind (a DAgger takeover makes
+/// a policy episode a correction); the last one in a file wins over `dexloop.episode`'s `kind`.
+pub(crate) const EPISODE_KIND_METADATA: &str = "dexloop.episode_kind";
 /// Name of the metadata record `recover` adds to a recovered file.
 pub(crate) const RECOVERY_METADATA: &str = "dexloop.recovery";
 

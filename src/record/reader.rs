@@ -4,7 +4,9 @@
 
 use super::RecordError;
 use super::messages::{ControlModeMsg, JointCommandMsg, MeasuredStateMsg, OperatorCommandMsg};
-use super::meta::{EPISODE_END_METADATA, EPISODE_METADATA, EpisodeEnd, EpisodeMeta};
+use super::meta::{
+    EPISODE_END_METADATA, EPISODE_KIND_METADATA, EPISODE_METADATA, EpisodeEnd, EpisodeKind, EpisodeMeta,
+};
 use super::scan::{ChannelInfo, Item, ScanMode, ScanReport, SchemaInfo, scan};
 use super::schema::{TOPIC_COMMAND, TOPIC_MEASURED, TOPIC_MODE, TOPIC_OPERATOR};
 use crate::control::safety::SafetyReport;
@@ -41,9 +43,19 @@ pub struct FileContents {
 }
 
 impl FileContents {
-    /// The `dexloop.episode` metadata, if present and well-formed.
+    /// The `dexloop.episode` metadata, if present and well-formed, with the kind of the last
+    /// `dexloop.episode_kind` record (a takeover during the episode) over its own.
     pub(crate) fn episode_meta(&self) -> Result<Option<EpisodeMeta>, RecordError> {
-        self.named_metadata(EPISODE_METADATA, EpisodeMeta::from_map)
+        let Some(mut meta) = self.named_metadata(EPISODE_METADATA, EpisodeMeta::from_map)? else { return Ok(None) };
+        let changed = self.metadata.iter().rev().find(|(n, _)| n == EPISODE_KIND_METADATA);
+        if let Some((_, map)) = changed {
+            let name = map.get("kind").map(String::as_str).unwrap_or_default();
+            meta.kind = EpisodeKind::from_name(name).ok_or_else(|| RecordError::Metadata {
+                path: self.path.clone(),
+                what: format!("{EPISODE_KIND_METADATA}: unknown kind {name:?}"),
+            })?;
+        }
+        Ok(Some(meta))
     }
 
     /// The `dexloop.episode_end` metadata (absent if the episode did not finish cleanly).

@@ -7,7 +7,7 @@ use super::RecordError;
 use super::encode::{RecordMessage, encode};
 use super::fsutil::validate_name;
 use super::index::{EpisodeEntry, FileState, SessionIndex, update_index};
-use super::meta::{EpisodeEnd, EpisodeMeta, Outcome};
+use super::meta::{EpisodeEnd, EpisodeKind, EpisodeMeta, Outcome};
 use super::writer::{EpisodeWriter, WriterOptions, WriterStats, episode_file_name};
 use crate::clock::{Clock, RealClock};
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError, bounded};
@@ -135,6 +135,7 @@ enum Command {
     Begin { meta: Box<EpisodeMeta>, reply: Sender<Result<u32, RecordError>> },
     Data { msg: RecordMessage, cost_bytes: usize },
     End { disposition: Disposition, reply: Sender<Result<EpisodeSummary, RecordError>> },
+    Reclassify { kind: EpisodeKind, at_ns: u64, reply: Sender<Result<u32, RecordError>> },
     Shutdown { reply: Sender<Result<Option<EpisodeSummary>, RecordError>> },
 }
 
@@ -323,6 +324,13 @@ impl Recorder {
         self.request(|reply| Command::End { disposition, reply })
     }
 
+    /// The open episode is now of `kind` (a takeover made a policy episode a correction): written
+    /// into its file and the session index before this returns. Blocks on the disk; returns the
+    /// episode's number.
+    pub fn reclassify_open(&self, kind: EpisodeKind, at_ns: u64) -> Result<u32, RecordError> {
+        self.request(|reply| Command::Reclassify { kind, at_ns, reply })
+    }
+
     /// Re-record: discard the open episode and begin a new one (which gets a new number).
     #[cfg(test)]
     pub(crate) fn rerecord(&self, meta: EpisodeMeta) -> Result<u32, RecordError> {
@@ -394,6 +402,9 @@ impl Worker {
                 }
                 Ok(Command::End { disposition, reply }) => {
                     let _ = reply.send(self.end(disposition));
+                }
+                Ok(Command::Reclassify { kind, at_ns, reply }) => {
+                    let _ = reply.send(self.reclassify(kind, at_ns));
                 }
                 Ok(Command::Shutdown { reply }) => {
                     let result = if self.writer.is_some() {
@@ -542,6 +553,26 @@ impl Worker {
         }
         self.shared.recording.store(true, Ordering::Release);
         Ok(episode)
+    }
+
+    fn reclassify(&mut self, kind: EpisodeKind, at_ns: u64) -> Result<u32, RecordError> {
+        let (Some(writer), Some(meta)) = (self.writer.as_mut(), self.episode_meta.as_mut()) else {
+            return Err(RecordError::NoEpisodeOpen { session: self.shared.session.clone() });
+        };
+        // The file first: the index follows from it (recover reads the kind back from the file).
+        writer.reclassify(kind, at_ns)?;
+        meta.kind = kind;
+        let episode = meta.episode;
+        update_index(
+            &self.session_dir,
+            || SessionIndex::new(&self.shared.session, &self.options.rig),
+            |index| {
+                if let Some(entry) = index.entry_mut(episode) {
+                    entry.kind = kind;
+                }
+                Ok(episode)
+            },
+        )
     }
 
     fn end(&mut self, disposition: Disposition) -> Result<EpisodeSummary, RecordError> {

@@ -380,6 +380,45 @@ fn labels_go_to_the_index_atomically_and_never_touch_the_mcap() {
 }
 
 #[test]
+fn a_takeover_is_in_the_file_and_a_stale_index_is_repaired_from_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = Recorder::start(dir.path(), "s", options()).unwrap();
+    let mut m = meta();
+    m.kind = EpisodeKind::Policy;
+    rec.begin_episode(m).unwrap();
+    let img = synthetic_image(16, 16, 0.0, 0);
+    for k in 0..10 {
+        send_tick(&rec, k, &[("head", &img)]);
+    }
+    assert_eq!(rec.reclassify_open(EpisodeKind::Correction, ORIGIN_NS + 10 * FRAME_NS).unwrap(), 0);
+    for k in 10..20 {
+        send_tick(&rec, k, &[("head", &img)]);
+    }
+    rec.end_episode(Disposition::Keep(Outcome::Unlabelled)).unwrap();
+    let session = dir.path().join("s");
+    let file = super::inspect::inspect_file(&session.join("0000.mcap")).unwrap();
+    assert_eq!(file.meta.unwrap().kind, EpisodeKind::Correction, "the file records the takeover");
+
+    // A crash between the file's rename and the index write: the entry still says recording and
+    // policy, so export would leave the correction out.
+    let mut index = SessionIndex::load(&session).unwrap().unwrap();
+    index.episodes[0].state = FileState::Recording;
+    index.episodes[0].kind = EpisodeKind::Policy;
+    index.episodes[0].frames = 0;
+    index.save(&session).unwrap();
+    let report = repair::repair_index(&session).unwrap();
+    assert_eq!(report.repaired.len(), 1, "{report}");
+    assert!(
+        report.repaired[0].contains("marked complete") && report.repaired[0].contains("policy -> correction"),
+        "{report}"
+    );
+    let entry = SessionIndex::load(&session).unwrap().unwrap().episodes[0].clone();
+    assert_eq!((entry.state, entry.kind, entry.frames), (FileState::Complete, EpisodeKind::Correction, 20));
+    let again = repair::repair_index(&session).unwrap();
+    assert!(again.repaired.is_empty() && again.problems.is_empty(), "{again}");
+}
+
+#[test]
 fn recover_works_on_a_file_cut_at_any_offset() {
     let dir = tempfile::tempdir().unwrap();
     let summary = record_small_episode(dir.path(), "s", 30);

@@ -6,7 +6,9 @@
 use super::RecordError;
 use super::encode::TopicMessage;
 use super::fsutil::sync_dir;
-use super::meta::{EPISODE_END_METADATA, EPISODE_METADATA, EpisodeEnd, EpisodeMeta};
+use super::meta::{
+    EPISODE_END_METADATA, EPISODE_KIND_METADATA, EPISODE_METADATA, EpisodeEnd, EpisodeKind, EpisodeMeta,
+};
 use super::schema::{PER_FRAME_TOPICS, SchemaKind, TOPIC_POLICY_CHUNK};
 use crate::layout::joint_names;
 use mcap::records::{MessageHeader, Metadata};
@@ -363,6 +365,15 @@ impl EpisodeWriter {
         self.open_chunk_bytes = 0;
         self.stats.bytes_written = self.position.load(Ordering::Relaxed);
         Ok(())
+    }
+
+    /// Record that the episode is now of `kind` (from station time `at_ns`), durably: the record
+    /// is on disk when this returns, so a crash right after still leaves the new kind in the file.
+    pub(crate) fn reclassify(&mut self, kind: EpisodeKind, at_ns: u64) -> Result<(), RecordError> {
+        let map =
+            BTreeMap::from([("kind".to_string(), kind.name().to_string()), ("at_ns".to_string(), at_ns.to_string())]);
+        self.write_metadata(EPISODE_KIND_METADATA, map)?;
+        self.flush()
     }
 
     /// Close the open chunk, push it to the file and (unless disabled) `sync_data`.

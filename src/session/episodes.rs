@@ -113,12 +113,12 @@ impl Shared {
         }
     }
 
-    /// A DAgger takeover in the open episode: a policy episode becomes a correction now, in the
-    /// session index, so a crash before it closes cannot leave it a policy episode.
-    fn mark_takeover(&self) {
+    /// A DAgger takeover in the open episode: a policy episode becomes a correction now, in its
+    /// file and the session index, so a crash before it closes cannot leave it a policy episode.
+    fn mark_takeover(&self, now_ns: u64) {
         let open = self.book().open.as_ref().map(|(index, meta)| (*index, meta.kind));
         let Some((index, EpisodeKind::Policy)) = open else { return };
-        match reclassify(self.recorder.session_dir(), index, EpisodeKind::Correction) {
+        match self.recorder.reclassify_open(EpisodeKind::Correction, now_ns) {
             Ok(_) => {
                 let mut book = self.book();
                 book.kinds.insert(index, EpisodeKind::Correction);
@@ -133,7 +133,7 @@ impl Shared {
     fn run(&self, job: Job) {
         match job {
             Job::Action(action, now_ns) => self.execute(action, now_ns),
-            Job::Takeover => self.mark_takeover(),
+            Job::Takeover(now_ns) => self.mark_takeover(now_ns),
         }
     }
 
@@ -182,7 +182,7 @@ impl Shared {
 /// Disk work for the `episodes` worker.
 enum Job {
     Action(EpisodeAction, u64),
-    Takeover,
+    Takeover(u64),
 }
 
 /// Records the open episode and carries out episode actions.
@@ -311,7 +311,7 @@ impl TickObserver for EpisodeRecorder {
         }
         for e in &out.events {
             if matches!(e.kind, EventKind::Takeover { .. }) && !self.shared.takeover.swap(true, Ordering::SeqCst) {
-                self.dispatch(Job::Takeover);
+                self.dispatch(Job::Takeover(report.now_ns));
             }
         }
         if let Some(ChunkReply::Chunk(chunk)) = report.policy_reply {

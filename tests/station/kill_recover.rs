@@ -104,19 +104,72 @@ fn sigkill_during_a_dagger_correction_keeps_it_a_correction() {
     // Durable from the takeover on: the index already says so before anything is recovered.
     let index = SessionIndex::load(&session).unwrap().unwrap();
     assert_eq!(index.episodes[0].kind, EpisodeKind::Correction, "{:?}", index.episodes[0]);
-    // Had the crash come before that index write, `recover` would still find the takeover in the
-    // frames (the operator in control): set the entry back to "policy" and recover.
+    // Had the crash come before that index write, the file itself says so (its takeover record),
+    // and so do its frames: set the entry back to "policy" and recover the whole session.
     let json = session.join("session.json");
     let text = std::fs::read_to_string(&json).unwrap();
     assert!(text.contains("\"correction\""), "{text}");
     std::fs::write(&json, text.replacen("\"correction\"", "\"policy\"", 1)).unwrap();
     assert_eq!(SessionIndex::load(&session).unwrap().unwrap().episodes[0].kind, EpisodeKind::Policy);
-    let report = recover(&session.join("0000.mcap.partial")).unwrap();
-    assert!(report.index_updated);
+    let report = dexloop::record::recover_session(&session).unwrap();
+    assert_eq!(report.recovered.len(), 1, "{report}");
+    assert!(report.recovered[0].index_updated && report.problems.is_empty(), "{report}");
     assert_eq!(SessionIndex::load(&session).unwrap().unwrap().episodes[0].kind, EpisodeKind::Correction);
+    let out = Command::new(env!("CARGO_BIN_EXE_dexloop"))
+        .args(["inspect", "--json", session.join("0000.mcap").to_str().unwrap()])
+        .output()
+        .unwrap();
+    let inspected: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(inspected["meta"]["kind"], "correction", "the recovered file records the takeover: {inspected}");
     let manifest = build_manifest(&[session.clone()], 1, 0.5).unwrap();
     let episode = &manifest.episodes[0];
     assert_eq!(episode.kind, EpisodeKind::Correction);
     assert!(episode.supervised_frames > 60, "supervised {} frames", episode.supervised_frames);
     assert_eq!(manifest.new_correction_frames, episode.supervised_frames);
+}
+
+#[test]
+fn labels_from_many_processes_at_once_are_all_kept() {
+    use dexloop::record::{Disposition, EpisodeKind, EpisodeMeta, Outcome, Recorder, RecorderOptions, SessionIndex};
+    let dir = tempfile::tempdir().unwrap();
+    let rec = Recorder::start(dir.path(), "many", RecorderOptions::default()).unwrap();
+    let episodes = 12u32;
+    for k in 0..episodes {
+        rec.begin_episode(EpisodeMeta::new(EpisodeKind::Demonstration, "t", "", u64::from(k))).unwrap();
+        rec.end_episode(Disposition::Keep(Outcome::Unlabelled)).unwrap();
+    }
+    rec.shutdown().unwrap();
+    let session = dir.path().join("many");
+    // Every process reads, changes and rewrites the whole index: without a lock across processes
+    // most of these labels would be lost to each other's writes.
+    let children: Vec<_> = (0..episodes)
+        .map(|k| {
+            let outcome = if k % 2 == 0 { "success" } else { "failure" };
+            Command::new(env!("CARGO_BIN_EXE_dexloop"))
+                .args(["label", session.to_str().unwrap(), &k.to_string(), outcome])
+                .stdout(Stdio::null())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for mut c in children {
+        assert!(c.wait().unwrap().success());
+    }
+    let index = SessionIndex::load(&session).unwrap().unwrap();
+    for e in &index.episodes {
+        let want = if e.index % 2 == 0 { Outcome::Success } else { Outcome::Failure };
+        assert_eq!(
+            e.outcome,
+            want,
+            "episode {}: {:?}",
+            e.index,
+            index.episodes.iter().map(|e| e.outcome).collect::<Vec<_>>()
+        );
+    }
+    let leftovers: Vec<_> = std::fs::read_dir(&session)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
 }
