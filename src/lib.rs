@@ -13,6 +13,8 @@ pub mod drivers;
 pub mod experiment;
 pub mod latent;
 pub mod layout;
+#[cfg(test)]
+mod parser_fuzz;
 pub mod policy;
 pub(crate) mod realtime;
 pub mod record;
