@@ -3,6 +3,7 @@
 
 use super::{ConfigError, Validate, ensure, positive, up_to, within};
 use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
 use std::path::Path;
 
 /// Everything a session needs beyond the rig.
@@ -235,47 +236,45 @@ impl Default for CodecConfig {
 impl CodecConfig {
     /// Check the values; `file` only names the source in the error.
     pub(crate) fn validate(&self, file: &Path) -> Result<(), ConfigError> {
-        ensure(self.d_model >= 8, file, "codec.d_model", "must be >= 8")?;
-        ensure(self.layers >= 1, file, "codec.layers", "must be >= 1")?;
+        ensure((8..=4096).contains(&self.d_model), file, "codec.d_model", "must be in 8..=4096")?;
+        ensure((1..=64).contains(&self.layers), file, "codec.layers", "must be in 1..=64")?;
         ensure(
-            self.heads >= 1 && self.d_model % self.heads == 0,
+            (1..=64).contains(&self.heads) && self.d_model % self.heads == 0,
             file,
             "codec.heads",
-            "must be >= 1 and divide codec.d_model",
+            "must be in 1..=64 and divide codec.d_model",
         )?;
-        ensure(self.mlp_ratio >= 1, file, "codec.mlp_ratio", "must be >= 1")?;
+        ensure((1..=16).contains(&self.mlp_ratio), file, "codec.mlp_ratio", "must be in 1..=16")?;
         ensure(
             (1..=crate::layout::HAND_DOF).contains(&self.latent_dim),
             file,
             "codec.latent_dim",
             "must be between 1 and 20",
         )?;
-        ensure(positive(self.huber_tau), file, "codec.huber_tau", "must be > 0")?;
+        ensure(up_to(self.huber_tau, 100.0), file, "codec.huber_tau", "must be > 0 and at most 100")?;
         ensure(
-            self.diff_weights.iter().all(|w| w.is_finite() && *w >= 0.0) && self.diff_weights[0] > 0.0,
+            self.diff_weights.iter().all(|w| within(*w, 0.0, 1e6)) && self.diff_weights[0] > 0.0,
             file,
             "codec.diff_weights",
-            "must be finite, >= 0, with the 0th > 0",
+            "must be in [0, 1e6], with the 0th > 0",
         )?;
-        ensure(self.finger_weights.iter().all(|w| positive(*w)), file, "codec.finger_weights", "must all be > 0")?;
         ensure(
-            self.kl_weight.is_finite() && self.kl_weight >= 0.0,
+            self.finger_weights.iter().all(|w| up_to(*w, 1e6)),
             file,
-            "codec.kl_weight",
-            "must be finite and >= 0",
+            "codec.finger_weights",
+            "must all be > 0 and at most 1e6",
         )?;
-        ensure(positive(self.learning_rate), file, "codec.learning_rate", "must be > 0")?;
-        ensure(
-            self.weight_decay.is_finite() && self.weight_decay >= 0.0,
-            file,
-            "codec.weight_decay",
-            "must be finite and >= 0",
-        )?;
-        ensure(self.batch_size >= 1, file, "codec.batch_size", "must be >= 1")?;
-        ensure(self.steps >= 1, file, "codec.steps", "must be >= 1")?;
+        ensure(within(self.kl_weight, 0.0, 1e6), file, "codec.kl_weight", "must be in [0, 1e6]")?;
+        ensure(up_to(self.learning_rate, 1.0), file, "codec.learning_rate", "must be > 0 and at most 1")?;
+        ensure(within(self.weight_decay, 0.0, 1.0), file, "codec.weight_decay", "must be in [0, 1]")?;
+        ensure((1..=65_536).contains(&self.batch_size), file, "codec.batch_size", "must be in 1..=65536")?;
+        ensure((1..=100_000_000).contains(&self.steps), file, "codec.steps", "must be in 1..=100000000")?;
+        for (v, field) in [(self.kl_zero_steps, "codec.kl_zero_steps"), (self.kl_ramp_steps, "codec.kl_ramp_steps")] {
+            ensure(v <= 100_000_000, file, field, "must be at most 100000000")?;
+        }
         ensure(self.val_fraction > 0.0 && self.val_fraction < 1.0, file, "codec.val_fraction", "must be in (0, 1)")?;
         ensure(self.eval_every >= 1, file, "codec.eval_every", "must be >= 1")?;
-        ensure(self.window_stride >= 1, file, "codec.window_stride", "must be >= 1")?;
+        ensure((1..=10_000).contains(&self.window_stride), file, "codec.window_stride", "must be in 1..=10000")?;
         ensure(
             self.envelope_percentile > 50.0 && self.envelope_percentile <= 100.0,
             file,
@@ -438,50 +437,53 @@ impl Default for RlConfig {
 impl RlConfig {
     /// Check the values; `file` only names the source in the error.
     pub(crate) fn validate(&self, file: &Path) -> Result<(), ConfigError> {
-        ensure(self.rl_token_dim >= 1, file, "rl.rl_token_dim", "must be >= 1")?;
-        ensure(self.hidden_dim >= 1, file, "rl.hidden_dim", "must be >= 1")?;
-        ensure(positive(self.bound_arm), file, "rl.bound_arm", "must be > 0")?;
-        ensure(positive(self.bound_hand), file, "rl.bound_hand", "must be > 0")?;
+        ensure((1..=65_536).contains(&self.rl_token_dim), file, "rl.rl_token_dim", "must be in 1..=65536")?;
+        ensure((1..=16_384).contains(&self.hidden_dim), file, "rl.hidden_dim", "must be in 1..=16384")?;
+        ensure(up_to(self.bound_arm, PI), file, "rl.bound_arm", "must be > 0 and at most pi")?;
+        ensure(up_to(self.bound_hand, PI), file, "rl.bound_hand", "must be > 0 and at most pi")?;
         for (v, field) in
             [(self.beta_q, "rl.beta_q"), (self.beta_residual, "rl.beta_residual"), (self.beta_smooth, "rl.beta_smooth")]
         {
-            ensure(v.is_finite() && v >= 0.0, file, field, "must be finite and >= 0")?;
+            ensure(within(v, 0.0, 1e6), file, field, "must be in [0, 1e6]")?;
         }
-        ensure(positive(self.actor_lr), file, "rl.actor_lr", "must be > 0")?;
-        ensure(positive(self.critic_lr), file, "rl.critic_lr", "must be > 0")?;
-        ensure(positive(self.actor_adam_epsilon), file, "rl.actor_adam_epsilon", "must be > 0")?;
-        ensure(self.batch_size >= 1, file, "rl.batch_size", "must be >= 1")?;
+        ensure(up_to(self.actor_lr, 1.0), file, "rl.actor_lr", "must be > 0 and at most 1")?;
+        ensure(up_to(self.critic_lr, 1.0), file, "rl.critic_lr", "must be > 0 and at most 1")?;
+        ensure(up_to(self.actor_adam_epsilon, 1.0), file, "rl.actor_adam_epsilon", "must be > 0 and at most 1")?;
+        ensure((1..=65_536).contains(&self.batch_size), file, "rl.batch_size", "must be in 1..=65536")?;
+        ensure(self.updates_per_episode <= 1_000_000, file, "rl.updates_per_episode", "must be at most 1000000")?;
         ensure(self.gamma > 0.0 && self.gamma <= 1.0, file, "rl.gamma", "must be > 0 and at most 1")?;
         ensure(self.polyak > 0.0 && self.polyak <= 1.0, file, "rl.polyak", "must be > 0 and at most 1")?;
-        ensure(self.replay_capacity >= 1, file, "rl.replay_capacity", "must be >= 1")?;
         ensure(
-            !self.recency_weights.is_empty() && self.recency_weights.iter().all(|w| positive(*w)),
+            (1..=100_000_000).contains(&self.replay_capacity),
+            file,
+            "rl.replay_capacity",
+            "must be in 1..=100000000",
+        )?;
+        ensure(
+            (1..=10_000).contains(&self.recency_weights.len()) && self.recency_weights.iter().all(|w| up_to(*w, 1e6)),
             file,
             "rl.recency_weights",
-            "must be non-empty, each > 0",
+            "must have 1 to 10000 weights, each > 0 and at most 1e6",
         )?;
         ensure((0.0..1.0).contains(&self.reference_dropout), file, "rl.reference_dropout", "must be in [0, 1)")?;
-        ensure(self.sigma_arm.is_finite() && self.sigma_arm >= 0.0, file, "rl.sigma_arm", "must be finite and >= 0")?;
+        ensure(within(self.sigma_arm, 0.0, PI), file, "rl.sigma_arm", "must be in [0, pi]")?;
+        ensure(within(self.sigma_hand, 0.0, PI), file, "rl.sigma_hand", "must be in [0, pi]")?;
+        ensure(within(self.hand_noise_exponent, 0.0, 100.0), file, "rl.hand_noise_exponent", "must be in [0, 100]")?;
         ensure(
-            self.sigma_hand.is_finite() && self.sigma_hand >= 0.0,
-            file,
-            "rl.sigma_hand",
-            "must be finite and >= 0",
-        )?;
-        ensure(
-            self.hand_noise_exponent.is_finite() && self.hand_noise_exponent >= 0.0,
-            file,
-            "rl.hand_noise_exponent",
-            "must be finite and >= 0",
-        )?;
-        ensure(
-            self.failure_reward.is_finite() && self.failure_reward != 0.0,
+            within(self.failure_reward, -1e6, 1e6) && self.failure_reward != 0.0,
             file,
             "rl.failure_reward",
-            "must be finite and non-zero (it is the only reward, and bounds the critics' values)",
+            "must be non-zero and within 1e6 of 0 (it is the only reward, and bounds the critics' values)",
         )?;
         ensure(self.eval_every_transitions >= 1, file, "rl.eval_every_transitions", "must be >= 1")?;
-        ensure(self.eval_trials >= 1, file, "rl.eval_trials", "must be >= 1")?;
+        ensure((1..=100_000).contains(&self.eval_trials), file, "rl.eval_trials", "must be in 1..=100000")?;
+        for (v, field) in [
+            (self.warmup_transitions, "rl.warmup_transitions"),
+            (self.budget_transitions, "rl.budget_transitions"),
+            (self.eval_every_transitions, "rl.eval_every_transitions"),
+        ] {
+            ensure(v <= 1_000_000_000, file, field, "must be at most 1000000000")?;
+        }
         Ok(())
     }
 

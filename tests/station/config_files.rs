@@ -162,6 +162,13 @@ fn sizes_rates_and_gains_are_bounded_and_name_their_field() {
         ("[safety]\nmax_tracking_error_rad = inf\n", "safety.max_tracking_error_rad"),
         ("[control]\nresume_blend_s = inf\n", "control.resume_blend_s"),
         ("[policy]\nchunk_timeout_s = 1e12\n", "policy.chunk_timeout_s"),
+        ("[codec]\nd_model = 1000000000\n", "codec.d_model"),
+        ("[codec]\nbatch_size = 1000000000\n", "codec.batch_size"),
+        ("[codec]\nlearning_rate = inf\n", "codec.learning_rate"),
+        ("[rl]\nhidden_dim = 1000000000\n", "rl.hidden_dim"),
+        ("[rl]\nreplay_capacity = 100000000000\n", "rl.replay_capacity"),
+        ("[rl]\nbound_hand = 1e9\n", "rl.bound_hand"),
+        ("[rl]\nupdates_per_episode = 1000000000\n", "rl.updates_per_episode"),
     ] {
         let err = parse_toml::<SessionConfig>(toml, session_path).unwrap_err().to_string();
         assert!(err.contains(field), "{toml}: {err}");
