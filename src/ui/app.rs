@@ -203,12 +203,18 @@ impl ConsoleApp {
         ui.horizontal(|ui| {
             let mode = RichText::new(format!("MODE {}", snapshot.mode.name().to_uppercase())).size(22.0).strong();
             ui.label(mode);
+            let health = self.session.loop_health();
             ui.label(format!(
-                "rig {}  t {:.1} s  chunks {}",
+                "rig {}  t {:.1} s  chunks {}  snapshot {:.0} ms old",
                 self.session.rig_name(),
                 snapshot.elapsed_s,
-                snapshot.policy_chunks
+                snapshot.policy_chunks,
+                health.snapshot_age_s * 1e3
             ));
+            if let Some(why) = health.stopped {
+                let text = RichText::new(format!("CONTROL LOOP STOPPED: {why}")).color(Color32::WHITE).strong();
+                egui::Frame::new().fill(Color32::from_rgb(200, 30, 30)).inner_margin(4.0).show(ui, |ui| ui.label(text));
+            }
             if let Some((aligned, error)) = snapshot.last_takeover {
                 ui.label(format!("last takeover {} ({error:.3} rad)", if aligned { "aligned" } else { "NOT aligned" }));
             }

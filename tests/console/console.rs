@@ -253,6 +253,42 @@ fn escape_holds_then_stops_and_device_faults_show() {
 }
 
 #[test]
+fn a_stopped_control_loop_turns_the_console_red_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let options = LiveOptions {
+        rig: root().join("devices/sim.toml"),
+        session: Default::default(),
+        clock: ClockKind::Real,
+        seed: 7,
+        recordings: dir.path().to_path_buf(),
+        session_name: SESSION.into(),
+        episode: Default::default(),
+        calibration_out: Some(dir.path().join("calibration.toml")),
+        observers: Vec::new(),
+        rl: None,
+    };
+    let live = LiveSession::open(options).unwrap();
+    let t0 = std::time::Instant::now();
+    while live.snapshot().is_none() {
+        assert!(t0.elapsed().as_secs() < 5, "no first tick");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let mut h = harness(ConsoleApp::new(live, &root().join("ui-assets")).unwrap());
+    h.run_steps(1);
+    let health = h.state().session().loop_health();
+    assert!(health.stopped.is_none() && health.snapshot_age_s < 0.5, "{health:?}");
+    assert!(h.query_by_label_contains("CONTROL LOOP STOPPED").is_none());
+    // The loop ends (as it would on a panic): the console says so without waiting for shutdown.
+    h.state().session().send(LoopCommand::Stop).unwrap();
+    while h.state().session().loop_health().stopped.is_none() {
+        assert!(t0.elapsed().as_secs() < 10, "the stop was never noticed");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    h.run_steps(1);
+    assert!(h.query_by_label_contains("CONTROL LOOP STOPPED: the control thread has stopped").is_some());
+}
+
+#[test]
 fn calibration_flow_saves_and_rl_panel_shows_its_learner() {
     let dir = tempfile::tempdir().unwrap();
     let mut h = harness(console(dir.path()));

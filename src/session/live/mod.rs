@@ -37,6 +37,17 @@ use std::sync::Arc;
 
 /// Commands that may wait for the loop; the operator cannot press keys faster than it drains them.
 const INBOX_CAPACITY: usize = 256;
+/// No new snapshot for this long: the loop counts as stalled on the console.
+const STALL_S: f64 = 0.5;
+
+/// How the control loop is doing, as the console shows it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoopHealth {
+    /// Age of the newest snapshot on the session clock (s).
+    pub snapshot_age_s: f64,
+    /// Why the loop is not running, once it stopped or stalled.
+    pub stopped: Option<String>,
+}
 
 /// How to open a live session.
 pub struct LiveOptions {
@@ -210,6 +221,22 @@ impl LiveSession {
     /// The newest published state (`None` only before the loop's first tick on the real clock).
     pub fn snapshot(&self) -> Option<Arc<LiveSnapshot>> {
         self.snapshot.get()
+    }
+
+    /// The newest snapshot's age, and whether the loop still runs (noticed at once, not at
+    /// shutdown: a dead control thread means the robot gets no commands).
+    pub fn loop_health(&self) -> LoopHealth {
+        let age_ns = self.snapshot().map_or(0, |s| self.clock.now_ns().saturating_sub(s.now_ns));
+        let snapshot_age_s = crate::clock::ns_to_secs(age_ns);
+        let stopped = match &self.driver {
+            Driver::Threaded(Some(handle)) if handle.is_finished() => {
+                Some("the control thread has stopped: the robot gets no commands".to_string())
+            }
+            Driver::Threaded(None) => Some("the control loop was shut down".to_string()),
+            _ if snapshot_age_s > STALL_S => Some(format!("no control tick for {snapshot_age_s:.1} s")),
+            _ => None,
+        };
+        LoopHealth { snapshot_age_s, stopped }
     }
 
     /// Carry out an operator action against the newest snapshot. Never blocks.
