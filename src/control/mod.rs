@@ -17,5 +17,7 @@ pub mod teleop;
 pub use self::core::{ControlCore, ControlInputs, Frame, StepOutput};
 pub use alignment::Alignment;
 pub use events::{AlarmSource, ControlEvent, EventKind, Mode};
-pub use policy_source::{ChunkReply, ChunkRequest, PolicyChunk, PolicyFault, PolicySource, SharedPolicy};
+pub use policy_source::{
+    ChunkReply, ChunkRequest, PolicyChunk, PolicyFault, PolicySource, SharedPolicy, SourceCommand,
+};
 pub use request::ControlRequest;

@@ -66,6 +66,21 @@ impl ChunkReply {
     }
 }
 
+/// The operator's word to a source about its episodes (residual RL: a new episode begins, the
+/// running one is labelled or dropped, the joint phase starts). It travels through the control
+/// loop's inbox and is carried out on the control thread, so the console never locks a source the
+/// control thread is using.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SourceCommand {
+    /// A new episode begins (chunks of an unlabelled earlier one are dropped); `evaluating` turns
+    /// exploration off for it.
+    BeginEpisode { evaluating: bool },
+    /// The running episode ends: labelled success or failure, or dropped (`None`).
+    FinishEpisode { success: Option<bool> },
+    /// Actor and critics train together from now on.
+    StartJoint,
+}
+
 /// Produces chunks on request. Both calls must return at once.
 pub trait PolicySource: Send {
     /// Start working on a request; a previous unanswered request may be abandoned.
@@ -74,6 +89,10 @@ pub trait PolicySource: Send {
     fn poll(&mut self, now_ns: u64) -> Option<ChunkReply>;
     /// A short identifier for recordings (model name, server URL).
     fn describe(&self) -> String;
+
+    /// Carry out an operator's [`SourceCommand`] (on the control thread). Sources without
+    /// episodes ignore it.
+    fn command(&mut self, _command: SourceCommand) {}
 
     /// Wait up to `timeout` of real time for a reply. Only the virtual-clock runner calls this: it
     /// freezes simulated time while a remote policy thinks, so headless runs stay deterministic.
@@ -122,6 +141,9 @@ impl<P: PolicySource> PolicySource for SharedPolicy<P> {
     }
     fn describe(&self) -> String {
         self.with(|p| p.describe())
+    }
+    fn command(&mut self, command: SourceCommand) {
+        self.with(|p| p.command(command))
     }
     fn wait_reply(&mut self, now_ns: u64, timeout: std::time::Duration) -> Option<ChunkReply> {
         self.with(|p| p.wait_reply(now_ns, timeout))

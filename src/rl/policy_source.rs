@@ -8,15 +8,37 @@
 //! robot as a made-up chunk: the reference chunk goes through unchanged and the problem is kept as
 //! an alarm message for the engine to raise.
 
+use super::replay::Episode;
+use super::serving::LabelError;
 use super::serving::{ChunkInput, ResidualServing};
 use super::snapshot::ActorSnapshot;
-use crate::control::{ChunkReply, ChunkRequest, PolicyChunk, PolicySource};
+use crate::control::{ChunkReply, ChunkRequest, PolicyChunk, PolicySource, SourceCommand};
+use crate::devices::slot::LatestSlot;
 use crate::latent::LatentDecoder;
 use crate::layout::{JOINT_DIM, JointVector, LATENT_DIM};
 use std::sync::Arc;
 
 /// Where new actor snapshots come from (the learner's latest-value slot).
 pub(crate) type SnapshotFeed = Box<dyn Fn() -> Option<Arc<ActorSnapshot>> + Send>;
+
+/// What the console's RL panel reads of the serving side. The control thread publishes it after
+/// every reply, so the panel never takes the lock the control thread holds while serving.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub(crate) struct ServingView {
+    /// Critic Q1 of each executed chunk of the running episode.
+    pub critic_values: Vec<f64>,
+    /// Alarms raised so far, and the newest one.
+    pub alarms: u64,
+    pub alarm: Option<String>,
+}
+
+/// How a [`SourceCommand`] that ends an episode went, sent back to whoever labels episodes.
+#[derive(Debug)]
+pub(crate) struct Finished {
+    pub command: SourceCommand,
+    /// The labelled episode, or why there is none (no label, nothing collected).
+    pub result: Result<Episode, LabelError>,
+}
 
 /// The residual policy around a reference source.
 pub(crate) struct ResidualPolicySource<S: PolicySource> {
@@ -27,7 +49,13 @@ pub(crate) struct ResidualPolicySource<S: PolicySource> {
     critics: Option<SnapshotFeed>,
     /// The chunk-start state of the outstanding request.
     pending: Option<(u64, JointVector)>,
+    /// The problem met while serving the current reply (moved on by [`Self::publish`]).
     alarm: Option<String>,
+    /// The newest alarm not yet taken by [`Self::take_alarm`].
+    untaken: Option<String>,
+    view: LatestSlot<ServingView>,
+    alarms: u64,
+    finished: Option<crossbeam_channel::Sender<Finished>>,
 }
 
 impl<S: PolicySource> ResidualPolicySource<S> {
@@ -37,7 +65,44 @@ impl<S: PolicySource> ResidualPolicySource<S> {
         decoder: Box<dyn LatentDecoder>,
         snapshots: SnapshotFeed,
     ) -> Self {
-        ResidualPolicySource { reference, serving, decoder, snapshots, critics: None, pending: None, alarm: None }
+        ResidualPolicySource {
+            reference,
+            serving,
+            decoder,
+            snapshots,
+            critics: None,
+            pending: None,
+            alarm: None,
+            untaken: None,
+            view: LatestSlot::default(),
+            alarms: 0,
+            finished: None,
+        }
+    }
+
+    /// Where the outcomes of episode-ending commands go from now on.
+    pub(crate) fn finished_episodes(&mut self) -> crossbeam_channel::Receiver<Finished> {
+        // Far more than an operator labels between two console frames.
+        let (tx, rx) = crossbeam_channel::bounded(64);
+        self.finished = Some(tx);
+        rx
+    }
+
+    /// The slot [`ServingView`]s are published into.
+    pub(crate) fn view_slot(&self) -> LatestSlot<ServingView> {
+        self.view.clone()
+    }
+
+    /// Count the reply's alarm and publish the view (the control thread, after each reply).
+    fn publish(&mut self) {
+        let mut newest = self.view.get().and_then(|v| v.alarm);
+        if let Some(a) = self.alarm.take() {
+            self.alarms += 1;
+            newest = Some(a.clone());
+            self.untaken = Some(a);
+        }
+        let critic_values = self.serving.episode_values().to_vec();
+        self.view.put(ServingView { critic_values, alarms: self.alarms, alarm: newest });
     }
 
     /// Also value every executed chunk with the learner's newest critic Q1.
@@ -53,7 +118,8 @@ impl<S: PolicySource> ResidualPolicySource<S> {
 
     /// The newest problem met, taken once.
     pub(crate) fn take_alarm(&mut self) -> Option<String> {
-        self.alarm.take()
+        self.publish();
+        self.untaken.take()
     }
 
     fn apply(&mut self, chunk: PolicyChunk, q0: &JointVector) -> PolicyChunk {
@@ -151,6 +217,27 @@ impl<S: PolicySource> PolicySource for ResidualPolicySource<S> {
         format!("residual-rl({}) over {}", self.decoder.describe(), self.reference.describe())
     }
 
+    fn command(&mut self, command: SourceCommand) {
+        let result = match command {
+            SourceCommand::BeginEpisode { evaluating } => {
+                let dropped = self.serving.finish_episode(None);
+                self.serving.set_evaluating(evaluating);
+                dropped
+            }
+            SourceCommand::FinishEpisode { success } => self.serving.finish_episode(success),
+            SourceCommand::StartJoint => {
+                self.serving.set_phase(super::learner::Phase::Joint);
+                return;
+            }
+        };
+        if let Some(tx) = &self.finished
+            && tx.try_send(Finished { command, result }).is_err()
+        {
+            self.alarm = Some("a labelled episode was lost: nobody collects them".into());
+        }
+        self.publish();
+    }
+
     fn wait_reply(&mut self, now_ns: u64, timeout: std::time::Duration) -> Option<ChunkReply> {
         let reply = self.reference.wait_reply(now_ns, timeout)?;
         Some(self.finish(reply))
@@ -159,14 +246,16 @@ impl<S: PolicySource> PolicySource for ResidualPolicySource<S> {
 
 impl<S: PolicySource> ResidualPolicySource<S> {
     fn finish(&mut self, reply: ChunkReply) -> ChunkReply {
-        match reply {
+        let reply = match reply {
             ChunkReply::Chunk(chunk) => match self.pending {
                 Some((id, q0)) if id == chunk.request_id => ChunkReply::Chunk(self.apply(chunk, &q0)),
                 // A late reply to an old request: the core discards it; leave it untouched.
                 _ => ChunkReply::Chunk(chunk),
             },
             fault => fault,
-        }
+        };
+        self.publish();
+        reply
     }
 }
 
@@ -260,6 +349,32 @@ mod tests {
         assert!(got.frames[10].max_abs_diff(&reference.frames[10]) > 1e-6);
         assert_eq!(source.serving().pending_chunks(), 1);
         assert_eq!(source.serving().phase(), Phase::Warmup);
+    }
+
+    #[test]
+    fn the_panel_reads_its_view_while_the_control_thread_holds_the_source() {
+        let source = setup(false);
+        let view = source.view_slot();
+        let shared = crate::control::SharedPolicy::new(source);
+        let mut control = shared.clone();
+        control.request(request(1));
+        assert!(control.poll(0).is_some());
+        let published = view.get().expect("published after the reply");
+        assert_eq!((published.alarms, published.alarm.is_some()), (1, true), "the missing rl_token: {published:?}");
+        // The control thread is in the middle of a long serving step: the panel still reads.
+        let (held, release) = (std::sync::Arc::new(std::sync::Barrier::new(2)), shared.clone());
+        let barrier = held.clone();
+        let holder = std::thread::spawn(move || {
+            release.with(|_| {
+                barrier.wait();
+                std::thread::sleep(std::time::Duration::from_secs(2));
+            })
+        });
+        held.wait();
+        let started = std::time::Instant::now();
+        assert_eq!(view.get(), Some(published));
+        assert!(started.elapsed() < std::time::Duration::from_millis(500), "the panel waited on the source's lock");
+        holder.join().unwrap();
     }
 
     /// An actor whose saturated output moves every hand latent by the bound.

@@ -110,6 +110,7 @@ impl ResidualServing {
         self.space.width()
     }
 
+    #[cfg(test)]
     pub fn phase(&self) -> Phase {
         self.phase
     }

@@ -57,6 +57,8 @@ pub enum LoopCommand {
     Sim(SimAction),
     /// Make the local scripted policy misbehave (ignored for other sources).
     PolicyFault(ScriptedFault),
+    /// Tell the policy source about its episodes (residual RL's labels and J).
+    Source(crate::control::SourceCommand),
     /// Start, stop, discard, re-record or label an episode (ignored when nothing records).
     Episode(EpisodeAction),
     Stop,
@@ -178,6 +180,11 @@ impl ControlLoop {
                 Some(e) => e.apply(action, now_ns),
                 None => tracing::warn!("episode action {action:?} ignored: this station does not record"),
             },
+            LoopCommand::Source(c) => {
+                if let Some(policy) = self.policy.as_mut() {
+                    policy.command(c);
+                }
+            }
             LoopCommand::PolicyFault(f) => {
                 if let Some(hook) = self.scripted_fault_hook.as_mut() {
                     hook(f);

@@ -15,7 +15,7 @@ use crate::policy::{ClientOptions, OpenpiClient, ServeOptions, ServerHandle, Sim
 use crate::rl::learner::{Learner, LearnerFaultPlan};
 use crate::rl::matching::{RawMatch, match_raw_to_latent};
 use crate::rl::noise::ExplorationNoise;
-use crate::rl::policy_source::ResidualPolicySource;
+use crate::rl::policy_source::{ResidualPolicySource, ServingView};
 use crate::rl::replay::{LoadReport, ReplayBuffer, StepDims};
 use crate::rl::residual::ResidualSpace;
 use crate::rl::serving::ResidualServing;
@@ -67,6 +67,8 @@ pub(crate) struct ResidualStack {
     pub matched: Option<RawMatch>,
     /// What the replay file held at start (all zero for a fresh run).
     pub resumed: LoadReport,
+    /// The serving side's view for the console, published by the control thread.
+    pub view: LatestSlot<ServingView>,
 }
 
 impl ResidualStack {
@@ -129,7 +131,8 @@ impl ResidualStack {
         let (actors, critics) = (learner.snapshot_slot(), learner.critic_slot());
         let source = ResidualPolicySource::new(client, serving, Box::new(codec), Box::new(move || actors.get()))
             .with_critic(Box::new(move || critics.get()));
-        Ok(ResidualStack { scenes, source: SharedSource::new(source), learner, server, matched, resumed })
+        let view = source.view_slot();
+        Ok(ResidualStack { scenes, source: SharedSource::new(source), learner, server, matched, resumed, view })
     }
 }
 

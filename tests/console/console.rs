@@ -252,19 +252,18 @@ fn escape_holds_then_stops_and_device_faults_show() {
     assert!(h.query_by_label_contains("ALARM glove_right").is_some());
 }
 
-#[test]
-fn a_stopped_control_loop_turns_the_console_red_at_once() {
-    let dir = tempfile::tempdir().unwrap();
+/// A real-clock session on the sim rig, with `observers` on its loop.
+fn real_clock_session(dir: &Path, observers: Vec<Box<dyn dexloop::session::observer::TickObserver>>) -> LiveSession {
     let options = LiveOptions {
         rig: root().join("devices/sim.toml"),
         session: Default::default(),
         clock: ClockKind::Real,
         seed: 7,
-        recordings: dir.path().to_path_buf(),
+        recordings: dir.to_path_buf(),
         session_name: SESSION.into(),
         episode: Default::default(),
-        calibration_out: Some(dir.path().join("calibration.toml")),
-        observers: Vec::new(),
+        calibration_out: Some(dir.join("calibration.toml")),
+        observers,
         rl: None,
     };
     let live = LiveSession::open(options).unwrap();
@@ -273,6 +272,53 @@ fn a_stopped_control_loop_turns_the_console_red_at_once() {
         assert!(t0.elapsed().as_secs() < 5, "no first tick");
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
+    live
+}
+
+/// Tick start times of the loop, on the session clock.
+struct TickTimes(Arc<std::sync::Mutex<Vec<u64>>>);
+
+impl dexloop::session::observer::TickObserver for TickTimes {
+    fn observe(&mut self, report: &dexloop::session::observer::TickReport) {
+        self.0.lock().unwrap().push(report.now_ns);
+    }
+}
+
+/// Set while the console's frame should take 2 s (a UI stuck in a slow draw).
+static SLOW_FRAME: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+#[test]
+fn a_console_frame_held_for_two_seconds_does_not_hold_the_loop() {
+    let dir = tempfile::tempdir().unwrap();
+    let times = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let live = real_clock_session(dir.path(), vec![Box::new(TickTimes(times.clone()))]);
+    let app = ConsoleApp::new(live, &root().join("ui-assets")).unwrap();
+    let mut h = Harness::builder().with_size(egui::vec2(1600.0, 1000.0)).build_ui_state(
+        |ui, app: &mut ConsoleApp| {
+            app.console_ui(ui);
+            if SLOW_FRAME.swap(false, std::sync::atomic::Ordering::SeqCst) {
+                std::thread::sleep(std::time::Duration::from_secs(2));
+            }
+        },
+        app,
+    );
+    h.run_steps(1);
+    let before = times.lock().unwrap().len();
+    SLOW_FRAME.store(true, std::sync::atomic::Ordering::SeqCst);
+    h.run_steps(1);
+    let ticks: Vec<u64> = times.lock().unwrap()[before..].to_vec();
+    // 2 s at 30 Hz is 60 ticks; a loop that waited on the frame would show one 2 s gap instead.
+    assert!(ticks.len() >= 45, "{} ticks while the frame took 2 s", ticks.len());
+    let worst_gap_ms = ticks.windows(2).map(|w| (w[1] - w[0]) as f64 / 1e6).fold(0.0, f64::max);
+    assert!(worst_gap_ms < 250.0, "the loop paused {worst_gap_ms:.0} ms while the console drew");
+    eprintln!("console frame held 2 s: {} ticks, longest period {worst_gap_ms:.1} ms", ticks.len());
+}
+
+#[test]
+fn a_stopped_control_loop_turns_the_console_red_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let live = real_clock_session(dir.path(), Vec::new());
+    let t0 = std::time::Instant::now();
     let mut h = harness(ConsoleApp::new(live, &root().join("ui-assets")).unwrap());
     h.run_steps(1);
     let health = h.state().session().loop_health();

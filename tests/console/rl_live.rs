@@ -90,6 +90,8 @@ fn an_operator_trains_the_residual_in_a_live_session() {
     // An episode stopped without a label is kept out, and the operator is told when the next starts.
     run_episode(&mut live, None);
     live.act(&OperatorAction::ToggleEpisode).unwrap();
+    // The control thread carries the new episode out at its next tick.
+    live.advance_s(0.05);
     let view = live.rl_view().unwrap();
     assert!(view.alarm.as_deref().is_some_and(|a| a.contains("without a success/failure label")), "{view:?}");
     assert_eq!(view.episodes, 2, "the unlabelled episode was not learned from");

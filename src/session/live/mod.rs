@@ -248,16 +248,20 @@ impl LiveSession {
         for command in commands_for(action, &snapshot, &self.settings) {
             self.send(command)?;
         }
+        // Labels and J reach the residual source through the inbox, after the episode commands.
         #[cfg(feature = "codec")]
         if let Some(rl) = &mut self.live_rl {
             let recording = snapshot.open_episode.is_some();
-            match action {
-                OperatorAction::StartJointTraining => rl.start_joint()?,
-                OperatorAction::ToggleEpisode if !recording => rl.begin_episode(),
-                OperatorAction::Rerecord => rl.begin_episode(),
-                OperatorAction::Label(outcome) => rl.label(*outcome == crate::record::Outcome::Success),
-                OperatorAction::Discard => rl.discard_episode(),
-                _ => {}
+            let command = match action {
+                OperatorAction::StartJointTraining => Some(rl.start_joint()?),
+                OperatorAction::ToggleEpisode if !recording => Some(rl.begin_episode()),
+                OperatorAction::Rerecord => Some(rl.begin_episode()),
+                OperatorAction::Label(outcome) => Some(rl.label(*outcome == crate::record::Outcome::Success)),
+                OperatorAction::Discard => Some(rl.discard_episode()),
+                _ => None,
+            };
+            if let Some(c) = command {
+                self.send(LoopCommand::Source(c))?;
             }
         }
         Ok(())
@@ -363,6 +367,13 @@ impl LiveSession {
         {
             self.commands.send(LoopCommand::Stop).ok();
             handle.join().map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
+        }
+        // Episodes labelled just before the end still reach the learner and its replay file.
+        #[cfg(feature = "codec")]
+        if let Some(rl) = &mut self.live_rl
+            && !rl.wait_for_learner(std::time::Duration::from_secs(30))
+        {
+            tracing::warn!("the rl-learner did not finish its last episodes before shutdown");
         }
         self.episodes.close();
         Ok(())

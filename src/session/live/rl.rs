@@ -9,8 +9,9 @@
 //! policy server ([`ResidualStack`]); each new episode draws the task's next scene.
 
 use crate::config::SessionConfig;
-use crate::control::PolicySource;
-use crate::rl::learner::{LearnerFaultPlan, Phase};
+use crate::control::{PolicySource, SourceCommand};
+use crate::rl::learner::LearnerFaultPlan;
+use crate::rl::policy_source::Finished;
 use crate::rl::serving::LabelError;
 use crate::session::rl_stack::{ResidualRun, ResidualStack};
 use crate::session::rl_view::{RlPhase, RlView};
@@ -44,6 +45,12 @@ pub struct LiveRl {
     success_rate: Vec<[f64; 2]>,
     /// The newest problem (a missing label, a refused episode, the learner's fault).
     alarm: Option<String>,
+    /// The operator started the joint phase (J).
+    joint: bool,
+    /// Source alarms already shown.
+    source_alarms_seen: u64,
+    /// Episodes the control thread closed on the operator's word.
+    finished: crossbeam_channel::Receiver<Finished>,
 }
 
 impl LiveRl {
@@ -53,6 +60,7 @@ impl LiveRl {
         let mut session = session.clone();
         session.rl.scope = options.task.scope();
         let stack = ResidualStack::start(rig, options, &session, seed, LearnerFaultPlan::default())?;
+        let finished = stack.source.with(|s| s.finished_episodes());
         // A resumed run goes on counting from its replay file (the nets start afresh and train on
         // it), and begins with an evaluation of where it stands.
         let resumed = stack.resumed.clone();
@@ -76,8 +84,13 @@ impl LiveRl {
             evaluation: None,
             success_rate: Vec::new(),
             alarm,
+            joint: false,
+            source_alarms_seen: 0,
+            finished,
         };
-        live.begin_episode();
+        // No loop runs yet, so the first episode begins here directly.
+        let first = live.begin_episode();
+        live.stack.source.with(|s| s.command(first));
         Ok(live)
     }
 
@@ -87,68 +100,73 @@ impl LiveRl {
     }
 
     /// A new episode: the next scene, nothing collected yet. An evaluation starts here when due.
-    /// Chunks of an earlier episode that was never labelled are dropped, with an alarm.
-    pub fn begin_episode(&mut self) {
-        if let Err(e) = self.stack.source.with(|s| s.serving().finish_episode(None))
-            && !matches!(e, LabelError::Missing { chunks: 0 })
-        {
-            self.alarm = Some(e.to_string());
-        }
+    /// Chunks of an earlier episode that was never labelled are dropped, with an alarm. Returns
+    /// the command for the source, to send through the loop's inbox.
+    pub(crate) fn begin_episode(&mut self) -> SourceCommand {
+        self.collect_finished();
         self.stack.scenes.put(SynergyScene::draw(self.task, self.seed, self.scenes_drawn));
         self.scenes_drawn += 1;
         if self.evaluation.is_none() && self.transitions >= self.next_eval {
             self.evaluation = Some(EvalRun::default());
         }
-        let evaluating = self.evaluation.is_some();
-        self.stack.source.with(|s| s.serving().set_evaluating(evaluating));
+        SourceCommand::BeginEpisode { evaluating: self.evaluation.is_some() }
     }
 
     /// The episode was discarded: its chunks are not training data, and no alarm.
-    pub(crate) fn discard_episode(&mut self) {
-        let _ = self.stack.source.with(|s| s.serving().finish_episode(None));
+    pub(crate) fn discard_episode(&mut self) -> SourceCommand {
+        SourceCommand::FinishEpisode { success: None }
     }
 
     /// The operator's J: actor and critics train together from now on.
-    pub(crate) fn start_joint(&mut self) -> anyhow::Result<()> {
+    pub(crate) fn start_joint(&mut self) -> anyhow::Result<SourceCommand> {
         self.stack.learner.start_joint().map_err(|e| anyhow::anyhow!("starting joint training: {e}"))?;
-        self.stack.source.with(|s| s.serving().set_phase(Phase::Joint));
-        Ok(())
+        self.joint = true;
+        Ok(SourceCommand::StartJoint)
     }
 
-    /// The operator's S / F for the episode just run: a training episode goes to the learner, an
-    /// evaluation trial is counted.
-    pub fn label(&mut self, success: bool) {
-        if let Some(run) = &mut self.evaluation {
-            let _ = self.stack.source.with(|s| s.serving().finish_episode(None));
-            run.trials += 1;
-            run.successes += usize::from(success);
-            if run.trials >= self.session.rl.eval_trials {
-                let rate = run.successes as f64 / run.trials as f64;
-                self.success_rate.push([self.transitions as f64, rate]);
-                self.evaluation = None;
-                self.next_eval = self.transitions + self.session.rl.eval_every_transitions.max(1) as u64;
-            }
-            return;
+    /// The operator's S / F for the episode just run: an evaluation trial is counted here; a
+    /// training episode goes to the learner once the control thread has closed it (see
+    /// [`Self::collect_finished`]).
+    pub(crate) fn label(&mut self, success: bool) -> SourceCommand {
+        let Some(run) = &mut self.evaluation else { return SourceCommand::FinishEpisode { success: Some(success) } };
+        run.trials += 1;
+        run.successes += usize::from(success);
+        if run.trials >= self.session.rl.eval_trials {
+            let rate = run.successes as f64 / run.trials as f64;
+            self.success_rate.push([self.transitions as f64, rate]);
+            self.evaluation = None;
+            self.next_eval = self.transitions + self.session.rl.eval_every_transitions.max(1) as u64;
         }
-        let episode = match self.stack.source.with(|s| s.serving().finish_episode(Some(success))) {
-            Ok(episode) => episode,
-            Err(e) => {
-                self.alarm = Some(e.to_string());
-                return;
+        SourceCommand::FinishEpisode { success: None }
+    }
+
+    /// Take the episodes the control thread closed: labelled ones go to the learner; a dropped
+    /// episode that had chunks, or a label that found none, becomes the alarm.
+    fn collect_finished(&mut self) {
+        while let Ok(done) = self.finished.try_recv() {
+            match (done.command, done.result) {
+                (SourceCommand::FinishEpisode { success: Some(_) }, Ok(episode)) => {
+                    let chunks = episode.steps.len() as u64;
+                    match self.stack.learner.submit(episode) {
+                        Ok(()) => {
+                            self.transitions += chunks;
+                            self.episodes += 1;
+                        }
+                        Err(e) => self.alarm = Some(format!("labelled episode not learned from: {e}")),
+                    }
+                }
+                (SourceCommand::FinishEpisode { success: Some(_) }, Err(e)) => self.alarm = Some(e.to_string()),
+                (SourceCommand::BeginEpisode { .. }, Err(e)) if !matches!(e, LabelError::Missing { chunks: 0 }) => {
+                    self.alarm = Some(e.to_string())
+                }
+                _ => {}
             }
-        };
-        let chunks = episode.steps.len() as u64;
-        match self.stack.learner.submit(episode) {
-            Ok(()) => {
-                self.transitions += chunks;
-                self.episodes += 1;
-            }
-            Err(e) => self.alarm = Some(format!("labelled episode not learned from: {e}")),
         }
     }
 
     /// Wait until the learner has learned from every labelled episode (virtual-clock drivers only).
-    pub fn wait_for_learner(&self, timeout: std::time::Duration) -> bool {
+    pub fn wait_for_learner(&mut self, timeout: std::time::Duration) -> bool {
+        self.collect_finished();
         self.stack.learner.wait_idle(timeout)
     }
 
@@ -161,17 +179,16 @@ impl LiveRl {
         self.alarm.clone()
     }
 
-    /// What the RL panel shows now.
+    /// What the RL panel shows now. Read from latest-value slots only: the console never takes
+    /// the lock the control thread holds while it runs the actor and the decoder.
     pub fn view(&mut self) -> RlView {
-        // One short lock per frame: the control loop shares this source.
-        let (source_alarm, joint, critic_values) = self.stack.source.with(|s| {
-            let alarm = s.take_alarm();
-            let serving = s.serving();
-            (alarm, serving.phase() == Phase::Joint, serving.episode_values().to_vec())
-        });
-        if let Some(a) = source_alarm {
-            self.alarm = Some(a);
+        self.collect_finished();
+        let served = self.stack.view.get().unwrap_or_default();
+        if served.alarms > self.source_alarms_seen {
+            self.source_alarms_seen = served.alarms;
+            self.alarm = served.alarm.clone();
         }
+        let (joint, critic_values) = (self.joint, served.critic_values);
         let status = self.stack.learner.status();
         let phase = if self.evaluation.is_some() {
             RlPhase::Evaluating
