@@ -89,6 +89,16 @@ impl SessionIndex {
                 what: format!("format {} is not the supported format {INDEX_FORMAT}", index.format),
             });
         }
+        // Entries name files inside this folder only: export reads them and discard deletes them.
+        if let Some(e) = index.episodes.iter().find(|e| !plain_file_name(&e.file)) {
+            return Err(RecordError::Index {
+                path,
+                what: format!(
+                    "episode {} names the file {:?}, which is not a plain name inside the session folder",
+                    e.index, e.file
+                ),
+            });
+        }
         Ok(Some(index))
     }
 
@@ -115,6 +125,12 @@ impl SessionIndex {
         let from_files = episode_numbers_on_disk(session_dir).into_iter().map(|n| n + 1).max().unwrap_or(0);
         from_index.max(from_files)
     }
+}
+
+/// One path component that is a file name: no separator, not `.` or `..`, not absolute.
+fn plain_file_name(name: &str) -> bool {
+    let path = Path::new(name);
+    !name.is_empty() && !name.contains(['/', '\\']) && path.file_name().is_some_and(|f| f == name)
 }
 
 /// Episode numbers that have a `.mcap` or `.mcap.partial` file in `session_dir`.
@@ -267,6 +283,18 @@ mod tests {
         std::fs::write(dir.path().join(partial_file_name(5)), b"").unwrap();
         std::fs::write(dir.path().join("77.mcap"), b"").unwrap();
         assert_eq!(index.next_episode(dir.path()), 6);
+    }
+
+    #[test]
+    fn an_index_naming_a_file_outside_its_folder_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        for bad in ["../../home/op/.ssh/id_ed25519", "/etc/passwd", "..", "a/0000.mcap", ""] {
+            let mut index = SessionIndex::new("s", "sim");
+            index.episodes.push(EpisodeEntry { file: bad.into(), ..entry(0) });
+            index.save(dir.path()).unwrap();
+            let err = SessionIndex::load(dir.path()).unwrap_err().to_string();
+            assert!(err.contains("not a plain name") && err.contains("session.json"), "{bad}: {err}");
+        }
     }
 
     #[test]
