@@ -141,7 +141,62 @@ fn frame_at(bytes: &[u8], pos: u64) -> Result<(u8, &[u8], u64), Defect> {
 }
 
 fn parse<'a>(opcode: u8, body: &'a [u8]) -> Result<Record<'a>, Defect> {
+    if let Err(what) = lengths_fit(opcode, body) {
+        return Err(Defect::Corrupt(format!("malformed {}: {what}", op_name(opcode))));
+    }
     mcap::parse_record(opcode, body).map_err(|e| Defect::Corrupt(format!("malformed {}: {e}", op_name(opcode))))
+}
+
+/// The parser reserves what a length prefix announces before it reads: check every string, byte
+/// and map length of the records that have them against the record's own body first, so a
+/// crafted 4 GiB length is an error here, not a 4 GiB allocation.
+fn lengths_fit(opcode: u8, body: &[u8]) -> Result<(), String> {
+    #[derive(Clone, Copy)]
+    enum F {
+        Fixed(usize),
+        Str,
+        Map,
+    }
+    let layout: &[F] = match opcode {
+        op::HEADER => &[F::Str, F::Str],
+        op::SCHEMA => &[F::Fixed(2), F::Str, F::Str, F::Str],
+        op::CHANNEL => &[F::Fixed(4), F::Str, F::Str, F::Map],
+        op::METADATA => &[F::Str, F::Map],
+        op::CHUNK => &[F::Fixed(8 + 8 + 8 + 4), F::Str],
+        _ => return Ok(()),
+    };
+    let len_at = |at: usize| -> Result<usize, String> {
+        let b = body.get(at..at + 4).ok_or("cut short in a length")?;
+        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+    };
+    let mut at = 0usize;
+    for field in layout {
+        match field {
+            F::Fixed(n) => at += n,
+            F::Str | F::Map => {
+                let n = len_at(at)?;
+                if n > body.len().saturating_sub(at + 4) {
+                    return Err(format!(
+                        "a length of {n} bytes at offset {at} runs past the record's {} bytes",
+                        body.len()
+                    ));
+                }
+                if let F::Map = field {
+                    let end = at + 4 + n;
+                    let mut k = at + 4;
+                    while k < end {
+                        let s = len_at(k)?;
+                        if s > end.saturating_sub(k + 4) {
+                            return Err(format!("a map string of {s} bytes at offset {k} runs past its map"));
+                        }
+                        k += 4 + s;
+                    }
+                }
+                at += 4 + n;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Decompress a chunk body and check its CRC.
@@ -450,6 +505,25 @@ fn check_summary_and_footer(path: &Path, bytes: &[u8], summary_start: u64) -> Re
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_header_announcing_a_4_gib_string_is_refused_before_it_is_read() {
+        let mut body = u32::MAX.to_le_bytes().to_vec();
+        body.extend_from_slice(b"ros2");
+        let err = lengths_fit(op::HEADER, &body).unwrap_err();
+        assert!(err.contains("4294967295") && err.contains("runs past"), "{err}");
+        let mut good = 4u32.to_le_bytes().to_vec();
+        good.extend_from_slice(b"ros2");
+        good.extend_from_slice(&0u32.to_le_bytes());
+        assert!(lengths_fit(op::HEADER, &good).is_ok());
+        // A metadata map whose inner string claims more than the map holds.
+        let mut meta = 1u32.to_le_bytes().to_vec();
+        meta.push(b'm');
+        meta.extend_from_slice(&8u32.to_le_bytes());
+        meta.extend_from_slice(&u32::MAX.to_le_bytes());
+        meta.extend_from_slice(b"abcd");
+        assert!(lengths_fit(op::METADATA, &meta).unwrap_err().contains("past its map"));
+    }
 
     #[test]
     fn tiny_inputs_give_typed_errors() {
