@@ -51,6 +51,8 @@ pub(crate) struct SoakReport {
     pub rss_max_mib: f64,
     /// Least-squares slope of resident memory after the first period, MiB per hour.
     pub rss_slope_mib_per_hour: f64,
+    /// Resident memory at the end of each period (MiB), to see a plateau or a climb.
+    pub rss_by_period_mib: Vec<f64>,
     pub loop_ticks: u64,
     pub timing: JitterReport,
 }
@@ -101,7 +103,14 @@ pub(crate) fn run_soak_bench(rig: &LoadedRig, session: SessionConfig, bench: Soa
         StationOptions { session, seed: 1, clock: ClockKind::Real, prompt: String::new(), scripted_latency_s: 0.0 };
     let period_ns = options.session.control.period_ns();
     let mut station = Station::build(rig, options, Some(policy))?;
-    let (jitter, starts) = JitterObserver::new(((seconds + 2.0) * rate_hz) as usize);
+    let ticks = ((seconds + 2.0) * rate_hz) as usize;
+    let (jitter, starts) = JitterObserver::new(ticks);
+    {
+        // Touch the tick log's pages now, so filling it is not counted as the station's growth.
+        let mut log = starts.lock().unwrap_or_else(|e| e.into_inner());
+        log.resize(ticks, 0);
+        log.clear();
+    }
     station.control_loop.add_observer(Box::new(jitter));
     let (summary, shared) = SummaryObserver::new(station.control_loop.start_ns());
     station.control_loop.add_observer(Box::new(summary));
@@ -185,6 +194,9 @@ pub(crate) fn run_soak_bench(rig: &LoadedRig, session: SessionConfig, bench: Soa
         rss_end_mib: samples.last().map_or(0.0, |s| s.1),
         rss_max_mib: samples.iter().map(|s| s.1).fold(0.0, f64::max),
         rss_slope_mib_per_hour: slope_per_hour(&warm),
+        rss_by_period_mib: (1..=periods)
+            .filter_map(|k| samples.iter().rev().find(|(t, _)| *t <= 1.0 + k as f64 * p).map(|s| s.1))
+            .collect(),
         loop_ticks: summary.frames,
         timing: jitter_report(&starts, start_ns, period_ns),
     })
