@@ -292,6 +292,7 @@ fn client_loop(
     let mut last_state_ns = clock.now_ns();
     let mut link_up = false;
     let mut last_state_seq = None::<u32>;
+    let mut restart = super::stats::BehindRun::default();
     // Send times of recent datagrams by sequence, to measure the round trip a state echoes.
     let mut sent_ns = vec![0u64; SENT_RING];
     let mut delayed = false;
@@ -329,8 +330,21 @@ fn client_loop(
                 match buf.get(..n).and_then(|b| admit(opener.as_mut(), b, &config.addr, stats)).map(StateMsg::decode) {
                     Some(Ok(m)) => {
                         let rx_ns = clock.now_ns();
-                        if last_state_seq.is_some_and(|l| m.sequence.wrapping_sub(l) > u32::MAX / 2 || m.sequence == l)
-                        {
+                        let behind = last_state_seq
+                            .is_some_and(|l| m.sequence.wrapping_sub(l) > u32::MAX / 2 || m.sequence == l);
+                        // A restarted endpoint counts from 0 again: followed after a short run,
+                        // not locked out until it passes its old numbers.
+                        let restarted = behind && restart.behind(u64::from(m.sequence), |prev, s| s == prev + 1);
+                        if restarted {
+                            stats.update(|s| {
+                                s.restarts += 1;
+                                s.last_error =
+                                    Some(format!("endpoint sequence started over at {}: following it", m.sequence));
+                            });
+                        } else if !behind {
+                            restart.clear();
+                        }
+                        if behind && !restarted {
                             stats.update(|s| s.stale_dropped += 1);
                         } else {
                             last_state_seq = Some(m.sequence);

@@ -283,3 +283,48 @@ fn a_keyed_bridge_obeys_only_its_station() {
     assert!(ep.status().commands >= 1);
     assert_eq!(station.thread.stats.snapshot().rejected_auth, 0);
 }
+
+#[test]
+fn a_restarted_endpoint_is_followed_not_locked_out() {
+    let r = rig();
+    let first = endpoint(&r, 0.05);
+    let addr = first.local_addr;
+    let mut client = BridgeRobot::connect(client_config(&addr.to_string(), None), r.clock.clone()).unwrap();
+    let start = first.robot.with(|rb| *rb.true_q());
+    // Long enough for the endpoint's state sequence to run well past what a new one starts at.
+    for _ in 0..100 {
+        client.send_command(&start, r.clock.now_ns());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(fresh_state(&mut client, r.clock.as_ref(), Duration::from_secs(1)).is_some());
+    drop(first);
+    std::thread::sleep(Duration::from_millis(150));
+    assert!(
+        fresh_state(&mut client, r.clock.as_ref(), Duration::from_millis(10)).is_none(),
+        "the old state went stale"
+    );
+    // The endpoint process restarts on the same port; its sequence numbers start at 0 again.
+    let limits = r.retarget.joint_limits();
+    let cfg = SimRobotConfig { lag_s: 0.05, noise_rad: 0.0, state_rate_hz: 100.0 };
+    let robot = SharedRobot::new(SimRobot::new(cfg, 1, limits, start, r.clock.now_ns()));
+    let config = EndpointConfig {
+        bind: addr.to_string(),
+        command_timeout_s: COMMAND_TIMEOUT_S,
+        state_rate_hz: 100.0,
+        key: None,
+    };
+    let _second = SimRobotEndpoint::spawn(config, robot, r.clock.clone()).unwrap();
+    let t0 = std::time::Instant::now();
+    let back = loop {
+        client.send_command(&start, r.clock.now_ns());
+        if fresh_state(&mut client, r.clock.as_ref(), Duration::from_millis(20)).is_some() {
+            break t0.elapsed();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(3), "the restarted endpoint was locked out");
+    };
+    let s = client.thread.stats.snapshot();
+    assert_eq!(s.restarts, 1, "{s:?}");
+    // Locked out, it would wait until the new numbers passed the old ones: about 2 s.
+    assert!(back < Duration::from_millis(1000), "followed only after {back:?}");
+    eprintln!("restarted endpoint followed after {:.0} ms", back.as_secs_f64() * 1e3);
+}
