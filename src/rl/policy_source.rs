@@ -53,6 +53,8 @@ pub(crate) struct ResidualPolicySource<S: PolicySource> {
     alarm: Option<String>,
     /// The newest alarm not yet taken by [`Self::take_alarm`].
     untaken: Option<String>,
+    /// The newest alarm of all, for the view.
+    newest: Option<String>,
     view: LatestSlot<ServingView>,
     alarms: u64,
     finished: Option<crossbeam_channel::Sender<Finished>>,
@@ -74,6 +76,7 @@ impl<S: PolicySource> ResidualPolicySource<S> {
             pending: None,
             alarm: None,
             untaken: None,
+            newest: None,
             view: LatestSlot::default(),
             alarms: 0,
             finished: None,
@@ -95,14 +98,13 @@ impl<S: PolicySource> ResidualPolicySource<S> {
 
     /// Count the reply's alarm and publish the view (the control thread, after each reply).
     fn publish(&mut self) {
-        let mut newest = self.view.get().and_then(|v| v.alarm);
         if let Some(a) = self.alarm.take() {
             self.alarms += 1;
-            newest = Some(a.clone());
+            self.newest = Some(a.clone());
             self.untaken = Some(a);
         }
         let critic_values = self.serving.episode_values().to_vec();
-        self.view.put(ServingView { critic_values, alarms: self.alarms, alarm: newest });
+        self.view.put(ServingView { critic_values, alarms: self.alarms, alarm: self.newest.clone() });
     }
 
     /// Also value every executed chunk with the learner's newest critic Q1.
