@@ -53,6 +53,9 @@ pub(crate) struct SoakReport {
     pub rss_slope_mib_per_hour: f64,
     /// Resident memory at the end of each period (MiB), to see a plateau or a climb.
     pub rss_by_period_mib: Vec<f64>,
+    /// Resident memory gained over the second half of the periods (MiB): past start-up, a leak
+    /// shows here.
+    pub rss_second_half_growth_mib: f64,
     pub loop_ticks: u64,
     pub timing: JitterReport,
 }
@@ -174,6 +177,10 @@ pub(crate) fn run_soak_bench(rig: &LoadedRig, session: SessionConfig, bench: Soa
     std::fs::remove_dir_all(&dir).ok();
 
     let samples = samples.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    let by_period: Vec<f64> = (1..=periods)
+        .filter_map(|k| samples.iter().rev().find(|(t, _)| *t <= 1.0 + k as f64 * p).map(|s| s.1))
+        .collect();
+    let half = by_period.get(by_period.len() / 2).copied().unwrap_or(0.0);
     let warm: Vec<(f64, f64)> = samples.iter().copied().filter(|(t, _)| *t >= 1.0 + p).collect();
     let summary = shared.lock().unwrap_or_else(|e| e.into_inner()).clone();
     let starts = starts.lock().unwrap_or_else(|e| e.into_inner()).clone();
@@ -194,9 +201,8 @@ pub(crate) fn run_soak_bench(rig: &LoadedRig, session: SessionConfig, bench: Soa
         rss_end_mib: samples.last().map_or(0.0, |s| s.1),
         rss_max_mib: samples.iter().map(|s| s.1).fold(0.0, f64::max),
         rss_slope_mib_per_hour: slope_per_hour(&warm),
-        rss_by_period_mib: (1..=periods)
-            .filter_map(|k| samples.iter().rev().find(|(t, _)| *t <= 1.0 + k as f64 * p).map(|s| s.1))
-            .collect(),
+        rss_second_half_growth_mib: by_period.last().map_or(0.0, |end| end - half),
+        rss_by_period_mib: by_period,
         loop_ticks: summary.frames,
         timing: jitter_report(&starts, start_ns, period_ns),
     })
