@@ -113,6 +113,14 @@ impl Sealer {
     }
 }
 
+/// `payload` as it goes on the wire: sealed when the link is keyed, unchanged when not.
+pub(crate) fn seal_if(sealer: Option<&mut Sealer>, payload: Vec<u8>) -> Vec<u8> {
+    match sealer {
+        Some(sealer) => sealer.seal(&payload),
+        None => payload,
+    }
+}
+
 /// `payload` sealed with an explicit counter (a test that replays or forges one).
 pub fn seal_with(key: &LinkKey, counter: u64, payload: &[u8]) -> Vec<u8> {
     let mut out = Vec::with_capacity(payload.len() + TRAILER_LEN);

@@ -41,7 +41,7 @@
 //! carries a fault. No clock synchronisation between the hosts is needed. The endpoint holds the robot when
 //! no command or heartbeat arrived within its own timeout.
 
-use super::link_auth::{LinkKey, Opener, Sealer, admit};
+use super::link_auth::{LinkKey, Opener, Sealer, admit, seal_if};
 use super::stats::StatsHandle;
 use super::thread::{DriverError, DriverThread, sleep_unless_stopped};
 use crate::clock::{Clock, ns_to_secs, secs_to_ns};
@@ -316,11 +316,7 @@ fn client_loop(
             sequence = sequence.wrapping_add(1);
             sent_count = count;
             last_send_ns = now_ns;
-            let bytes = msg.encode();
-            let bytes = match sealer.as_mut() {
-                Some(sealer) => sealer.seal(&bytes),
-                None => bytes,
-            };
+            let bytes = seal_if(sealer.as_mut(), msg.encode());
             if let Err(e) = socket.send(&bytes) {
                 stats.error(format!("sending to {}: {e}", config.addr));
             }

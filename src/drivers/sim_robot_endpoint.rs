@@ -6,7 +6,7 @@
 //! heartbeat arrived for `command_timeout_s`. Faults can be injected to test the client: drop all
 //! traffic (a dead link) or delay every state datagram.
 
-use super::link_auth::{LinkKey, Opener, Sealer, admit};
+use super::link_auth::{LinkKey, Opener, Sealer, admit, seal_if};
 use super::robot_bridge::{CommandMsg, FLAG_NO_COMMAND, StateMsg};
 use super::stats::StatsHandle;
 use super::thread::{DriverError, DriverThread};
@@ -188,11 +188,7 @@ fn endpoint_loop(
                     fault: st.value.fault,
                 };
                 sequence = sequence.wrapping_add(1);
-                let bytes = msg.encode();
-                let bytes = match sealer.as_mut() {
-                    Some(sealer) => sealer.seal(&bytes),
-                    None => bytes,
-                };
+                let bytes = seal_if(sealer.as_mut(), msg.encode());
                 outbox.push_back((now_ns + secs_to_ns(f.state_delay_s), to, bytes));
             }
         }

@@ -16,6 +16,7 @@ pub mod fault_plan;
 pub(crate) mod marker_hold_policy;
 pub mod msgpack_bound;
 pub mod msgpack_numpy;
+pub mod ndarray;
 pub mod protocol;
 pub mod scripted_reference;
 pub mod server;

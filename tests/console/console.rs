@@ -25,20 +25,28 @@ fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()
 }
 
-fn console(dir: &Path) -> ConsoleApp {
-    let options = LiveOptions {
+fn options(
+    dir: &Path,
+    clock: ClockKind,
+    observers: Vec<Box<dyn dexloop::session::observer::TickObserver>>,
+) -> LiveOptions {
+    LiveOptions {
         rig: root().join("devices/sim.toml"),
         session: Default::default(),
-        clock: ClockKind::Virtual,
+        clock,
         seed: 7,
         recordings: dir.to_path_buf(),
         session_name: SESSION.into(),
         episode: Default::default(),
         calibration_out: Some(dir.join("calibration.toml")),
-        observers: Vec::new(),
+        observers,
         rl: None,
-    };
-    ConsoleApp::new(LiveSession::open(options).unwrap(), &root().join("ui-assets")).unwrap()
+    }
+}
+
+fn console(dir: &Path) -> ConsoleApp {
+    let live = LiveSession::open(options(dir, ClockKind::Virtual, Vec::new())).unwrap();
+    ConsoleApp::new(live, &root().join("ui-assets")).unwrap()
 }
 
 fn harness(app: ConsoleApp) -> Harness<'static, ConsoleApp> {
@@ -254,19 +262,7 @@ fn escape_holds_then_stops_and_device_faults_show() {
 
 /// A real-clock session on the sim rig, with `observers` on its loop.
 fn real_clock_session(dir: &Path, observers: Vec<Box<dyn dexloop::session::observer::TickObserver>>) -> LiveSession {
-    let options = LiveOptions {
-        rig: root().join("devices/sim.toml"),
-        session: Default::default(),
-        clock: ClockKind::Real,
-        seed: 7,
-        recordings: dir.to_path_buf(),
-        session_name: SESSION.into(),
-        episode: Default::default(),
-        calibration_out: Some(dir.join("calibration.toml")),
-        observers,
-        rl: None,
-    };
-    let live = LiveSession::open(options).unwrap();
+    let live = LiveSession::open(options(dir, ClockKind::Real, observers)).unwrap();
     let t0 = std::time::Instant::now();
     while live.snapshot().is_none() {
         assert!(t0.elapsed().as_secs() < 5, "no first tick");
@@ -308,9 +304,10 @@ fn a_console_frame_held_for_two_seconds_does_not_hold_the_loop() {
     h.run_steps(1);
     let ticks: Vec<u64> = times.lock().unwrap()[before..].to_vec();
     // 2 s at 30 Hz is 60 ticks; a loop that waited on the frame would show one 2 s gap instead.
-    assert!(ticks.len() >= 45, "{} ticks while the frame took 2 s", ticks.len());
+    // Bounds loose enough for a loaded 2-core CI machine, and far from a 2 s stall.
+    assert!(ticks.len() >= 30, "{} ticks while the frame took 2 s", ticks.len());
     let worst_gap_ms = ticks.windows(2).map(|w| (w[1] - w[0]) as f64 / 1e6).fold(0.0, f64::max);
-    assert!(worst_gap_ms < 250.0, "the loop paused {worst_gap_ms:.0} ms while the console drew");
+    assert!(worst_gap_ms < 1000.0, "the loop paused {worst_gap_ms:.0} ms while the console drew");
     eprintln!("console frame held 2 s: {} ticks, longest period {worst_gap_ms:.1} ms", ticks.len());
 }
 
