@@ -15,6 +15,7 @@ pub mod latent;
 pub mod layout;
 #[cfg(test)]
 mod parser_fuzz;
+pub mod physics;
 pub mod policy;
 pub(crate) mod realtime;
 pub mod record;

@@ -45,6 +45,16 @@ pub enum BenchCommand {
         #[arg(long, default_value = paths::EXPORT_BENCH_SCENARIO)]
         scenario: PathBuf,
     },
+    /// Real-time factor of a full bimanual episode on the physics rig, with and without its three
+    /// cameras, against the kinematic rig (the global --rig) running the same scenario.
+    Physics {
+        #[arg(long, default_value = paths::PHYSICS_RIG)]
+        physics: PathBuf,
+        #[arg(long, default_value = paths::PHYSICS_GRASP_SCENARIO)]
+        scenario: PathBuf,
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+    },
     /// Console frame time (all panels, live cameras) and loop jitter with the console against without.
     #[cfg(feature = "gui")]
     Ui {
@@ -84,6 +94,12 @@ pub(super) fn bench(what: &BenchCommand, rig: &Path, session: Option<&Path>) -> 
         }
         BenchCommand::Export { scenario } => {
             print_json(&crate::session::export_bench::bench_export(rig, scenario, &load_session(None)?)?)
+        }
+        BenchCommand::Physics { physics, scenario, repeats } => {
+            let root = paths::project_root();
+            let report =
+                crate::session::physics_bench::bench_physics(&root.join(physics), rig, &root.join(scenario), *repeats)?;
+            print_json(&report)
         }
         #[cfg(feature = "gui")]
         BenchCommand::Ui { seconds } => {

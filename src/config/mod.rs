@@ -3,13 +3,15 @@
 //! as the defaults of [`SessionConfig`].
 
 pub mod paths;
+mod physics;
 mod rig;
 mod session;
 
+pub use physics::*;
 pub use rig::*;
 pub use session::*;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde::de::DeserializeOwned;
 use std::path::{Path, PathBuf};
 
@@ -80,4 +82,23 @@ pub(crate) fn up_to(v: f64, hi: f64) -> bool {
 /// Finite and in `lo..=hi`.
 pub(crate) fn within(v: f64, lo: f64, hi: f64) -> bool {
     v.is_finite() && (lo..=hi).contains(&v)
+}
+
+/// A rigid mounting transform: translation (m) and roll-pitch-yaw (rad).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct MountPose {
+    pub xyz_m: [f64; 3],
+    pub rpy_rad: [f64; 3],
+}
+
+impl MountPose {
+    pub(crate) fn isometry(&self) -> nalgebra::Isometry3<f64> {
+        let [x, y, z] = self.xyz_m;
+        let [r, p, yaw] = self.rpy_rad;
+        nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(x, y, z),
+            nalgebra::UnitQuaternion::from_euler_angles(r, p, yaw),
+        )
+    }
 }

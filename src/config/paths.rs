@@ -5,6 +5,10 @@ use std::path::PathBuf;
 
 /// The simulated rig, relative to the project root.
 pub(crate) const SIM_RIG: &str = "devices/sim.toml";
+/// The physics rig (MuJoCo, the official Wuji hands, a table and a marker).
+pub(crate) const PHYSICS_RIG: &str = "devices/sim_physics.toml";
+/// The Grasp scenario on the physics rig, which `dexloop bench physics` times.
+pub(crate) const PHYSICS_GRASP_SCENARIO: &str = "tests/scenarios/physics_grasp.toml";
 /// Recordings (sessions of episodes).
 pub(crate) const RECORDINGS_DIR: &str = "recordings";
 /// Reports, plots and the sim codec of the residual-RL experiment.

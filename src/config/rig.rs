@@ -1,7 +1,7 @@
 //! The rig description: which devices feed the station, their kinematics and calibrations.
 //! `devices/sim.toml` is the default rig; a real rig names its drivers the same way.
 
-use super::{ConfigError, Validate, ensure, up_to, within};
+use super::{ConfigError, MountPose, Validate, ensure, up_to, within};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -40,25 +40,6 @@ pub struct KinematicsConfig {
     pub rest_posture_right: Vec<f64>,
     #[serde(default)]
     pub ik: IkConfig,
-}
-
-/// A rigid mounting transform: translation (m) and roll-pitch-yaw (rad).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-pub struct MountPose {
-    pub xyz_m: [f64; 3],
-    pub rpy_rad: [f64; 3],
-}
-
-impl MountPose {
-    pub(crate) fn isometry(&self) -> nalgebra::Isometry3<f64> {
-        let [x, y, z] = self.xyz_m;
-        let [r, p, yaw] = self.rpy_rad;
-        nalgebra::Isometry3::from_parts(
-            nalgebra::Translation3::new(x, y, z),
-            nalgebra::UnitQuaternion::from_euler_angles(r, p, yaw),
-        )
-    }
 }
 
 /// Damped least-squares IK tuning.
@@ -103,6 +84,8 @@ pub struct CalibrationConfig {
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum RobotConfig {
     Sim(SimRobotConfig),
+    /// The simulated robot in MuJoCo, with the official Wuji hands, a table and a marker.
+    Physics(Box<super::PhysicsRobotConfig>),
     /// A robot behind the UDP bridge protocol (devices/PROTOCOLS.md, "Robot bridge").
     Bridge {
         /// Endpoint address, `host:port`.
@@ -391,6 +374,12 @@ impl RigConfig {
         for key in rig.auth_keys_mut() {
             *key = dir.join(&*key);
         }
+        if let RobotConfig::Physics(p) = &mut rig.robot {
+            for path in p.paths_mut() {
+                *path = dir.join(&*path);
+            }
+            p.arm_urdf = dir.join(&rig.kinematics.arm_urdf);
+        }
         Ok((rig, dir))
     }
 
@@ -398,7 +387,7 @@ impl RigConfig {
     fn auth_keys_mut(&mut self) -> impl Iterator<Item = &mut PathBuf> {
         let robot = match &mut self.robot {
             RobotConfig::Bridge { auth_key, .. } => auth_key.as_mut(),
-            RobotConfig::Sim(_) => None,
+            RobotConfig::Sim(_) | RobotConfig::Physics(_) => None,
         };
         let trackers = match &mut self.trackers {
             TrackersConfig::Udp { auth_key, .. } => auth_key.as_mut(),
@@ -461,6 +450,7 @@ impl Validate for RigConfig {
                 let rate_ok = up_to(r.state_rate_hz, MAX_DEVICE_RATE_HZ);
                 ensure(rate_ok, file, "robot.state_rate_hz", "must be > 0 and at most 10000")?;
             }
+            RobotConfig::Physics(p) => p.validate(file)?,
             RobotConfig::Bridge { addr, heartbeat_s, watchdog_s, auth_key } => {
                 ensure(socket_addr(addr), file, "robot.addr", "must be host:port")?;
                 ensure(keyed_off_loopback(addr, auth_key), file, "robot.addr", UNKEYED)?;

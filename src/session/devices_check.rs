@@ -92,7 +92,7 @@ pub(crate) fn check_devices(rig: &LoadedRig, listen_s: f64) -> anyhow::Result<Ch
     let mut reports = Vec::new();
     let c = &rig.config;
     let sims = [
-        ("robot (sim)", matches!(c.robot, RobotConfig::Sim(_))),
+        ("robot (sim)", matches!(c.robot, RobotConfig::Sim(_) | RobotConfig::Physics(_))),
         ("trackers (sim)", matches!(c.trackers, TrackersConfig::Sim { .. })),
         ("gloves (sim)", matches!(c.gloves, GlovesConfig::Sim { .. })),
     ];

@@ -119,7 +119,18 @@ pub fn run_headless_with(
     options: &HeadlessOptions,
     observers: Vec<Box<dyn TickObserver>>,
 ) -> anyhow::Result<RunSummary> {
-    let rig = LoadedRig::load(&options.rig)?;
+    run_headless_on(&LoadedRig::load(&options.rig)?, options, observers, true)
+}
+
+/// Run a scenario on an already loaded (possibly edited) rig; `options.rig` is not read. Without
+/// `judge`, a scenario's marker task is not judged (and a rig without physics is no error).
+pub(crate) fn run_headless_on(
+    rig: &LoadedRig,
+    options: &HeadlessOptions,
+    observers: Vec<Box<dyn TickObserver>>,
+    judge: bool,
+) -> anyhow::Result<RunSummary> {
+    let rig = rig.clone();
     let session = load_session(options.session.as_deref())?;
     let scenario = Scenario::load(&options.scenario)?;
     let station_options = StationOptions {
@@ -142,6 +153,20 @@ pub fn run_headless_with(
     for observer in observers {
         station.control_loop.add_observer(observer);
     }
+    let marker_task = scenario.marker_task.filter(|_| judge);
+    let marker_judge = match (&marker_task, &station.sim) {
+        (Some(task), Some(sim)) if sim.robot.with(|r| r.physics().is_some()) => {
+            let (watch, judge) = super::marker_watch::MarkerWatch::new(sim.robot.clone(), *task);
+            station.control_loop.add_observer(Box::new(watch));
+            Some(judge)
+        }
+        (Some(_), _) => anyhow::bail!(
+            "scenario {} names a marker_task, which needs a physics rig (robot.kind = \"physics\"), not {}",
+            scenario.name,
+            rig.path.display()
+        ),
+        (None, _) => None,
+    };
     if options.progress {
         let period_ticks = station.control_loop.core.config().control.rate_hz.round().max(1.0) as u64;
         station.control_loop.add_observer(Box::new(ProgressObserver { period_ticks, ticks: 0 }));
@@ -185,5 +210,6 @@ pub fn run_headless_with(
         log.close();
         summary.recordings = log.summaries();
     }
+    summary.marker_task = marker_judge.as_ref().map(super::marker_watch::verdict);
     Ok(summary)
 }

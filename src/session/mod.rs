@@ -12,7 +12,9 @@ pub(crate) mod export_bench;
 pub mod headless;
 pub mod jitter;
 pub mod live;
+pub(crate) mod marker_watch;
 pub mod observer;
+pub(crate) mod physics_bench;
 pub mod rig;
 #[cfg(feature = "codec")]
 pub mod rl_stack;

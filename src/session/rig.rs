@@ -2,7 +2,7 @@
 //! [`crate::drivers`], chosen by each device's `kind`.
 
 use crate::clock::Clock;
-use crate::config::{CameraSource, GlovesConfig, RigConfig, RobotConfig, TrackersConfig};
+use crate::config::{CameraSource, GlovesConfig, RigConfig, RobotConfig, SimRobotConfig, TrackersConfig};
 use crate::devices::slot::LatestSlot;
 use crate::devices::{Camera, Gloves, Robot, WristTrackers};
 use crate::drivers::link_auth::LinkKey;
@@ -65,6 +65,28 @@ pub fn start_posture(rig: &RigConfig, limits: &JointLimits) -> JointVector {
     q
 }
 
+/// The simulated robot of `rig` in posture `start` (`None` for a real one): the lag model, or the
+/// robot in MuJoCo on the physics rig.
+pub fn sim_robot(
+    rig: &RigConfig,
+    seed: u64,
+    limits: &JointLimits,
+    start: JointVector,
+    now_ns: u64,
+) -> anyhow::Result<Option<SimRobot>> {
+    Ok(match &rig.robot {
+        RobotConfig::Sim(c) => Some(SimRobot::new(c.clone(), seed, limits.clone(), start, now_ns)),
+        RobotConfig::Physics(p) => {
+            let mut world = crate::physics::PhysicsWorld::new(rig, p, &start, now_ns)
+                .with_context(|| format!("building the physics scene of rig {}", rig.name))?;
+            world.randomise_marker(seed);
+            let servo = SimRobotConfig { lag_s: 0.05, noise_rad: p.noise_rad, state_rate_hz: p.state_rate_hz };
+            Some(SimRobot::new(servo, seed, limits.clone(), start, now_ns).with_physics(world))
+        }
+        RobotConfig::Bridge { .. } => None,
+    })
+}
+
 /// Build the devices of `rig`, seeding every simulated one from `seed` and stamping real samples
 /// with `clock`. Real drivers start their threads here; a driver that cannot start (a port in use,
 /// an address that does not resolve) is an error naming the device.
@@ -122,9 +144,10 @@ pub fn build_devices(
     let scene = LatestSlot::default();
     scene.put(SceneState { robot_q: start, ..Default::default() });
     let (robot, sim): (Box<dyn Robot>, Option<SimHandles>) = match &rig.robot {
-        RobotConfig::Sim(robot_cfg) => {
-            let robot =
-                SharedRobot::new(SimRobot::new(robot_cfg.clone(), seed ^ 0x5EED, limits.clone(), start, start_ns));
+        RobotConfig::Sim(_) | RobotConfig::Physics(_) => {
+            let robot = SharedRobot::new(
+                sim_robot(rig, seed ^ 0x5EED, limits, start, start_ns)?.expect("the robot is simulated"),
+            );
             (Box::new(robot.clone()), Some(SimHandles { operator: operator.clone(), robot, scene: scene.clone() }))
         }
         RobotConfig::Bridge { addr, heartbeat_s, watchdog_s, auth_key } => {

@@ -29,6 +29,9 @@ pub struct Scenario {
     pub policy_latency_s: f64,
     #[serde(default)]
     pub events: Vec<ScenarioEvent>,
+    /// On the physics rig: the marker task the run is judged on (from the marker's state alone).
+    #[serde(default)]
+    pub marker_task: Option<crate::physics::MarkerTask>,
 }
 
 fn default_task() -> String {

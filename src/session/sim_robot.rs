@@ -22,14 +22,18 @@ pub(crate) fn serve_sim_robot(
     let retarget = crate::retarget::Retargeter::from_rig(&rig.config, &rig.dir)
         .with_context(|| format!("loading kinematics of rig {}", rig.path.display()))?;
     let limits = retarget.joint_limits();
-    let robot_cfg = match &rig.config.robot {
-        RobotConfig::Sim(c) => c.clone(),
-        RobotConfig::Bridge { .. } => SimRobotConfig { lag_s: 0.05, noise_rad: 0.0005, state_rate_hz: 100.0 },
-    };
     let clock: Arc<dyn Clock> = Arc::new(RealClock::default());
     let start = super::rig::start_posture(&rig.config, &limits);
-    let rate = robot_cfg.state_rate_hz;
-    let robot = SharedRobot::new(SimRobot::new(robot_cfg, 0x5EED, limits, start, clock.now_ns()));
+    // A rig whose robot is behind the bridge is served by the lag model.
+    let robot = match super::rig::sim_robot(&rig.config, 0x5EED, &limits, start, clock.now_ns())? {
+        Some(robot) => robot,
+        None => {
+            let servo = SimRobotConfig { lag_s: 0.05, noise_rad: 0.0005, state_rate_hz: 100.0 };
+            SimRobot::new(servo, 0x5EED, limits, start, clock.now_ns())
+        }
+    };
+    let rate = robot.state_rate_hz();
+    let robot = SharedRobot::new(robot);
     // The rig's own bridge key keys this end too; off loopback, a key is required.
     let key = match &rig.config.robot {
         RobotConfig::Bridge { auth_key: Some(path), .. } => {

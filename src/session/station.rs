@@ -26,6 +26,7 @@ pub enum ClockKind {
 pub(crate) const VIRTUAL_EPOCH_NS: u64 = 1_767_225_600 * crate::clock::NS_PER_S;
 
 /// A loaded rig file and where its relative paths point.
+#[derive(Clone)]
 pub struct LoadedRig {
     pub config: RigConfig,
     pub dir: PathBuf,

@@ -59,6 +59,9 @@ pub struct RunSummary {
     pub command_fingerprint: String,
     /// Episodes recorded during the run.
     pub recordings: Vec<crate::record::EpisodeSummary>,
+    /// The scenario's marker task on the physics rig, judged from the marker alone.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub marker_task: Option<crate::physics::MarkerOutcome>,
 }
 
 /// Collects a [`RunSummary`] (and optionally the raw executed-command log) from ticks.

@@ -1,11 +1,14 @@
 //! The simulated robot: every joint servos towards its command with a first-order lag, reports its
-//! state at its own rate with measurement noise, and never leaves its joint limits.
+//! state at its own rate with measurement noise, and never leaves its joint limits. On the physics
+//! rig the same robot moves in MuJoCo instead: its actuators track the command and its state is
+//! what physics gives, stepped to each clock reading.
 
 use super::noise;
 use crate::clock::{NS_PER_S, ns_to_secs};
 use crate::config::SimRobotConfig;
 use crate::devices::{Robot, RobotState, Stamped};
 use crate::layout::{JOINT_DIM, JointLimits, JointVector};
+use crate::physics::PhysicsWorld;
 
 const STREAM_STATE_NOISE: u64 = 31;
 
@@ -31,6 +34,8 @@ pub struct SimRobot {
     faults: RobotFaults,
     /// The last state reported before a silence, so the reported age grows.
     last_report: Option<Stamped<RobotState>>,
+    /// Present on the physics rig: the joints move in MuJoCo, not by the lag model.
+    physics: Option<Box<PhysicsWorld>>,
 }
 
 impl SimRobot {
@@ -47,7 +52,25 @@ impl SimRobot {
             integrated_to_ns: now_ns,
             faults: RobotFaults::default(),
             last_report: None,
+            physics: None,
         }
+    }
+
+    /// Move in `world` instead of by the lag model (the world starts in this robot's posture).
+    pub fn with_physics(mut self, mut world: PhysicsWorld) -> Self {
+        world.set_posture(&self.q);
+        self.q = world.joint_positions();
+        self.physics = Some(Box::new(world));
+        self
+    }
+
+    pub fn state_rate_hz(&self) -> f64 {
+        self.config.state_rate_hz
+    }
+
+    /// The physics world, on the physics rig.
+    pub fn physics(&self) -> Option<&PhysicsWorld> {
+        self.physics.as_deref()
     }
 
     pub(crate) fn faults_mut(&mut self) -> &mut RobotFaults {
@@ -66,6 +89,11 @@ impl SimRobot {
         }
         let dt = ns_to_secs(t_ns - self.integrated_to_ns);
         self.integrated_to_ns = t_ns;
+        if let Some(world) = self.physics.as_deref_mut() {
+            world.step_to(t_ns);
+            self.q = world.joint_positions();
+            return;
+        }
         let Some(cmd) = self.command else { return };
         let k = 1.0 - (-dt / self.config.lag_s).exp();
         for i in 0..JOINT_DIM {
@@ -98,6 +126,9 @@ impl Robot for SimRobot {
             let mut q = *q;
             self.limits.clamp(&mut q);
             self.command = Some(q);
+            if let Some(world) = self.physics.as_deref_mut() {
+                world.set_command(&q);
+            }
         }
     }
 }

@@ -18,6 +18,7 @@ mod lerobot_export;
 mod live_estop;
 mod mcap_conformance;
 mod openpi_conformance;
+mod physics_rig;
 mod policy_competence;
 mod policy_faults;
 mod recording_session;

@@ -1,0 +1,83 @@
+//! `dexloop bench physics`: how fast a full bimanual episode runs on the physics rig, with and
+//! without the three cameras, against the kinematic rig in the same run. An episode is the
+//! physics Grasp scenario run headless on the virtual clock: teleop, a policy run, hold; every
+//! stage of the loop runs (retargeting, IK, the control core, safety, the policy, the judge).
+
+use super::headless::{HeadlessOptions, run_headless_on};
+use super::station::LoadedRig;
+use crate::config::RobotConfig;
+use serde::Serialize;
+use std::path::Path;
+use std::time::Instant;
+
+/// One configuration's timing.
+#[derive(Clone, Debug, Serialize)]
+pub struct EpisodeTiming {
+    pub rig: String,
+    pub cameras: usize,
+    pub episode_s: f64,
+    /// Wall time of the whole run, scene build included (s); best of the repeats.
+    pub wall_s: f64,
+    /// Episode time over wall time.
+    pub real_time_factor: f64,
+    pub frames: u64,
+}
+
+/// The bench's report.
+#[derive(Clone, Debug, Serialize)]
+pub struct PhysicsBenchReport {
+    pub scenario: String,
+    pub repeats: usize,
+    pub physics_no_cameras: EpisodeTiming,
+    pub physics_three_cameras: EpisodeTiming,
+    /// The reference: the kinematic rig's lag-model robot, cameras as in its rig file.
+    pub kinematic_three_cameras: EpisodeTiming,
+}
+
+/// Time `scenario` on the physics rig `rig` (without and with cameras) and on the kinematic rig
+/// `reference`, best of `repeats` runs each.
+pub(crate) fn bench_physics(
+    rig: &Path,
+    reference: &Path,
+    scenario: &Path,
+    repeats: usize,
+) -> anyhow::Result<PhysicsBenchReport> {
+    let physics = LoadedRig::load(rig)?;
+    anyhow::ensure!(
+        matches!(physics.config.robot, RobotConfig::Physics(_)),
+        "bench physics needs a physics rig (robot.kind = \"physics\"); {} is not one",
+        rig.display()
+    );
+    let mut blind = physics.clone();
+    blind.config.cameras.clear();
+    let kinematic = LoadedRig::load(reference)?;
+    let options = HeadlessOptions::new(rig.to_path_buf(), scenario.to_path_buf());
+    // The kinematic rig runs the same events; it has no marker to judge.
+    let time = |loaded: &LoadedRig, judged: bool| -> anyhow::Result<EpisodeTiming> {
+        let mut best: Option<EpisodeTiming> = None;
+        for _ in 0..repeats.max(1) {
+            let started = Instant::now();
+            let summary = run_headless_on(loaded, &options, Vec::new(), judged)?;
+            let wall_s = started.elapsed().as_secs_f64();
+            let timing = EpisodeTiming {
+                rig: loaded.config.name.clone(),
+                cameras: loaded.config.cameras.len(),
+                episode_s: summary.duration_s,
+                wall_s,
+                real_time_factor: summary.duration_s / wall_s,
+                frames: summary.frames,
+            };
+            if best.as_ref().is_none_or(|b| timing.wall_s < b.wall_s) {
+                best = Some(timing);
+            }
+        }
+        Ok(best.expect("at least one repeat"))
+    };
+    Ok(PhysicsBenchReport {
+        scenario: scenario.display().to_string(),
+        repeats: repeats.max(1),
+        physics_no_cameras: time(&blind, true)?,
+        physics_three_cameras: time(&physics, true)?,
+        kinematic_three_cameras: time(&kinematic, false)?,
+    })
+}

@@ -1,0 +1,86 @@
+//! The physics rig (devices/sim_physics.toml) through the station: a judged headless scenario that
+//! replays exactly, an idle robot that never passes the Grasp judge, and recording, replay and the
+//! LeRobot export working on it unchanged.
+
+use dexloop::dataset::lerobot::{ExportOptions, ImageStorage, export_lerobot};
+use dexloop::record::{SessionIndex, read_frames};
+use dexloop::session::headless::{HeadlessOptions, run_headless};
+use dexloop::session::station::LoadedRig;
+use std::path::{Path, PathBuf};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()
+}
+
+fn physics_rig() -> PathBuf {
+    root().join("devices/sim_physics.toml")
+}
+
+#[test]
+fn a_grasp_scenario_on_physics_replays_to_identical_output() {
+    let options = HeadlessOptions::new(physics_rig(), root().join("tests/scenarios/physics_grasp.toml"));
+    let first = run_headless(&options).unwrap();
+    let second = run_headless(&options).unwrap();
+    let json = |s| serde_json::to_string(s).unwrap();
+    assert_eq!(json(&first), json(&second));
+    let verdict = first.marker_task.as_ref().expect("the marker task is judged");
+    assert_eq!(verdict.task, "grasp");
+    assert!(first.frames >= 239 && first.policy_chunks > 0, "{first:?}");
+    // The same scenario on the kinematic rig executes other commands: physics is in the loop.
+    let demo = root().join("tests/scenarios/demo.toml");
+    let kinematic = run_headless(&HeadlessOptions::new(root().join("devices/sim.toml"), demo.clone())).unwrap();
+    let physics = run_headless(&HeadlessOptions::new(physics_rig(), demo)).unwrap();
+    assert_ne!(kinematic.command_fingerprint, physics.command_fingerprint);
+}
+
+#[test]
+fn a_robot_that_does_nothing_never_grasps_the_marker() {
+    let dir = tempfile::tempdir().unwrap();
+    for seed in 1..=5 {
+        let scenario = dir.path().join(format!("idle_{seed}.toml"));
+        let text = format!("name = \"idle\"\nseed = {seed}\nduration_s = 4.0\nmarker_task = {{ kind = \"grasp\" }}\n");
+        std::fs::write(&scenario, text).unwrap();
+        let summary = run_headless(&HeadlessOptions::new(physics_rig(), scenario)).unwrap();
+        let verdict = summary.marker_task.unwrap();
+        assert!(!verdict.success, "seed {seed}: {verdict:?}");
+        assert!(verdict.max_lift_m < 0.005 && verdict.longest_hold_s == 0.0, "seed {seed}: {verdict:?}");
+    }
+}
+
+#[test]
+fn a_marker_task_on_the_kinematic_rig_is_refused_by_name() {
+    let options =
+        HeadlessOptions::new(root().join("devices/sim.toml"), root().join("tests/scenarios/physics_grasp.toml"));
+    let err = run_headless(&options).unwrap_err().to_string();
+    assert!(err.contains("marker_task") && err.contains("physics"), "{err}");
+}
+
+#[test]
+fn recording_replay_and_export_work_on_the_physics_rig() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut options = HeadlessOptions::new(physics_rig(), root().join("tests/scenarios/record_session.toml"));
+    options.out = Some(dir.path().to_path_buf());
+    let summary = run_headless(&options).unwrap();
+    assert!(summary.recordings.iter().all(|r| r.dropped == 0), "{:?}", summary.recordings);
+    let session_dir = dir.path().join("record_session");
+    let index = SessionIndex::load(&session_dir).unwrap().unwrap();
+    assert!(index.episodes.len() >= 4);
+    let first = &index.episodes[0];
+    let frames = read_frames(&session_dir.join(&first.file)).unwrap();
+    assert_eq!(frames.len() as u64, first.frames);
+    let rig = LoadedRig::load(&physics_rig()).unwrap();
+    let report =
+        dexloop::session::episode_replay::replay(&session_dir.join("0000.mcap"), &rig, &Default::default()).unwrap();
+    assert!(report.identical, "{report:?}");
+    let export = ExportOptions {
+        session_dir: session_dir.clone(),
+        out: dir.path().join("lerobot"),
+        round: None,
+        alpha_new: 0.3,
+        fps: 30,
+        storage: ImageStorage::Images,
+        latent: None,
+    };
+    let exported = export_lerobot(&export).unwrap();
+    assert!(exported.frames > 0, "{exported:?}");
+}
