@@ -74,6 +74,17 @@ pub enum ExperimentCommand {
         #[arg(long)]
         runs: bool,
     },
+    /// The simulated operator's demonstrations on the physics rig (`--rig`, default
+    /// devices/sim_physics.toml): how often seeds 1..N pass the scenario's marker task.
+    Demonstrations {
+        #[arg(long, default_value_t = 50)]
+        seeds: u64,
+        #[arg(long, default_value = paths::PHYSICS_GRASP_SCENARIO)]
+        scenario: PathBuf,
+        /// Also list every run's verdict.
+        #[arg(long)]
+        runs: bool,
+    },
 }
 
 pub(super) fn bench(what: &BenchCommand, rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
@@ -138,7 +149,19 @@ fn jitter(
 }
 
 pub(super) fn experiment(what: &ExperimentCommand, rig: &Path) -> anyhow::Result<()> {
-    let ExperimentCommand::Takeover { seeds, runs } = what;
+    let (seeds, runs) = match what {
+        ExperimentCommand::Takeover { seeds, runs } => (seeds, runs),
+        ExperimentCommand::Demonstrations { seeds, scenario, runs } => {
+            let root = paths::project_root();
+            // The kinematic default rig has no marker: the physics rig stands in for it.
+            let rig = if rig == root.join(paths::SIM_RIG) { root.join(paths::PHYSICS_RIG) } else { rig.to_path_buf() };
+            let mut report = crate::session::physics_bench::demonstrations(&rig, &root.join(scenario), *seeds)?;
+            if !runs {
+                report.runs.clear();
+            }
+            return print_json(&report);
+        }
+    };
     let loaded = LoadedRig::load(rig)?;
     let mut report = crate::experiment::takeover::run_experiment(&loaded, *seeds)?;
     if !runs {

@@ -11,8 +11,8 @@ pub use physics::*;
 pub use rig::*;
 pub use session::*;
 
-use serde::{Deserialize, Serialize};
 use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// A configuration problem, naming the file, the field and the reason.

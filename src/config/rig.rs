@@ -310,6 +310,49 @@ pub struct SimOperatorConfig {
     pub glove_noise_rad: f64,
     /// Serial number of the simulated glove pair; seeds its hidden sensor model.
     pub glove_serial: u64,
+    /// How the operator picks up the marker on the physics rig.
+    pub grasp: GraspSkillConfig,
+}
+
+/// The simulated operator's pinch of a marker lying on the table (physics rig): where they aim
+/// the marker in their hand, how they shape the hand, and how far a demonstration strays.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GraspSkillConfig {
+    /// Where the marker's centre sits in the robot's flange frame at the pinch (m): ahead of the
+    /// palm, under it, between the thumb and the finger pads (found on the official hand model).
+    pub grasp_point_in_flange_m: [f64; 3],
+    /// Hand shape as blends from the flat hand to the fist: the thumb, the fingers on approach
+    /// and the fingers at the pinch.
+    pub thumb_closure: f64,
+    pub approach_closure: f64,
+    pub pinch_closure: f64,
+    /// Nose-down pitch of the robot's flange at the pinch (rad; 0 = level).
+    pub pitch_rad: f64,
+    /// 1 = the operator's usual steadiness; errors scale with (1.5 - skill).
+    pub skill: f64,
+    /// Aim error at skill 1 (m, standard deviation per axis in the table plane; half that in height).
+    pub aim_error_m: f64,
+    /// Heading error at skill 1 (rad, standard deviation).
+    pub heading_error_rad: f64,
+    /// Spread of the closing level at skill 1 (blend units, standard deviation).
+    pub closure_error: f64,
+}
+
+impl Default for GraspSkillConfig {
+    fn default() -> Self {
+        GraspSkillConfig {
+            grasp_point_in_flange_m: [0.135, 0.01, -0.035],
+            thumb_closure: 0.6,
+            approach_closure: 0.2,
+            pinch_closure: 0.58,
+            pitch_rad: 0.0,
+            skill: 1.0,
+            aim_error_m: 0.004,
+            heading_error_rad: 0.06,
+            closure_error: 0.03,
+        }
+    }
 }
 
 impl Default for SimOperatorConfig {
@@ -325,6 +368,7 @@ impl Default for SimOperatorConfig {
             glove_offset_spread_rad: 0.1,
             glove_noise_rad: 0.002,
             glove_serial: 1,
+            grasp: GraspSkillConfig::default(),
         }
     }
 }

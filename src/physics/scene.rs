@@ -12,6 +12,13 @@ use crate::retarget::kinematics::ARM_FLANGE_LINK;
 use crate::retarget::urdf::{JointKind, UrdfModel};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use std::fmt::Write;
+
+/// `writeln!` into a `String`, which cannot fail.
+macro_rules! line {
+    ($out:expr, $($arg:tt)*) => {{
+        let _ = writeln!($out, $($arg)*);
+    }};
+}
 use std::path::{Path, PathBuf};
 
 /// Collision bits (contype / conaffinity), see the module comment.
@@ -69,7 +76,7 @@ impl HandModelText {
             if !path.is_file() {
                 return Err(bad(format!("mesh {name}: {} is missing", path.display())));
             }
-            writeln!(meshes, r#"    <mesh name="{name}" file="{}"/>"#, xml_escape(&path.to_string_lossy())).unwrap();
+            line!(meshes, r#"    <mesh name="{name}" file="{}"/>"#, xml_escape(&path.to_string_lossy()));
         }
         let palm = format!("{}_palm_link", side.name());
         let body = child("worldbody")
@@ -110,28 +117,28 @@ pub(crate) fn scene_mjcf(inputs: &SceneInputs<'_>) -> Result<String, SceneError>
     let chain = inputs.arm.chain("base_link", ARM_FLANGE_LINK)?;
     let mut x = String::new();
     let s = &c.solver;
-    writeln!(x, r#"<mujoco model="dexloop-bimanual">"#).unwrap();
-    writeln!(x, r#"  <compiler angle="radian" autolimits="true"/>"#).unwrap();
-    writeln!(
+    line!(x, r#"<mujoco model="dexloop-bimanual">"#);
+    line!(x, r#"  <compiler angle="radian" autolimits="true"/>"#);
+    line!(
         x,
         r#"  <option timestep="{}" integrator="implicitfast" solver="Newton" iterations="{}" ls_iterations="10" cone="elliptic" impratio="5"/>"#,
-        s.timestep_s, s.iterations
-    )
-    .unwrap();
+        s.timestep_s,
+        s.iterations
+    );
     // The official models' joint defaults.
-    writeln!(x, r#"  <default><joint armature="0.0002" damping="0.0"/></default>"#).unwrap();
-    writeln!(x, "  <asset>").unwrap();
+    line!(x, r#"  <default><joint armature="0.0002" damping="0.0"/></default>"#);
+    line!(x, "  <asset>");
     for h in &hands {
         x.push_str(&h.meshes);
     }
-    writeln!(x, "  </asset>").unwrap();
-    writeln!(x, "  <worldbody>").unwrap();
-    writeln!(x, r#"    <light pos="0.4 0 1.2" dir="0 0 -1" directional="true"/>"#).unwrap();
+    line!(x, "  </asset>");
+    line!(x, "  <worldbody>");
+    line!(x, r#"    <light pos="0.4 0 1.2" dir="0 0 -1" directional="true"/>"#);
     let support = format!(r#"contype="{SUPPORT_CONTYPE}" conaffinity="{}""#, HAND_CONTYPE | MARKER_CONTYPE);
-    writeln!(x, r#"    <geom name="floor" type="plane" size="3 3 0.1" pos="0 0 -1" {support}/>"#).unwrap();
+    line!(x, r#"    <geom name="floor" type="plane" size="3 3 0.1" pos="0 0 -1" {support}/>"#);
     let t = &c.table;
     let table_half_z = 0.02;
-    writeln!(
+    line!(
         x,
         r#"    <geom name="{TABLE_GEOM}" type="box" size="{} {} {table_half_z}" pos="{} {} {}" friction="{} 0.005 0.0001" rgba="0.55 0.45 0.35 1" {support}/>"#,
         t.half_size_xy_m[0],
@@ -140,37 +147,35 @@ pub(crate) fn scene_mjcf(inputs: &SceneInputs<'_>) -> Result<String, SceneError>
         t.centre_xy_m[1],
         t.top_z_m - table_half_z,
         t.friction
-    )
-    .unwrap();
+    );
     marker_body(&mut x, c);
     for (side, base) in [(Side::Left, inputs.arm_base_left), (Side::Right, inputs.arm_base_right)] {
-        let hand = hands.iter().find(|h| h.side == side).expect("both hands loaded");
+        let hand = &hands[side.index()];
         let mount = match side {
             Side::Left => c.hand_mount_left,
             Side::Right => c.hand_mount_right,
         };
         arm_bodies(&mut x, side, &base.isometry(), &chain, c, &mount.isometry(), &hand.body);
     }
-    writeln!(x, "  </worldbody>").unwrap();
-    writeln!(x, "  <actuator>").unwrap();
+    line!(x, "  </worldbody>");
+    line!(x, "  <actuator>");
     for side in Side::BOTH {
         for (j, joint) in chain.iter().filter(|j| j.kind == JointKind::Revolute).enumerate() {
             let (lo, hi) = joint.limits_rad.unwrap_or((-3.14, 3.14));
             let (kp, kv) = arm_gains(c, j, &chain_masses(&chain, c));
             let name = arm_joint_name(side, j);
             let effort = arm_effort(j);
-            writeln!(
+            line!(
                 x,
                 r#"    <position name="{name}_actuator" joint="{name}" kp="{kp:.3}" kv="{kv:.3}" ctrlrange="{lo} {hi}" forcerange="-{effort} {effort}"/>"#
-            )
-            .unwrap();
+            );
         }
     }
     for h in &hands {
         x.push_str(&h.actuators);
     }
-    writeln!(x, "  </actuator>").unwrap();
-    writeln!(x, "</mujoco>").unwrap();
+    line!(x, "  </actuator>");
+    line!(x, "</mujoco>");
     Ok(x)
 }
 
@@ -179,45 +184,42 @@ fn marker_body(x: &mut String, c: &PhysicsRobotConfig) {
     let m = &c.marker;
     let z = c.table.top_z_m + m.cap_radius_m;
     let contact = format!(
-        r#"contype="{MARKER_CONTYPE}" conaffinity="{}" condim="4" friction="{} 0.005 0.0001""#,
+        r#"contype="{MARKER_CONTYPE}" conaffinity="{}" condim="6" friction="{} 0.005 0.001""#,
         HAND_CONTYPE | SUPPORT_CONTYPE,
         m.friction
     );
     // Body frame: the cylinder axis is the body's z, turned onto the world's y.
-    writeln!(
+    line!(
         x,
         r#"    <body name="{MARKER_BODY}" pos="{} {} {z}" euler="-1.5707963 0 0">"#,
-        m.rest_xy_m[0], m.rest_xy_m[1]
-    )
-    .unwrap();
-    writeln!(x, r#"      <freejoint name="{MARKER_JOINT}"/>"#).unwrap();
+        m.rest_xy_m[0],
+        m.rest_xy_m[1]
+    );
+    line!(x, r#"      <freejoint name="{MARKER_JOINT}"/>"#);
     let total = m.barrel_length_m + m.cap_length_m;
     let barrel_centre = -total / 2.0 + m.barrel_length_m / 2.0;
     let cap_centre = total / 2.0 - m.cap_length_m / 2.0;
-    writeln!(
+    line!(
         x,
         r#"      <geom name="marker_barrel" type="cylinder" size="{} {}" pos="0 0 {barrel_centre}" mass="{}" rgba="0.95 0.95 0.95 1" {contact}/>"#,
         m.barrel_radius_m,
         m.barrel_length_m / 2.0,
         m.barrel_mass_kg
-    )
-    .unwrap();
-    writeln!(
+    );
+    line!(
         x,
         r#"      <geom name="marker_cap" type="cylinder" size="{} {}" pos="0 0 {cap_centre}" mass="{}" rgba="0.1 0.3 0.9 1" {contact}/>"#,
         m.cap_radius_m,
         m.cap_length_m / 2.0,
         m.cap_mass_kg
-    )
-    .unwrap();
+    );
     // The cap's pocket clip, pointing up: as on a real marker, it stops the marker rolling away.
-    writeln!(
+    line!(
         x,
         r#"      <geom name="marker_clip" type="box" size="0.003 0.002 0.015" pos="0 {} {cap_centre}" mass="0.0005" rgba="0.1 0.3 0.9 1" {contact}/>"#,
         -(m.cap_radius_m + 0.002)
-    )
-    .unwrap();
-    writeln!(x, "    </body>").unwrap();
+    );
+    line!(x, "    </body>");
 }
 
 /// Each URDF segment's length: from a joint's origin to the next joint's origin.
@@ -259,7 +261,7 @@ fn arm_bodies(
 ) {
     let masses = chain_masses(chain, c);
     let lengths = segment_lengths(chain);
-    writeln!(x, r#"    <body name="{}_arm_base" {}>"#, side.name(), pose_attrs(world_from_base)).unwrap();
+    line!(x, r#"    <body name="{}_arm_base" {}>"#, side.name(), pose_attrs(world_from_base));
     let mut revolute = 0;
     for (i, joint) in chain.iter().enumerate() {
         let name = if joint.kind == JointKind::Revolute {
@@ -268,17 +270,17 @@ fn arm_bodies(
             format!("{}_{}", side.name(), joint.name)
         };
         // Gravity compensation: the arm's own controller holds its weight, as a real one does.
-        writeln!(x, r#"    <body name="{name}_link" {} gravcomp="1">"#, pose_attrs(&joint.parent_from_joint()))
-            .unwrap();
+        line!(x, r#"    <body name="{name}_link" {} gravcomp="1">"#, pose_attrs(&joint.parent_from_joint()));
         if joint.kind == JointKind::Revolute {
             let a = joint.axis;
             let (lo, hi) = joint.limits_rad.unwrap_or((-3.14, 3.14));
-            writeln!(
+            line!(
                 x,
                 r#"      <joint name="{name}" axis="{} {} {}" range="{lo} {hi}" damping="0.5" armature="0.05"/>"#,
-                a.x, a.y, a.z
-            )
-            .unwrap();
+                a.x,
+                a.y,
+                a.z
+            );
             revolute += 1;
         }
         let next = chain.get(i + 1).map_or(Vector3::zeros(), |n| Vector3::from(n.origin_xyz_m));
@@ -292,32 +294,38 @@ fn arm_bodies(
             // The segment runs along the next joint's offset; inertia about that line.
             let along = UnitQuaternion::rotation_between(&Vector3::z(), &next).unwrap_or_else(UnitQuaternion::identity);
             let q = along.quaternion();
-            writeln!(
+            line!(
                 x,
                 r#"      <inertial pos="{} {} {}" quat="{} {} {} {}" mass="{mass}" diaginertia="{transverse} {transverse} {axial}"/>"#,
-                mid.x, mid.y, mid.z, q.w, q.i, q.j, q.k
-            )
-            .unwrap();
-            writeln!(
+                mid.x,
+                mid.y,
+                mid.z,
+                q.w,
+                q.i,
+                q.j,
+                q.k
+            );
+            line!(
                 x,
                 r#"      <geom type="capsule" fromto="0 0 0 {} {} {}" size="{r}" contype="0" conaffinity="0" rgba="0.35 0.35 0.4 1"/>"#,
-                next.x, next.y, next.z
-            )
-            .unwrap();
+                next.x,
+                next.y,
+                next.z
+            );
         } else {
             let m = mass.max(0.3);
-            writeln!(x, r#"      <inertial pos="0 0 0" mass="{m}" diaginertia="{0} {0} {0}"/>"#, m * 0.001).unwrap();
+            line!(x, r#"      <inertial pos="0 0 0" mass="{m}" diaginertia="{0} {0} {0}"/>"#, m * 0.001);
         }
     }
     // The flange: the hand's palm frame at its mount.
-    writeln!(x, r#"    <body name="{}_hand_mount" {}>"#, side.name(), pose_attrs(flange_from_palm)).unwrap();
+    line!(x, r#"    <body name="{}_hand_mount" {}>"#, side.name(), pose_attrs(flange_from_palm));
     x.push_str(hand_body);
     x.push('\n');
-    writeln!(x, "    </body>").unwrap();
+    line!(x, "    </body>");
     for _ in 0..chain.len() {
-        writeln!(x, "    </body>").unwrap();
+        line!(x, "    </body>");
     }
-    writeln!(x, "    </body>").unwrap();
+    line!(x, "    </body>");
 }
 
 /// `pos` and `quat` attributes of a pose (MuJoCo quaternions are w x y z).

@@ -13,8 +13,11 @@ pub(crate) fn physics_rig() -> (RigConfig, PathBuf, crate::config::PhysicsRobotC
 }
 
 fn start_world() -> PhysicsWorld {
-    let (rig, dir, p) = physics_rig();
-    let _ = dir;
+    let (rig, _, p) = physics_rig();
+    world_with(&rig, &p)
+}
+
+fn world_with(rig: &RigConfig, p: &crate::config::PhysicsRobotConfig) -> PhysicsWorld {
     // The rig's rest posture with open hands, as the station starts the robot.
     let mut q = crate::layout::JointVector::zeros();
     let flat = crate::retarget::glove::pose_targets(crate::retarget::glove::CalibrationPose::Flat);
@@ -24,7 +27,7 @@ fn start_world() -> PhysicsWorld {
         q.set_block(Block::arm(side), rest);
         q.set_block(Block::hand(side), &flat);
     }
-    PhysicsWorld::new(&rig, &p, &q, 0).expect("the scene compiles")
+    PhysicsWorld::new(rig, p, &q, 0).expect("the scene compiles")
 }
 
 #[test]
@@ -107,5 +110,223 @@ fn the_hand_limits_of_the_layout_match_the_official_model() {
             "{name}: {range:?} vs {:?}",
             limits[j]
         );
+    }
+}
+
+/// A pinch of the marker lying on the table: its centre at `grasp` in the flange frame (flange
+/// level, yawed to the marker), the thumb blended `thumb` of the way from flat to fist, the fingers
+/// closing from `pre` to `pinch` of the way.
+#[derive(Clone, Copy, Debug)]
+struct Pinch {
+    grasp: [f64; 3],
+    thumb: f64,
+    pre: f64,
+    pinch: f64,
+    /// Nose-down pitch of the flange (rad).
+    pitch: f64,
+}
+
+/// Drive the world straight through IK (no teleop path): reach over the marker, close, lift.
+fn scripted_grasp(seed: u64, pinch: Pinch) -> crate::physics::MarkerOutcome {
+    use crate::layout::{ARM_DOF, HAND_DOF};
+    use crate::retarget::glove::{CalibrationPose, pose_targets};
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    let (rig, dir, mut p) = physics_rig();
+    let retarget = crate::retarget::Retargeter::from_rig(&rig, &dir).unwrap();
+    if let Ok(v) = std::env::var("PROBE_YAW") {
+        p.marker.spread_yaw_rad = v.parse().unwrap();
+    }
+    let mut w = world_with(&rig, &p);
+    w.randomise_marker(seed);
+    let mut q = w.joint_positions();
+    let side = Side::Right;
+    let arm = |q: &crate::layout::JointVector| -> [f64; ARM_DOF] { q.block(Block::arm(side)).try_into().unwrap() };
+    let rest_flange = retarget.world_from_ee(side, &arm(&q));
+    let marker = w.marker_pose();
+    let axis = w.marker_axis();
+    let yaw = axis.y.atan2(axis.x) - std::f64::consts::FRAC_PI_2;
+    let rotation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), pinch.pitch);
+    let offset = rotation * Vector3::from(pinch.grasp);
+    let over = |h: f64| {
+        Isometry3::from_parts(
+            Translation3::from(marker.position_m.coords + Vector3::new(0.0, 0.0, h) - offset),
+            rotation,
+        )
+    };
+    let mut judge = crate::physics::MarkerJudge::new(crate::physics::MarkerTask::Grasp);
+    let flat = pose_targets(CalibrationPose::Flat);
+    let fist = pose_targets(CalibrationPose::Fist);
+    let posture = |thumb: f64, fingers: f64| -> Vec<f64> {
+        (0..HAND_DOF).map(|j| flat[j] + if j < 4 { thumb } else { fingers } * (fist[j] - flat[j])).collect()
+    };
+    let dt = 1.0 / 30.0;
+    let mut t = 0.0;
+    let mut seed_q = arm(&q);
+    let verbose = std::env::var("PROBE_VERBOSE").is_ok();
+    while t < 9.0 {
+        let (target, s_hand) = match t {
+            t if t < 1.5 => (rest_flange.lerp_slerp(&over(0.06), t / 1.5), 0.0),
+            t if t < 2.5 => (over(0.06).lerp_slerp(&over(0.0), t - 1.5), 0.0),
+            t if t < 3.3 => (over(0.0), (t - 2.5) / 0.8),
+            t if t < 4.8 => (over(0.0).lerp_slerp(&over(0.15), (t - 3.3) / 1.5), 1.0),
+            _ => (over(0.15), 1.0),
+        };
+        let base = retarget.world_from_base(side);
+        let sol = retarget.ik(side).solve(&(base.inverse() * target), &seed_q);
+        seed_q = sol.q;
+        q.set_block(Block::arm(side), &sol.q);
+        let fingers = pinch.pre + s_hand * (pinch.pinch - pinch.pre);
+        q.set_block(Block::hand(side), &posture(pinch.thumb + 0.1 * s_hand, fingers));
+        w.set_command(&q);
+        t += dt;
+        w.step_to(crate::clock::secs_to_ns(t));
+        judge.observe(&w.marker_observation());
+        if verbose && ((t * 30.0).round() as i64) % 15 == 0 {
+            eprintln!(
+                "t {t:.2} ik err {:.3} marker {:?} contacts {:?}",
+                sol.position_error_m,
+                w.marker_pose().position_m.coords.as_slice(),
+                w.contact_pairs().iter().filter(|c| c.0 == "marker" || c.1 == "marker").collect::<Vec<_>>()
+            );
+        }
+    }
+    judge.outcome().clone()
+}
+
+/// The operator's default pinch (config::GraspSkillConfig), for the scripted grasps here.
+fn default_pinch() -> Pinch {
+    let g = crate::config::GraspSkillConfig::default();
+    Pinch {
+        grasp: g.grasp_point_in_flange_m,
+        thumb: g.thumb_closure,
+        pre: g.approach_closure,
+        pinch: g.pinch_closure,
+        pitch: g.pitch_rad,
+    }
+}
+
+#[test]
+fn a_hand_that_closes_five_centimetres_beside_the_marker_never_lifts_it() {
+    // Beside = across the marker's axis (in front of it or behind it); along the axis the marker
+    // is 14.5 cm long and would still be in the hand.
+    for seed in 1..=4 {
+        for dx in [0.05, -0.05] {
+            let mut pinch = default_pinch();
+            pinch.grasp[0] += dx;
+            let out = scripted_grasp(seed, pinch);
+            assert!(!out.success && out.longest_hold_s < 0.5, "seed {seed}, {dx} m beside: {out:?}");
+        }
+    }
+}
+
+#[test]
+fn the_pinch_lifts_the_marker_in_physics_on_some_scenes() {
+    // Straight through IK, no operator noise: the hand model, the contacts and the judge together
+    // can lift the marker (and, on other scenes, fail to: see the README's grasp numbers).
+    let lifted = (1..=4).filter(|s| scripted_grasp(*s, default_pinch()).success).count();
+    assert!(lifted >= 1, "no scripted pinch lifted the marker on seeds 1-4");
+}
+
+#[test]
+#[ignore = "a probe for tuning the operator's grasp geometry; prints a table"]
+fn probe_grasp_geometry() {
+    let grid = |v: &str, d: Vec<f64>| -> Vec<f64> {
+        std::env::var(v).map(|s| s.split(',').map(|x| x.parse().unwrap()).collect()).unwrap_or(d)
+    };
+    let seeds = grid("PROBE_SEEDS", vec![1.0]);
+    for gx in grid("PROBE_GX", vec![0.13, 0.135, 0.14]) {
+        for gz in grid("PROBE_GZ", vec![-0.035, -0.04, -0.045]) {
+            for thumb in grid("PROBE_THUMB", vec![0.6, 0.7]) {
+                for close in grid("PROBE_PINCH", vec![0.55, 0.6, 0.65]) {
+                    let p = Pinch { grasp: [gx, 0.01, gz], thumb, pre: 0.2, pinch: close, pitch: 0.0 };
+                    let outs: Vec<_> = seeds.iter().map(|s| scripted_grasp(*s as u64, p)).collect();
+                    let ok = outs.iter().filter(|o| o.success).count();
+                    let lifts: Vec<String> =
+                        outs.iter().map(|o| format!("{:.3}/{:.1}", o.max_lift_m, o.longest_hold_s)).collect();
+                    eprintln!("{p:?}: {ok}/{} {}", outs.len(), lifts.join(" "));
+                }
+            }
+        }
+    }
+}
+
+#[test]
+#[ignore = "a probe: fingertip positions in the flange frame for candidate postures"]
+fn probe_fingertips() {
+    use crate::layout::{ARM_DOF, HAND_DOF};
+    use crate::retarget::glove::{CalibrationPose, pose_targets};
+    let (rig, dir, _) = physics_rig();
+    let retarget = crate::retarget::Retargeter::from_rig(&rig, &dir).unwrap();
+    let mut w = start_world();
+    let q0 = w.joint_positions();
+    let arm: [f64; ARM_DOF] = q0.block(Block::arm(Side::Right)).try_into().unwrap();
+    let flange = retarget.world_from_ee(Side::Right, &arm);
+    let flat = pose_targets(CalibrationPose::Flat);
+    let fist = pose_targets(CalibrationPose::Fist);
+    let limits = crate::layout::wuji_hand_limits();
+    let env =
+        |k: &str| std::env::var(k).ok().map(|v| v.split(',').map(|x| x.parse::<f64>().unwrap()).collect::<Vec<_>>());
+    let mut postures: Vec<(String, [f64; HAND_DOF])> = vec![("flat".into(), flat), ("fist".into(), fist)];
+    for c in [0.2, 0.3, 0.4, 0.5, 0.6, 0.7] {
+        let mut q = flat;
+        for j in 0..HAND_DOF {
+            q[j] = if j < 4 { fist[j] } else { flat[j] + c * (fist[j] - flat[j]) };
+        }
+        postures.push((format!("thumb fist, fingers {c}"), q));
+    }
+    for t in [0.5, 0.7, 0.85] {
+        let mut q = flat;
+        for j in 0..4 {
+            q[j] = flat[j] + t * (fist[j] - flat[j]);
+        }
+        postures.push((format!("thumb {t}, fingers flat"), q));
+    }
+    if let Some(v) = env("PROBE_HAND") {
+        let mut q = [0.0; HAND_DOF];
+        q.copy_from_slice(&v);
+        postures.push(("env".into(), q));
+    }
+    eprintln!("limits {limits:?}\nflat {flat:?}\nfist {fist:?}");
+    for (name, hand) in postures {
+        let mut q = q0;
+        q.set_block(Block::hand(Side::Right), &hand);
+        w.set_posture(&q);
+        let tip = |f: usize| {
+            let p =
+                w.point_on_body(&format!("right_finger{f}_link4"), &nalgebra::Vector3::new(0.0, 0.0, 0.03)).unwrap();
+            let l = flange.inverse_transform_point(&p);
+            format!("[{:.3} {:.3} {:.3}]", l.x, l.y, l.z)
+        };
+        eprintln!("{name}: thumb {} index {} middle {} ring {} little {}", tip(1), tip(2), tip(3), tip(4), tip(5));
+    }
+}
+
+#[test]
+#[ignore = "a random search over the pinch, scored on seeds 101-108 (not the evaluation scenes)"]
+fn probe_grasp_search() {
+    use rand::{RngExt, SeedableRng};
+    let n: usize = std::env::var("PROBE_N").map(|v| v.parse().unwrap()).unwrap_or(40);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let candidates: Vec<Pinch> = (0..n)
+        .map(|_| Pinch {
+            grasp: [rng.random_range(0.11..0.16), rng.random_range(-0.02..0.03), rng.random_range(-0.05..-0.02)],
+            thumb: rng.random_range(0.4..0.9),
+            pre: rng.random_range(0.0..0.35),
+            pinch: rng.random_range(0.45..0.75),
+            pitch: rng.random_range(-0.25..0.25),
+        })
+        .collect();
+    let score = |p: &Pinch| (101..=108).filter(|s| scripted_grasp(*s, *p).success).count();
+    let (a, b) = candidates.split_at(n / 2);
+    let (ra, rb) = std::thread::scope(|scope| {
+        let ha = scope.spawn(|| a.iter().map(|p| (score(p), *p)).collect::<Vec<_>>());
+        let hb = scope.spawn(|| b.iter().map(|p| (score(p), *p)).collect::<Vec<_>>());
+        (ha.join().unwrap(), hb.join().unwrap())
+    });
+    let mut all: Vec<_> = ra.into_iter().chain(rb).collect();
+    all.sort_by(|x, y| y.0.cmp(&x.0));
+    for (k, p) in all.iter().take(8) {
+        eprintln!("{k}/8 {p:?}");
     }
 }

@@ -265,6 +265,15 @@ impl PhysicsWorld {
         Some(Point3::new(p[0], p[1], p[2]))
     }
 
+    /// A point fixed on the body called `name` (`local`: in the body's frame), in the world.
+    pub fn point_on_body(&self, name: &str, local: &Vector3<f64>) -> Option<Point3<f64>> {
+        let id = self.model.name_to_id(MjtObjBase::mjOBJ_BODY, name)?;
+        let p = self.data.xpos()[id];
+        let m = self.data.xmat()[id];
+        let r = nalgebra::Matrix3::new(m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8]);
+        Some(Point3::from(Vector3::new(p[0], p[1], p[2]) + r * local))
+    }
+
     /// Contacts now, as (body name, body name) pairs, for diagnostics.
     pub fn contact_pairs(&self) -> Vec<(String, String)> {
         let geom_body = self.model.geom_bodyid();

@@ -12,7 +12,7 @@ use crate::control::PolicySource;
 use crate::control::teleop::block_array;
 use crate::control::{ControlCore, ControlInputs, ControlRequest};
 use crate::layout::Side;
-use crate::layout::{Block, HAND_DOF};
+use crate::layout::{ARM_DOF, Block, HAND_DOF};
 use crate::sim::camera::SceneState;
 use crate::sim::operator::{Dropout, HandIntent, SimDevice};
 use crate::sim::scripted_policy::ScriptedFault;
@@ -48,6 +48,10 @@ pub enum SimAction {
     },
     /// The operator moves freely again.
     OperatorFree,
+    /// The operator picks up the marker with one hand (physics rig; ignored without one).
+    OperatorGrasp {
+        side: Side,
+    },
 }
 
 /// Something for the loop to do at a tick.
@@ -218,6 +222,17 @@ impl ControlLoop {
                                 op.set_intent(side, intent);
                             }
                         })
+                    }
+                    SimAction::OperatorGrasp { side } => {
+                        // The operator looks at the marker and at the robot's flange.
+                        let seen = sim.robot.with(|r| {
+                            let arm = block_array::<ARM_DOF>(r.true_q(), Block::arm(side));
+                            r.physics().map(|w| (w.marker_pose().position_m, w.marker_axis(), arm))
+                        });
+                        if let Some((centre, axis, arm)) = seen {
+                            let flange = self.core.retargeter().world_from_ee(side, &arm);
+                            sim.operator.with(|op| op.start_grasp(side, centre, axis, flange, now_ns));
+                        }
                     }
                     SimAction::OperatorFree => sim.operator.with(|op| {
                         for side in Side::BOTH {

@@ -55,7 +55,7 @@ pub(crate) fn bench_physics(
     // The kinematic rig runs the same events; it has no marker to judge.
     let time = |loaded: &LoadedRig, judged: bool| -> anyhow::Result<EpisodeTiming> {
         let mut best: Option<EpisodeTiming> = None;
-        for _ in 0..repeats.max(1) {
+        for _ in 0..repeats {
             let started = Instant::now();
             let summary = run_headless_on(loaded, &options, Vec::new(), judged)?;
             let wall_s = started.elapsed().as_secs_f64();
@@ -71,13 +71,51 @@ pub(crate) fn bench_physics(
                 best = Some(timing);
             }
         }
-        Ok(best.expect("at least one repeat"))
+        best.ok_or_else(|| anyhow::anyhow!("bench physics needs at least one repeat"))
     };
     Ok(PhysicsBenchReport {
         scenario: scenario.display().to_string(),
-        repeats: repeats.max(1),
+        repeats,
         physics_no_cameras: time(&blind, true)?,
         physics_three_cameras: time(&physics, true)?,
         kinematic_three_cameras: time(&kinematic, false)?,
+    })
+}
+
+/// How often the simulated operator's demonstrations pass the scenario's marker task.
+#[derive(Clone, Debug, Serialize)]
+pub struct DemonstrationReport {
+    pub scenario: String,
+    pub seeds: u64,
+    pub successes: u64,
+    pub success_rate: f64,
+    /// Each seed's verdict, in seed order.
+    pub runs: Vec<crate::physics::MarkerOutcome>,
+}
+
+/// Run `scenario` on the physics rig `rig` once per seed 1..=`seeds`, judging each run.
+pub(crate) fn demonstrations(rig: &Path, scenario: &Path, seeds: u64) -> anyhow::Result<DemonstrationReport> {
+    let loaded = LoadedRig::load(rig)?;
+    let base = super::scenario::Scenario::load(scenario)?;
+    anyhow::ensure!(base.marker_task.is_some(), "scenario {} names no marker_task to judge", scenario.display());
+    let dir = std::env::temp_dir().join(format!("dexloop-demos-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let mut runs = Vec::new();
+    for seed in 1..=seeds {
+        let mut s = base.clone();
+        s.seed = seed;
+        let file = dir.join(format!("seed_{seed}.toml"));
+        std::fs::write(&file, toml::to_string(&s)?)?;
+        let summary = run_headless_on(&loaded, &HeadlessOptions::new(rig.to_path_buf(), file), Vec::new(), true)?;
+        runs.push(summary.marker_task.ok_or_else(|| anyhow::anyhow!("{} judged no marker task", rig.display()))?);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+    let successes = runs.iter().filter(|r| r.success).count() as u64;
+    Ok(DemonstrationReport {
+        scenario: scenario.display().to_string(),
+        seeds,
+        successes,
+        success_rate: successes as f64 / seeds.max(1) as f64,
+        runs,
     })
 }

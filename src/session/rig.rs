@@ -145,9 +145,9 @@ pub fn build_devices(
     scene.put(SceneState { robot_q: start, ..Default::default() });
     let (robot, sim): (Box<dyn Robot>, Option<SimHandles>) = match &rig.robot {
         RobotConfig::Sim(_) | RobotConfig::Physics(_) => {
-            let robot = SharedRobot::new(
-                sim_robot(rig, seed ^ 0x5EED, limits, start, start_ns)?.expect("the robot is simulated"),
-            );
+            let robot = sim_robot(rig, seed ^ 0x5EED, limits, start, start_ns)?
+                .ok_or_else(|| anyhow::anyhow!("rig {} has no simulated robot", rig.name))?;
+            let robot = SharedRobot::new(robot);
             (Box::new(robot.clone()), Some(SimHandles { operator: operator.clone(), robot, scene: scene.clone() }))
         }
         RobotConfig::Bridge { addr, heartbeat_s, watchdog_s, auth_key } => {

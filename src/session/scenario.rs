@@ -88,6 +88,10 @@ pub enum ScenarioAction {
     },
     /// The simulated operator moves freely again.
     OperatorFree,
+    /// The simulated operator picks up the marker with one hand (physics rig).
+    OperatorGrasp {
+        side: crate::layout::Side,
+    },
     /// Start recording an episode (the scenario's task and prompt).
     StartEpisode {
         episode: EpisodeKind,
@@ -156,6 +160,7 @@ impl ScenarioAction {
                 LoopCommand::Sim(SimAction::OperatorAlign { speed_rad_per_s: *speed_rad_per_s })
             }
             ScenarioAction::OperatorFree => LoopCommand::Sim(SimAction::OperatorFree),
+            ScenarioAction::OperatorGrasp { side } => LoopCommand::Sim(SimAction::OperatorGrasp { side: *side }),
             ScenarioAction::PolicyFault { fault } => LoopCommand::PolicyFault(match fault {
                 PolicyFaultKind::None => ScriptedFault::None,
                 PolicyFaultKind::NonFinite => ScriptedFault::NonFinite,

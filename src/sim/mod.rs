@@ -4,6 +4,7 @@
 pub mod camera;
 pub(crate) mod grip;
 pub mod hold_task;
+pub(crate) mod marker_grasp;
 pub mod noise;
 pub mod operator;
 pub mod robot;

@@ -7,6 +7,7 @@
 //! Trackers lose tracking now and then (spontaneous dropouts) and on scripted dropouts.
 //! Every sample is a pure function of (seed, sample time), so reads never disturb determinism.
 
+use super::marker_grasp::{GraspPlan, GraspView};
 use super::noise;
 use crate::clock::{NS_PER_S, ns_to_secs, secs_to_ns};
 use crate::config::SimOperatorConfig;
@@ -70,6 +71,8 @@ pub struct SimOperator {
     dropouts: Vec<Dropout>,
     intents: [HandIntent; 2],
     held_pose: Option<CalibrationPose>,
+    /// A marker pick-up in progress (physics rig), which moves that wrist and hand.
+    grasps: [Option<GraspPlan>; 2],
 }
 
 impl SimOperator {
@@ -96,6 +99,7 @@ impl SimOperator {
             dropouts: Vec::new(),
             intents: [HandIntent::Free; 2],
             held_pose: None,
+            grasps: [None, None],
         };
         op.schedule_spontaneous_dropouts(3600.0);
         op
@@ -117,9 +121,31 @@ impl SimOperator {
         self.intents[side.index()] = intent;
     }
 
+    /// Start picking up the marker with `side` (centre and axis in the robot world), seeing the
+    /// robot's flange at `flange`: the plan of [`super::marker_grasp`].
+    pub(crate) fn start_grasp(
+        &mut self,
+        side: Side,
+        marker_centre: nalgebra::Point3<f64>,
+        marker_axis: Vector3<f64>,
+        flange: nalgebra::Isometry3<f64>,
+        now_ns: u64,
+    ) {
+        let view = GraspView {
+            marker_centre,
+            marker_axis,
+            flange,
+            tracker: self.wrist_pose(side, now_ns),
+            hand: self.hand_joints(side, now_ns),
+        };
+        let seed = self.seed ^ (side.index() as u64 + 1).wrapping_mul(0x9E37_79B9);
+        self.grasps[side.index()] = Some(GraspPlan::new(&view, &self.config.grasp, seed, now_ns));
+    }
+
     /// Let one hand go back to free motion, easing out of wherever it is at `now_ns`.
     pub(crate) fn release_to_free(&mut self, side: Side, now_ns: u64) {
         let from = self.hand_joints(side, now_ns);
+        self.grasps[side.index()] = None;
         self.intents[side.index()] = HandIntent::Return { from, start_ns: now_ns, duration_s: 1.0 };
     }
 
@@ -162,11 +188,13 @@ impl SimOperator {
     pub(crate) fn hand_joints(&self, side: Side, t_ns: u64) -> [f64; HAND_DOF] {
         let limits = wuji_hand_limits();
         let t = ns_to_secs(t_ns);
-        let mut q = match self.held_pose {
-            Some(pose) => pose_targets(pose),
-            None => self.free_posture(side, t),
+        let mut q = match (&self.grasps[side.index()], self.held_pose) {
+            (Some(plan), _) => plan.hand(t_ns),
+            (None, Some(pose)) => pose_targets(pose),
+            (None, None) => self.free_posture(side, t),
         };
         match self.intents[side.index()] {
+            _ if self.grasps[side.index()].is_some() => {}
             HandIntent::Free => {}
             HandIntent::Match { target, from, start_ns, speed_rad_per_s } => {
                 // Each joint moves towards the target at a bounded speed, all arriving together.
@@ -214,6 +242,14 @@ impl SimOperator {
             Side::Left => 0.25,
             Side::Right => -0.25,
         };
+        if let Some(plan) = &self.grasps[side.index()] {
+            let (mut p, r) = plan.wrist(t_ns);
+            for axis in 0..3 {
+                let tremor_phase = TAU * self.param(s + 30 + axis as u64, 0);
+                p[axis] += self.config.tremor_m * (TAU * self.config.tremor_hz * t + tremor_phase).sin();
+            }
+            return (p, r);
+        }
         let mut p = Vector3::new(0.35, lateral, 1.0);
         let mut rpy = [0.0; 3];
         let amplitude_m = 0.04;

@@ -1,6 +1,6 @@
-//! The physics rig (devices/sim_physics.toml) through the station: a judged headless scenario that
-//! replays exactly, an idle robot that never passes the Grasp judge, and recording, replay and the
-//! LeRobot export working on it unchanged.
+//! The physics rig (devices/sim_physics.toml) through the station: a teleoperated grasp judged from
+//! the marker that replays exactly, an idle robot that never passes the Grasp judge, and recording,
+//! replay and the LeRobot export working on it unchanged.
 
 use dexloop::dataset::lerobot::{ExportOptions, ImageStorage, export_lerobot};
 use dexloop::record::{SessionIndex, read_frames};
@@ -25,7 +25,7 @@ fn a_grasp_scenario_on_physics_replays_to_identical_output() {
     assert_eq!(json(&first), json(&second));
     let verdict = first.marker_task.as_ref().expect("the marker task is judged");
     assert_eq!(verdict.task, "grasp");
-    assert!(first.frames >= 239 && first.policy_chunks > 0, "{first:?}");
+    assert!(first.frames >= 329 && first.teleop_frames > 300, "{first:?}");
     // The same scenario on the kinematic rig executes other commands: physics is in the loop.
     let demo = root().join("tests/scenarios/demo.toml");
     let kinematic = run_headless(&HeadlessOptions::new(root().join("devices/sim.toml"), demo.clone())).unwrap();
