@@ -48,7 +48,6 @@ pub enum SceneError {
 
 /// One official hand model, read from its MJCF.
 struct HandModelText {
-    side: Side,
     /// `<mesh>` elements with absolute file paths.
     meshes: String,
     /// The palm `<body>` subtree, verbatim.
@@ -93,7 +92,6 @@ impl HandModelText {
             return Err(bad(format!("expected 20 <position> actuators, found {}", actuators.len())));
         }
         Ok(HandModelText {
-            side,
             meshes,
             body: text[body.range()].to_string(),
             actuators: actuators.iter().map(|a| format!("    {a}\n")).collect(),

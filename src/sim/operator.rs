@@ -243,12 +243,8 @@ impl SimOperator {
             Side::Right => -0.25,
         };
         if let Some(plan) = &self.grasps[side.index()] {
-            let (mut p, r) = plan.wrist(t_ns);
-            for axis in 0..3 {
-                let tremor_phase = TAU * self.param(s + 30 + axis as u64, 0);
-                p[axis] += self.config.tremor_m * (TAU * self.config.tremor_hz * t + tremor_phase).sin();
-            }
-            return (p, r);
+            let (p, r) = plan.wrist(t_ns);
+            return (p + self.wrist_tremor(s, t), r);
         }
         let mut p = Vector3::new(0.35, lateral, 1.0);
         let mut rpy = [0.0; 3];
@@ -263,10 +259,16 @@ impl SimOperator {
                 p[axis] += 0.5 * amplitude_m * (TAU * f * t + phase).sin();
                 rpy[axis] += 0.08 * (TAU * 0.5 * f * t + phase).sin();
             }
-            let tremor_phase = TAU * self.param(s + 30 + axis as u64, 0);
-            p[axis] += self.config.tremor_m * (TAU * self.config.tremor_hz * t + tremor_phase).sin();
         }
-        (p, UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]))
+        (p + self.wrist_tremor(s, t), UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]))
+    }
+
+    /// Physiological tremor of the wrist position (m) at `t` s, per side stream `s`.
+    fn wrist_tremor(&self, s: u64, t: f64) -> Vector3<f64> {
+        Vector3::from_fn(|axis, _| {
+            let phase = TAU * self.param(s + 30 + axis as u64, 0);
+            self.config.tremor_m * (TAU * self.config.tremor_hz * t + phase).sin()
+        })
     }
 
     /// The glove sample that would be produced at sample time `t_ns` (no dropout logic).
