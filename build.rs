@@ -12,14 +12,17 @@ use std::process::Command;
 const VERSION: &str = "3.17.0";
 
 fn main() {
-    println!("cargo::rerun-if-env-changed=DEXLOOP_MUJOCO_DIR");
+    for var in ["DEXLOOP_MUJOCO_DIR", "XDG_CACHE_HOME", "HOME", "PYTHON"] {
+        println!("cargo::rerun-if-env-changed={var}");
+    }
     println!("cargo::rerun-if-changed=build.rs");
     if std::env::var("DOCS_RS").is_ok() {
         return;
     }
     let lib_name = format!("libmujoco.so.{VERSION}");
-    let dir = match std::env::var_os("DEXLOOP_MUJOCO_DIR") {
-        Some(dir) => PathBuf::from(dir),
+    let dir = match std::env::var_os("DEXLOOP_MUJOCO_DIR").filter(|d| !d.is_empty()) {
+        // A relative folder is taken from the crate's root, where cargo runs this script.
+        Some(dir) => std::env::current_dir().map(|cwd| cwd.join(dir)).unwrap_or_default(),
         None => cache_dir().join(format!("mujoco-{VERSION}")),
     };
     let lib = dir.join(&lib_name);
@@ -40,12 +43,13 @@ fn main() {
     println!("cargo::rustc-env=DEXLOOP_MUJOCO_LIB={}", lib.display());
 }
 
-/// `$XDG_CACHE_HOME/dexloop`, else `~/.cache/dexloop`.
+/// `$XDG_CACHE_HOME/dexloop`, else `~/.cache/dexloop` (an unset, empty or relative variable is
+/// passed over, as the XDG spec says), else the system's temporary folder.
 fn cache_dir() -> PathBuf {
-    let base = std::env::var_os("XDG_CACHE_HOME")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
-        .unwrap_or_else(|| std::env::temp_dir());
+    let absolute = |var: &str| std::env::var_os(var).map(PathBuf::from).filter(|p| p.is_absolute());
+    let base = absolute("XDG_CACHE_HOME")
+        .or_else(|| absolute("HOME").map(|h| h.join(".cache")))
+        .unwrap_or_else(std::env::temp_dir);
     base.join("dexloop")
 }
 
