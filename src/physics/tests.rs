@@ -239,7 +239,14 @@ fn probe_grasp_geometry() {
         for gz in grid("PROBE_GZ", vec![-0.035, -0.04, -0.045]) {
             for thumb in grid("PROBE_THUMB", vec![0.6, 0.7]) {
                 for close in grid("PROBE_PINCH", vec![0.55, 0.6, 0.65]) {
-                    let p = Pinch { grasp: [gx, 0.01, gz], thumb, pre: 0.2, pinch: close, pitch: 0.0 };
+                    let one = |k: &str, d: f64| grid(k, vec![d])[0];
+                    let p = Pinch {
+                        grasp: [gx, one("PROBE_GY", 0.01), gz],
+                        thumb,
+                        pre: one("PROBE_PRE", 0.2),
+                        pinch: close,
+                        pitch: one("PROBE_PITCH", 0.0),
+                    };
                     let outs: Vec<_> = seeds.iter().map(|s| scripted_grasp(*s as u64, p)).collect();
                     let ok = outs.iter().filter(|o| o.success).count();
                     let lifts: Vec<String> =
@@ -307,14 +314,16 @@ fn probe_fingertips() {
 fn probe_grasp_search() {
     use rand::{RngExt, SeedableRng};
     let n: usize = std::env::var("PROBE_N").map(|v| v.parse().unwrap()).unwrap_or(40);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let env = |k: &str, d: f64| std::env::var(k).map(|v| v.parse().unwrap()).unwrap_or(d);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(env("PROBE_RNG", 7.0) as u64);
+    let (pitch_lo, pitch_hi) = (env("PROBE_PITCH_LO", -0.25), env("PROBE_PITCH_HI", 0.25));
     let candidates: Vec<Pinch> = (0..n)
         .map(|_| Pinch {
-            grasp: [rng.random_range(0.11..0.16), rng.random_range(-0.02..0.03), rng.random_range(-0.05..-0.02)],
+            grasp: [rng.random_range(0.09..0.17), rng.random_range(-0.02..0.03), rng.random_range(-0.07..-0.02)],
             thumb: rng.random_range(0.4..0.9),
             pre: rng.random_range(0.0..0.35),
-            pinch: rng.random_range(0.45..0.75),
-            pitch: rng.random_range(-0.25..0.25),
+            pinch: rng.random_range(0.45..0.8),
+            pitch: rng.random_range(pitch_lo..pitch_hi),
         })
         .collect();
     let score = |p: &Pinch| (101..=108).filter(|s| scripted_grasp(*s, *p).success).count();
