@@ -4,6 +4,7 @@
 //! judged from the marker's own state and contacts alone.
 
 pub mod marker_task;
+pub mod pinch;
 pub mod scene;
 pub mod world;
 

@@ -157,10 +157,11 @@ pub(crate) fn scene_mjcf(inputs: &SceneInputs<'_>) -> Result<String, SceneError>
     }
     line!(x, "  </worldbody>");
     line!(x, "  <actuator>");
+    let masses = chain_masses(&chain, c);
     for side in Side::BOTH {
         for (j, joint) in chain.iter().filter(|j| j.kind == JointKind::Revolute).enumerate() {
             let (lo, hi) = joint.limits_rad.unwrap_or((-3.14, 3.14));
-            let (kp, kv) = arm_gains(c, j, &chain_masses(&chain, c));
+            let (kp, kv) = arm_gains(c, j, &masses);
             let name = arm_joint_name(side, j);
             let effort = arm_effort(j);
             line!(

@@ -113,24 +113,13 @@ fn the_hand_limits_of_the_layout_match_the_official_model() {
     }
 }
 
-/// A pinch of the marker lying on the table: its centre at `grasp` in the flange frame (flange
-/// level, yawed to the marker), the thumb blended `thumb` of the way from flat to fist, the fingers
-/// closing from `pre` to `pinch` of the way.
-#[derive(Clone, Copy, Debug)]
-struct Pinch {
-    grasp: [f64; 3],
-    thumb: f64,
-    pre: f64,
-    pinch: f64,
-    /// Nose-down pitch of the flange (rad).
-    pitch: f64,
-}
+/// The operator's pinch settings (`[operator.grasp]`): the grasp point in the flange frame, the
+/// thumb, approach and pinch closures and the pitch; its error fields are not used here.
+type Pinch = crate::config::GraspSkillConfig;
 
 /// Drive the world straight through IK (no teleop path): reach over the marker, close, lift.
-fn scripted_grasp(seed: u64, pinch: Pinch) -> crate::physics::MarkerOutcome {
-    use crate::layout::{ARM_DOF, HAND_DOF};
-    use crate::retarget::glove::{CalibrationPose, pose_targets};
-    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+fn scripted_grasp(seed: u64, pinch: &Pinch) -> crate::physics::MarkerOutcome {
+    use crate::layout::ARM_DOF;
     let (rig, dir, mut p) = physics_rig();
     let retarget = crate::retarget::Retargeter::from_rig(&rig, &dir).unwrap();
     if let Ok(v) = std::env::var("PROBE_YAW") {
@@ -142,24 +131,10 @@ fn scripted_grasp(seed: u64, pinch: Pinch) -> crate::physics::MarkerOutcome {
     let side = Side::Right;
     let arm = |q: &crate::layout::JointVector| -> [f64; ARM_DOF] { q.block(Block::arm(side)).try_into().unwrap() };
     let rest_flange = retarget.world_from_ee(side, &arm(&q));
-    let marker = w.marker_pose();
-    let axis = w.marker_axis();
-    let yaw = axis.y.atan2(axis.x) - std::f64::consts::FRAC_PI_2;
-    let rotation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
-        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), pinch.pitch);
-    let offset = rotation * Vector3::from(pinch.grasp);
-    let over = |h: f64| {
-        Isometry3::from_parts(
-            Translation3::from(marker.position_m.coords + Vector3::new(0.0, 0.0, h) - offset),
-            rotation,
-        )
-    };
+    let centre = w.marker_pose().position_m.coords;
+    let rotation = super::pinch::pinch_rotation(&w.marker_axis(), pinch.pitch_rad, 0.0);
+    let over = |h: f64| super::pinch::flange_over(&centre, &rotation, pinch.grasp_point_in_flange_m, h);
     let mut judge = crate::physics::MarkerJudge::new(crate::physics::MarkerTask::Grasp);
-    let flat = pose_targets(CalibrationPose::Flat);
-    let fist = pose_targets(CalibrationPose::Fist);
-    let posture = |thumb: f64, fingers: f64| -> Vec<f64> {
-        (0..HAND_DOF).map(|j| flat[j] + if j < 4 { thumb } else { fingers } * (fist[j] - flat[j])).collect()
-    };
     let dt = 1.0 / 30.0;
     let mut t = 0.0;
     let mut seed_q = arm(&q);
@@ -176,8 +151,8 @@ fn scripted_grasp(seed: u64, pinch: Pinch) -> crate::physics::MarkerOutcome {
         let sol = retarget.ik(side).solve(&(base.inverse() * target), &seed_q);
         seed_q = sol.q;
         q.set_block(Block::arm(side), &sol.q);
-        let fingers = pinch.pre + s_hand * (pinch.pinch - pinch.pre);
-        q.set_block(Block::hand(side), &posture(pinch.thumb + 0.1 * s_hand, fingers));
+        let fingers = pinch.approach_closure + s_hand * (pinch.pinch_closure - pinch.approach_closure);
+        q.set_block(Block::hand(side), &super::pinch::hand_shape(pinch.thumb_closure + 0.1 * s_hand, fingers));
         w.set_command(&q);
         t += dt;
         w.step_to(crate::clock::secs_to_ns(t));
@@ -194,27 +169,15 @@ fn scripted_grasp(seed: u64, pinch: Pinch) -> crate::physics::MarkerOutcome {
     judge.outcome().clone()
 }
 
-/// The operator's default pinch (config::GraspSkillConfig), for the scripted grasps here.
-fn default_pinch() -> Pinch {
-    let g = crate::config::GraspSkillConfig::default();
-    Pinch {
-        grasp: g.grasp_point_in_flange_m,
-        thumb: g.thumb_closure,
-        pre: g.approach_closure,
-        pinch: g.pinch_closure,
-        pitch: g.pitch_rad,
-    }
-}
-
 #[test]
 fn a_hand_that_closes_five_centimetres_beside_the_marker_never_lifts_it() {
     // Beside = across the marker's axis (in front of it or behind it); along the axis the marker
     // is 14.5 cm long and would still be in the hand.
     for seed in 1..=4 {
         for dx in [0.05, -0.05] {
-            let mut pinch = default_pinch();
-            pinch.grasp[0] += dx;
-            let out = scripted_grasp(seed, pinch);
+            let mut pinch = Pinch::default();
+            pinch.grasp_point_in_flange_m[0] += dx;
+            let out = scripted_grasp(seed, &pinch);
             assert!(!out.success && out.longest_hold_s < 0.5, "seed {seed}, {dx} m beside: {out:?}");
         }
     }
@@ -224,7 +187,7 @@ fn a_hand_that_closes_five_centimetres_beside_the_marker_never_lifts_it() {
 fn the_pinch_lifts_the_marker_in_physics_on_some_scenes() {
     // Straight through IK, no operator noise: the hand model, the contacts and the judge together
     // can lift the marker (and, on other scenes, fail to: see the README's grasp numbers).
-    let lifted = (1..=4).filter(|s| scripted_grasp(*s, default_pinch()).success).count();
+    let lifted = (1..=4).filter(|s| scripted_grasp(*s, &Pinch::default()).success).count();
     assert!(lifted >= 1, "no scripted pinch lifted the marker on seeds 1-4");
 }
 
@@ -241,13 +204,14 @@ fn probe_grasp_geometry() {
                 for close in grid("PROBE_PINCH", vec![0.55, 0.6, 0.65]) {
                     let one = |k: &str, d: f64| grid(k, vec![d])[0];
                     let p = Pinch {
-                        grasp: [gx, one("PROBE_GY", 0.01), gz],
-                        thumb,
-                        pre: one("PROBE_PRE", 0.2),
-                        pinch: close,
-                        pitch: one("PROBE_PITCH", 0.0),
+                        grasp_point_in_flange_m: [gx, one("PROBE_GY", 0.01), gz],
+                        thumb_closure: thumb,
+                        approach_closure: one("PROBE_PRE", 0.2),
+                        pinch_closure: close,
+                        pitch_rad: one("PROBE_PITCH", 0.0),
+                        ..Pinch::default()
                     };
-                    let outs: Vec<_> = seeds.iter().map(|s| scripted_grasp(*s as u64, p)).collect();
+                    let outs: Vec<_> = seeds.iter().map(|s| scripted_grasp(*s as u64, &p)).collect();
                     let ok = outs.iter().filter(|o| o.success).count();
                     let lifts: Vec<String> =
                         outs.iter().map(|o| format!("{:.3}/{:.1}", o.max_lift_m, o.longest_hold_s)).collect();
@@ -319,18 +283,23 @@ fn probe_grasp_search() {
     let (pitch_lo, pitch_hi) = (env("PROBE_PITCH_LO", -0.25), env("PROBE_PITCH_HI", 0.25));
     let candidates: Vec<Pinch> = (0..n)
         .map(|_| Pinch {
-            grasp: [rng.random_range(0.09..0.17), rng.random_range(-0.02..0.03), rng.random_range(-0.07..-0.02)],
-            thumb: rng.random_range(0.4..0.9),
-            pre: rng.random_range(0.0..0.35),
-            pinch: rng.random_range(0.45..0.8),
-            pitch: rng.random_range(pitch_lo..pitch_hi),
+            grasp_point_in_flange_m: [
+                rng.random_range(0.09..0.17),
+                rng.random_range(-0.02..0.03),
+                rng.random_range(-0.07..-0.02),
+            ],
+            thumb_closure: rng.random_range(0.4..0.9),
+            approach_closure: rng.random_range(0.0..0.35),
+            pinch_closure: rng.random_range(0.45..0.8),
+            pitch_rad: rng.random_range(pitch_lo..pitch_hi),
+            ..Pinch::default()
         })
         .collect();
-    let score = |p: &Pinch| (101..=108).filter(|s| scripted_grasp(*s, *p).success).count();
+    let score = |p: &Pinch| (101..=108).filter(|s| scripted_grasp(*s, p).success).count();
     let (a, b) = candidates.split_at(n / 2);
     let (ra, rb) = std::thread::scope(|scope| {
-        let ha = scope.spawn(|| a.iter().map(|p| (score(p), *p)).collect::<Vec<_>>());
-        let hb = scope.spawn(|| b.iter().map(|p| (score(p), *p)).collect::<Vec<_>>());
+        let ha = scope.spawn(|| a.iter().map(|p| (score(p), p.clone())).collect::<Vec<_>>());
+        let hb = scope.spawn(|| b.iter().map(|p| (score(p), p.clone())).collect::<Vec<_>>());
         (ha.join().unwrap(), hb.join().unwrap())
     });
     let mut all: Vec<_> = ra.into_iter().chain(rb).collect();

@@ -238,10 +238,11 @@ impl PhysicsWorld {
 
     /// What a marker judge sees now.
     pub fn marker_observation(&self) -> MarkerObservation {
+        let pose = self.marker_pose();
         MarkerObservation {
             t_ns: self.now_ns(),
-            pose: self.marker_pose(),
-            axis: self.marker_axis(),
+            axis: pose.rotation * Vector3::z(),
+            pose,
             contacts: self.marker_contacts(),
         }
     }
@@ -260,9 +261,7 @@ impl PhysicsWorld {
 
     /// Position of the body called `name`, if the scene has one.
     pub fn body_position(&self, name: &str) -> Option<Point3<f64>> {
-        let id = self.model.name_to_id(MjtObjBase::mjOBJ_BODY, name)?;
-        let p = self.data.xpos()[id];
-        Some(Point3::new(p[0], p[1], p[2]))
+        self.point_on_body(name, &Vector3::zeros())
     }
 
     /// A point fixed on the body called `name` (`local`: in the body's frame), in the world.

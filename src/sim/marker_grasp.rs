@@ -7,8 +7,8 @@
 
 use crate::config::GraspSkillConfig;
 use crate::layout::HAND_DOF;
-use crate::retarget::glove::{CalibrationPose, pose_targets};
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use crate::physics::pinch::{flange_over, hand_shape, pinch_rotation};
+use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 
 /// One keyframe: the tracker pose and the hand posture the operator passes through.
 #[derive(Clone, Copy, Debug)]
@@ -61,28 +61,11 @@ impl GraspPlan {
         let closure_error = skill.closure_error * scale * draw.normal();
         let tempo = (1.0 + 0.15 * draw.normal()).clamp(0.7, 1.4);
 
-        // The flange level and turned so the fingers cross the marker's axis.
-        let axis = view.marker_axis;
-        let yaw = axis.y.atan2(axis.x) - std::f64::consts::FRAC_PI_2 + heading_error;
-        let rotation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
-            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), skill.pitch_rad);
-        let grasp_offset = rotation * Vector3::from(skill.grasp_point_in_flange_m);
+        let rotation = pinch_rotation(&view.marker_axis, skill.pitch_rad, heading_error);
         let centre = view.marker_centre.coords + aim;
-        let over =
-            |h: f64| Isometry3::from_parts(Translation3::from(centre + Vector3::z() * h - grasp_offset), rotation);
-
-        let flat = pose_targets(CalibrationPose::Flat);
-        let fist = pose_targets(CalibrationPose::Fist);
-        let shape = |thumb: f64, fingers: f64| {
-            let mut q = [0.0; HAND_DOF];
-            for j in 0..HAND_DOF {
-                let s = if j < 4 { thumb } else { fingers };
-                q[j] = flat[j] + s * (fist[j] - flat[j]);
-            }
-            q
-        };
-        let approach = shape(skill.thumb_closure, skill.approach_closure);
-        let pinch = shape(skill.thumb_closure + 0.1, skill.pinch_closure + closure_error);
+        let over = |h: f64| flange_over(&centre, &rotation, skill.grasp_point_in_flange_m, h);
+        let approach = hand_shape(skill.thumb_closure, skill.approach_closure);
+        let pinch = hand_shape(skill.thumb_closure + 0.1, skill.pinch_closure + closure_error);
 
         // The tracker moves by the displacement wanted at the flange (see the module comment).
         let (tracker_p, tracker_r) = view.tracker;
