@@ -75,10 +75,19 @@ pub enum ExperimentCommand {
         runs: bool,
     },
     /// The simulated operator's demonstrations on the physics rig (`--rig`, default
-    /// devices/sim_physics.toml): how often seeds 1..N pass the scenario's marker task.
+    /// devices/sim_physics.toml): how often seeds F..F+N-1 pass the scenario's marker task.
     Demonstrations {
         #[arg(long, default_value_t = 50)]
         seeds: u64,
+        /// The first seed (F).
+        #[arg(long, default_value_t = 1)]
+        first_seed: u64,
+        /// The operator's skill instead of the rig's `[operator.grasp] skill`.
+        #[arg(long)]
+        skill: Option<f64>,
+        /// The operator's tries instead of the rig's `[operator.grasp] attempts`.
+        #[arg(long)]
+        attempts: Option<u32>,
         #[arg(long, default_value = paths::PHYSICS_GRASP_SCENARIO)]
         scenario: PathBuf,
         /// Also list every run's verdict.
@@ -151,11 +160,16 @@ fn jitter(
 pub(super) fn experiment(what: &ExperimentCommand, rig: &Path) -> anyhow::Result<()> {
     let (seeds, runs) = match what {
         ExperimentCommand::Takeover { seeds, runs } => (seeds, runs),
-        ExperimentCommand::Demonstrations { seeds, scenario, runs } => {
+        ExperimentCommand::Demonstrations { seeds, first_seed, skill, attempts, scenario, runs } => {
             let root = paths::project_root();
             // The kinematic default rig has no marker: the physics rig stands in for it.
             let rig = if rig == root.join(paths::SIM_RIG) { root.join(paths::PHYSICS_RIG) } else { rig.to_path_buf() };
-            let mut report = crate::session::physics_bench::demonstrations(&rig, &root.join(scenario), *seeds)?;
+            let plan = crate::session::physics_bench::DemonstrationPlan {
+                seeds: *first_seed..=first_seed.saturating_add(seeds.saturating_sub(1)),
+                skill: *skill,
+                attempts: *attempts,
+            };
+            let mut report = crate::session::physics_bench::demonstrations(&rig, &root.join(scenario), &plan)?;
             if !runs {
                 report.runs.clear();
             }

@@ -322,11 +322,16 @@ pub struct GraspSkillConfig {
     /// Where the marker's centre sits in the robot's flange frame at the pinch (m): ahead of the
     /// palm, under it, between the thumb and the finger pads (found on the official hand model).
     pub grasp_point_in_flange_m: [f64; 3],
-    /// Hand shape as blends from the flat hand to the fist: the thumb, the fingers on approach
-    /// and the fingers at the pinch.
+    /// Hand shape as blends from the flat hand to the fist: the thumb on approach and at the
+    /// pinch, the index and middle fingers on approach and at the pinch, and the ring and little
+    /// fingers throughout (curled out of the way, as a person pinching a pen holds them).
     pub thumb_closure: f64,
+    pub thumb_pinch_closure: f64,
     pub approach_closure: f64,
     pub pinch_closure: f64,
+    pub outer_closure: f64,
+    /// The index and middle fingers when taking the marker from the other hand in the air.
+    pub receive_closure: f64,
     /// Nose-down pitch of the robot's flange at the pinch (rad; 0 = level).
     pub pitch_rad: f64,
     /// 1 = the operator's usual steadiness; errors scale with (1.5 - skill).
@@ -337,20 +342,31 @@ pub struct GraspSkillConfig {
     pub heading_error_rad: f64,
     /// Spread of the closing level at skill 1 (blend units, standard deviation).
     pub closure_error: f64,
+    /// Where the operator carries a held marker for the other hand to take it (m, robot world:
+    /// between the arms, 14 cm above the table).
+    pub handover_point_m: [f64; 3],
+    /// Tries at most: after a lift that left the marker on the table the operator tries again
+    /// from where it now lies (1 = a single try).
+    pub attempts: u32,
 }
 
 impl Default for GraspSkillConfig {
     fn default() -> Self {
         GraspSkillConfig {
-            grasp_point_in_flange_m: [0.135, 0.01, -0.035],
+            grasp_point_in_flange_m: [0.14, 0.01, -0.03],
             thumb_closure: 0.6,
+            thumb_pinch_closure: 0.7,
             approach_closure: 0.2,
-            pinch_closure: 0.58,
-            pitch_rad: 0.0,
+            pinch_closure: 0.66,
+            outer_closure: 0.66,
+            receive_closure: 0.6,
+            pitch_rad: 0.2,
             skill: 1.0,
             aim_error_m: 0.004,
             heading_error_rad: 0.06,
             closure_error: 0.03,
+            handover_point_m: [0.45, -0.02, -0.07],
+            attempts: 1,
         }
     }
 }
@@ -589,6 +605,8 @@ impl Validate for RigConfig {
         let spread = o.glove_offset_spread_rad;
         ensure(within(spread, 0.0, 1.0), file, "operator.glove_offset_spread_rad", "must be in [0, 1]")?;
         ensure(within(o.glove_noise_rad, 0.0, 0.5), file, "operator.glove_noise_rad", "must be in [0, 0.5]")?;
+        ensure(within(o.grasp.skill, 0.0, 1.5), file, "operator.grasp.skill", "must be in [0, 1.5]")?;
+        ensure((1..=10).contains(&o.grasp.attempts), file, "operator.grasp.attempts", "must be in 1..=10")?;
         ensure(
             self.policy.url.starts_with("ws://") || self.policy.url.starts_with("wss://"),
             file,

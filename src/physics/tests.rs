@@ -152,7 +152,8 @@ fn scripted_grasp(seed: u64, pinch: &Pinch) -> crate::physics::MarkerOutcome {
         seed_q = sol.q;
         q.set_block(Block::arm(side), &sol.q);
         let fingers = pinch.approach_closure + s_hand * (pinch.pinch_closure - pinch.approach_closure);
-        q.set_block(Block::hand(side), &super::pinch::hand_shape(pinch.thumb_closure + 0.1 * s_hand, fingers));
+        let thumb = pinch.thumb_closure + s_hand * (pinch.thumb_pinch_closure - pinch.thumb_closure);
+        q.set_block(Block::hand(side), &super::pinch::hand_shape(thumb, fingers, pinch.outer_closure));
         w.set_command(&q);
         t += dt;
         w.step_to(crate::clock::secs_to_ns(t));
@@ -184,11 +185,12 @@ fn a_hand_that_closes_five_centimetres_beside_the_marker_never_lifts_it() {
 }
 
 #[test]
-fn the_pinch_lifts_the_marker_in_physics_on_some_scenes() {
+fn the_pinch_lifts_the_marker_in_physics_on_most_scenes() {
     // Straight through IK, no operator noise: the hand model, the contacts and the judge together
-    // can lift the marker (and, on other scenes, fail to: see the README's grasp numbers).
+    // lift the marker on most scenes (11 of seeds 1-12; see the README's grasp numbers), and can
+    // fail to.
     let lifted = (1..=4).filter(|s| scripted_grasp(*s, &Pinch::default()).success).count();
-    assert!(lifted >= 1, "no scripted pinch lifted the marker on seeds 1-4");
+    assert!(lifted >= 3, "the scripted pinch lifted the marker on {lifted} of seeds 1-4");
 }
 
 #[test]
@@ -208,7 +210,9 @@ fn probe_grasp_geometry() {
                         thumb_closure: thumb,
                         approach_closure: one("PROBE_PRE", 0.2),
                         pinch_closure: close,
-                        pitch_rad: one("PROBE_PITCH", 0.0),
+                        pitch_rad: one("PROBE_PITCH", Pinch::default().pitch_rad),
+                        thumb_pinch_closure: one("PROBE_THUMB_PINCH", thumb + 0.1),
+                        outer_closure: one("PROBE_OUTER", Pinch::default().outer_closure),
                         ..Pinch::default()
                     };
                     let outs: Vec<_> = seeds.iter().map(|s| scripted_grasp(*s as u64, &p)).collect();
@@ -306,5 +310,46 @@ fn probe_grasp_search() {
     all.sort_by(|x, y| y.0.cmp(&x.0));
     for (k, p) in all.iter().take(8) {
         eprintln!("{k}/8 {p:?}");
+    }
+}
+
+#[test]
+#[ignore = "a probe: how far IK falls short over the marker, by the pinch's pitch and heading"]
+fn probe_reach() {
+    use crate::layout::ARM_DOF;
+    let (rig, dir, p) = physics_rig();
+    let retarget = crate::retarget::Retargeter::from_rig(&rig, &dir).unwrap();
+    let pinch = Pinch::default();
+    for seed in 1..=12u64 {
+        let mut w = world_with(&rig, &p);
+        w.randomise_marker(seed);
+        let q = w.joint_positions();
+        let side = Side::Right;
+        let centre = w.marker_pose().position_m.coords;
+        let mut line = format!(
+            "seed {seed} c {:.3} {:.3} axis_yaw {:.2}:",
+            centre.x,
+            centre.y,
+            w.marker_axis().y.atan2(w.marker_axis().x)
+        );
+        for pitch in [0.0, 0.3, 0.6] {
+            for dyaw in [-0.3, 0.0, 0.3] {
+                let rotation = super::pinch::pinch_rotation(&w.marker_axis(), pitch, dyaw);
+                let target = super::pinch::flange_over(&centre, &rotation, pinch.grasp_point_in_flange_m, 0.0);
+                let base = retarget.world_from_base(side);
+                let seed_q: [f64; ARM_DOF] = q.block(Block::arm(side)).try_into().unwrap();
+                let mut s = seed_q;
+                let mut sol = retarget.ik(side).solve(&(base.inverse() * target), &s);
+                for _ in 0..5 {
+                    s = sol.q;
+                    sol = retarget.ik(side).solve(&(base.inverse() * target), &s);
+                }
+                line += &format!(" p{pitch}y{dyaw}:{:.3}", sol.position_error_m);
+                if pitch == 0.0 && dyaw == 0.0 {
+                    eprintln!("   q {:?}", sol.q.iter().map(|v| format!("{v:.2}")).collect::<Vec<_>>());
+                }
+            }
+        }
+        eprintln!("{line}");
     }
 }

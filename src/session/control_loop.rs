@@ -6,7 +6,7 @@
 use super::cameras::CameraHub;
 use super::episodes::{EpisodeAction, EpisodeRecorder};
 use super::observer::{TickObserver, TickReport};
-use super::rig::DeviceSet;
+use super::rig::{DeviceSet, SimHandles};
 use crate::clock::Clock;
 use crate::control::PolicySource;
 use crate::control::teleop::block_array;
@@ -14,6 +14,7 @@ use crate::control::{ControlCore, ControlInputs, ControlRequest};
 use crate::layout::Side;
 use crate::layout::{ARM_DOF, Block, HAND_DOF};
 use crate::sim::camera::SceneState;
+use crate::sim::marker_grasp::{GraspLook, MarkerMotion};
 use crate::sim::operator::{Dropout, HandIntent, SimDevice};
 use crate::sim::scripted_policy::ScriptedFault;
 use crossbeam_channel::Receiver;
@@ -48,9 +49,11 @@ pub enum SimAction {
     },
     /// The operator moves freely again.
     OperatorFree,
-    /// The operator picks up the marker with one hand (physics rig; ignored without one).
-    OperatorGrasp {
+    /// The operator picks up, carries, takes or lets go of the marker with one hand (physics
+    /// rig; ignored without one).
+    OperatorMarker {
         side: Side,
+        motion: MarkerMotion,
     },
 }
 
@@ -223,23 +226,42 @@ impl ControlLoop {
                             }
                         })
                     }
-                    SimAction::OperatorGrasp { side } => {
-                        // The operator looks at the marker and at the robot's flange.
-                        let seen = sim.robot.with(|r| {
-                            let arm = block_array::<ARM_DOF>(r.true_q(), Block::arm(side));
-                            r.physics().map(|w| (w.marker_pose().position_m, w.marker_axis(), arm))
-                        });
-                        if let Some((centre, axis, arm)) = seen {
-                            let flange = self.core.retargeter().world_from_ee(side, &arm);
-                            sim.operator.with(|op| op.start_grasp(side, centre, axis, flange, now_ns));
-                        }
-                    }
+                    SimAction::OperatorMarker { side, motion } => self.operator_moves(sim, side, motion, 1, now_ns),
                     SimAction::OperatorFree => sim.operator.with(|op| {
                         for side in Side::BOTH {
                             op.release_to_free(side, now_ns);
                         }
                     }),
                 }
+            }
+        }
+    }
+
+    /// The simulated operator looks at the marker and at the robot's flange and plans `motion`
+    /// (try `attempt`) with `side` (physics rig only).
+    fn operator_moves(&self, sim: &SimHandles, side: Side, motion: MarkerMotion, attempt: u32, now_ns: u64) {
+        let seen = sim.robot.with(|r| {
+            let arm = block_array::<ARM_DOF>(r.true_q(), Block::arm(side));
+            r.physics().map(|w| (w.marker_pose().position_m, w.marker_axis(), arm))
+        });
+        if let Some((centre, axis, arm)) = seen {
+            let flange = self.core.retargeter().world_from_ee(side, &arm);
+            sim.operator.with(|op| op.start_marker_motion(side, motion, centre, axis, flange, attempt, now_ns));
+        }
+    }
+
+    /// After a simulated grasp's lift the operator looks whether the marker came up, and tries
+    /// again if it did not.
+    fn watch_operator_grasps(&self, now_ns: u64) {
+        let Some(sim) = &self.devices.sim else { return };
+        for side in Side::BOTH {
+            if sim.operator.with(|op| op.grasp_look_due(side, now_ns)).is_none() {
+                continue;
+            }
+            let Some(z) = sim.robot.with(|r| r.physics().map(|w| w.marker_pose().position_m.z)) else { continue };
+            if let GraspLook::TryAgain(attempt) = sim.operator.with(|op| op.looked_at_marker(side, z)) {
+                tracing::debug!("simulated operator: the marker stayed down; try {attempt} with the {side:?} hand");
+                self.operator_moves(sim, side, MarkerMotion::Pick, attempt, now_ns);
             }
         }
     }
@@ -264,6 +286,7 @@ impl ControlLoop {
         for cmd in inbox {
             self.apply(cmd, now_ns, &mut requests);
         }
+        self.watch_operator_grasps(now_ns);
 
         let external_alarms = self.episodes.as_mut().map(|e| e.take_alarms()).unwrap_or_default();
         let mut inputs = ControlInputs { requests, external_alarms, ..Default::default() };

@@ -82,26 +82,47 @@ pub(crate) fn bench_physics(
     })
 }
 
+/// Which demonstrations to run: the scenario seeds, and the operator's skill and tries where they
+/// differ from the rig file's.
+#[derive(Clone, Debug)]
+pub struct DemonstrationPlan {
+    pub seeds: std::ops::RangeInclusive<u64>,
+    pub skill: Option<f64>,
+    pub attempts: Option<u32>,
+}
+
 /// How often the simulated operator's demonstrations pass the scenario's marker task.
 #[derive(Clone, Debug, Serialize)]
 pub struct DemonstrationReport {
     pub scenario: String,
+    pub first_seed: u64,
     pub seeds: u64,
+    pub skill: f64,
+    pub attempts: u32,
     pub successes: u64,
     pub success_rate: f64,
     /// Each seed's verdict, in seed order.
     pub runs: Vec<crate::physics::MarkerOutcome>,
 }
 
-/// Run `scenario` on the physics rig `rig` once per seed 1..=`seeds`, judging each run.
-pub(crate) fn demonstrations(rig: &Path, scenario: &Path, seeds: u64) -> anyhow::Result<DemonstrationReport> {
-    let loaded = LoadedRig::load(rig)?;
+/// Run `scenario` on the physics rig `rig` once per seed of `plan`, judging each run.
+pub(crate) fn demonstrations(
+    rig: &Path,
+    scenario: &Path,
+    plan: &DemonstrationPlan,
+) -> anyhow::Result<DemonstrationReport> {
+    let mut loaded = LoadedRig::load(rig)?;
+    let grasp = &mut loaded.config.operator.grasp;
+    grasp.skill = plan.skill.unwrap_or(grasp.skill);
+    grasp.attempts = plan.attempts.unwrap_or(grasp.attempts);
+    let (skill, attempts) = (grasp.skill, grasp.attempts);
+    crate::config::Validate::validate(&loaded.config, &loaded.path)?;
     let base = super::scenario::Scenario::load(scenario)?;
     anyhow::ensure!(base.marker_task.is_some(), "scenario {} names no marker_task to judge", scenario.display());
     let dir = std::env::temp_dir().join(format!("dexloop-demos-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let mut runs = Vec::new();
-    for seed in 1..=seeds {
+    for seed in plan.seeds.clone() {
         let mut s = base.clone();
         s.seed = seed;
         let file = dir.join(format!("seed_{seed}.toml"));
@@ -111,11 +132,35 @@ pub(crate) fn demonstrations(rig: &Path, scenario: &Path, seeds: u64) -> anyhow:
     }
     std::fs::remove_dir_all(&dir).ok();
     let successes = runs.iter().filter(|r| r.success).count() as u64;
+    let seeds = runs.len() as u64;
     Ok(DemonstrationReport {
         scenario: scenario.display().to_string(),
+        first_seed: *plan.seeds.start(),
         seeds,
+        skill,
+        attempts,
         successes,
         success_rate: successes as f64 / seeds.max(1) as f64,
         runs,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_operator_tries_again_when_the_marker_stays_on_the_table() {
+        // Seed 8's first pinch leaves the marker on the table; a later try, aimed at where it
+        // now lies, lifts it.
+        let root = crate::config::paths::project_root();
+        let (rig, scenario) =
+            (root.join(crate::config::paths::PHYSICS_RIG), root.join(crate::config::paths::PHYSICS_GRASP_SCENARIO));
+        let plan = |attempts| DemonstrationPlan { seeds: 8..=8, skill: None, attempts: Some(attempts) };
+        let once = demonstrations(&rig, &scenario, &plan(1)).unwrap();
+        assert_eq!((once.successes, once.attempts), (0, 1), "{once:?}");
+        let thrice = demonstrations(&rig, &scenario, &plan(3)).unwrap();
+        assert_eq!(thrice.successes, 1, "{thrice:?}");
+        assert!(thrice.runs[0].success_t_s.is_some_and(|t| t > 9.0), "{thrice:?}");
+    }
 }

@@ -6,6 +6,7 @@ use super::episodes::EpisodeAction;
 use crate::config::{ConfigError, Validate, ensure};
 use crate::control::ControlRequest;
 use crate::record::{EpisodeKind, Outcome};
+use crate::sim::marker_grasp::MarkerMotion;
 use crate::sim::scripted_policy::ScriptedFault;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -88,8 +89,20 @@ pub enum ScenarioAction {
     },
     /// The simulated operator moves freely again.
     OperatorFree,
-    /// The simulated operator picks up the marker with one hand (physics rig).
+    /// The simulated operator picks up the marker from the table with one hand (physics rig).
     OperatorGrasp {
+        side: crate::layout::Side,
+    },
+    /// The simulated operator carries the held marker to the handover point.
+    OperatorCarry {
+        side: crate::layout::Side,
+    },
+    /// The simulated operator takes the marker held by the other hand.
+    OperatorReceive {
+        side: crate::layout::Side,
+    },
+    /// The simulated operator opens one hand and withdraws it.
+    OperatorRelease {
         side: crate::layout::Side,
     },
     /// Start recording an episode (the scenario's task and prompt).
@@ -124,6 +137,7 @@ pub enum PolicyFaultKind {
 impl ScenarioAction {
     /// The loop command for this action in `scenario` (which supplies task and prompt).
     pub(crate) fn to_loop_command(&self, scenario: &Scenario) -> LoopCommand {
+        let marker = |side, motion| LoopCommand::Sim(SimAction::OperatorMarker { side, motion });
         match self {
             ScenarioAction::StartEpisode { episode, dagger_round } => LoopCommand::Episode(EpisodeAction::Start {
                 kind: *episode,
@@ -160,7 +174,10 @@ impl ScenarioAction {
                 LoopCommand::Sim(SimAction::OperatorAlign { speed_rad_per_s: *speed_rad_per_s })
             }
             ScenarioAction::OperatorFree => LoopCommand::Sim(SimAction::OperatorFree),
-            ScenarioAction::OperatorGrasp { side } => LoopCommand::Sim(SimAction::OperatorGrasp { side: *side }),
+            ScenarioAction::OperatorGrasp { side } => marker(*side, MarkerMotion::Pick),
+            ScenarioAction::OperatorCarry { side } => marker(*side, MarkerMotion::Carry),
+            ScenarioAction::OperatorReceive { side } => marker(*side, MarkerMotion::Receive),
+            ScenarioAction::OperatorRelease { side } => marker(*side, MarkerMotion::Release),
             ScenarioAction::PolicyFault { fault } => LoopCommand::PolicyFault(match fault {
                 PolicyFaultKind::None => ScriptedFault::None,
                 PolicyFaultKind::NonFinite => ScriptedFault::NonFinite,

@@ -1,12 +1,15 @@
-//! The simulated operator picking up the marker (physics rig): a reach over the marker, a descent,
-//! a thumb-and-fingers pinch and a lift, planned the way a person watching the robot would move
-//! their own wrist and hand. The plan is in the operator's tracking space: the clutch maps wrist
-//! displacement one to one onto the robot's flange, so the operator moves their tracker by the
-//! displacement they want to see at the flange. Each demonstration strays by a seeded aim, heading,
-//! tempo and closing error scaled by the operator's skill, so some demonstrations fail.
+//! The simulated operator handling the marker (physics rig): picking it up from the table (a reach
+//! over it, a descent, a thumb-and-fingers pinch and a lift), carrying it to the handover point,
+//! taking it from the other hand, and letting go. Each motion is planned the way a person watching
+//! the robot would move their own wrist and hand. The plan is in the operator's tracking space: the
+//! clutch maps wrist displacement one to one onto the robot's flange, so the operator moves their
+//! tracker by the displacement they want to see at the flange. Each motion strays by a seeded aim,
+//! heading, tempo and closing error scaled by the operator's skill, so some demonstrations fail.
+//! After a pick's lift the operator looks: a marker still on the table is tried again from where it
+//! now lies, up to `[operator.grasp] attempts` times, as a person teleoperating would.
 
 use crate::config::GraspSkillConfig;
-use crate::layout::HAND_DOF;
+use crate::layout::{HAND_DOF, Side};
 use crate::physics::pinch::{flange_over, hand_shape, pinch_rotation};
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 
@@ -19,8 +22,10 @@ struct Key {
     hand: [f64; HAND_DOF],
 }
 
-/// What the operator sees when starting the grasp.
+/// What the operator sees when starting a motion.
 pub(crate) struct GraspView {
+    /// The hand that moves.
+    pub side: Side,
     /// The marker's centre and axis in the robot world.
     pub marker_centre: Point3<f64>,
     pub marker_axis: Vector3<f64>,
@@ -30,14 +35,45 @@ pub(crate) struct GraspView {
     pub hand: [f64; HAND_DOF],
 }
 
-/// A planned reach, pinch and lift; after the last key the operator holds the marker up.
+/// What the operator does with the marker: the scenario actions `operator_grasp`,
+/// `operator_carry`, `operator_receive` and `operator_release`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MarkerMotion {
+    /// Pick it up from the table and lift it 15 cm.
+    Pick,
+    /// Carry the held marker to the handover point (`[operator.grasp] handover_point_m`).
+    Carry,
+    /// Take the marker held by the other hand, pinching the end nearer this hand.
+    Receive,
+    /// Open the hand and withdraw it upwards.
+    Release,
+}
+
+/// What the operator makes of the marker after a lift.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum GraspLook {
+    /// It came up with the hand: keep holding.
+    Holding,
+    /// Still on the table (or dropped): try again; the try's number.
+    TryAgain(u32),
+    /// Out of tries: stay as they are.
+    GiveUp,
+}
+
+/// A planned motion; after the last key the operator holds still.
 #[derive(Clone, Debug)]
 pub(crate) struct GraspPlan {
     start_ns: u64,
     keys: Vec<Key>,
+    /// 1 for the first try.
+    attempt: u32,
+    /// The marker's height when the operator planned this try (m, robot world).
+    marker_z_m: f64,
+    looked: bool,
 }
 
-/// Seeded standard-normal draws for one demonstration.
+/// Seeded standard-normal draws for one motion.
 struct Draws {
     seed: u64,
     k: u64,
@@ -52,20 +88,58 @@ impl Draws {
 
 const STREAM_GRASP: u64 = 61;
 
+/// How long after the lift the operator looks whether the marker came up (s).
+const LOOK_AFTER_LIFT_S: f64 = 0.5;
+
+/// A marker this far above where it lay has come up with the hand (m).
+const CAME_UP_M: f64 = 0.05;
+
+/// How far from the marker's centre the receiving hand pinches it, along its axis (m; found on
+/// seeds 1-16 of the Transfer scenario).
+const RECEIVE_ALONG_AXIS_M: f64 = 0.055;
+
 impl GraspPlan {
-    pub(crate) fn new(view: &GraspView, skill: &GraspSkillConfig, seed: u64, start_ns: u64) -> GraspPlan {
-        let mut draw = Draws { seed, k: 0 };
+    pub(crate) fn new(
+        motion: MarkerMotion,
+        view: &GraspView,
+        skill: &GraspSkillConfig,
+        seed: u64,
+        attempt: u32,
+        start_ns: u64,
+    ) -> GraspPlan {
+        let mut draw = Draws { seed: seed ^ u64::from(attempt).wrapping_mul(0xA24B_AED4_963E_E407), k: 0 };
         let scale = (1.5 - skill.skill).max(0.0);
         let aim = Vector3::new(draw.normal(), draw.normal(), 0.5 * draw.normal()) * skill.aim_error_m * scale;
         let heading_error = skill.heading_error_rad * scale * draw.normal();
         let closure_error = skill.closure_error * scale * draw.normal();
         let tempo = (1.0 + 0.15 * draw.normal()).clamp(0.7, 1.4);
 
+        // The left hand is the right one mirrored across its flange's x-z plane.
+        let mut grasp_point = skill.grasp_point_in_flange_m;
+        if view.side == Side::Left {
+            grasp_point[1] = -grasp_point[1];
+        }
         let rotation = pinch_rotation(&view.marker_axis, skill.pitch_rad, heading_error);
-        let centre = view.marker_centre.coords + aim;
-        let over = |h: f64| flange_over(&centre, &rotation, skill.grasp_point_in_flange_m, h);
-        let approach = hand_shape(skill.thumb_closure, skill.approach_closure);
-        let pinch = hand_shape(skill.thumb_closure + 0.1, skill.pinch_closure + closure_error);
+        let toward_side = match view.side {
+            Side::Left => 1.0,
+            Side::Right => -1.0,
+        };
+        let along = match motion {
+            MarkerMotion::Receive => {
+                view.marker_axis * (RECEIVE_ALONG_AXIS_M * toward_side * view.marker_axis.y.signum())
+            }
+            _ => Vector3::zeros(),
+        };
+        let centre = view.marker_centre.coords + along + aim;
+        let over = |h: f64| flange_over(&centre, &rotation, grasp_point, h);
+        let approach = hand_shape(skill.thumb_closure, skill.approach_closure, skill.outer_closure);
+        // In the air the receiving hand closes a little less: further closing squeezes the
+        // marker out of both hands.
+        let pinch_closure = match motion {
+            MarkerMotion::Receive => skill.receive_closure,
+            _ => skill.pinch_closure,
+        };
+        let pinch = hand_shape(skill.thumb_pinch_closure, pinch_closure + closure_error, skill.outer_closure);
 
         // The tracker moves by the displacement wanted at the flange (see the module comment).
         let (tracker_p, tracker_r) = view.tracker;
@@ -79,14 +153,50 @@ impl GraspPlan {
             let (position, rotation) = to_tracker(&flange);
             keys.push(Key { t_s: t_s * tempo, position, rotation, hand });
         };
+        let shifted =
+            |d: Vector3<f64>| Isometry3::from_parts((view.flange.translation.vector + d).into(), view.flange.rotation);
         push(0.0, view.flange, view.hand);
-        push(1.5, over(0.06), approach);
-        push(2.5, over(0.0), approach);
-        // A person waits for the robot's hand to settle before closing it.
-        push(3.1, over(0.0), approach);
-        push(3.9, over(0.0), pinch);
-        push(5.4, over(0.15), pinch);
-        GraspPlan { start_ns, keys }
+        match motion {
+            MarkerMotion::Pick | MarkerMotion::Receive => {
+                push(1.5, over(0.06), approach);
+                push(2.5, over(0.0), approach);
+                // A person waits for the robot's hand to settle before closing it.
+                push(3.1, over(0.0), approach);
+                push(3.9, over(0.0), pinch);
+                if motion == MarkerMotion::Pick {
+                    push(5.4, over(0.15), pinch);
+                }
+            }
+            MarkerMotion::Carry => {
+                let to = Vector3::from(skill.handover_point_m) + aim - view.marker_centre.coords;
+                push(1.5, shifted(to), view.hand);
+            }
+            MarkerMotion::Release => {
+                push(0.8, view.flange, approach);
+                push(1.8, shifted(Vector3::z() * 0.08), approach);
+            }
+        }
+        // Only a pick is looked at and tried again.
+        let looked = motion != MarkerMotion::Pick;
+        GraspPlan { start_ns, keys, attempt, marker_z_m: view.marker_centre.z, looked }
+    }
+
+    /// The try this plan is (1 = the first).
+    pub(crate) fn attempt(&self) -> u32 {
+        self.attempt
+    }
+
+    /// Whether the operator is due to look at the marker at `t_ns`: the lift is over and they
+    /// have not looked yet.
+    pub(crate) fn look_due(&self, t_ns: u64) -> bool {
+        let lifted_at_s = self.keys.last().map_or(0.0, |k| k.t_s);
+        !self.looked && crate::clock::ns_to_secs(t_ns.saturating_sub(self.start_ns)) >= lifted_at_s + LOOK_AFTER_LIFT_S
+    }
+
+    /// The operator looked; `marker_z_m` is where the marker is now: whether it came up with the hand.
+    pub(crate) fn looked_at(&mut self, marker_z_m: f64) -> bool {
+        self.looked = true;
+        marker_z_m - self.marker_z_m >= CAME_UP_M
     }
 
     /// The keyframes around `t_ns` and how far between them (smoothed), or the last key held.
@@ -99,7 +209,7 @@ impl GraspPlan {
                 return (pair[0], pair[1], x * x * (3.0 - 2.0 * x));
             }
         }
-        // Past the last key (a plan always has its five), the operator holds it.
+        // Past the last key (a plan always has at least two), the operator holds it.
         let last = self.keys[self.keys.len() - 1];
         (last, last, 1.0)
     }

@@ -7,7 +7,7 @@
 //! Trackers lose tracking now and then (spontaneous dropouts) and on scripted dropouts.
 //! Every sample is a pure function of (seed, sample time), so reads never disturb determinism.
 
-use super::marker_grasp::{GraspPlan, GraspView};
+use super::marker_grasp::{GraspLook, GraspPlan, GraspView, MarkerMotion};
 use super::noise;
 use crate::clock::{NS_PER_S, ns_to_secs, secs_to_ns};
 use crate::config::SimOperatorConfig;
@@ -121,25 +121,48 @@ impl SimOperator {
         self.intents[side.index()] = intent;
     }
 
-    /// Start picking up the marker with `side` (centre and axis in the robot world), seeing the
-    /// robot's flange at `flange`: the plan of [`super::marker_grasp`].
-    pub(crate) fn start_grasp(
+    /// Start a motion with the marker (`marker_centre` and `marker_axis` in the robot world) with
+    /// `side`, seeing the robot's flange at `flange`: the plans of [`super::marker_grasp`].
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn start_marker_motion(
         &mut self,
         side: Side,
+        motion: MarkerMotion,
         marker_centre: nalgebra::Point3<f64>,
         marker_axis: Vector3<f64>,
         flange: nalgebra::Isometry3<f64>,
+        attempt: u32,
         now_ns: u64,
     ) {
         let view = GraspView {
+            side,
             marker_centre,
             marker_axis,
             flange,
             tracker: self.wrist_pose(side, now_ns),
             hand: self.hand_joints(side, now_ns),
         };
-        let seed = self.seed ^ (side.index() as u64 + 1).wrapping_mul(0x9E37_79B9);
-        self.grasps[side.index()] = Some(GraspPlan::new(&view, &self.config.grasp, seed, now_ns));
+        let seed = self.seed ^ (side.index() as u64 + 1).wrapping_mul(0x9E37_79B9) ^ (motion as u64) << 40;
+        let plan = GraspPlan::new(motion, &view, &self.config.grasp, seed, attempt, now_ns);
+        self.grasps[side.index()] = Some(plan);
+    }
+
+    /// The try a grasp of `side` is on, if its lift is over and the operator is due to look at
+    /// the marker ([`Self::looked_at_marker`]).
+    pub(crate) fn grasp_look_due(&self, side: Side, now_ns: u64) -> Option<u32> {
+        self.grasps[side.index()].as_ref().filter(|g| g.look_due(now_ns)).map(|g| g.attempt())
+    }
+
+    /// The operator sees the marker at height `marker_z_m`: true when it came up with the hand;
+    /// otherwise whether they will try again (fewer tries than `[operator.grasp] attempts`).
+    pub(crate) fn looked_at_marker(&mut self, side: Side, marker_z_m: f64) -> GraspLook {
+        let attempts = self.config.grasp.attempts;
+        let Some(g) = self.grasps[side.index()].as_mut() else { return GraspLook::GiveUp };
+        match (g.looked_at(marker_z_m), g.attempt()) {
+            (true, _) => GraspLook::Holding,
+            (false, tried) if tried < attempts => GraspLook::TryAgain(tried + 1),
+            (false, _) => GraspLook::GiveUp,
+        }
     }
 
     /// Let one hand go back to free motion, easing out of wherever it is at `now_ns`.

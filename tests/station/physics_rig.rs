@@ -34,6 +34,26 @@ fn a_grasp_scenario_on_physics_replays_to_identical_output() {
 }
 
 #[test]
+fn a_teleoperated_handover_passes_the_transfer_judge_and_fails_it_without_letting_go() {
+    // Seed 1: the right hand picks the marker up, carries it between the arms, the left takes it
+    // and the right lets go; with the release left out both hands hold it to the end and the
+    // judge (the marker's contacts alone) refuses it.
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("tests/scenarios/physics_transfer.toml")).unwrap();
+    let run = |name: &str, text: String| {
+        let file = dir.path().join(name);
+        std::fs::write(&file, text.replace("seed = 3", "seed = 1")).unwrap();
+        run_headless(&HeadlessOptions::new(physics_rig(), file)).unwrap().marker_task.unwrap()
+    };
+    let handed_over = run("transfer.toml", text.clone());
+    assert!(handed_over.task == "transfer" && handed_over.success, "{handed_over:?}");
+    let release = "[[events]]\nat_s = 16.5\naction = { kind = \"operator_release\", side = \"right\" }\n";
+    assert!(text.contains(release));
+    let held_by_both = run("no_release.toml", text.replace(release, ""));
+    assert!(!held_by_both.success && held_by_both.longest_hold_s > 10.0, "{held_by_both:?}");
+}
+
+#[test]
 fn a_robot_that_does_nothing_never_grasps_the_marker() {
     let dir = tempfile::tempdir().unwrap();
     for seed in 1..=5 {
