@@ -81,6 +81,8 @@ pub struct MarkerOutcome {
     pub final_position_m: [f64; 3],
     /// The marker fell to the floor.
     pub dropped_to_floor: bool,
+    /// How far its axis had turned about world +z at the end (rad, from where it lay).
+    pub final_turn_rad: f64,
 }
 
 /// Watches one episode's marker and decides the task.
@@ -114,6 +116,7 @@ impl MarkerJudge {
         let out = &mut self.outcome;
         out.max_lift_m = out.max_lift_m.max(lift);
         out.final_position_m = [o.pose.position_m.x, o.pose.position_m.y, o.pose.position_m.z];
+        out.final_turn_rad = yaw_between(&rest.axis, &o.axis);
         out.dropped_to_floor |= lift < -0.1;
         let off_table = !o.contacts.support && lift > 0.01;
         match off_table {
@@ -143,7 +146,7 @@ impl MarkerJudge {
             }
             MarkerTask::Rotate { hand, angle_rad, tolerance_rad } => {
                 let turned = yaw_between(&rest.axis, &o.axis);
-                let on_target = (wrap(turned - angle_rad)).abs() <= tolerance_rad;
+                let on_target = (wrap_angle(turned - angle_rad)).abs() <= tolerance_rad;
                 (off_table && lift >= HELD_LIFT_M && touching(hand) && !touching(other(hand)) && on_target, 1.0)
             }
         };
@@ -186,11 +189,13 @@ fn other(side: Side) -> Side {
 
 /// Angle (rad) that turns `from` onto `to` about world +z, both projected on the horizontal plane.
 /// A marker has two ends, so the axis keeps its direction (cap first): the angle is in (-pi, pi].
-fn yaw_between(from: &nalgebra::Vector3<f64>, to: &nalgebra::Vector3<f64>) -> f64 {
-    wrap(to.y.atan2(to.x) - from.y.atan2(from.x))
+/// How far `to` is turned from `from` about world +z (rad, in (-pi, pi]).
+pub fn yaw_between(from: &nalgebra::Vector3<f64>, to: &nalgebra::Vector3<f64>) -> f64 {
+    wrap_angle(to.y.atan2(to.x) - from.y.atan2(from.x))
 }
 
-fn wrap(a: f64) -> f64 {
+/// `a` wrapped into (-pi, pi].
+pub fn wrap_angle(a: f64) -> f64 {
     let mut a = a % std::f64::consts::TAU;
     if a > std::f64::consts::PI {
         a -= std::f64::consts::TAU;

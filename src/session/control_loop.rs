@@ -250,18 +250,19 @@ impl ControlLoop {
         }
     }
 
-    /// After a simulated grasp's lift the operator looks whether the marker came up, and tries
-    /// again if it did not.
+    /// After a simulated pick's lift or turn the operator looks at the marker, and does the
+    /// motion again if it fell short.
     fn watch_operator_grasps(&self, now_ns: u64) {
         let Some(sim) = &self.devices.sim else { return };
         for side in Side::BOTH {
-            if sim.operator.with(|op| op.grasp_look_due(side, now_ns)).is_none() {
+            if !sim.operator.with(|op| op.marker_look_due(side, now_ns)) {
                 continue;
             }
-            let Some(z) = sim.robot.with(|r| r.physics().map(|w| w.marker_pose().position_m.z)) else { continue };
-            if let GraspLook::TryAgain(attempt) = sim.operator.with(|op| op.looked_at_marker(side, z)) {
-                tracing::debug!("simulated operator: the marker stayed down; try {attempt} with the {side:?} hand");
-                self.operator_moves(sim, side, MarkerMotion::Pick, attempt, now_ns);
+            let seen = sim.robot.with(|r| r.physics().map(|w| (w.marker_pose().position_m.z, w.marker_axis())));
+            let Some((z, axis)) = seen else { continue };
+            if let GraspLook::TryAgain(motion, attempt) = sim.operator.with(|op| op.looked_at_marker(side, z, &axis)) {
+                tracing::debug!("simulated operator: {motion:?} again (try {attempt}) with the {side:?} hand");
+                self.operator_moves(sim, side, motion, attempt, now_ns);
             }
         }
     }

@@ -101,6 +101,11 @@ pub enum ScenarioAction {
     OperatorReceive {
         side: crate::layout::Side,
     },
+    /// The simulated operator turns the marker held in one hand about the vertical.
+    OperatorTurn {
+        side: crate::layout::Side,
+        angle_rad: f64,
+    },
     /// The simulated operator opens one hand and withdraws it.
     OperatorRelease {
         side: crate::layout::Side,
@@ -178,6 +183,9 @@ impl ScenarioAction {
             ScenarioAction::OperatorCarry { side } => marker(*side, MarkerMotion::Carry),
             ScenarioAction::OperatorReceive { side } => marker(*side, MarkerMotion::Receive),
             ScenarioAction::OperatorRelease { side } => marker(*side, MarkerMotion::Release),
+            ScenarioAction::OperatorTurn { side, angle_rad } => {
+                marker(*side, MarkerMotion::Turn { angle_rad: *angle_rad })
+            }
             ScenarioAction::PolicyFault { fault } => LoopCommand::PolicyFault(match fault {
                 PolicyFaultKind::None => ScriptedFault::None,
                 PolicyFaultKind::NonFinite => ScriptedFault::NonFinite,
@@ -222,6 +230,10 @@ impl Validate for Scenario {
                 &format!("events[{i}].at_s"),
                 "must be between 0 and duration_s",
             )?;
+            if let ScenarioAction::OperatorTurn { angle_rad, .. } = e.action {
+                let field = format!("events[{i}].action.angle_rad");
+                ensure(angle_rad.is_finite() && angle_rad.abs() <= 1.5, file, &field, "must be in [-1.5, 1.5]")?;
+            }
         }
         Ok(())
     }

@@ -1,15 +1,17 @@
 //! The simulated operator handling the marker (physics rig): picking it up from the table (a reach
 //! over it, a descent, a thumb-and-fingers pinch and a lift), carrying it to the handover point,
-//! taking it from the other hand, and letting go. Each motion is planned the way a person watching
+//! taking it from the other hand, turning it about the vertical, and letting go. Each motion is planned the way a person watching
 //! the robot would move their own wrist and hand. The plan is in the operator's tracking space: the
 //! clutch maps wrist displacement one to one onto the robot's flange, so the operator moves their
 //! tracker by the displacement they want to see at the flange. Each motion strays by a seeded aim,
 //! heading, tempo and closing error scaled by the operator's skill, so some demonstrations fail.
 //! After a pick's lift the operator looks: a marker still on the table is tried again from where it
-//! now lies, up to `[operator.grasp] attempts` times, as a person teleoperating would.
+//! now lies, up to `[operator.grasp] attempts` times, as a person teleoperating would; after a turn
+//! they look again and turn what is left (up to twice more).
 
 use crate::config::GraspSkillConfig;
 use crate::layout::{HAND_DOF, Side};
+use crate::physics::marker_task::{wrap_angle, yaw_between};
 use crate::physics::pinch::{flange_over, hand_shape, pinch_rotation};
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 
@@ -29,6 +31,8 @@ pub(crate) struct GraspView {
     /// The marker's centre and axis in the robot world.
     pub marker_centre: Point3<f64>,
     pub marker_axis: Vector3<f64>,
+    /// The axis the operator saw when the marker lay on the table.
+    pub marker_axis_at_rest: Vector3<f64>,
     /// The robot's flange now (world) and the operator's own tracker and hand now.
     pub flange: Isometry3<f64>,
     pub tracker: (Vector3<f64>, UnitQuaternion<f64>),
@@ -36,8 +40,8 @@ pub(crate) struct GraspView {
 }
 
 /// What the operator does with the marker: the scenario actions `operator_grasp`,
-/// `operator_carry`, `operator_receive` and `operator_release`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+/// `operator_carry`, `operator_receive`, `operator_turn` and `operator_release`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum MarkerMotion {
     /// Pick it up from the table and lift it 15 cm.
@@ -46,17 +50,35 @@ pub enum MarkerMotion {
     Carry,
     /// Take the marker held by the other hand, pinching the end nearer this hand.
     Receive,
+    /// Turn the held marker about the vertical through its centre, with the wrist and arm, until
+    /// its axis is `angle_rad` (counter-clockwise seen from above) from where it lay: the operator
+    /// sees how far the pick already turned it and turns the rest.
+    Turn { angle_rad: f64 },
     /// Open the hand and withdraw it upwards.
     Release,
 }
 
+impl MarkerMotion {
+    /// A number of its own for each motion, to seed its errors apart.
+    pub(crate) fn stream(&self) -> u64 {
+        match self {
+            MarkerMotion::Pick => 0,
+            MarkerMotion::Carry => 1,
+            MarkerMotion::Receive => 2,
+            MarkerMotion::Release => 3,
+            MarkerMotion::Turn { .. } => 4,
+        }
+    }
+}
+
 /// What the operator makes of the marker after a lift.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) enum GraspLook {
     /// It came up with the hand: keep holding.
     Holding,
-    /// Still on the table (or dropped): try again; the try's number.
-    TryAgain(u32),
+    /// Not there yet (a marker still on the table, a turn short of its target): do the motion
+    /// again from what the operator sees now; the try's number.
+    TryAgain(MarkerMotion, u32),
     /// Out of tries: stay as they are.
     GiveUp,
 }
@@ -66,10 +88,13 @@ pub(crate) enum GraspLook {
 pub(crate) struct GraspPlan {
     start_ns: u64,
     keys: Vec<Key>,
+    motion: MarkerMotion,
     /// 1 for the first try.
     attempt: u32,
-    /// The marker's height when the operator planned this try (m, robot world).
+    /// The marker's height when the operator planned this try (m, robot world), and its axis
+    /// where it lay.
     marker_z_m: f64,
+    axis_at_rest: Vector3<f64>,
     looked: bool,
 }
 
@@ -93,6 +118,12 @@ const LOOK_AFTER_LIFT_S: f64 = 0.5;
 
 /// A marker this far above where it lay has come up with the hand (m).
 const CAME_UP_M: f64 = 0.05;
+
+/// A turn this close to its target is done (rad).
+const TURN_DONE_RAD: f64 = 0.1;
+
+/// How many times a person turns again after the first turn.
+pub(crate) const TURN_CORRECTIONS: u32 = 2;
 
 /// How far from the marker's centre the receiving hand pinches it, along its axis (m; found on
 /// seeds 1-16 of the Transfer scenario).
@@ -171,32 +202,47 @@ impl GraspPlan {
                 let to = Vector3::from(skill.handover_point_m) + aim - view.marker_centre.coords;
                 push(1.5, shifted(to), view.hand);
             }
+            MarkerMotion::Turn { angle_rad } => {
+                let done = yaw_between(&view.marker_axis_at_rest, &view.marker_axis);
+                let remaining = wrap_angle(angle_rad - done);
+                let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), remaining + heading_error);
+                let c = view.marker_centre.coords;
+                let position = c + turn * (view.flange.translation.vector - c);
+                push(2.5, Isometry3::from_parts(position.into(), turn * view.flange.rotation), view.hand);
+            }
             MarkerMotion::Release => {
                 push(0.8, view.flange, approach);
                 push(1.8, shifted(Vector3::z() * 0.08), approach);
             }
         }
-        // Only a pick is looked at and tried again.
-        let looked = motion != MarkerMotion::Pick;
-        GraspPlan { start_ns, keys, attempt, marker_z_m: view.marker_centre.z, looked }
+        // Picks and turns are looked at and done again.
+        let looked = !matches!(motion, MarkerMotion::Pick | MarkerMotion::Turn { .. });
+        let (marker_z_m, axis_at_rest) = (view.marker_centre.z, view.marker_axis_at_rest);
+        GraspPlan { start_ns, keys, motion, attempt, marker_z_m, axis_at_rest, looked }
     }
 
-    /// The try this plan is (1 = the first).
-    pub(crate) fn attempt(&self) -> u32 {
-        self.attempt
+    /// The motion and the try this plan is (1 = the first).
+    pub(crate) fn motion(&self) -> (MarkerMotion, u32) {
+        (self.motion, self.attempt)
     }
 
-    /// Whether the operator is due to look at the marker at `t_ns`: the lift is over and they
-    /// have not looked yet.
+    /// Whether the operator is due to look at the marker at `t_ns`: the lift or turn is over and
+    /// they have not looked yet.
     pub(crate) fn look_due(&self, t_ns: u64) -> bool {
         let lifted_at_s = self.keys.last().map_or(0.0, |k| k.t_s);
         !self.looked && crate::clock::ns_to_secs(t_ns.saturating_sub(self.start_ns)) >= lifted_at_s + LOOK_AFTER_LIFT_S
     }
 
-    /// The operator looked; `marker_z_m` is where the marker is now: whether it came up with the hand.
-    pub(crate) fn looked_at(&mut self, marker_z_m: f64) -> bool {
+    /// The operator looked at the marker, now at height `marker_z_m` with axis `axis`: whether
+    /// the motion did what it was for (it came up with the hand; it is turned as far as wanted).
+    pub(crate) fn looked_at(&mut self, marker_z_m: f64, axis: &Vector3<f64>) -> bool {
         self.looked = true;
-        marker_z_m - self.marker_z_m >= CAME_UP_M
+        match self.motion {
+            MarkerMotion::Turn { angle_rad } => {
+                wrap_angle(angle_rad - yaw_between(&self.axis_at_rest, axis)).abs() <= TURN_DONE_RAD
+            }
+            _ => marker_z_m - self.marker_z_m >= CAME_UP_M,
+        }
     }
 
     /// The keyframes around `t_ns` and how far between them (smoothed), or the last key held.

@@ -7,7 +7,7 @@
 //! Trackers lose tracking now and then (spontaneous dropouts) and on scripted dropouts.
 //! Every sample is a pure function of (seed, sample time), so reads never disturb determinism.
 
-use super::marker_grasp::{GraspLook, GraspPlan, GraspView, MarkerMotion};
+use super::marker_grasp::{GraspLook, GraspPlan, GraspView, MarkerMotion, TURN_CORRECTIONS};
 use super::noise;
 use crate::clock::{NS_PER_S, ns_to_secs, secs_to_ns};
 use crate::config::SimOperatorConfig;
@@ -73,6 +73,8 @@ pub struct SimOperator {
     held_pose: Option<CalibrationPose>,
     /// A marker pick-up in progress (physics rig), which moves that wrist and hand.
     grasps: [Option<GraspPlan>; 2],
+    /// The marker's axis the first time the operator looked at it (where it lay).
+    first_marker_axis: Option<Vector3<f64>>,
 }
 
 impl SimOperator {
@@ -100,6 +102,7 @@ impl SimOperator {
             intents: [HandIntent::Free; 2],
             held_pose: None,
             grasps: [None, None],
+            first_marker_axis: None,
         };
         op.schedule_spontaneous_dropouts(3600.0);
         op
@@ -138,30 +141,36 @@ impl SimOperator {
             side,
             marker_centre,
             marker_axis,
+            marker_axis_at_rest: *self.first_marker_axis.get_or_insert(marker_axis),
             flange,
             tracker: self.wrist_pose(side, now_ns),
             hand: self.hand_joints(side, now_ns),
         };
-        let seed = self.seed ^ (side.index() as u64 + 1).wrapping_mul(0x9E37_79B9) ^ (motion as u64) << 40;
+        let seed = self.seed ^ (side.index() as u64 + 1).wrapping_mul(0x9E37_79B9) ^ motion.stream() << 40;
         let plan = GraspPlan::new(motion, &view, &self.config.grasp, seed, attempt, now_ns);
         self.grasps[side.index()] = Some(plan);
     }
 
-    /// The try a grasp of `side` is on, if its lift is over and the operator is due to look at
-    /// the marker ([`Self::looked_at_marker`]).
-    pub(crate) fn grasp_look_due(&self, side: Side, now_ns: u64) -> Option<u32> {
-        self.grasps[side.index()].as_ref().filter(|g| g.look_due(now_ns)).map(|g| g.attempt())
+    /// Whether the operator is due to look at the marker after a motion of `side` (a pick's lift,
+    /// a turn): then [`Self::looked_at_marker`].
+    pub(crate) fn marker_look_due(&self, side: Side, now_ns: u64) -> bool {
+        self.grasps[side.index()].as_ref().is_some_and(|g| g.look_due(now_ns))
     }
 
-    /// The operator sees the marker at height `marker_z_m`: true when it came up with the hand;
-    /// otherwise whether they will try again (fewer tries than `[operator.grasp] attempts`).
-    pub(crate) fn looked_at_marker(&mut self, side: Side, marker_z_m: f64) -> GraspLook {
-        let attempts = self.config.grasp.attempts;
+    /// The operator sees the marker at height `marker_z_m` with axis `axis`: whether the motion
+    /// did its job, or what they do again (a pick up to `[operator.grasp] attempts` tries, a turn
+    /// up to [`TURN_CORRECTIONS`] more).
+    pub(crate) fn looked_at_marker(&mut self, side: Side, marker_z_m: f64, axis: &Vector3<f64>) -> GraspLook {
         let Some(g) = self.grasps[side.index()].as_mut() else { return GraspLook::GiveUp };
-        match (g.looked_at(marker_z_m), g.attempt()) {
-            (true, _) => GraspLook::Holding,
-            (false, tried) if tried < attempts => GraspLook::TryAgain(tried + 1),
-            (false, _) => GraspLook::GiveUp,
+        let (motion, tried) = g.motion();
+        let tries = match motion {
+            MarkerMotion::Pick => self.config.grasp.attempts,
+            _ => 1 + TURN_CORRECTIONS,
+        };
+        match g.looked_at(marker_z_m, axis) {
+            true => GraspLook::Holding,
+            false if tried < tries => GraspLook::TryAgain(motion, tried + 1),
+            false => GraspLook::GiveUp,
         }
     }
 

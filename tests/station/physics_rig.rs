@@ -54,6 +54,28 @@ fn a_teleoperated_handover_passes_the_transfer_judge_and_fails_it_without_lettin
 }
 
 #[test]
+fn a_teleoperated_turn_passes_the_rotate_judge_and_the_pick_alone_does_not() {
+    // Seed 2: the pick leaves the marker turned about 1.5 rad in the hand; the operator sees it
+    // and turns the rest of the way to 0.8 rad. Without the turn the judge (the marker's axis
+    // alone) refuses it.
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("tests/scenarios/physics_rotate.toml")).unwrap();
+    let run = |name: &str, text: String| {
+        let file = dir.path().join(name);
+        std::fs::write(&file, text.replace("seed = 3", "seed = 2")).unwrap();
+        run_headless(&HeadlessOptions::new(physics_rig(), file)).unwrap().marker_task.unwrap()
+    };
+    let turned = run("rotate.toml", text.clone());
+    assert!(turned.task == "rotate" && turned.success, "{turned:?}");
+    assert!((turned.final_turn_rad - 0.8).abs() < 0.3, "{turned:?}");
+    let turn = "[[events]]\nat_s = 8.0\naction = { kind = \"operator_turn\", side = \"right\", angle_rad = 0.8 }\n";
+    assert!(text.contains(turn));
+    let not_turned = run("no_turn.toml", text.replace(turn, ""));
+    assert!(!not_turned.success && not_turned.longest_hold_s > 10.0, "{not_turned:?}");
+    assert!((not_turned.final_turn_rad - 0.8).abs() > 0.3, "{not_turned:?}");
+}
+
+#[test]
 fn a_robot_that_does_nothing_never_grasps_the_marker() {
     let dir = tempfile::tempdir().unwrap();
     for seed in 1..=5 {
@@ -73,6 +95,17 @@ fn a_marker_task_on_the_kinematic_rig_is_refused_by_name() {
         HeadlessOptions::new(root().join("devices/sim.toml"), root().join("tests/scenarios/physics_grasp.toml"));
     let err = run_headless(&options).unwrap_err().to_string();
     assert!(err.contains("marker_task") && err.contains("physics"), "{err}");
+}
+
+#[test]
+fn a_turn_beyond_the_wrist_is_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("tests/scenarios/physics_rotate.toml")).unwrap();
+    let file = dir.path().join("wild_turn.toml");
+    std::fs::write(&file, text.replace("side = \"right\", angle_rad = 0.8", "side = \"right\", angle_rad = 9.0"))
+        .unwrap();
+    let err = format!("{:#}", run_headless(&HeadlessOptions::new(physics_rig(), file)).unwrap_err());
+    assert!(err.contains("events[2].action.angle_rad"), "{err}");
 }
 
 #[test]
