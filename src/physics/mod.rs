@@ -9,7 +9,7 @@ pub mod scene;
 pub mod world;
 
 pub use marker_task::{BodyPose, MarkerContacts, MarkerJudge, MarkerOutcome, MarkerTask};
-pub use world::{PhysicsError, PhysicsWorld};
+pub use world::{PhysicsError, PhysicsWorld, SceneGeometry};
 
 #[cfg(test)]
 mod tests;

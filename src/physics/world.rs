@@ -29,6 +29,23 @@ const MARKER_SEED_STREAM: u64 = 0x4D41_524B_4552;
 /// How long a new or re-placed scene settles (s of physics, before the clock starts).
 const SETTLE_S: f64 = 1.5;
 
+/// One cylinder of the marker in its body frame.
+#[derive(Clone, Copy, Debug)]
+struct MarkerPart {
+    centre_z_m: f64,
+    half_length_m: f64,
+    radius_m: f64,
+}
+
+/// What a camera drawing the scene needs of it (world frame, m): the marker's barrel and cap as
+/// segments with their radii, and the table top's corners.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SceneGeometry {
+    pub marker_barrel: (Point3<f64>, Point3<f64>, f64),
+    pub marker_cap: (Point3<f64>, Point3<f64>, f64),
+    pub table_corners: [Point3<f64>; 4],
+}
+
 /// The compiled scene and its state.
 pub struct PhysicsWorld {
     model: Arc<MjModel>,
@@ -44,6 +61,10 @@ pub struct PhysicsWorld {
     timestep_ns: u64,
     /// Randomisation spread of the marker: (xy in m, yaw in rad).
     marker_spread: (f64, f64),
+    /// The marker's barrel and cap, along its body z.
+    marker_parts: [MarkerPart; 2],
+    /// The table top: height, centre and half size (m).
+    table_top: (f64, [f64; 2], [f64; 2]),
     /// Whole steps taken since the world was made.
     steps: u64,
     start_ns: u64,
@@ -108,6 +129,14 @@ impl PhysicsWorld {
             }
         }
         let table = name_id(&model, MjtObjBase::mjOBJ_GEOM, TABLE_GEOM)?;
+        let marker_parts = ["marker_barrel", "marker_cap"].map(|name| {
+            name_id(&model, MjtObjBase::mjOBJ_GEOM, name).map(|g| {
+                let (pos, size) = (model.geom_pos()[g], model.geom_size()[g]);
+                MarkerPart { centre_z_m: pos[2], half_length_m: size[1], radius_m: size[0] }
+            })
+        });
+        let [barrel, cap] = marker_parts;
+        let marker_parts = [barrel?, cap?];
         let floor = name_id(&model, MjtObjBase::mjOBJ_GEOM, "floor")?;
         let timestep_ns = (model.opt().timestep * 1e9).round() as u64;
         let model = Arc::new(model);
@@ -123,6 +152,8 @@ impl PhysicsWorld {
             support_geoms: vec![table, floor],
             timestep_ns,
             marker_spread: (config.marker.spread_xy_m, config.marker.spread_yaw_rad),
+            marker_parts,
+            table_top: (config.table.top_z_m, config.table.centre_xy_m, config.table.half_size_xy_m),
             steps: 0,
             start_ns: now_ns,
         };
@@ -189,6 +220,22 @@ impl PhysicsWorld {
         BodyPose {
             position_m: Point3::new(p[0], p[1], p[2]),
             rotation: UnitQuaternion::new_normalize(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3])),
+        }
+    }
+
+    /// The marker and the table where they are now, for the cameras.
+    pub fn scene_geometry(&self) -> SceneGeometry {
+        let pose = self.marker_pose();
+        let segment = |p: &MarkerPart| {
+            let at = |z: f64| pose.position_m + pose.rotation * Vector3::z() * z;
+            (at(p.centre_z_m - p.half_length_m), at(p.centre_z_m + p.half_length_m), p.radius_m)
+        };
+        let (z, c, h) = self.table_top;
+        let corner = |sx: f64, sy: f64| Point3::new(c[0] + sx * h[0], c[1] + sy * h[1], z);
+        SceneGeometry {
+            marker_barrel: segment(&self.marker_parts[0]),
+            marker_cap: segment(&self.marker_parts[1]),
+            table_corners: [corner(-1.0, -1.0), corner(1.0, -1.0), corner(1.0, 1.0), corner(-1.0, 1.0)],
         }
     }
 

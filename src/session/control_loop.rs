@@ -13,7 +13,7 @@ use crate::control::teleop::block_array;
 use crate::control::{ControlCore, ControlInputs, ControlRequest};
 use crate::layout::Side;
 use crate::layout::{ARM_DOF, Block, HAND_DOF};
-use crate::sim::camera::SceneState;
+use crate::sim::camera::{SceneState, WorldScene};
 use crate::sim::marker_grasp::{GraspLook, MarkerMotion};
 use crate::sim::operator::{Dropout, HandIntent, SimDevice};
 use crate::sim::scripted_policy::ScriptedFault;
@@ -329,6 +329,14 @@ impl ControlLoop {
         if let (Some(sim), Some(state)) = (&self.devices.sim, &inputs.robot) {
             let mut scene = sim.scene.get().unwrap_or_default();
             scene.robot_q = state.value.q;
+            let geometry = sim.robot.with(|r| r.physics().map(|w| w.scene_geometry()));
+            scene.world = geometry.map(|geometry| {
+                let flange = |side| {
+                    let arm = block_array::<ARM_DOF>(&state.value.q, Block::arm(side));
+                    self.core.retargeter().world_from_ee(side, &arm)
+                };
+                WorldScene { geometry, flanges: Side::BOTH.map(flange) }
+            });
             sim.scene.put(SceneState { ..scene });
         }
         let new_images = self.cameras.poll(now_ns);
