@@ -192,10 +192,12 @@ impl Canvas {
     /// A filled convex quadrilateral (corners in order).
     fn quad(&mut self, p: [(f64, f64); 4], c: [u8; 3]) {
         let side = |a: (f64, f64), b: (f64, f64), x: f64, y: f64| (b.0 - a.0) * (y - a.1) - (b.1 - a.1) * (x - a.0);
-        for y in 0..self.h {
-            for x in 0..self.w {
+        let (x0, x1) = p.iter().fold((f64::MAX, f64::MIN), |(lo, hi), q| (lo.min(q.0), hi.max(q.0)));
+        let (y0, y1) = p.iter().fold((f64::MAX, f64::MIN), |(lo, hi), q| (lo.min(q.1), hi.max(q.1)));
+        for y in (y0.floor() as i64).max(0)..=(y1.ceil() as i64).min(self.h - 1) {
+            for x in (x0.floor() as i64).max(0)..=(x1.ceil() as i64).min(self.w - 1) {
                 let (fx, fy) = (x as f64 + 0.5, y as f64 + 0.5);
-                let s: Vec<f64> = (0..4).map(|i| side(p[i], p[(i + 1) % 4], fx, fy)).collect();
+                let s = [0, 1, 2, 3].map(|i| side(p[i], p[(i + 1) % 4], fx, fy));
                 if s.iter().all(|v| *v >= 0.0) || s.iter().all(|v| *v <= 0.0) {
                     self.put(x, y, c);
                 }
