@@ -55,12 +55,16 @@ struct Pinhole {
 }
 
 impl Pinhole {
+    /// A camera at `pose` making a `w` x `h` picture.
+    fn at(pose: Isometry3<f64>, w: f64, h: f64) -> Pinhole {
+        Pinhole { pose, focal_px: FOCAL_PER_WIDTH * w, centre: (w / 2.0, h / 2.0) }
+    }
+
     fn looking(eye: Point3<f64>, target: Point3<f64>, w: f64, h: f64) -> Pinhole {
         let x = (target - eye).normalize();
         let y = Vector3::z().cross(&x).normalize();
         let rotation = Rotation3::from_basis_unchecked(&[x, y, x.cross(&y)]);
-        let pose = Isometry3::from_parts(eye.coords.into(), UnitQuaternion::from_rotation_matrix(&rotation));
-        Pinhole { pose, focal_px: FOCAL_PER_WIDTH * w, centre: (w / 2.0, h / 2.0) }
+        Pinhole::at(Isometry3::from_parts(eye.coords.into(), UnitQuaternion::from_rotation_matrix(&rotation)), w, h)
     }
 
     /// Pixel and depth of a world point in front of the camera.
@@ -286,11 +290,7 @@ pub(crate) fn render(view: SimCameraView, width: u32, height: u32, scene: &Scene
             draw_hand(&mut canvas, q, side, wrist, 0.45 * w);
             // The marker is between the fingers, in front of the palm: drawn over the hand.
             if let Some(world) = &scene.world {
-                let camera = Pinhole {
-                    pose: world.flanges[side.index()],
-                    focal_px: FOCAL_PER_WIDTH * w,
-                    centre: (w / 2.0, h / 2.0),
-                };
+                let camera = Pinhole::at(world.flanges[side.index()], w, h);
                 camera.draw_marker(&mut canvas, &world.geometry);
             }
         }

@@ -33,13 +33,18 @@ fn a_grasp_scenario_on_physics_replays_to_identical_output() {
     assert_ne!(kinematic.command_fingerprint, physics.command_fingerprint);
 }
 
-/// The marker task's verdict of a physics scenario (`text`, whose seed is 3) run with `seed`.
-fn judged_with_seed(text: &str, seed: u64) -> dexloop::physics::MarkerOutcome {
+/// The marker task's verdicts of the physics scenario `name` (whose seed is 3) run at `seed` as
+/// it is and with its event `event` left out.
+fn judged_with_and_without(name: &str, seed: u64, event: &str) -> [dexloop::physics::MarkerOutcome; 2] {
+    let text = std::fs::read_to_string(root().join("tests/scenarios").join(name)).unwrap();
+    assert!(text.contains("seed = 3") && text.contains(event), "{name}");
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("scenario.toml");
-    assert!(text.contains("seed = 3"));
-    std::fs::write(&file, text.replace("seed = 3", &format!("seed = {seed}"))).unwrap();
-    run_headless(&HeadlessOptions::new(physics_rig(), file)).unwrap().marker_task.unwrap()
+    let file = dir.path().join(name);
+    let seeded = text.replace("seed = 3", &format!("seed = {seed}"));
+    [seeded.clone(), seeded.replace(event, "")].map(|text| {
+        std::fs::write(&file, text).unwrap();
+        run_headless(&HeadlessOptions::new(physics_rig(), file.clone())).unwrap().marker_task.unwrap()
+    })
 }
 
 #[test]
@@ -47,13 +52,9 @@ fn a_teleoperated_handover_passes_the_transfer_judge_and_fails_it_without_lettin
     // Seed 1: the right hand picks the marker up, carries it between the arms, the left takes it
     // and the right lets go; with the release left out both hands hold it to the end and the
     // judge (the marker's contacts alone) refuses it.
-    let text = std::fs::read_to_string(root().join("tests/scenarios/physics_transfer.toml")).unwrap();
-    let run = |text: String| judged_with_seed(&text, 1);
-    let handed_over = run(text.clone());
-    assert!(handed_over.task == "transfer" && handed_over.success, "{handed_over:?}");
     let release = "[[events]]\nat_s = 16.5\naction = { kind = \"operator_release\", side = \"right\" }\n";
-    assert!(text.contains(release));
-    let held_by_both = run(text.replace(release, ""));
+    let [handed_over, held_by_both] = judged_with_and_without("physics_transfer.toml", 1, release);
+    assert!(handed_over.task == "transfer" && handed_over.success, "{handed_over:?}");
     assert!(!held_by_both.success && held_by_both.longest_hold_s > 10.0, "{held_by_both:?}");
 }
 
@@ -62,14 +63,10 @@ fn a_teleoperated_turn_passes_the_rotate_judge_and_the_pick_alone_does_not() {
     // Seed 2: the pick leaves the marker turned about 1.5 rad in the hand; the operator sees it
     // and turns the rest of the way to 0.8 rad. Without the turn the judge (the marker's axis
     // alone) refuses it.
-    let text = std::fs::read_to_string(root().join("tests/scenarios/physics_rotate.toml")).unwrap();
-    let run = |text: String| judged_with_seed(&text, 2);
-    let turned = run(text.clone());
+    let turn = "[[events]]\nat_s = 8.0\naction = { kind = \"operator_turn\", side = \"right\", angle_rad = 0.8 }\n";
+    let [turned, not_turned] = judged_with_and_without("physics_rotate.toml", 2, turn);
     assert!(turned.task == "rotate" && turned.success, "{turned:?}");
     assert!((turned.final_turn_rad - 0.8).abs() < 0.3, "{turned:?}");
-    let turn = "[[events]]\nat_s = 8.0\naction = { kind = \"operator_turn\", side = \"right\", angle_rad = 0.8 }\n";
-    assert!(text.contains(turn));
-    let not_turned = run(text.replace(turn, ""));
     assert!(!not_turned.success && not_turned.longest_hold_s > 10.0, "{not_turned:?}");
     assert!((not_turned.final_turn_rad - 0.8).abs() > 0.3, "{not_turned:?}");
 }
