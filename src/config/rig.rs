@@ -427,6 +427,11 @@ impl Default for PolicyEndpointConfig {
 }
 
 impl RigConfig {
+    /// The robot is simulated in MuJoCo.
+    pub fn is_physics(&self) -> bool {
+        matches!(self.robot, RobotConfig::Physics(_))
+    }
+
     /// Load a rig file; relative paths inside it are made relative to its folder.
     pub fn load(file: &Path) -> Result<(RigConfig, PathBuf), ConfigError> {
         let mut rig: RigConfig = super::load_toml(file)?;

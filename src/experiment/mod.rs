@@ -5,5 +5,6 @@ pub(crate) mod curve_plot;
 #[cfg(feature = "codec")]
 pub mod residual_rl;
 pub mod takeover;
+pub(crate) mod takeover_task;
 #[cfg(feature = "codec")]
 pub mod task_reach;

@@ -3,7 +3,10 @@
 //! takes over, either by switching straight to teleop (direct) or the paper's way (roll back to
 //! before the drift, align with the robot's hand, take over with the 2 s blend). Both go through the
 //! real control core, loop and sim robot on the virtual clock, over the same seeded episodes.
+//! On the physics rig the operator first picks the marker up by teleoperation and MuJoCo decides
+//! the slips (`super::takeover_task`).
 
+use super::takeover_task::{PhysicsHold, TakeoverTask, gripping_joints};
 use crate::clock::{ns_to_secs, secs_to_ns};
 use crate::config::SessionConfig;
 use crate::control::teleop::block_array;
@@ -11,9 +14,11 @@ use crate::control::{ControlRequest, EventKind, Frame};
 use crate::layout::{Block, HAND_DOF, Side};
 use crate::session::collector::FrameCollector;
 use crate::session::control_loop::LoopCommand;
+use crate::session::control_loop::SimAction;
 use crate::session::observer::{TickObserver, TickReport};
 use crate::session::station::{ClockKind, LoadedRig, Station, StationOptions, VIRTUAL_EPOCH_NS};
-use crate::sim::hold_task::{HOLD_SIDE, HoldReferencePolicy, HoldTask, HoldTaskSpec, marker_grip_posture};
+use crate::sim::hold_task::{HOLD_SIDE, HeldCommand, HoldReferencePolicy, HoldTask, HoldTaskSpec, SharedHeldCommand};
+use crate::sim::marker_grasp::MarkerMotion;
 use crate::sim::noise;
 use crate::sim::operator::{HandIntent, SharedOperator};
 use crossbeam_channel::Sender;
@@ -46,6 +51,9 @@ pub struct TakeoverRun {
     pub realignment_s: f64,
     /// The marker is still held when the episode ends.
     pub success: bool,
+    /// Physics rig: the operator's pick had the marker in the hand for the policy (else the
+    /// episode has no takeover and counts in neither variant).
+    pub picked: bool,
 }
 
 /// Aggregates over one variant's runs.
@@ -65,6 +73,8 @@ pub struct VariantSummary {
 pub struct TakeoverReport {
     pub task: &'static str,
     pub seeds: u64,
+    /// Seeds left out because a variant's pick did not hold the marker (physics rig).
+    pub seeds_without_pick: Vec<u64>,
     pub direct: VariantSummary,
     pub rollback_align_blend: VariantSummary,
     /// Each metric favours the paper's mechanism.
@@ -89,11 +99,19 @@ fn draw(seed: u64, k: u64, lo: f64, hi: f64) -> f64 {
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Phase {
+    /// Physics rig: the operator is picking the marker up by teleoperation.
+    Picking,
     Watching,
-    Reacting { at_ns: u64 },
+    Reacting {
+        at_ns: u64,
+    },
     RollingBack,
-    Aligning { since_ns: u64 },
-    Correcting { since_ns: u64 },
+    Aligning {
+        since_ns: u64,
+    },
+    Correcting {
+        since_ns: u64,
+    },
     Done,
 }
 
@@ -102,13 +120,17 @@ struct OperatorAgent {
     variant: TakeoverVariant,
     script: OperatorScript,
     spec: HoldTaskSpec,
-    task: Arc<Mutex<HoldTask>>,
+    task: Arc<Mutex<TakeoverTask>>,
     operator: SharedOperator,
     commands: Sender<LoopCommand>,
     phase: Phase,
     takeover_ns: Arc<Mutex<Option<u64>>>,
     /// How long the correction runs before the episode ends.
     correction_ns: u64,
+    /// Physics rig: what the policy holds, filled when the operator hands the marker over.
+    held: Option<SharedHeldCommand>,
+    /// The operator's own hand when they last held the marker: what the correction returns to.
+    operator_grip: [f64; HAND_DOF],
 }
 
 /// Longest the operator waits for the aligned indicator before taking over anyway.
@@ -132,8 +154,27 @@ impl OperatorAgent {
     fn take_over(&mut self, now_ns: u64) {
         self.send(LoopCommand::Control(ControlRequest::Takeover));
         *self.takeover_ns.lock().unwrap_or_else(|p| p.into_inner()) = Some(now_ns);
-        self.match_hand(HOLD_SIDE, marker_grip_posture(), now_ns);
+        self.match_hand(HOLD_SIDE, self.operator_grip, now_ns);
         self.phase = Phase::Correcting { since_ns: now_ns };
+    }
+
+    /// Physics rig: the marker is in the hand; the policy takes over what the robot holds, and the
+    /// operator lets their own hands rest while it runs.
+    fn start_policy(&mut self, frame: &Frame, now_ns: u64) {
+        let drift_start_s = ns_to_secs(now_ns - VIRTUAL_EPOCH_NS) + self.spec.drift_start_s;
+        if let Some(held) = &self.held {
+            *held.lock().unwrap_or_else(|p| p.into_inner()) =
+                Some(HeldCommand { command: frame.executed, drift_start_s });
+        }
+        self.spec.drift_start_s = drift_start_s;
+        self.operator.with(|op| {
+            self.operator_grip = op.hand_joints(HOLD_SIDE, now_ns);
+            for side in Side::BOTH {
+                op.release_to_free(side, now_ns);
+            }
+        });
+        self.send(LoopCommand::Control(ControlRequest::StartPolicy));
+        self.phase = Phase::Watching;
     }
 }
 
@@ -141,14 +182,20 @@ impl TickObserver for OperatorAgent {
     fn observe(&mut self, report: &TickReport) {
         let now = report.now_ns;
         let Some(frame) = &report.output.frame else { return };
-        let grip_error = {
+        let (grip_error, picked_up) = {
             let mut task = self.task.lock().unwrap_or_else(|p| p.into_inner());
-            if let Some(m) = &frame.measured {
-                task.step(&m.value, now);
+            task.observe(frame, now);
+            if self.phase == Phase::Picking && task.picked_up(now) {
+                task.policy_starts(frame, now);
             }
-            if task.acquired { m_error(&task, frame) } else { 0.0 }
+            (task.seen_error(frame), task.picked_up(now))
         };
         match self.phase {
+            Phase::Picking if picked_up => self.start_policy(frame, now),
+            Phase::Picking if ns_to_secs(now - VIRTUAL_EPOCH_NS) > PICK_PATIENCE_S => {
+                self.send(LoopCommand::Stop);
+                self.phase = Phase::Done;
+            }
             Phase::Watching if grip_error > self.script.notice_rad => {
                 self.phase = Phase::Reacting { at_ns: now + secs_to_ns(self.script.reaction_s) };
             }
@@ -156,7 +203,7 @@ impl TickObserver for OperatorAgent {
                 TakeoverVariant::Direct => self.take_over(now),
                 TakeoverVariant::RollbackAlignBlend => {
                     let since_drift = ns_to_secs(now - VIRTUAL_EPOCH_NS) - self.spec.drift_start_s;
-                    let offset_s = (since_drift + self.script.rollback_margin_s).min(4.9);
+                    let offset_s = (since_drift.max(0.0) + self.script.rollback_margin_s).min(4.9);
                     self.send(LoopCommand::Control(ControlRequest::Rollback { offset_s }));
                     self.phase = Phase::RollingBack;
                 }
@@ -184,12 +231,25 @@ impl TickObserver for OperatorAgent {
     }
 }
 
-fn m_error(task: &HoldTask, frame: &Frame) -> f64 {
-    frame.measured.as_ref().map(|m| task.grip.error_rad(&m.value)).unwrap_or(0.0)
+/// How long the physics rig's operator has to pick the marker up (three tries) before the seed is
+/// left out.
+const PICK_PATIENCE_S: f64 = 21.0;
+
+/// The rig the experiment runs on: the physics rig without its cameras (nobody looks at them here)
+/// and with an operator who tries a pick up to three times.
+fn experiment_rig(rig: &LoadedRig) -> LoadedRig {
+    let mut config = rig.config.clone();
+    if config.is_physics() {
+        config.cameras.clear();
+        config.operator.grasp.attempts = 3;
+    }
+    LoadedRig { config, dir: rig.dir.clone(), path: rig.path.clone() }
 }
 
 /// Run one seeded takeover.
 pub(crate) fn run_one(rig: &LoadedRig, seed: u64, variant: TakeoverVariant) -> anyhow::Result<TakeoverRun> {
+    let rig = experiment_rig(rig);
+    let physics = rig.config.is_physics();
     let spec = HoldTaskSpec { drift_start_s: draw(seed, 0, 3.0, 5.0), drift_rad_per_s: draw(seed, 1, 0.15, 0.3) };
     let script = OperatorScript {
         reaction_s: draw(seed, 2, 0.2, 0.6),
@@ -202,7 +262,11 @@ pub(crate) fn run_one(rig: &LoadedRig, seed: u64, variant: TakeoverVariant) -> a
         // No blend: the hand command switches to the live operator command in one frame.
         session.dagger.blend_s = 1e-6;
     }
-    let policy = HoldReferencePolicy::new(spec, session.chunk.horizon, session.control.rate_hz, VIRTUAL_EPOCH_NS);
+    let mut policy = HoldReferencePolicy::new(spec, session.chunk.horizon, session.control.rate_hz, VIRTUAL_EPOCH_NS);
+    let held: Option<SharedHeldCommand> = physics.then(Default::default);
+    if let Some(held) = &held {
+        policy = policy.holding(held.clone());
+    }
     let options = StationOptions {
         session: session.clone(),
         seed,
@@ -210,52 +274,66 @@ pub(crate) fn run_one(rig: &LoadedRig, seed: u64, variant: TakeoverVariant) -> a
         prompt: "hold the marker".into(),
         scripted_latency_s: 0.0,
     };
-    let mut station = Station::build(rig, options, Some(Box::new(policy)))?;
-    let operator =
-        station.sim.as_ref().map(|s| s.operator.clone()).ok_or_else(|| anyhow::anyhow!("needs a sim rig"))?;
+    let mut station = Station::build(&rig, options, Some(Box::new(policy)))?;
+    let sim = station.sim.as_ref().ok_or_else(|| anyhow::anyhow!("needs a sim rig"))?;
+    let task = match physics {
+        true => TakeoverTask::Physics(PhysicsHold::new(sim.robot.clone())),
+        false => TakeoverTask::Kinematic(HoldTask::new(spec)),
+    };
     let (tx, rx) = crossbeam_channel::unbounded();
-    let task = Arc::new(Mutex::new(HoldTask::new(spec)));
+    let task = Arc::new(Mutex::new(task));
     let takeover_ns = Arc::new(Mutex::new(None));
+    let operator_grip = task.lock().unwrap_or_else(|p| p.into_inner()).grip();
     let agent = OperatorAgent {
         variant,
         script,
         spec,
         task: task.clone(),
-        operator,
+        operator: sim.operator.clone(),
         commands: tx,
-        phase: Phase::Watching,
+        phase: if physics { Phase::Picking } else { Phase::Watching },
         takeover_ns: takeover_ns.clone(),
         correction_ns: secs_to_ns(4.0),
+        held,
+        operator_grip,
     };
     let (collector, collected) = FrameCollector::new();
     station.control_loop = station.control_loop.with_inbox(rx);
-    station.control_loop.add_observer(Box::new(agent));
-    station.control_loop.add_observer(Box::new(collector));
-    station.control_loop.schedule(secs_to_ns(0.1), LoopCommand::Control(ControlRequest::StartPolicy));
-    let handle = station.control_loop.spawn(Some(secs_to_ns(20.0)))?;
+    let control_loop = &mut station.control_loop;
+    control_loop.add_observer(Box::new(agent));
+    control_loop.add_observer(Box::new(collector));
+    if physics {
+        control_loop.schedule(secs_to_ns(0.2), LoopCommand::Control(ControlRequest::EngageTeleop));
+        let pick = SimAction::OperatorMarker { side: HOLD_SIDE, motion: MarkerMotion::Pick };
+        // After the engage blend, so both variants pick from the same hand.
+        control_loop.schedule(secs_to_ns(0.2 + session.dagger.blend_s.max(2.0) + 0.3), LoopCommand::Sim(pick));
+    } else {
+        control_loop.schedule(secs_to_ns(0.1), LoopCommand::Control(ControlRequest::StartPolicy));
+    }
+    let limit_s = if physics { PICK_PATIENCE_S + 20.0 } else { 20.0 };
+    let handle = station.control_loop.spawn(Some(secs_to_ns(limit_s)))?;
     handle.join().map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
 
-    let takeover = takeover_ns
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .ok_or_else(|| anyhow::anyhow!("seed {seed}: the operator never took over"))?;
+    let task = task.lock().unwrap_or_else(|p| p.into_inner());
+    let takeover = *takeover_ns.lock().unwrap_or_else(|p| p.into_inner());
+    let takeover = match takeover {
+        Some(t) => t,
+        None if physics && !task.was_picked() => return Ok(TakeoverRun::without_pick(seed, variant)),
+        None => anyhow::bail!("seed {seed}: the operator never took over"),
+    };
     let c = collected.lock().unwrap_or_else(|p| p.into_inner());
     let after: Vec<&Frame> = c.frames.iter().filter(|f| f.time_ns >= takeover).collect();
     let hand = Block::hand(HOLD_SIDE);
     let peak = after.windows(2).map(|w| w[1].requested.block_max_abs_diff(&w[0].requested, hand)).fold(0.0, f64::max);
     let rate_limited = after.iter().filter(|f| f.safety.rate_limited_joints > 0).count() as u64;
-    let grip = marker_grip_posture();
+    let grip = task.grip();
     let threshold = session.dagger.align_threshold_rad;
     let aligned_since = after.iter().find(|f| {
         let op = f.operator.block(hand);
-        crate::sim::hold_task::marker_grip_fingers()
-            .iter()
-            .flat_map(|f| f * 4..f * 4 + 4)
-            .all(|j| (op[j] - grip[j]).abs() < threshold)
+        gripping_joints().all(|j| (op[j] - grip[j]).abs() < threshold)
     });
     let realignment_s = aligned_since.map(|f| ns_to_secs(f.time_ns - takeover)).unwrap_or(4.0);
     let aligned_at_takeover = c.events.iter().any(|e| matches!(e.kind, EventKind::Takeover { aligned: true, .. }));
-    let success = task.lock().unwrap_or_else(|p| p.into_inner()).holding();
     Ok(TakeoverRun {
         seed,
         variant,
@@ -264,8 +342,25 @@ pub(crate) fn run_one(rig: &LoadedRig, seed: u64, variant: TakeoverVariant) -> a
         peak_requested_step_rad: peak,
         rate_limited_frames: rate_limited,
         realignment_s,
-        success,
+        success: task.success(),
+        picked: true,
     })
+}
+
+impl TakeoverRun {
+    fn without_pick(seed: u64, variant: TakeoverVariant) -> TakeoverRun {
+        TakeoverRun {
+            seed,
+            variant,
+            takeover_s: 0.0,
+            aligned_at_takeover: false,
+            peak_requested_step_rad: 0.0,
+            rate_limited_frames: 0,
+            realignment_s: 0.0,
+            success: false,
+            picked: false,
+        }
+    }
 }
 
 fn summarise(variant: TakeoverVariant, runs: &[TakeoverRun]) -> VariantSummary {
@@ -285,9 +380,16 @@ fn summarise(variant: TakeoverVariant, runs: &[TakeoverRun]) -> VariantSummary {
 /// Run both variants over `seeds` seeded episodes.
 pub fn run_experiment(rig: &LoadedRig, seeds: u64) -> anyhow::Result<TakeoverReport> {
     let mut runs = Vec::new();
+    let mut seeds_without_pick = Vec::new();
     for seed in 0..seeds {
+        let mut pair = Vec::new();
         for variant in [TakeoverVariant::Direct, TakeoverVariant::RollbackAlignBlend] {
-            runs.push(run_one(rig, seed, variant)?);
+            pair.push(run_one(rig, seed, variant)?);
+        }
+        // Both variants must start from a marker in the hand, or the seed compares nothing.
+        match pair.iter().all(|r| r.picked) {
+            true => runs.extend(pair),
+            false => seeds_without_pick.push(seed),
         }
     }
     let direct = summarise(TakeoverVariant::Direct, &runs);
@@ -296,5 +398,6 @@ pub fn run_experiment(rig: &LoadedRig, seeds: u64) -> anyhow::Result<TakeoverRep
         && blend.mean_rate_limited_frames < direct.mean_rate_limited_frames
         && blend.mean_realignment_s < direct.mean_realignment_s
         && blend.success_rate > direct.success_rate;
-    Ok(TakeoverReport { task: "sim-hold-marker", seeds, direct, rollback_align_blend: blend, favours_blend, runs })
+    let task = if rig.config.is_physics() { "physics-hold-marker" } else { "sim-hold-marker" };
+    Ok(TakeoverReport { task, seeds, seeds_without_pick, direct, rollback_align_blend: blend, favours_blend, runs })
 }

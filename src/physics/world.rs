@@ -215,8 +215,17 @@ impl PhysicsWorld {
 
     /// The marker's pose (its body frame: origin at the middle, z along the axis towards the cap).
     pub fn marker_pose(&self) -> BodyPose {
-        let p = self.data.xpos()[self.marker_body];
-        let q = self.data.xquat()[self.marker_body];
+        self.pose_of(self.marker_body)
+    }
+
+    /// The pose of the body called `name` (a palm: `right_palm_link`), if the scene has one.
+    pub fn body_pose(&self, name: &str) -> Option<BodyPose> {
+        Some(self.pose_of(self.model.name_to_id(MjtObjBase::mjOBJ_BODY, name)?))
+    }
+
+    fn pose_of(&self, body: usize) -> BodyPose {
+        let p = self.data.xpos()[body];
+        let q = self.data.xquat()[body];
         BodyPose {
             position_m: Point3::new(p[0], p[1], p[2]),
             rotation: UnitQuaternion::new_normalize(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3])),

@@ -2,6 +2,8 @@
 //! reference policy closes onto the grip and holds it, but from a seeded moment on its grip drifts
 //! open, and the marker slips once the grip has opened too far. An operator has to notice, roll back
 //! to before the drift, align and take over, without jerking the fingers (which also drops it).
+//! On the physics rig the same policy holds a [`HeldCommand`] instead (the operator's pinch, taken
+//! over when the policy started) and MuJoCo decides the slip.
 
 use super::grip::{Grip, GripLimits};
 use super::operator::synergy_posture;
@@ -9,6 +11,7 @@ use crate::clock::ns_to_secs;
 use crate::control::{ChunkReply, ChunkRequest, PolicyChunk, PolicySource};
 use crate::layout::{Block, HAND_DOF, JointVector, Side};
 use std::collections::VecDeque;
+use std::sync::{Arc, Mutex};
 
 /// The hand that holds the marker.
 pub(crate) const HOLD_SIDE: Side = Side::Right;
@@ -66,9 +69,9 @@ impl HoldTask {
         self.acquired && self.grip.held
     }
 
-    /// The reference policy's intended hand at `t_s` after the start: the grip, drifting open.
-    pub(crate) fn reference_hand(spec: &HoldTaskSpec, t_s: f64) -> [f64; HAND_DOF] {
-        let mut hand = marker_grip_posture();
+    /// The reference policy's intended hand at `t_s` after the start: `grip`, drifting open.
+    pub(crate) fn reference_hand(grip: [f64; HAND_DOF], spec: &HoldTaskSpec, t_s: f64) -> [f64; HAND_DOF] {
+        let mut hand = grip;
         let drift = (t_s - spec.drift_start_s).max(0.0) * spec.drift_rad_per_s;
         for f in marker_grip_fingers() {
             for j in f * 4..f * 4 + 4 {
@@ -79,10 +82,23 @@ impl HoldTask {
     }
 }
 
+/// What the hold policy keeps on the physics rig: the executed command when it started (the
+/// operator's pinch, the arms where they lifted the marker) and when its grip starts to drift (s
+/// after the start of the episode). Set by whoever starts the policy, before it starts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct HeldCommand {
+    pub command: JointVector,
+    pub drift_start_s: f64,
+}
+
+pub(crate) type SharedHeldCommand = Arc<Mutex<Option<HeldCommand>>>;
+
 /// The frozen reference policy of the hold task, as a local [`PolicySource`]: each chunk moves the
-/// right hand from `q0` onto the (drifting) grip and holds everything else.
+/// right hand from `q0` onto the (drifting) grip and holds everything else where it is, or, with a
+/// [`HeldCommand`], where the command was.
 pub(crate) struct HoldReferencePolicy {
     spec: HoldTaskSpec,
+    held: Option<SharedHeldCommand>,
     horizon: usize,
     period_s: f64,
     origin_ns: u64,
@@ -91,7 +107,13 @@ pub(crate) struct HoldReferencePolicy {
 
 impl HoldReferencePolicy {
     pub fn new(spec: HoldTaskSpec, horizon: usize, rate_hz: f64, origin_ns: u64) -> Self {
-        HoldReferencePolicy { spec, horizon, period_s: 1.0 / rate_hz, origin_ns, pending: VecDeque::new() }
+        HoldReferencePolicy { spec, held: None, horizon, period_s: 1.0 / rate_hz, origin_ns, pending: VecDeque::new() }
+    }
+
+    /// Hold `held` once it is set (the physics rig), drifting at the spec's rate.
+    pub fn holding(mut self, held: SharedHeldCommand) -> Self {
+        self.held = Some(held);
+        self
     }
 }
 
@@ -107,14 +129,42 @@ pub(crate) fn reference_chunk(
     horizon: usize,
     period_s: f64,
 ) -> Vec<JointVector> {
-    let hand = Block::hand(HOLD_SIDE).joint_range();
+    chunk_towards(q0, horizon, |k| {
+        let mut target = *q0;
+        target.set_block(hand_block(), &HoldTask::reference_hand(marker_grip_posture(), spec, t0_s + k * period_s));
+        target
+    })
+}
+
+/// The chunk that keeps `held`, its grip drifting open at `drift_rad_per_s`. It starts from the
+/// held command itself, not from `q0`: a hand squeezing a marker measures short of its command,
+/// and a chunk from there would let go.
+fn held_chunk(held: &HeldCommand, drift_rad_per_s: f64, t0_s: f64, horizon: usize, period_s: f64) -> Vec<JointVector> {
+    let spec = HoldTaskSpec { drift_start_s: held.drift_start_s, drift_rad_per_s };
+    let mut grip = [0.0; HAND_DOF];
+    grip.copy_from_slice(held.command.block(hand_block()));
     (1..=horizon)
         .map(|k| {
-            let target = HoldTask::reference_hand(spec, t0_s + k as f64 * period_s);
+            let mut q = held.command;
+            q.set_block(hand_block(), &HoldTask::reference_hand(grip, &spec, t0_s + k as f64 * period_s));
+            q
+        })
+        .collect()
+}
+
+fn hand_block() -> Block {
+    Block::hand(HOLD_SIDE)
+}
+
+/// Frames 1..=horizon from `q0` onto `target(k)`, closing the gap over [`APPROACH_FRAMES`].
+fn chunk_towards(q0: &JointVector, horizon: usize, target: impl Fn(f64) -> JointVector) -> Vec<JointVector> {
+    (1..=horizon)
+        .map(|k| {
+            let target = target(k as f64);
             let w = (k as f64 / APPROACH_FRAMES).min(1.0);
             let mut q = *q0;
-            for j in 0..HAND_DOF {
-                q[hand.start + j] += w * (target[j] - q0[hand.start + j]);
+            for j in 0..crate::layout::JOINT_DIM {
+                q[j] += w * (target[j] - q0[j]);
             }
             q
         })
@@ -124,7 +174,13 @@ pub(crate) fn reference_chunk(
 impl PolicySource for HoldReferencePolicy {
     fn request(&mut self, request: ChunkRequest) {
         let t0 = ns_to_secs(request.issued_ns.saturating_sub(self.origin_ns));
-        let frames = reference_chunk(&self.spec, t0, &request.q0, self.horizon, self.period_s);
+        let held = self.held.as_ref().map(|h| *h.lock().unwrap_or_else(|p| p.into_inner()));
+        let frames = match held {
+            None => reference_chunk(&self.spec, t0, &request.q0, self.horizon, self.period_s),
+            Some(Some(held)) => held_chunk(&held, self.spec.drift_rad_per_s, t0, self.horizon, self.period_s),
+            // Started before anyone said what to hold: keep still.
+            Some(None) => vec![request.q0; self.horizon],
+        };
         let chunk = PolicyChunk { request_id: request.id, frames, latent: None, rl_token: None, server_infer_ms: None };
         self.pending.push_back(ChunkReply::Chunk(chunk));
     }
@@ -151,7 +207,7 @@ mod tests {
         let hand = Block::hand(HOLD_SIDE).joint_range();
         for k in 0..200u64 {
             let t = k as f64 / 30.0;
-            let target = HoldTask::reference_hand(&spec, t);
+            let target = HoldTask::reference_hand(marker_grip_posture(), &spec, t);
             for j in 0..HAND_DOF {
                 q[hand.start + j] = target[j];
             }

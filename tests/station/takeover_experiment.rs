@@ -23,3 +23,22 @@ fn rollback_align_blend_beats_direct_switching() {
             .all(|r| r.aligned_at_takeover)
     );
 }
+
+/// On the physics rig the operator picks the marker up by teleoperation, the policy's grip drifts
+/// open in MuJoCo, and the marker itself says whether the takeover saved it: switching straight to
+/// the operator's resting hand opens the fingers and drops it where the paper's way keeps it.
+#[test]
+fn on_physics_the_blend_keeps_the_marker_that_direct_switching_drops() {
+    let rig = LoadedRig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/sim_physics.toml")).unwrap();
+    let report = run_experiment(&rig, 3).unwrap();
+    assert_eq!(report.task, "physics-hold-marker");
+    let (d, b) = (&report.direct, &report.rollback_align_blend);
+    assert!(d.runs >= 2 && d.runs == b.runs, "{report:?}");
+    assert!(b.mean_peak_requested_step_rad < 0.1 * d.mean_peak_requested_step_rad, "{d:?} vs {b:?}");
+    assert!(b.mean_rate_limited_frames < d.mean_rate_limited_frames, "{d:?} vs {b:?}");
+    assert!(b.mean_realignment_s < d.mean_realignment_s, "{d:?} vs {b:?}");
+    assert!(b.success_rate > d.success_rate && d.success_rate < 1.0, "{d:?} vs {b:?}");
+    // The first seed again gives the same two runs: physics steps on the virtual clock.
+    let again = run_experiment(&rig, 1).unwrap();
+    assert_eq!(again.runs[..], report.runs[..2]);
+}
