@@ -68,6 +68,7 @@ impl ActionCodec {
                 batch_size: 0,
                 pca_val_mae_deg: None,
                 trainer: "untrained".into(),
+                reproducible_from: None,
             },
             weights_file: WEIGHTS_FILE.to_string(),
             weights_sha256: String::new(),

@@ -47,6 +47,45 @@ pub struct TrainingInfo {
     pub pca_val_mae_deg: Option<f64>,
     /// Free text: software version, trainer, framework.
     pub trainer: String,
+    /// What bit-identical weights depend on (absent on cards written before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reproducible_from: Option<Reproducibility>,
+}
+
+/// The same data (`data_hash`), architecture, steps, batch and these give the same weights file,
+/// byte for byte, at any thread count (measured: 1 and 2 threads, paper size and small). Another
+/// CPU's kernels may round differently, so the CPU features are recorded too.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Reproducibility {
+    /// `[codec] train_seed` (weights, batches, posterior noise) and `split_seed` (the episode split).
+    pub train_seed: u64,
+    pub split_seed: u64,
+    /// The backend and the CPU features its kernels dispatch on.
+    pub backend: String,
+}
+
+impl Reproducibility {
+    pub(crate) fn of(config: &crate::config::CodecConfig) -> Self {
+        Reproducibility { train_seed: config.train_seed, split_seed: config.split_seed, backend: backend_description() }
+    }
+}
+
+/// burn's CPU backend and the vector extensions of this CPU that its kernels choose between.
+fn backend_description() -> String {
+    #[allow(unused_mut)]
+    let mut features: Vec<&str> = Vec::new();
+    #[cfg(target_arch = "x86_64")]
+    for (name, present) in [
+        ("avx2", std::arch::is_x86_feature_detected!("avx2")),
+        ("fma", std::arch::is_x86_feature_detected!("fma")),
+        ("avx512f", std::arch::is_x86_feature_detected!("avx512f")),
+    ] {
+        if present {
+            features.push(name);
+        }
+    }
+    format!("burn 0.22.1 flex on {} [{}]", std::env::consts::ARCH, features.join(" "))
 }
 
 /// The model card.
@@ -192,6 +231,7 @@ mod tests {
                 batch_size: 1,
                 pca_val_mae_deg: Some(2.103_456_789_012_345_6),
                 trainer: "t".into(),
+                reproducible_from: None,
             },
             weights_file: WEIGHTS_FILE.into(),
             weights_sha256: "y".into(),

@@ -115,6 +115,7 @@ pub fn train_codec(
             batch_size: options.batch_size,
             pca_val_mae_deg: Some(pooled(&pca_mae)),
             trainer: format!("dexloop {} (burn 0.22 flex)", env!("CARGO_PKG_VERSION")),
+            reproducible_from: Some(super::card::Reproducibility::of(config)),
         },
         weights_file: String::new(),
         weights_sha256: String::new(),

@@ -128,7 +128,25 @@ pub(crate) fn save_safetensors(
         .collect::<Result<Vec<_>, _>>()?;
     let meta: std::collections::HashMap<String, String> = metadata.into_iter().collect();
     let data = safetensors::serialize(views, Some(meta)).map_err(|e| CodecError::bad_file(path, e.to_string()))?;
-    std::fs::write(path, data).map_err(|source| CodecError::Write { file: path.into(), source })
+    std::fs::write(path, sorted_header(data)).map_err(|source| CodecError::Write { file: path.into(), source })
+}
+
+/// safetensors writes the `__metadata__` map in a `HashMap`'s order, which changes from run to run;
+/// the header rewritten with sorted keys (same length, the same padding) makes the same weights
+/// the same file, byte for byte.
+fn sorted_header(mut data: Vec<u8>) -> Vec<u8> {
+    let Some(n) = data.get(..8).map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as usize) else {
+        return data;
+    };
+    let Some(header) = data.get(8..8 + n) else { return data };
+    let Ok(value) = serde_json::from_slice::<serde_json::Value>(header.trim_ascii_end()) else { return data };
+    let Ok(sorted) = serde_json::to_string(&value) else { return data };
+    if sorted.len() > n {
+        return data;
+    }
+    let padded = sorted.into_bytes().into_iter().chain(std::iter::repeat(b' ')).take(n);
+    data.splice(8..8 + n, padded);
+    data
 }
 
 /// A parsed model file: tensors checked against the architecture of the card.

@@ -8,6 +8,7 @@ mod common;
 
 mod codec_files;
 mod codec_model;
+mod codec_repro;
 mod codec_training;
 mod rl_experiment;
 mod rl_noise_conformance;
