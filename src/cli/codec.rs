@@ -49,6 +49,27 @@ pub enum CodecCommand {
         #[command(flatten)]
         sim: SimDataArgs,
     },
+    /// The paper's five compression methods (Frame PCA, Frame MLP, Frame Transformer, Chunk MLP,
+    /// Chunk Transformer) on the same split and held-out windows, with the width sweep and plots.
+    Compare {
+        /// A folder of episodes (recordings or episode files), or `sim`.
+        #[arg(long, default_value = "sim")]
+        data: String,
+        /// Where the plots go (`codec_methods.svg`, `latent_sweep.svg`) and `compare.json`.
+        #[arg(long)]
+        out: PathBuf,
+        /// Optimizer steps per method and hand (default: session `codec.steps`).
+        #[arg(long)]
+        steps: Option<usize>,
+        /// Chunks per step (default: session `codec.batch_size`).
+        #[arg(long)]
+        batch_size: Option<usize>,
+        /// Print the report as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        sim: SimDataArgs,
+    },
     /// Accept a model folder trained elsewhere: hash its weights and card so dexloop loads it.
     Seal {
         #[arg(long)]
@@ -191,6 +212,47 @@ pub(super) fn codec_command(what: &CodecCommand, session: Option<&Path>) -> anyh
                 print_json(&report)?;
             } else {
                 print_eval(&report);
+            }
+            Ok(())
+        }
+        CodecCommand::Compare { data, out, steps, batch_size, json, sim } => {
+            let episodes = training_data(data, sim, session.control.rate_hz)?;
+            let options = TrainOptions {
+                horizon,
+                steps: steps.unwrap_or(config.steps),
+                batch_size: batch_size.unwrap_or(config.batch_size),
+                device: burn::tensor::Device::flex(),
+            };
+            let mut printers: std::collections::BTreeMap<String, _> = std::collections::BTreeMap::new();
+            let report = crate::codec::compare::compare(&episodes, config, &options, &mut |label, p| {
+                printers.entry(label.to_string()).or_insert_with(|| progress_printer(label.to_string()))(p)
+            })?;
+            std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+            let bars: Vec<(String, f64)> = report.methods.iter().map(|m| (m.method.clone(), m.pooled_deg)).collect();
+            for (name, text) in [
+                ("codec_methods.svg", crate::codec::plot::methods_svg(&bars)),
+                ("latent_sweep.svg", crate::codec::plot::sweep_svg(&report.sweep)),
+                ("compare.json", serde_json::to_string_pretty(&report)?),
+            ] {
+                std::fs::write(out.join(name), text)
+                    .with_context(|| format!("writing {}", out.join(name).display()))?;
+            }
+            eprintln!("codec compare: plots and compare.json written to {}", out.display());
+            if *json {
+                return print_json(&report);
+            }
+            for m in &report.methods {
+                println!(
+                    "{:<18} {:>8.3} deg per joint ({} + {} parameters a hand)",
+                    m.method, m.pooled_deg, m.encoder_params, m.decoder_params
+                );
+            }
+            println!("ranking: {}", report.ranking.join(" < "));
+            for p in &report.sweep {
+                println!(
+                    "chunk transformer at {:>2} dims: {:.3} deg (Frame PCA {:.3})",
+                    p.width, p.codec_deg, p.pca_deg
+                );
             }
             Ok(())
         }

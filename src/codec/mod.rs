@@ -11,6 +11,7 @@
 
 pub mod action_codec;
 pub mod card;
+pub mod compare;
 pub mod data;
 pub mod encode_job;
 pub mod episodes;
@@ -28,6 +29,7 @@ pub(crate) mod plot;
 pub mod train;
 pub mod vae;
 pub mod weights;
+pub mod zoo;
 
 pub use action_codec::ActionCodec;
 pub use card::CodecCard;

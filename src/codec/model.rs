@@ -44,8 +44,7 @@ impl NetShape {
     pub fn param_count(&self) -> usize {
         let d = self.d_model;
         let dense = |i: usize, o: usize| i * o + o;
-        let block =
-            2 * (2 * d) + dense(d, 3 * d) + dense(d, d) + dense(d, self.mlp_ratio * d) + dense(self.mlp_ratio * d, d);
+        let block = self.block_param_count();
         dense(self.in_dim, d)
             + self.horizon * d
             + dense(self.cond_dim, d)
@@ -54,6 +53,15 @@ impl NetShape {
             + self.layers * block
             + 2 * d
             + dense(d, self.out_dim)
+    }
+}
+
+impl NetShape {
+    /// Parameters of one Transformer block of this shape.
+    pub(crate) fn block_param_count(&self) -> usize {
+        let (d, m) = (self.d_model, self.mlp_ratio * self.d_model);
+        let dense = |i: usize, o: usize| i * o + o;
+        2 * (2 * d) + dense(d, 3 * d) + dense(d, d) + dense(d, m) + dense(m, d)
     }
 }
 
@@ -114,7 +122,7 @@ pub struct Block {
 }
 
 impl Block {
-    fn init(shape: &NetShape, init: &mut Init, device: &Device) -> Self {
+    pub(crate) fn init(shape: &NetShape, init: &mut Init, device: &Device) -> Self {
         let d = shape.d_model;
         Block {
             norm1: Norm::init(d, device),
@@ -127,7 +135,7 @@ impl Block {
         }
     }
 
-    fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+    pub(crate) fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         let [batch, tokens, d] = x.dims();
         let heads = self.heads;
         let head_dim = d / heads;

@@ -1,5 +1,5 @@
-//! The latent-width sweep as a small self-contained SVG (no plotting dependency): MAE in degrees
-//! against latent width, codec and Frame PCA.
+//! The codec's figures as small self-contained SVGs (no plotting dependency): the methods' MAE
+//! (Fig. codec-analysis (a)) and the latent-width sweep, codec and Frame PCA (b).
 
 use super::pipeline::SweepPoint;
 use std::fmt::Write;
@@ -84,6 +84,54 @@ pub(crate) fn sweep_svg(points: &[SweepPoint]) -> String {
     s
 }
 
+/// Fig. codec-analysis (a): one bar per method, pooled MAE per joint in degrees.
+pub(crate) fn methods_svg(methods: &[(String, f64)]) -> String {
+    let (w, h) = (520.0f64, 320.0f64);
+    let (left, right, top, bottom) = (60.0, 20.0, 30.0, 60.0);
+    let y_max = methods.iter().map(|m| m.1).filter(|v| v.is_finite()).fold(0.0f64, f64::max).max(1e-6) * 1.15;
+    let py = |y: f64| top + (1.0 - y / y_max) * (h - top - bottom);
+    let slot = (w - left - right) / methods.len().max(1) as f64;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">"#
+    );
+    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
+    let _ = writeln!(
+        s,
+        r#"<text x="{}" y="18" text-anchor="middle">Hand compression methods: validation MAE</text>"#,
+        w / 2.0
+    );
+    let _ = writeln!(s, r#"<line x1="{left}" y1="{top}" x2="{left}" y2="{}" stroke="black"/>"#, h - bottom);
+    for k in 0..=4 {
+        let y = y_max * k as f64 / 4.0;
+        let _ = writeln!(s, r#"<text x="{}" y="{}" text-anchor="end">{y:.2}</text>"#, left - 6.0, py(y) + 4.0);
+    }
+    for (i, (name, mae)) in methods.iter().enumerate() {
+        let x = left + slot * (i as f64 + 0.2);
+        let _ = writeln!(
+            s,
+            r##"<rect x="{x:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="#1f77b4"/><text x="{:.1}" y="{:.1}" text-anchor="middle">{mae:.2}</text><text x="{:.1}" y="{}" text-anchor="middle">{}</text>"##,
+            py(*mae),
+            slot * 0.6,
+            (h - bottom - py(*mae)).max(0.0),
+            x + slot * 0.3,
+            py(*mae) - 4.0,
+            x + slot * 0.3,
+            h - bottom + 18.0,
+            name.replace('_', " ")
+        );
+    }
+    let _ = writeln!(
+        s,
+        r#"<text x="14" y="{}" transform="rotate(-90 14 {})" text-anchor="middle">MAE per joint (deg)</text>"#,
+        h / 2.0,
+        h / 2.0
+    );
+    s.push_str("</svg>\n");
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -95,5 +143,8 @@ mod tests {
         assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
         assert_eq!(svg.matches("<polyline").count(), 2);
         assert_eq!(svg.matches("<circle").count(), 6);
+        let bars = methods_svg(&[("frame_pca".into(), 2.0), ("chunk_transformer".into(), 1.5)]);
+        assert_eq!(bars.matches("<rect").count(), 3, "the background and two bars");
+        assert!(bars.contains("chunk transformer"));
     }
 }

@@ -19,7 +19,7 @@ use burn::tensor::{Device, Tensor};
 use std::time::Instant;
 
 /// Windows scored at each checkpoint decision (evenly spaced over the validation set).
-const CHECKPOINT_VAL_WINDOWS: usize = 2048;
+pub(crate) const CHECKPOINT_VAL_WINDOWS: usize = 2048;
 /// Windows encoded to measure the latent envelope.
 const ENVELOPE_WINDOWS: usize = 4096;
 /// Bounds of log sigma^2 inside the reparameterisation (keeps exp finite while KL is off).
@@ -87,7 +87,7 @@ fn scalar(t: Tensor<1>) -> Result<f64, CodecError> {
     Ok(f64::from(v.first().copied().unwrap_or(f32::NAN)))
 }
 
-fn evenly_spaced(n: usize, max: usize) -> Vec<usize> {
+pub(crate) fn evenly_spaced(n: usize, max: usize) -> Vec<usize> {
     if n <= max { (0..n).collect() } else { (0..max).map(|i| i * n / max).collect() }
 }
 

@@ -6,6 +6,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 
+mod codec_compare;
 mod codec_files;
 mod codec_model;
 mod codec_repro;
