@@ -275,6 +275,7 @@ pub fn train_zoo(
     seed: u64,
     device: &Device,
 ) -> Result<ZooResult, CodecError> {
+    super::train::keep_freed_memory();
     let (h, l) = (train.horizon, config.latent_dim);
     let stats = Standardizer::fit(train)?;
     let (mut xa, mut xq) = (train.actions.clone(), train.q0.clone());
