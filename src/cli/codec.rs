@@ -18,12 +18,8 @@ pub enum CodecCommand {
         /// Output model folder.
         #[arg(long)]
         out: PathBuf,
-        /// Optimizer steps per hand (default: session `codec.steps`).
-        #[arg(long)]
-        steps: Option<usize>,
-        /// Chunks per step (default: session `codec.batch_size`).
-        #[arg(long)]
-        batch_size: Option<usize>,
+        #[command(flatten)]
+        budget: TrainBudget,
         #[command(flatten)]
         sim: SimDataArgs,
     },
@@ -58,12 +54,8 @@ pub enum CodecCommand {
         /// Where the plots go (`codec_methods.svg`, `latent_sweep.svg`) and `compare.json`.
         #[arg(long)]
         out: PathBuf,
-        /// Optimizer steps per method and hand (default: session `codec.steps`).
-        #[arg(long)]
-        steps: Option<usize>,
-        /// Chunks per step (default: session `codec.batch_size`).
-        #[arg(long)]
-        batch_size: Option<usize>,
+        #[command(flatten)]
+        budget: TrainBudget,
         /// Print the report as JSON on stdout.
         #[arg(long)]
         json: bool,
@@ -86,6 +78,28 @@ pub enum CodecCommand {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+/// How long each network trains.
+#[derive(clap::Args, Debug, Clone)]
+pub struct TrainBudget {
+    /// Optimizer steps per network and hand (default: session `codec.steps`).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Chunks per step (default: session `codec.batch_size`).
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+}
+
+impl TrainBudget {
+    fn options(&self, config: &crate::config::CodecConfig, horizon: usize) -> crate::codec::TrainOptions {
+        crate::codec::TrainOptions {
+            horizon,
+            steps: self.steps.unwrap_or(config.steps),
+            batch_size: self.batch_size.unwrap_or(config.batch_size),
+            device: burn::tensor::Device::flex(),
+        }
+    }
 }
 
 /// How much simulated data `--data sim` makes.
@@ -160,14 +174,9 @@ pub(super) fn codec_command(what: &CodecCommand, session: Option<&Path>) -> anyh
     let config = &session.codec;
     let horizon = session.chunk.horizon;
     match what {
-        CodecCommand::Train { data, out, steps, batch_size, sim } => {
+        CodecCommand::Train { data, out, budget, sim } => {
             let episodes = training_data(data, sim, session.control.rate_hz)?;
-            let options = TrainOptions {
-                horizon,
-                steps: steps.unwrap_or(config.steps),
-                batch_size: batch_size.unwrap_or(config.batch_size),
-                device: burn::tensor::Device::flex(),
-            };
+            let options = budget.options(config, horizon);
             eprintln!(
                 "codec: {} episodes, {} steps per hand at batch {}, H = {horizon}, latent {}",
                 episodes.len(),
@@ -215,14 +224,9 @@ pub(super) fn codec_command(what: &CodecCommand, session: Option<&Path>) -> anyh
             }
             Ok(())
         }
-        CodecCommand::Compare { data, out, steps, batch_size, json, sim } => {
+        CodecCommand::Compare { data, out, budget, json, sim } => {
             let episodes = training_data(data, sim, session.control.rate_hz)?;
-            let options = TrainOptions {
-                horizon,
-                steps: steps.unwrap_or(config.steps),
-                batch_size: batch_size.unwrap_or(config.batch_size),
-                device: burn::tensor::Device::flex(),
-            };
+            let options = budget.options(config, horizon);
             let mut printers: std::collections::BTreeMap<String, _> = std::collections::BTreeMap::new();
             let report = crate::codec::compare::compare(&episodes, config, &options, &mut |label, p| {
                 printers.entry(label.to_string()).or_insert_with(|| progress_printer(label.to_string()))(p)

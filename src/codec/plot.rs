@@ -4,6 +4,18 @@
 use super::pipeline::SweepPoint;
 use std::fmt::Write;
 
+/// An SVG document `w` x `h` on white, titled.
+fn svg_open(w: f64, h: f64, title: &str) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">"#
+    );
+    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
+    let _ = writeln!(s, r#"<text x="{}" y="18" text-anchor="middle">{title}</text>"#, w / 2.0);
+    s
+}
+
 /// Render the sweep as an SVG document.
 pub(crate) fn sweep_svg(points: &[SweepPoint]) -> String {
     let (w, h) = (480.0f64, 320.0f64);
@@ -16,17 +28,7 @@ pub(crate) fn sweep_svg(points: &[SweepPoint]) -> String {
     let x_span = if x_max > x_min { x_max - x_min } else { 1.0 };
     let px = |x: f64| left + (x - x_min) / x_span * (w - left - right);
     let py = |y: f64| top + (1.0 - y / y_max) * (h - top - bottom);
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">"#
-    );
-    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    let _ = writeln!(
-        s,
-        r#"<text x="{}" y="18" text-anchor="middle">Hand codec: validation MAE vs latent width</text>"#,
-        w / 2.0
-    );
+    let mut s = svg_open(w, h, "Hand codec: validation MAE vs latent width");
     let _ = writeln!(
         s,
         r#"<line x1="{left}" y1="{}" x2="{}" y2="{}" stroke="black"/><line x1="{left}" y1="{top}" x2="{left}" y2="{}" stroke="black"/>"#,
@@ -91,17 +93,7 @@ pub(crate) fn methods_svg(methods: &[(String, f64)]) -> String {
     let y_max = methods.iter().map(|m| m.1).filter(|v| v.is_finite()).fold(0.0f64, f64::max).max(1e-6) * 1.15;
     let py = |y: f64| top + (1.0 - y / y_max) * (h - top - bottom);
     let slot = (w - left - right) / methods.len().max(1) as f64;
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">"#
-    );
-    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    let _ = writeln!(
-        s,
-        r#"<text x="{}" y="18" text-anchor="middle">Hand compression methods: validation MAE</text>"#,
-        w / 2.0
-    );
+    let mut s = svg_open(w, h, "Hand compression methods: validation MAE");
     let _ = writeln!(s, r#"<line x1="{left}" y1="{top}" x2="{left}" y2="{}" stroke="black"/>"#, h - bottom);
     for k in 0..=4 {
         let y = y_max * k as f64 / 4.0;

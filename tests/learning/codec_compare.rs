@@ -10,20 +10,15 @@ use dexloop::config::CodecConfig;
 #[test]
 fn the_five_methods_are_trained_and_judged_on_the_same_held_out_windows() {
     let episodes = sim_episodes(&SimDataOptions { episodes: 10, seconds: 10.0, seed: 5, ..Default::default() });
-    let config = CodecConfig {
-        d_model: 16,
-        layers: 1,
-        heads: 2,
-        eval_every: 5,
-        sweep_widths: vec![6, 9],
-        ..Default::default()
-    };
+    let config =
+        CodecConfig { d_model: 16, layers: 1, heads: 2, eval_every: 5, sweep_widths: vec![6, 9], ..Default::default() };
     let options = TrainOptions { horizon: 32, steps: 10, batch_size: 16, device: burn::tensor::Device::flex() };
     let report = compare(&episodes, &config, &options, &mut |_, _| {}).unwrap();
     let names: Vec<&str> = report.methods.iter().map(|m| m.method.as_str()).collect();
     assert_eq!(names, ["frame_pca", "frame_mlp", "frame_transformer", "chunk_mlp", "chunk_transformer"]);
     // Table model_zoo's counts at nine dims and H = 32, per hand.
-    let params: Vec<(usize, usize)> = report.methods[1..4].iter().map(|m| (m.encoder_params, m.decoder_params)).collect();
+    let params: Vec<(usize, usize)> =
+        report.methods[1..4].iter().map(|m| (m.encoder_params, m.decoder_params)).collect();
     assert_eq!(params, [(11_913, 11_924), (68_882, 68_292), (898_624, 751_232)]);
     for m in &report.methods {
         assert_eq!(m.hands.len(), 2, "{}", m.method);
