@@ -70,7 +70,7 @@ pub fn compare(
     let pca = windows.iter().map(|(s, w)| Ok((*s, pca_val_mae(w, l)?))).collect::<Result<_, CodecError>>()?;
     methods.push(row("frame_pca", (0, 0), pca));
     for method in ZooMethod::ALL {
-        let name = serde_json::to_value(method).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default();
+        let name = method.name();
         eprintln!("codec compare: training {name}");
         let mut hands = Vec::new();
         for (side, w) in &windows {
@@ -79,7 +79,7 @@ pub fn compare(
                 train_zoo(method, config, &w.train, &w.val, options.steps, options.batch_size, seed, &options.device)?;
             hands.push((*side, r.val_mae_deg));
         }
-        methods.push(row(&name, method.param_counts(l, h), hands));
+        methods.push(row(name, method.param_counts(l, h), hands));
     }
     let arch = Architecture::from_config(config, h);
     let mut hands = Vec::new();

@@ -38,6 +38,15 @@ pub enum ZooMethod {
 impl ZooMethod {
     pub const ALL: [ZooMethod; 3] = [ZooMethod::FrameMlp, ZooMethod::FrameTransformer, ZooMethod::ChunkMlp];
 
+    /// The method's name in reports (as serialized).
+    pub fn name(&self) -> &'static str {
+        match self {
+            ZooMethod::FrameMlp => "frame_mlp",
+            ZooMethod::FrameTransformer => "frame_transformer",
+            ZooMethod::ChunkMlp => "chunk_mlp",
+        }
+    }
+
     /// Encoder and decoder parameter counts at `latent` dims and `horizon` frames.
     pub fn param_counts(&self, latent: usize, horizon: usize) -> (usize, usize) {
         let h = horizon;
