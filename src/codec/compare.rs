@@ -84,13 +84,7 @@ pub fn compare(
     let arch = Architecture::from_config(config, h);
     let mut hands = Vec::new();
     for (side, w) in &windows {
-        let run = super::train::TrainRun {
-            side: *side,
-            arch,
-            steps: options.steps,
-            batch_size: options.batch_size,
-            device: options.device.clone(),
-        };
+        let run = options.run(*side, arch);
         hands.push((
             *side,
             train_hand(&run, config, &w.train, &w.val, &mut |p| on_progress("chunk_transformer", p))?.val_mae_deg,

@@ -48,7 +48,7 @@ pub struct TrainOptions {
 
 impl TrainOptions {
     /// The training run of one hand with these options.
-    fn run(&self, side: Side, arch: Architecture) -> TrainRun {
+    pub(crate) fn run(&self, side: Side, arch: Architecture) -> TrainRun {
         TrainRun { side, arch, steps: self.steps, batch_size: self.batch_size, device: self.device.clone() }
     }
 }

@@ -290,6 +290,7 @@ pub fn train_zoo(
     let (mut xa, mut xq) = (train.actions.clone(), train.q0.clone());
     stats.normalize_actions(&mut xa);
     stats.normalize_q0(&mut xq);
+    let inference = device.clone();
     let device = device.clone().autodiff();
     let mut model = Some(ZooNet::init(method, l, h, seed, &device));
     let mut optim = AdamWConfig::new().with_weight_decay(config.weight_decay as f32).with_epsilon(1e-8).init();
@@ -328,14 +329,14 @@ pub fn train_zoo(
         let done = step + 1;
         if done % eval_every == 0 || done == steps {
             let net = model.as_ref().map(|m| m.valid()).ok_or_else(|| CodecError::Backend("no model".into()))?;
-            let mae = super::metrics::pooled(&val_mae(&net, &stats, &val_pick, l)?);
+            let mae = super::metrics::pooled(&val_mae(&net, &stats, &val_pick, l, &inference)?);
             if best.as_ref().is_none_or(|(m, _, _)| mae < *m) {
                 best = Some((mae, done, net));
             }
         }
     }
     let (_, best_step, net) = best.ok_or_else(|| CodecError::Data("training ran no steps".into()))?;
-    Ok(ZooResult { val_mae_deg: val_mae(&net, &stats, val, l)?, best_step })
+    Ok(ZooResult { val_mae_deg: val_mae(&net, &stats, val, l, &inference)?, best_step })
 }
 
 fn kl_weight(method: ZooMethod, config: &CodecConfig, step: usize, steps: usize) -> f64 {
@@ -349,8 +350,13 @@ fn kl_weight(method: ZooMethod, config: &CodecConfig, step: usize, steps: usize)
 }
 
 /// MAE per joint (degrees) of reconstructing `windows` through the latent mean.
-fn val_mae(net: &ZooNet, stats: &Standardizer, windows: &HandWindows, latent: usize) -> Result<Vec<f64>, CodecError> {
-    let device = Device::flex();
+fn val_mae(
+    net: &ZooNet,
+    stats: &Standardizer,
+    windows: &HandWindows,
+    latent: usize,
+    device: &Device,
+) -> Result<Vec<f64>, CodecError> {
     let (n, h) = (windows.len(), windows.horizon);
     let mut out = Vec::with_capacity(windows.actions.len());
     for start in (0..n).step_by(256) {
@@ -359,7 +365,7 @@ fn val_mae(net: &ZooNet, stats: &Standardizer, windows: &HandWindows, latent: us
         let mut q = windows.q0[start * HAND_DOF..(start + b) * HAND_DOF].to_vec();
         stats.normalize_actions(&mut x);
         stats.normalize_q0(&mut q);
-        let (x, q) = (tensor3(x, [b, h, HAND_DOF], &device), tensor2(q, [b, HAND_DOF], &device));
+        let (x, q) = (tensor3(x, [b, h, HAND_DOF], device), tensor2(q, [b, HAND_DOF], device));
         let (mu, _) = net.encode(x, q.clone(), latent);
         let mut rec =
             net.decode(mu, q).into_data().try_to_vec::<f32>().map_err(|e| CodecError::Backend(format!("{e:?}")))?;

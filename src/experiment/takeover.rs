@@ -167,6 +167,7 @@ impl OperatorAgent {
                 Some(HeldCommand { command: frame.executed, drift_start_s });
         }
         self.spec.drift_start_s = drift_start_s;
+        self.task.lock().unwrap_or_else(|p| p.into_inner()).policy_starts(frame, now_ns);
         self.operator.with(|op| {
             self.operator_grip = op.hand_joints(HOLD_SIDE, now_ns);
             for side in Side::BOTH {
@@ -185,9 +186,6 @@ impl TickObserver for OperatorAgent {
         let (grip_error, picked_up) = {
             let mut task = self.task.lock().unwrap_or_else(|p| p.into_inner());
             task.observe(frame, now);
-            if self.phase == Phase::Picking && task.picked_up(now) {
-                task.policy_starts(frame, now);
-            }
             (task.seen_error(frame), task.picked_up(now))
         };
         match self.phase {
@@ -258,6 +256,8 @@ pub(crate) fn run_one(rig: &LoadedRig, seed: u64, variant: TakeoverVariant) -> a
         hand_speed_rad_per_s: draw(seed, 5, 0.8, 1.6),
     };
     let mut session = SessionConfig::default();
+    // Both variants engage teleop with the default blend's length of patience before the pick.
+    let engage_blend_s = session.dagger.blend_s;
     if variant == TakeoverVariant::Direct {
         // No blend: the hand command switches to the live operator command in one frame.
         session.dagger.blend_s = 1e-6;
@@ -306,7 +306,7 @@ pub(crate) fn run_one(rig: &LoadedRig, seed: u64, variant: TakeoverVariant) -> a
         control_loop.schedule(secs_to_ns(0.2), LoopCommand::Control(ControlRequest::EngageTeleop));
         let pick = SimAction::OperatorMarker { side: HOLD_SIDE, motion: MarkerMotion::Pick };
         // After the engage blend, so both variants pick from the same hand.
-        control_loop.schedule(secs_to_ns(0.2 + session.dagger.blend_s.max(2.0) + 0.3), LoopCommand::Sim(pick));
+        control_loop.schedule(secs_to_ns(0.2 + engage_blend_s + 0.3), LoopCommand::Sim(pick));
     } else {
         control_loop.schedule(secs_to_ns(0.1), LoopCommand::Control(ControlRequest::StartPolicy));
     }

@@ -129,11 +129,18 @@ pub(crate) fn reference_chunk(
     horizon: usize,
     period_s: f64,
 ) -> Vec<JointVector> {
-    chunk_towards(q0, horizon, |k| {
-        let mut target = *q0;
-        target.set_block(hand_block(), &HoldTask::reference_hand(marker_grip_posture(), spec, t0_s + k * period_s));
-        target
-    })
+    let hand = hand_block().joint_range();
+    (1..=horizon)
+        .map(|k| {
+            let target = HoldTask::reference_hand(marker_grip_posture(), spec, t0_s + k as f64 * period_s);
+            let w = (k as f64 / APPROACH_FRAMES).min(1.0);
+            let mut q = *q0;
+            for j in 0..HAND_DOF {
+                q[hand.start + j] += w * (target[j] - q0[hand.start + j]);
+            }
+            q
+        })
+        .collect()
 }
 
 /// The chunk that keeps `held`, its grip drifting open at `drift_rad_per_s`. It starts from the
@@ -141,8 +148,7 @@ pub(crate) fn reference_chunk(
 /// and a chunk from there would let go.
 fn held_chunk(held: &HeldCommand, drift_rad_per_s: f64, t0_s: f64, horizon: usize, period_s: f64) -> Vec<JointVector> {
     let spec = HoldTaskSpec { drift_start_s: held.drift_start_s, drift_rad_per_s };
-    let mut grip = [0.0; HAND_DOF];
-    grip.copy_from_slice(held.command.block(hand_block()));
+    let grip = crate::control::teleop::block_array::<HAND_DOF>(&held.command, hand_block());
     (1..=horizon)
         .map(|k| {
             let mut q = held.command;
@@ -154,21 +160,6 @@ fn held_chunk(held: &HeldCommand, drift_rad_per_s: f64, t0_s: f64, horizon: usiz
 
 fn hand_block() -> Block {
     Block::hand(HOLD_SIDE)
-}
-
-/// Frames 1..=horizon from `q0` onto `target(k)`, closing the gap over [`APPROACH_FRAMES`].
-fn chunk_towards(q0: &JointVector, horizon: usize, target: impl Fn(f64) -> JointVector) -> Vec<JointVector> {
-    (1..=horizon)
-        .map(|k| {
-            let target = target(k as f64);
-            let w = (k as f64 / APPROACH_FRAMES).min(1.0);
-            let mut q = *q0;
-            for j in 0..crate::layout::JOINT_DIM {
-                q[j] += w * (target[j] - q0[j]);
-            }
-            q
-        })
-        .collect()
 }
 
 impl PolicySource for HoldReferencePolicy {
