@@ -27,3 +27,5 @@ pub(crate) mod thread_panic;
 #[cfg(feature = "gui")]
 pub mod ui;
 pub mod viz;
+#[cfg(feature = "codec")]
+pub mod vla;

@@ -93,6 +93,10 @@ pub enum ExperimentCommand {
         /// Also list every run's verdict.
         #[arg(long)]
         runs: bool,
+        /// Record the runs the judge passes under this folder, one session `seed_<N>` each (a
+        /// scenario that starts an episode; see tests/scenarios/sft_grasp_demo.toml).
+        #[arg(long)]
+        record: Option<PathBuf>,
     },
 }
 
@@ -160,7 +164,7 @@ fn jitter(
 pub(super) fn experiment(what: &ExperimentCommand, rig: &Path) -> anyhow::Result<()> {
     let (seeds, runs) = match what {
         ExperimentCommand::Takeover { seeds, runs } => (seeds, runs),
-        ExperimentCommand::Demonstrations { seeds, first_seed, skill, attempts, scenario, runs } => {
+        ExperimentCommand::Demonstrations { seeds, first_seed, skill, attempts, scenario, runs, record } => {
             let root = paths::project_root();
             // The kinematic default rig has no marker: the physics rig stands in for it.
             let rig = if rig == root.join(paths::SIM_RIG) { root.join(paths::PHYSICS_RIG) } else { rig.to_path_buf() };
@@ -168,6 +172,7 @@ pub(super) fn experiment(what: &ExperimentCommand, rig: &Path) -> anyhow::Result
                 seeds: *first_seed..=first_seed.saturating_add(seeds.saturating_sub(1)),
                 skill: *skill,
                 attempts: *attempts,
+                record: record.clone(),
             };
             let mut report = crate::session::physics_bench::demonstrations(&rig, &root.join(scenario), &plan)?;
             if !runs {

@@ -7,6 +7,8 @@ mod bench;
 mod codec;
 mod data;
 #[cfg(feature = "codec")]
+mod policy;
+#[cfg(feature = "codec")]
 mod rl;
 mod station;
 
@@ -112,6 +114,10 @@ pub enum Command {
         /// For `--task hold`: the share of episodes the reference policy gets right.
         #[arg(long, default_value_t = 0.5)]
         competence: f64,
+        /// Serve a policy trained by `dexloop policy train` instead of a scripted one (`--task`
+        /// and `--competence` are then unused; observation keys come from the rig).
+        #[arg(long)]
+        model: Option<PathBuf>,
     },
     /// Measure things that need a running loop.
     Bench {
@@ -170,6 +176,12 @@ pub enum Command {
         #[command(subcommand)]
         what: codec::CodecCommand,
     },
+    /// Step 2: train the station's latent-action policy from recordings and judge it on physics.
+    #[cfg(feature = "codec")]
+    Policy {
+        #[command(subcommand)]
+        what: policy::PolicyCommand,
+    },
 }
 
 /// Run the parsed command line.
@@ -202,7 +214,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             station::sim_robot(&rig, bind, *command_timeout_s, *seconds)
         }
         Command::Devices { what } => station::devices(&rig, what),
-        Command::ServePolicy { port, task, seed, competence } => {
+        #[cfg(feature = "codec")]
+        Command::ServePolicy { port, seed, model: Some(model), .. } => policy::serve_model(model, *port, *seed, &rig),
+        Command::ServePolicy { port, task, seed, competence, .. } => {
             Ok(crate::policy::run_serve_policy(*port, task, *seed, *competence)?)
         }
         Command::Inspect { path, json, repair: false } => data::print_report(&crate::record::inspect(path)?, *json),
@@ -220,6 +234,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Codec { what } => codec::codec_command(what, session),
         #[cfg(feature = "codec")]
         Command::Rl { what } => rl::rl_command(what, &rig, session),
+        #[cfg(feature = "codec")]
+        Command::Policy { what } => policy::policy_command(what, &rig, session),
     }
 }
 

@@ -97,8 +97,7 @@ pub fn load_episodes_from_recordings(dir: &Path) -> Result<Vec<Episode>, CodecEr
             run.clear();
         };
         for f in &frames {
-            // Both gloves live and the operator in control: real human hand motion.
-            if f.intervention && f.operator_live[1] && f.operator_live[3] {
+            if operator_drove(f) {
                 run.push(f);
             } else {
                 flush(&mut run, &mut episodes);
@@ -113,7 +112,13 @@ pub fn load_episodes_from_recordings(dir: &Path) -> Result<Vec<Episode>, CodecEr
     Ok(episodes)
 }
 
-fn collect_ext(dir: &Path, ext: &str, out: &mut Vec<PathBuf>, depth: usize) -> Result<(), CodecError> {
+/// Both gloves live and the operator in control: real human hand motion, the frames whose live
+/// operator command supervises the codec and the policy.
+pub(crate) fn operator_drove(f: &crate::record::RecordedFrame) -> bool {
+    f.intervention && f.operator_live[1] && f.operator_live[3]
+}
+
+pub(crate) fn collect_ext(dir: &Path, ext: &str, out: &mut Vec<PathBuf>, depth: usize) -> Result<(), CodecError> {
     let entries = std::fs::read_dir(dir).map_err(|source| CodecError::Read { file: dir.into(), source })?;
     for entry in entries {
         let path = entry.map_err(|source| CodecError::Read { file: dir.into(), source })?.path();

@@ -123,29 +123,47 @@ pub struct Block {
 
 impl Block {
     pub(crate) fn init(shape: &NetShape, init: &mut Init, device: &Device) -> Self {
-        let d = shape.d_model;
+        Block::new(shape.d_model, shape.heads, shape.mlp_ratio, init, device)
+    }
+
+    /// A block of width `d` with `heads` heads and an MLP `mlp_ratio` times as wide.
+    pub(crate) fn new(d: usize, heads: usize, mlp_ratio: usize, init: &mut Init, device: &Device) -> Self {
         Block {
             norm1: Norm::init(d, device),
             qkv: Dense::init(d, 3 * d, init, device),
             out: Dense::init(d, d, init, device),
             norm2: Norm::init(d, device),
-            fc1: Dense::init(d, shape.mlp_ratio * d, init, device),
-            fc2: Dense::init(shape.mlp_ratio * d, d, init, device),
-            heads: shape.heads,
+            fc1: Dense::init(d, mlp_ratio * d, init, device),
+            fc2: Dense::init(mlp_ratio * d, d, init, device),
+            heads,
         }
     }
 
     pub(crate) fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        let qkv = self.qkv.forward(self.norm1.forward(x.clone()));
+        // Bidirectional: no mask, every frame attends to every frame and to q0.
+        self.attend_and_mix(x, qkv, 0)
+    }
+
+    /// The block on `x` whose tokens also attend to `context` (which the block does not update):
+    /// queries come from `x`, keys and values from `[context; x]`.
+    pub(crate) fn forward_attending(&self, x: Tensor<3>, context: Tensor<3>) -> Tensor<3> {
+        let skip = context.dims()[1];
+        let qkv = self.qkv.forward(self.norm1.forward(Tensor::cat(vec![context, x.clone()], 1)));
+        self.attend_and_mix(x, qkv, skip)
+    }
+
+    /// Attention of `x`'s tokens (rows `skip..` of `qkv`) over every row of `qkv`, then the MLP.
+    fn attend_and_mix(&self, x: Tensor<3>, qkv: Tensor<3>, skip: usize) -> Tensor<3> {
         let [batch, tokens, d] = x.dims();
+        let keys = qkv.dims()[1];
         let heads = self.heads;
         let head_dim = d / heads;
-        let qkv = self.qkv.forward(self.norm1.forward(x.clone()));
-        // [B, T, 3d] -> [B, 3h, T, dh]: query heads, then key heads, then value heads.
-        let qkv = qkv.reshape([batch, tokens, 3 * heads, head_dim]).swap_dims(1, 2);
-        let q = qkv.clone().narrow(1, 0, heads);
+        // [B, K, 3d] -> [B, 3h, K, dh]: query heads, then key heads, then value heads.
+        let qkv = qkv.reshape([batch, keys, 3 * heads, head_dim]).swap_dims(1, 2);
+        let q = qkv.clone().narrow(1, 0, heads).narrow(2, skip, tokens);
         let k = qkv.clone().narrow(1, heads, heads);
         let v = qkv.narrow(1, 2 * heads, heads);
-        // Bidirectional: no mask, every frame attends to every frame and to q0.
         let ctx = attention(q, k, v, None, None, AttentionModuleOptions::default());
         let ctx = ctx.swap_dims(1, 2).reshape([batch, tokens, d]);
         let x = x + self.out.forward(ctx);
@@ -212,7 +230,7 @@ impl HandNet {
 }
 
 /// Fixed sin/cos table used to initialise the learned temporal embedding.
-fn sinusoid_table(horizon: usize, d: usize) -> Vec<f32> {
+pub(crate) fn sinusoid_table(horizon: usize, d: usize) -> Vec<f32> {
     let mut out = vec![0.0f32; horizon * d];
     for t in 0..horizon {
         for i in 0..d / 2 {

@@ -6,10 +6,12 @@ pub mod paths;
 mod physics;
 mod rig;
 mod session;
+mod sft;
 
 pub use physics::*;
 pub use rig::*;
 pub use session::*;
+pub use sft::SftConfig;
 
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};

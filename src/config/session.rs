@@ -17,6 +17,7 @@ pub struct SessionConfig {
     pub dagger: DaggerConfig,
     pub codec: CodecConfig,
     pub rl: RlConfig,
+    pub sft: super::SftConfig,
 }
 
 /// The control loop.
@@ -544,6 +545,7 @@ impl Validate for SessionConfig {
         ensure(align_ok, file, "dagger.align_threshold_rad", "must be > 0 and at most pi")?;
         ensure((0.0..=1.0).contains(&d.alpha_new), file, "dagger.alpha_new", "must be in [0, 1]")?;
         self.codec.validate(file)?;
+        self.sft.validate(file)?;
         self.rl.validate(file)?;
         Ok(())
     }

@@ -3,6 +3,8 @@
 
 pub(crate) mod curve_plot;
 #[cfg(feature = "codec")]
+pub mod imitation;
+#[cfg(feature = "codec")]
 pub mod residual_rl;
 pub mod takeover;
 pub(crate) mod takeover_task;

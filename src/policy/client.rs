@@ -39,7 +39,8 @@ pub struct OpenpiClient {
 impl OpenpiClient {
     /// Start the client: it connects in the background and keeps reconnecting; requests made
     /// before a connection exists are served once it does (or faulted if the attempt fails).
-    pub fn start(options: ClientOptions, decoder: Box<dyn LatentDecoder>) -> Result<OpenpiClient, ClientError> {
+    pub fn start(mut options: ClientOptions, decoder: Box<dyn LatentDecoder>) -> Result<OpenpiClient, ClientError> {
+        options.station_codec = Some(decoder.describe());
         let url = options.endpoint.url.clone();
         let invalid = |reason: String| ClientError::InvalidUrl { url: url.clone(), reason };
         if !(url.starts_with("ws://") || url.starts_with("wss://")) {

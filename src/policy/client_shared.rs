@@ -27,6 +27,9 @@ pub struct ClientOptions {
     /// Forces the raw-action frame, for servers that do not declare `action_frame` but return
     /// absolute actions (a stock openpi policy). `None` follows the metadata, default relative.
     pub action_frame: Option<ActionFrame>,
+    /// The id of the codec the station decodes latent chunks with (set by the client from its
+    /// decoder): a latent server whose metadata names another `codec_id` is refused.
+    pub station_codec: Option<String>,
 }
 
 impl ClientOptions {
@@ -42,6 +45,7 @@ impl ClientOptions {
             backoff_max: Duration::from_secs(5),
             state_dtype: StateDtype::F32,
             action_frame: None,
+            station_codec: None,
         }
     }
 }

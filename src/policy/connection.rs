@@ -7,7 +7,7 @@
 
 use super::actions::chunk_from_result;
 use super::client_shared::{ChunkTiming, ClientMonitor, ClientOptions};
-use super::protocol::{self, ActionFrame, DEFAULT_RL_TOKEN_DIM, ResultExpectation, ServerMetadata};
+use super::protocol::{self, ActionFrame, ActionSpace, DEFAULT_RL_TOKEN_DIM, ResultExpectation, ServerMetadata};
 use crate::control::{ChunkReply, ChunkRequest, PolicyFault};
 use crate::latent::LatentDecoder;
 use futures_util::{SinkExt, StreamExt};
@@ -396,6 +396,19 @@ async fn serve(
     Keep::Connection
 }
 
+/// A latent server's chunks mean hand motions only in the codec it was trained with: refuse one
+/// whose metadata names a `codec_id` other than the station's.
+pub(crate) fn check_codec(metadata: &ServerMetadata, station: Option<&str>) -> Result<(), String> {
+    let server = metadata.other.get("codec_id").and_then(|v| v.as_str());
+    match (metadata.action_space, server, station) {
+        (Some(ActionSpace::Latent), Some(server), Some(station)) if server != station => Err(format!(
+            "the policy server was trained with codec {server} but this station decodes with {station}: \
+             refusing its latent chunks (run the station with --codec <that codec>, or retrain the policy)"
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// Connect, upgrade, and read the metadata frame.
 async fn connect(options: &ClientOptions) -> Result<Connection, String> {
     let endpoint = &options.endpoint;
@@ -423,6 +436,10 @@ async fn connect(options: &ClientOptions) -> Result<Connection, String> {
             Some(Err(e)) => return Err(format!("reading metadata: {e}")),
         }
     };
+    if let Err(e) = check_codec(&metadata, options.station_codec.as_deref()) {
+        let _ = ws.close(None).await;
+        return Err(e);
+    }
     let expect = ResultExpectation {
         horizon: options.horizon,
         action_space: metadata.action_space,
@@ -482,6 +499,20 @@ fn tls_connector() -> Result<tokio_tungstenite::Connector, String> {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_latent_server_trained_with_another_codec_is_refused() {
+        let mut meta = ServerMetadata::raw_relative(32, &[("codec_id", "hand-codec-aaa".into())]);
+        // Raw actions mean the same joints whatever the codec.
+        assert!(check_codec(&meta, Some("hand-codec-bbb")).is_ok());
+        meta.action_space = Some(ActionSpace::Latent);
+        let e = check_codec(&meta, Some("hand-codec-bbb")).unwrap_err();
+        assert!(e.contains("hand-codec-aaa") && e.contains("hand-codec-bbb"), "{e}");
+        assert!(check_codec(&meta, Some("hand-codec-aaa")).is_ok());
+        // A server that names no codec (a stock openpi policy) is the operator's call, as before.
+        meta.other.clear();
+        assert!(check_codec(&meta, Some("hand-codec-bbb")).is_ok());
+    }
 
     #[test]
     fn tracebacks_are_summarised_exception_first() {

@@ -1,4 +1,4 @@
-//! JPEG encoding of camera frames. Runs on the recorder thread, never in the caller: a 224x224
+//! JPEG encoding of camera frames, and decoding them again for training. Runs on the recorder thread, never in the caller: a 224x224
 //! frame takes about a millisecond, which the control loop must not pay.
 
 use crate::devices::Image;
@@ -24,6 +24,20 @@ pub(crate) fn encode_jpeg(image: &Image, quality: u8) -> Result<Vec<u8>, String>
         .encode(&image.rgb, width, height, ColorType::Rgb)
         .map_err(|e| format!("JPEG encoding failed: {e}"))?;
     Ok(out)
+}
+
+/// Decode a recorded camera JPEG into an RGB8 image.
+pub(crate) fn decode_jpeg(data: &[u8]) -> Result<Image, String> {
+    use zune_jpeg::zune_core::colorspace::ColorSpace;
+    use zune_jpeg::zune_core::options::DecoderOptions;
+    let options = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB);
+    let mut decoder = zune_jpeg::JpegDecoder::new_with_options(std::io::Cursor::new(data), options);
+    let rgb = decoder.decode().map_err(|e| format!("JPEG decoding failed: {e}"))?;
+    let (w, h) = decoder.dimensions().unwrap_or((0, 0));
+    if rgb.len() != w * h * 3 || rgb.is_empty() {
+        return Err(format!("JPEG decoded to {} bytes for {w}x{h} RGB", rgb.len()));
+    }
+    Ok(Image { width: w as u32, height: h as u32, rgb: std::sync::Arc::new(rgb) })
 }
 
 #[cfg(test)]

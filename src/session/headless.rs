@@ -130,6 +130,25 @@ pub(crate) fn run_headless_on(
     observers: Vec<Box<dyn TickObserver>>,
     judge: bool,
 ) -> anyhow::Result<RunSummary> {
+    let policy = match &options.policy_url {
+        Some(url) => {
+            let session = load_session(options.session.as_deref())?;
+            Some(remote_policy(rig, &session, url, latent_decoder(options.codec.as_deref())?)?)
+        }
+        None => None,
+    };
+    run_headless_with_policy(rig, options, policy, observers, judge)
+}
+
+/// [`run_headless_on`] with policy episodes served by `policy` (the local scripted policy when
+/// `None`); `options.policy_url` is not read.
+pub fn run_headless_with_policy(
+    rig: &LoadedRig,
+    options: &HeadlessOptions,
+    policy: Option<Box<dyn PolicySource>>,
+    observers: Vec<Box<dyn TickObserver>>,
+    judge: bool,
+) -> anyhow::Result<RunSummary> {
     let rig = rig.clone();
     let session = load_session(options.session.as_deref())?;
     let scenario = Scenario::load(&options.scenario)?;
@@ -140,12 +159,7 @@ pub(crate) fn run_headless_on(
         prompt: scenario.prompt.clone(),
         scripted_latency_s: scenario.policy_latency_s,
     };
-    let policy = match &options.policy_url {
-        Some(url) => {
-            Some(remote_policy(&rig, &station_options.session, url, latent_decoder(options.codec.as_deref())?)?)
-        }
-        None => None,
-    };
+    let policy_id = policy.as_ref().map_or_else(|| "scripted-local".to_string(), |p| p.describe());
     let mut station = Station::build(&rig, station_options, policy)?;
     let (summary, shared) = SummaryObserver::new(station.control_loop.start_ns());
     let log = Arc::new(Mutex::new(Vec::new()));
@@ -190,7 +204,7 @@ pub(crate) fn run_headless_on(
         let defaults = EpisodeDefaults {
             rig: rig.config.name.clone(),
             calibration_id: rig.config.calibration.gloves.display().to_string(),
-            policy_id: options.policy_url.clone().unwrap_or_else(|| "scripted-local".into()),
+            policy_id,
             codec_id: options.codec.as_ref().map(|c| c.display().to_string()).unwrap_or_default(),
         };
         let (episodes, log) = EpisodeRecorder::new(recorder, defaults, !station.clock.is_virtual())?;

@@ -14,7 +14,7 @@ pub mod jitter;
 pub mod live;
 pub(crate) mod marker_watch;
 pub mod observer;
-pub(crate) mod physics_bench;
+pub mod physics_bench;
 pub mod rig;
 #[cfg(feature = "codec")]
 pub mod rl_stack;

@@ -7,7 +7,7 @@ use super::headless::{HeadlessOptions, run_headless_on};
 use super::station::LoadedRig;
 use crate::config::RobotConfig;
 use serde::Serialize;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// One configuration's timing.
@@ -89,6 +89,9 @@ pub struct DemonstrationPlan {
     pub seeds: std::ops::RangeInclusive<u64>,
     pub skill: Option<f64>,
     pub attempts: Option<u32>,
+    /// Record each run under this folder as session `seed_<N>`, keeping only the runs the judge
+    /// passes (the training demonstrations of Step 2).
+    pub record: Option<PathBuf>,
 }
 
 /// How often the simulated operator's demonstrations pass the scenario's marker task.
@@ -106,11 +109,7 @@ pub struct DemonstrationReport {
 }
 
 /// Run `scenario` on the physics rig `rig` once per seed of `plan`, judging each run.
-pub(crate) fn demonstrations(
-    rig: &Path,
-    scenario: &Path,
-    plan: &DemonstrationPlan,
-) -> anyhow::Result<DemonstrationReport> {
+pub fn demonstrations(rig: &Path, scenario: &Path, plan: &DemonstrationPlan) -> anyhow::Result<DemonstrationReport> {
     let mut loaded = LoadedRig::load(rig)?;
     let grasp = &mut loaded.config.operator.grasp;
     grasp.skill = plan.skill.unwrap_or(grasp.skill);
@@ -127,8 +126,15 @@ pub(crate) fn demonstrations(
         s.seed = seed;
         let file = dir.join(format!("seed_{seed}.toml"));
         std::fs::write(&file, toml::to_string(&s)?)?;
-        let summary = run_headless_on(&loaded, &HeadlessOptions::new(rig.to_path_buf(), file), Vec::new(), true)?;
-        runs.push(summary.marker_task.ok_or_else(|| anyhow::anyhow!("{} judged no marker task", rig.display()))?);
+        let mut options = HeadlessOptions::new(rig.to_path_buf(), file);
+        options.out = plan.record.clone();
+        options.session_name = Some(format!("seed_{seed}"));
+        let summary = run_headless_on(&loaded, &options, Vec::new(), true)?;
+        let verdict = summary.marker_task.ok_or_else(|| anyhow::anyhow!("{} judged no marker task", rig.display()))?;
+        if let (Some(root), false) = (&plan.record, verdict.success) {
+            std::fs::remove_dir_all(root.join(format!("seed_{seed}")))?;
+        }
+        runs.push(verdict);
     }
     std::fs::remove_dir_all(&dir).ok();
     let successes = runs.iter().filter(|r| r.success).count() as u64;
@@ -156,7 +162,7 @@ mod tests {
         let root = crate::config::paths::project_root();
         let (rig, scenario) =
             (root.join(crate::config::paths::PHYSICS_RIG), root.join(crate::config::paths::PHYSICS_GRASP_SCENARIO));
-        let plan = |attempts| DemonstrationPlan { seeds: 8..=8, skill: None, attempts: Some(attempts) };
+        let plan = |attempts| DemonstrationPlan { seeds: 8..=8, skill: None, attempts: Some(attempts), record: None };
         let once = demonstrations(&rig, &scenario, &plan(1)).unwrap();
         assert_eq!((once.successes, once.attempts), (0, 1), "{once:?}");
         let thrice = demonstrations(&rig, &scenario, &plan(3)).unwrap();

@@ -11,5 +11,6 @@ mod codec_files;
 mod codec_model;
 mod codec_repro;
 mod codec_training;
+mod policy_sft;
 mod rl_experiment;
 mod rl_noise_conformance;

@@ -1,0 +1,101 @@
+//! Step 2 measured on the physics rig: a trained policy drives the robot alone on scenes it never
+//! saw (marker places and headings from seeds outside the demonstrations'), and the Grasp judge,
+//! which looks only at the marker, decides. Also the paper's latent-versus-raw imitation
+//! comparison: both heads trained on the same 50, 100, 200 demonstrations, judged the same way.
+
+use crate::codec::ActionCodec;
+use crate::latent::LatentDecoder;
+use crate::physics::MarkerOutcome;
+use crate::session::headless::{HeadlessOptions, run_headless_with_policy};
+use crate::session::station::LoadedRig;
+use crate::vla::{LearnedPolicySource, TrainedPolicy};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// One policy's trials.
+#[derive(Clone, Debug, Serialize)]
+pub struct PolicyEvaluation {
+    pub model: String,
+    pub action_space: crate::vla::ActionSpace,
+    pub demonstrations: usize,
+    pub scenario: String,
+    pub first_seed: u64,
+    pub trials: usize,
+    pub successes: usize,
+    pub success_rate: f64,
+    /// Trials whose marker rose 3 cm or more at some point (reached and lifted, maybe dropped).
+    pub lifted: usize,
+    /// Chunks the policy delivered and faults it raised, over all trials.
+    pub policy_chunks: u64,
+    pub policy_faults: u64,
+    pub runs: Vec<MarkerOutcome>,
+}
+
+/// Run the policy in `model` on `scenario` (which starts a policy episode and names a marker task)
+/// for each seed, on the physics rig `rig`. A latent policy decodes with `codec`.
+pub fn evaluate_policy(
+    rig: &Path,
+    scenario: &Path,
+    seeds: std::ops::RangeInclusive<u64>,
+    model: &Path,
+    codec: Option<Arc<ActionCodec>>,
+) -> anyhow::Result<PolicyEvaluation> {
+    let loaded = LoadedRig::load(rig)?;
+    anyhow::ensure!(
+        loaded.config.is_physics(),
+        "{} is not a physics rig: nothing would judge the marker",
+        rig.display()
+    );
+    let base = crate::session::scenario::Scenario::load(scenario)?;
+    anyhow::ensure!(base.marker_task.is_some(), "scenario {} names no marker_task to judge", scenario.display());
+    let decoder: Arc<dyn LatentDecoder + Send + Sync> = match codec {
+        Some(c) => c,
+        None => Arc::new(crate::latent::ArmsOnlyDecoder),
+    };
+    let dir = std::env::temp_dir().join(format!("dexloop-policy-eval-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let mut runs = Vec::new();
+    let (mut policy_chunks, mut policy_faults) = (0, 0);
+    let mut card = None;
+    for seed in seeds.clone() {
+        let policy = TrainedPolicy::load(model)?;
+        card.get_or_insert_with(|| policy.card.clone());
+        let source = LearnedPolicySource::start(policy, decoder.clone(), seed)?;
+        let mut s = base.clone();
+        s.seed = seed;
+        let file = dir.join(format!("seed_{seed}.toml"));
+        std::fs::write(&file, toml::to_string(&s)?)?;
+        let options = HeadlessOptions::new(rig.to_path_buf(), file);
+        let summary = run_headless_with_policy(&loaded, &options, Some(Box::new(source)), Vec::new(), true)?;
+        policy_chunks += summary.policy_chunks;
+        policy_faults += summary.policy_faults;
+        runs.push(summary.marker_task.ok_or_else(|| anyhow::anyhow!("no marker verdict for seed {seed}"))?);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+    let card = card.ok_or_else(|| anyhow::anyhow!("no seeds to evaluate"))?;
+    let successes = runs.iter().filter(|r| r.success).count();
+    Ok(PolicyEvaluation {
+        model: model.display().to_string(),
+        action_space: card.action_space,
+        demonstrations: card.data.demonstrations,
+        scenario: scenario.display().to_string(),
+        first_seed: *seeds.start(),
+        trials: runs.len(),
+        successes,
+        success_rate: successes as f64 / runs.len().max(1) as f64,
+        policy_chunks,
+        policy_faults,
+        lifted: runs.iter().filter(|r| r.max_lift_m >= crate::physics::marker_task::HELD_LIFT_M).count(),
+        runs,
+    })
+}
+
+/// The model folders of an imitation grid: `<out>/<space>_<n>`.
+pub fn grid_model_dir(out: &Path, space: crate::vla::ActionSpace, demos: usize) -> PathBuf {
+    let name = match space {
+        crate::vla::ActionSpace::Latent => "latent",
+        crate::vla::ActionSpace::Raw => "raw",
+    };
+    out.join(format!("{name}_{demos}"))
+}
