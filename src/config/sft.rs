@@ -196,6 +196,24 @@ impl SftConfig {
 }
 
 #[cfg(test)]
+impl SftConfig {
+    /// A network small enough for unit tests (8 x 8 views, width 16, one block each).
+    pub(crate) fn tiny_for_tests() -> Self {
+        SftConfig {
+            image_size: 8,
+            patch: 4,
+            d_model: 16,
+            heads: 2,
+            prefix_layers: 1,
+            expert_layers: 1,
+            prompt_tokens: 2,
+            prompt_vocab: 8,
+            ..SftConfig::default()
+        }
+    }
+}
+
+#[cfg(test)]
 mod tests {
     use super::*;
 

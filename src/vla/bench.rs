@@ -5,7 +5,7 @@
 //! reference chunk that `bench/pytorch_policy.py check` reproduces.
 
 use super::loss::{BatchTensors, SftObjective};
-use super::net::{PolicyNet, PrefixInput, flow_time_features};
+use super::net::{PolicyNet, PrefixInput};
 use super::params::{clip_global_norm, ema_update, read_values};
 use super::policy::TrainedPolicy;
 use super::samples::HostBatch;
@@ -14,8 +14,8 @@ use crate::codec::init::Init;
 use crate::codec::model::{tensor2, tensor3};
 use crate::devices::Image;
 use crate::latent::LatentDecoder;
-use crate::layout::{HAND_DOF, JOINT_DIM, JointVector};
-use burn::optim::{AdamWConfig, GradientsParams};
+use crate::layout::{JOINT_DIM, JointVector};
+use burn::optim::GradientsParams;
 use burn::tensor::Device;
 use serde::Serialize;
 use std::sync::Arc;
@@ -86,29 +86,11 @@ pub fn bench_policy(policy: &TrainedPolicy, codec: Option<&ActionCodec>) -> anyh
     let device = Device::flex().autodiff();
     let mut net = PolicyNet::init(&shape, 3, &device);
     let objective = SftObjective::new(policy.card.action_space, &config, &policy.card.normalization, codec, &device);
-    let mut optim = AdamWConfig::new()
-        .with_beta_1(config.adam_beta1 as f32)
-        .with_beta_2(config.adam_beta2 as f32)
-        .with_epsilon(config.adam_epsilon as f32)
-        .init();
+    let mut optim = super::train::optimizer(&config);
     let mut ema = read_values(&net);
     let b = config.batch_size;
     let (h, a) = (shape.horizon, shape.action_dim);
-    let mut prompt = vec![0.0; b * shape.prompt_tokens * shape.prompt_vocab];
-    prompt.iter_mut().step_by(shape.prompt_vocab).for_each(|v| *v = 1.0);
-    let t: Vec<f32> = (0..b).map(|_| rng.range(0.001, 1.0) as f32).collect();
-    let host = HostBatch {
-        size: b,
-        patches: rng.normal(b * shape.image_tokens() * shape.patch_dim()),
-        state: rng.normal(b * JOINT_DIM),
-        prompt,
-        x_t: rng.normal(b * h * a),
-        u: rng.normal(b * h * a),
-        time_features: flow_time_features(&t, shape.d_model),
-        t,
-        hand_q0: [rng.normal(b * HAND_DOF), rng.normal(b * HAND_DOF)],
-        hand_actions: [rng.normal(b * h * HAND_DOF), rng.normal(b * h * HAND_DOF)],
-    };
+    let host = HostBatch::random(&shape, b, &mut rng);
     let mut slot = Some(net);
     let train_step = timed(3.0, || {
         let model = slot.take().ok_or_else(|| anyhow::anyhow!("lost the network"))?;

@@ -176,20 +176,7 @@ mod tests {
     }
 
     fn small_config(lambda: [f64; 3]) -> SftConfig {
-        SftConfig {
-            image_size: 8,
-            patch: 4,
-            d_model: 16,
-            heads: 2,
-            prefix_layers: 1,
-            expert_layers: 1,
-            prompt_tokens: 2,
-            prompt_vocab: 8,
-            lambda_arm: lambda[0],
-            lambda_lat: lambda[1],
-            lambda_dec: lambda[2],
-            ..SftConfig::default()
-        }
+        SftConfig { lambda_arm: lambda[0], lambda_lat: lambda[1], lambda_dec: lambda[2], ..SftConfig::tiny_for_tests() }
     }
 
     fn norm(a: usize) -> Normalization {
@@ -202,22 +189,7 @@ mod tests {
     }
 
     fn batch(shape: &PolicyShape, b: usize) -> HostBatch {
-        let mut rng = crate::codec::init::Init::new(11);
-        let a = shape.action_dim;
-        let mut prompt = vec![0.0; b * shape.prompt_tokens * shape.prompt_vocab];
-        prompt.iter_mut().step_by(shape.prompt_vocab).for_each(|v| *v = 1.0);
-        HostBatch {
-            size: b,
-            patches: rng.normal(b * shape.image_tokens() * shape.patch_dim()),
-            state: rng.normal(b * JOINT_DIM),
-            prompt,
-            x_t: rng.normal(b * H * a),
-            u: rng.normal(b * H * a),
-            t: (0..b).map(|i| 0.2 + 0.1 * i as f32).collect(),
-            time_features: crate::vla::net::flow_time_features(&vec![0.5; b], shape.d_model),
-            hand_q0: [rng.normal(b * HAND_DOF), rng.normal(b * HAND_DOF)],
-            hand_actions: [rng.normal(b * H * HAND_DOF), rng.normal(b * H * HAND_DOF)],
-        }
+        HostBatch::random(shape, b, &mut crate::codec::init::Init::new(11))
     }
 
     fn velocity(net: &PolicyNet, b: &HostBatch, shape: &PolicyShape, device: &Device) -> Tensor<3> {

@@ -19,6 +19,9 @@ pub struct OpenLoopError {
     pub hand_right_deg: f64,
     pub arm_left_deg: f64,
     pub hand_left_deg: f64,
+    /// The same error of holding still (every command = q0), the floor any policy must beat.
+    pub hold_arm_right_deg: f64,
+    pub hold_hand_right_deg: f64,
 }
 
 /// Score chunks every `stride` frames of `demos`, executing `executed` frames of each.
@@ -31,6 +34,7 @@ pub fn open_loop_error(
 ) -> anyhow::Result<OpenLoopError> {
     let h = policy.card.architecture.horizon;
     let mut sums = [0.0f64; 4];
+    let mut hold = [0.0f64; 4];
     let (mut chunks, mut count) = (0usize, [0usize; 4]);
     for demo in &demos.demos {
         for s in (0..demo.len().saturating_sub(h)).step_by(stride.max(1)) {
@@ -43,8 +47,9 @@ pub fn open_loop_error(
                 for side in Side::BOTH {
                     for (k, block) in [(0, Block::arm(side)), (1, Block::hand(side))] {
                         let slot = 2 * side.index() + k;
-                        for (a, b) in q.block(block).iter().zip(target.block(block)) {
+                        for ((a, b), q0) in q.block(block).iter().zip(target.block(block)).zip(q0.block(block)) {
                             sums[slot] += (a - b).abs().to_degrees();
+                            hold[slot] += (q0 - b).abs().to_degrees();
                             count[slot] += 1;
                         }
                     }
@@ -55,6 +60,7 @@ pub fn open_loop_error(
     }
     anyhow::ensure!(chunks > 0, "no demonstration is longer than the chunk horizon {h}");
     let mean = |i: usize| sums[i] / count[i].max(1) as f64;
+    let mean_hold = |i: usize| hold[i] / count[i].max(1) as f64;
     Ok(OpenLoopError {
         demonstrations: demos.demos.len(),
         chunks,
@@ -63,5 +69,7 @@ pub fn open_loop_error(
         hand_left_deg: mean(1),
         arm_right_deg: mean(2),
         hand_right_deg: mean(3),
+        hold_arm_right_deg: mean_hold(2),
+        hold_hand_right_deg: mean_hold(3),
     })
 }

@@ -176,17 +176,7 @@ mod tests {
     #[test]
     fn the_readout_learns_while_the_prefix_is_stop_gradiented() {
         let device = Device::flex().autodiff();
-        let config = SftConfig {
-            image_size: 8,
-            patch: 4,
-            d_model: 16,
-            heads: 2,
-            prefix_layers: 1,
-            expert_layers: 1,
-            prompt_tokens: 2,
-            prompt_vocab: 8,
-            ..SftConfig::default()
-        };
+        let config = SftConfig::tiny_for_tests();
         let shape = PolicyShape::new(&config, vec!["head".into()], 32, 4);
         let policy = PolicyNet::init(&shape, 1, &device);
         let mut rng = Init::new(2);

@@ -10,7 +10,7 @@ use super::params::{NamedValues, clip_global_norm, ema_update, read_values, writ
 use super::policy::TrainedPolicy;
 use super::readout::ReadoutTraining;
 use crate::codec::init::Init;
-use burn::optim::{AdamWConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use std::time::Instant;
 
@@ -81,12 +81,7 @@ pub fn train_readout(
         seed,
         &ad,
     );
-    let mut optim = AdamWConfig::new()
-        .with_beta_1(config.adam_beta1 as f32)
-        .with_beta_2(config.adam_beta2 as f32)
-        .with_epsilon(config.adam_epsilon as f32)
-        .with_weight_decay(config.weight_decay as f32)
-        .init();
+    let mut optim = super::train::optimizer(config);
     let mut ema = read_values(&model);
     let val_eta = features(policy, demos, &val, &device);
     let mut rng = Init::new(seed);

@@ -186,6 +186,28 @@ pub struct HostBatch {
     pub hand_actions: [Vec<f32>; 2],
 }
 
+impl HostBatch {
+    /// A batch of random values of `shape`'s sizes (benchmarks and tests: shapes, not data).
+    pub(crate) fn random(shape: &super::net::PolicyShape, b: usize, rng: &mut Init) -> HostBatch {
+        let (h, a) = (shape.horizon, shape.action_dim);
+        let mut prompt = vec![0.0; b * shape.prompt_tokens * shape.prompt_vocab];
+        prompt.iter_mut().step_by(shape.prompt_vocab).for_each(|v| *v = 1.0);
+        let t: Vec<f32> = (0..b).map(|_| rng.range(0.001, 1.0) as f32).collect();
+        HostBatch {
+            size: b,
+            patches: rng.normal(b * shape.image_tokens() * shape.patch_dim()),
+            state: rng.normal(b * JOINT_DIM),
+            prompt,
+            x_t: rng.normal(b * h * a),
+            u: rng.normal(b * h * a),
+            time_features: flow_time_features(&t, shape.d_model),
+            t,
+            hand_q0: [rng.normal(b * HAND_DOF), rng.normal(b * HAND_DOF)],
+            hand_actions: [rng.normal(b * h * HAND_DOF), rng.normal(b * h * HAND_DOF)],
+        }
+    }
+}
+
 /// The inputs the prefix needs, from one observation.
 pub struct ObservationRows {
     pub patches: Vec<f32>,

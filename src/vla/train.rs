@@ -65,6 +65,16 @@ fn forward(net: &PolicyNet, b: &HostBatch, shape: &PolicyShape, device: &Device)
     net.velocity(prefix, x_t, time)
 }
 
+/// AdamW with Table sft-schedule's betas, epsilon and weight decay (the policy and its readout).
+pub(crate) fn optimizer(config: &SftConfig) -> burn::optim::ModuleOptimizer {
+    AdamWConfig::new()
+        .with_beta_1(config.adam_beta1 as f32)
+        .with_beta_2(config.adam_beta2 as f32)
+        .with_epsilon(config.adam_epsilon as f32)
+        .with_weight_decay(config.weight_decay as f32)
+        .init()
+}
+
 /// One minibatch of chunk indices: uniform over `train`, or for a DAgger round `alpha_new` of
 /// them (in expectation) from the round's new corrections and the rest from the prior data.
 pub(crate) fn draw_chunks(
@@ -158,12 +168,7 @@ pub fn train_policy(
         objective: SftObjective::new(run.space, config, &norm, run.codec, &device),
         device: device.clone(),
     };
-    let mut optim = AdamWConfig::new()
-        .with_beta_1(config.adam_beta1 as f32)
-        .with_beta_2(config.adam_beta2 as f32)
-        .with_epsilon(config.adam_epsilon as f32)
-        .with_weight_decay(config.weight_decay as f32)
-        .init();
+    let mut optim = optimizer(config);
     let mut ema = read_values(&net);
     let mut rng = Init::new(config.train_seed.wrapping_add(1));
     let started = Instant::now();
