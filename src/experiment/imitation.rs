@@ -57,11 +57,9 @@ pub fn evaluate_policy(
     std::fs::create_dir_all(&dir)?;
     let mut runs = Vec::new();
     let (mut policy_chunks, mut policy_faults) = (0, 0);
-    let mut card = None;
+    let policy = TrainedPolicy::load(model)?;
     for seed in seeds.clone() {
-        let policy = TrainedPolicy::load(model)?;
-        card.get_or_insert_with(|| policy.card.clone());
-        let source = LearnedPolicySource::start(policy, decoder.clone(), seed)?;
+        let source = LearnedPolicySource::start(policy.clone(), decoder.clone(), seed)?;
         let mut s = base.clone();
         s.seed = seed;
         let file = dir.join(format!("seed_{seed}.toml"));
@@ -73,7 +71,8 @@ pub fn evaluate_policy(
         runs.push(summary.marker_task.ok_or_else(|| anyhow::anyhow!("no marker verdict for seed {seed}"))?);
     }
     std::fs::remove_dir_all(&dir).ok();
-    let card = card.ok_or_else(|| anyhow::anyhow!("no seeds to evaluate"))?;
+    anyhow::ensure!(!runs.is_empty(), "no seeds to evaluate");
+    let card = &policy.card;
     let successes = runs.iter().filter(|r| r.success).count();
     Ok(PolicyEvaluation {
         model: model.display().to_string(),

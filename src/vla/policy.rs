@@ -20,6 +20,7 @@ use burn::tensor::{Device, Tensor};
 use std::path::Path;
 
 /// A trained policy, ready for inference.
+#[derive(Clone)]
 pub struct TrainedPolicy {
     pub card: PolicyCard,
     net: PolicyNet,
