@@ -130,7 +130,7 @@ fn training_data(data: &str, sim: &SimDataArgs, rate_hz: f64) -> anyhow::Result<
     Ok(crate::codec::episodes::training_episodes(data, &options)?)
 }
 
-fn duration_text(secs: f64) -> String {
+pub(super) fn duration_text(secs: f64) -> String {
     let s = secs.max(0.0).round() as u64;
     if s >= 3600 { format!("{}h{:02}m", s / 3600, s / 60 % 60) } else { format!("{}m{:02}s", s / 60, s % 60) }
 }

@@ -1,6 +1,7 @@
 //! `dexloop policy ...`: train Step 2's latent-action policy from recordings and measure it on the
 //! physics rig, with progress on stderr.
 
+use super::codec::duration_text;
 use super::print_json;
 use crate::config::paths;
 use crate::session::headless::load_session;
@@ -98,11 +99,6 @@ pub enum PolicyCommand {
         #[arg(long)]
         runs: bool,
     },
-}
-
-fn duration_text(secs: f64) -> String {
-    let s = secs.max(0.0).round() as u64;
-    format!("{}m{:02}s", s / 60, s % 60)
 }
 
 fn load_codec(dir: Option<&Path>) -> anyhow::Result<Option<Arc<crate::codec::ActionCodec>>> {

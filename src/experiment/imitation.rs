@@ -47,30 +47,22 @@ pub fn evaluate_policy(
         "{} is not a physics rig: nothing would judge the marker",
         rig.display()
     );
-    let base = crate::session::scenario::Scenario::load(scenario)?;
-    anyhow::ensure!(base.marker_task.is_some(), "scenario {} names no marker_task to judge", scenario.display());
+    let seeded = crate::session::scenario::SeededScenario::load_judged(scenario, "policy-eval")?;
     let decoder: Arc<dyn LatentDecoder + Send + Sync> = match codec {
         Some(c) => c,
         None => Arc::new(crate::latent::ArmsOnlyDecoder),
     };
-    let dir = std::env::temp_dir().join(format!("dexloop-policy-eval-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
     let mut runs = Vec::new();
     let (mut policy_chunks, mut policy_faults) = (0, 0);
     let policy = TrainedPolicy::load(model)?;
     for seed in seeds.clone() {
         let source = LearnedPolicySource::start(policy.clone(), decoder.clone(), seed)?;
-        let mut s = base.clone();
-        s.seed = seed;
-        let file = dir.join(format!("seed_{seed}.toml"));
-        std::fs::write(&file, toml::to_string(&s)?)?;
-        let options = HeadlessOptions::new(rig.to_path_buf(), file);
+        let options = HeadlessOptions::new(rig.to_path_buf(), seeded.file_for(seed)?);
         let summary = run_headless_with_policy(&loaded, &options, Some(Box::new(source)), Vec::new(), true)?;
         policy_chunks += summary.policy_chunks;
         policy_faults += summary.policy_faults;
         runs.push(summary.marker_task.ok_or_else(|| anyhow::anyhow!("no marker verdict for seed {seed}"))?);
     }
-    std::fs::remove_dir_all(&dir).ok();
     anyhow::ensure!(!runs.is_empty(), "no seeds to evaluate");
     let card = &policy.card;
     let successes = runs.iter().filter(|r| r.success).count();

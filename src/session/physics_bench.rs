@@ -116,17 +116,10 @@ pub fn demonstrations(rig: &Path, scenario: &Path, plan: &DemonstrationPlan) -> 
     grasp.attempts = plan.attempts.unwrap_or(grasp.attempts);
     let (skill, attempts) = (grasp.skill, grasp.attempts);
     crate::config::Validate::validate(&loaded.config, &loaded.path)?;
-    let base = super::scenario::Scenario::load(scenario)?;
-    anyhow::ensure!(base.marker_task.is_some(), "scenario {} names no marker_task to judge", scenario.display());
-    let dir = std::env::temp_dir().join(format!("dexloop-demos-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
+    let seeded = super::scenario::SeededScenario::load_judged(scenario, "demos")?;
     let mut runs = Vec::new();
     for seed in plan.seeds.clone() {
-        let mut s = base.clone();
-        s.seed = seed;
-        let file = dir.join(format!("seed_{seed}.toml"));
-        std::fs::write(&file, toml::to_string(&s)?)?;
-        let mut options = HeadlessOptions::new(rig.to_path_buf(), file);
+        let mut options = HeadlessOptions::new(rig.to_path_buf(), seeded.file_for(seed)?);
         options.out = plan.record.clone();
         options.session_name = Some(format!("seed_{seed}"));
         let summary = run_headless_on(&loaded, &options, Vec::new(), true)?;
@@ -136,7 +129,6 @@ pub fn demonstrations(rig: &Path, scenario: &Path, plan: &DemonstrationPlan) -> 
         }
         runs.push(verdict);
     }
-    std::fs::remove_dir_all(&dir).ok();
     let successes = runs.iter().filter(|r| r.success).count() as u64;
     let seeds = runs.len() as u64;
     Ok(DemonstrationReport {

@@ -9,7 +9,7 @@ use crate::record::{EpisodeKind, Outcome};
 use crate::sim::marker_grasp::MarkerMotion;
 use crate::sim::scripted_policy::ScriptedFault;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// A scripted run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -216,6 +216,39 @@ impl Scenario {
 
     pub fn load(file: &Path) -> Result<Scenario, ConfigError> {
         crate::config::load_toml(file)
+    }
+}
+
+/// A scenario judged on its marker task, run once per seed: the headless runner reads scenarios
+/// from files, so each seed's copy is written to a temporary folder, removed when this is dropped.
+pub struct SeededScenario {
+    pub base: Scenario,
+    dir: PathBuf,
+}
+
+impl SeededScenario {
+    /// Load `file`, which must name a `marker_task`; `purpose` names the temporary folder.
+    pub fn load_judged(file: &Path, purpose: &str) -> anyhow::Result<Self> {
+        let base = Scenario::load(file)?;
+        anyhow::ensure!(base.marker_task.is_some(), "scenario {} names no marker_task to judge", file.display());
+        let dir = std::env::temp_dir().join(format!("dexloop-{purpose}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        Ok(SeededScenario { base, dir })
+    }
+
+    /// The scenario with `seed`, as a file.
+    pub fn file_for(&self, seed: u64) -> anyhow::Result<PathBuf> {
+        let mut s = self.base.clone();
+        s.seed = seed;
+        let file = self.dir.join(format!("seed_{seed}.toml"));
+        std::fs::write(&file, toml::to_string(&s)?)?;
+        Ok(file)
+    }
+}
+
+impl Drop for SeededScenario {
+    fn drop(&mut self) {
+        std::fs::remove_dir_all(&self.dir).ok();
     }
 }
 

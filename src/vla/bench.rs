@@ -5,16 +5,15 @@
 //! reference chunk that `bench/pytorch_policy.py check` reproduces.
 
 use super::loss::{BatchTensors, SftObjective};
-use super::net::{PolicyNet, PrefixInput};
+use super::net::PolicyNet;
 use super::params::{clip_global_norm, ema_update, read_values};
 use super::policy::TrainedPolicy;
 use super::samples::HostBatch;
 use crate::codec::ActionCodec;
 use crate::codec::init::Init;
-use crate::codec::model::{tensor2, tensor3};
 use crate::devices::Image;
 use crate::latent::LatentDecoder;
-use crate::layout::{JOINT_DIM, JointVector};
+use crate::layout::JointVector;
 use burn::optim::GradientsParams;
 use burn::tensor::Device;
 use serde::Serialize;
@@ -94,13 +93,7 @@ pub fn bench_policy(policy: &TrainedPolicy, codec: Option<&ActionCodec>) -> anyh
     let mut slot = Some(net);
     let train_step = timed(3.0, || {
         let model = slot.take().ok_or_else(|| anyhow::anyhow!("lost the network"))?;
-        let prefix = model.prefix(PrefixInput {
-            patches: tensor3(host.patches.clone(), [b, shape.image_tokens(), shape.patch_dim()], &device),
-            state: tensor2(host.state.clone(), [b, JOINT_DIM], &device),
-            prompt: tensor3(host.prompt.clone(), [b, shape.prompt_tokens, shape.prompt_vocab], &device),
-        });
-        let x_t = tensor3(host.x_t.clone(), [b, h, a], &device);
-        let v = model.velocity(prefix, x_t, tensor2(host.time_features.clone(), [b, shape.d_model], &device));
+        let v = host.velocity(&model, &shape, &device);
         let (total, _, _) = objective.loss(v, &BatchTensors::new(&host, h, a, &device));
         let mut grads = GradientsParams::from_grads(total.backward(), &model);
         clip_global_norm(&model, &mut grads, config.grad_clip_norm);

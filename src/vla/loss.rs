@@ -8,16 +8,11 @@
 
 use super::samples::{ActionSpace, HostBatch, Normalization};
 use crate::codec::ActionCodec;
-use crate::codec::model::{HandNet, tensor2, tensor3};
+use crate::codec::model::{HandNet, tensor1, tensor2, tensor3};
 use crate::config::SftConfig;
 use crate::layout::{Block, HAND_DOF, HAND_LATENT_DIM, JOINT_DIM, Side};
 use burn::module::Module;
-use burn::tensor::{Device, Tensor, TensorData};
-
-fn tensor1(values: Vec<f32>, device: &Device) -> Tensor<1> {
-    let n = values.len();
-    Tensor::from_data(TensorData::new(values, [n]), device)
-}
+use burn::tensor::{Device, Tensor};
 
 /// The codec's two hand decoders on the training device, excluded from autodiff's parameters, with
 /// the statistics that turn their standardised output into radians.
@@ -159,7 +154,7 @@ pub fn parts(total: &Tensor<1>, flow: &Tensor<1>, decoded: &Option<Tensor<1>>) -
 mod tests {
     use super::*;
     use crate::codec::vae::Architecture;
-    use crate::vla::net::{PolicyNet, PolicyShape, PrefixInput};
+    use crate::vla::net::{PolicyNet, PolicyShape};
     use crate::vla::params::read_values;
     use burn::optim::{AdamWConfig, GradientsParams};
 
@@ -193,14 +188,7 @@ mod tests {
     }
 
     fn velocity(net: &PolicyNet, b: &HostBatch, shape: &PolicyShape, device: &Device) -> Tensor<3> {
-        let n = b.size;
-        let prefix = net.prefix(PrefixInput {
-            patches: tensor3(b.patches.clone(), [n, shape.image_tokens(), shape.patch_dim()], device),
-            state: tensor2(b.state.clone(), [n, JOINT_DIM], device),
-            prompt: tensor3(b.prompt.clone(), [n, shape.prompt_tokens, shape.prompt_vocab], device),
-        });
-        let x_t = tensor3(b.x_t.clone(), [n, H, shape.action_dim], device);
-        net.velocity(prefix, x_t, tensor2(b.time_features.clone(), [n, shape.d_model], device))
+        b.velocity(net, shape, device)
     }
 
     fn grad_abs_sum(grads: &GradientsParams, net: &PolicyNet) -> f64 {

@@ -37,6 +37,11 @@ pub struct RawChunk {
     pub rl_token: Option<Vec<f32>>,
 }
 
+/// The Euler noise seed of a policy's `k`-th chunk: a pure function of the run's seed and `k`.
+pub fn chunk_seed(seed: u64, k: u64) -> u64 {
+    seed ^ k.wrapping_mul(0x9e37_79b9)
+}
+
 impl TrainedPolicy {
     /// Load a policy folder written by `dexloop policy train`.
     pub fn load(dir: &Path) -> anyhow::Result<Self> {

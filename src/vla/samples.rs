@@ -84,9 +84,10 @@ impl Normalization {
     }
 }
 
-fn mean_std(rows: impl Iterator<Item = Vec<f32>>, width: usize) -> (Vec<f32>, Vec<f32>) {
+fn mean_std<R: AsRef<[f32]>>(rows: impl Iterator<Item = R>, width: usize) -> (Vec<f32>, Vec<f32>) {
     let (mut sum, mut sq, mut n) = (vec![0.0f64; width], vec![0.0f64; width], 0.0f64);
     for row in rows {
+        let row = row.as_ref();
         for (k, v) in row.chunks_exact(width).flatten().enumerate() {
             sum[k % width] += f64::from(*v);
             sq[k % width] += f64::from(*v) * f64::from(*v);
@@ -145,10 +146,12 @@ impl<'a> Samples<'a> {
     /// Statistics over the demonstrations `train` (indices into `demos`).
     pub fn normalization(&self, train: &[usize]) -> Normalization {
         let (state_mean, state_std) = mean_std(
-            train.iter().flat_map(|d| self.demos[*d].states.iter().map(|q| q.0.iter().map(|v| *v as f32).collect())),
+            train.iter().flat_map(|d| {
+                self.demos[*d].states.iter().map(|q| q.0.iter().map(|v| *v as f32).collect::<Vec<f32>>())
+            }),
             JOINT_DIM,
         );
-        let (action_mean, action_std) = mean_std(train.iter().map(|d| self.targets[*d].clone()), self.space.width());
+        let (action_mean, action_std) = mean_std(train.iter().map(|d| self.targets[*d].as_slice()), self.space.width());
         Normalization { state_mean, state_std, action_mean, action_std }
     }
 }
@@ -187,6 +190,25 @@ pub struct HostBatch {
 }
 
 impl HostBatch {
+    /// The velocity `[B, H, A]` of `net` on this batch.
+    pub(crate) fn velocity(
+        &self,
+        net: &super::net::PolicyNet,
+        shape: &super::net::PolicyShape,
+        device: &burn::tensor::Device,
+    ) -> burn::tensor::Tensor<3> {
+        use crate::codec::model::{tensor2, tensor3};
+        let n = self.size;
+        let prefix = net.prefix(super::net::PrefixInput {
+            patches: tensor3(self.patches.clone(), [n, shape.image_tokens(), shape.patch_dim()], device),
+            state: tensor2(self.state.clone(), [n, shape.state_dim], device),
+            prompt: tensor3(self.prompt.clone(), [n, shape.prompt_tokens, shape.prompt_vocab], device),
+        });
+        let x_t = tensor3(self.x_t.clone(), [n, shape.horizon, shape.action_dim], device);
+        let time = tensor2(self.time_features.clone(), [n, shape.d_model], device);
+        net.velocity(prefix, x_t, time)
+    }
+
     /// A batch of random values of `shape`'s sizes (benchmarks and tests: shapes, not data).
     pub(crate) fn random(shape: &super::net::PolicyShape, b: usize, rng: &mut Init) -> HostBatch {
         let (h, a) = (shape.horizon, shape.action_dim);

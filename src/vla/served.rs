@@ -77,7 +77,7 @@ impl SimPolicy for ServedPolicy {
         let views = self.policy.views(&images).map_err(|e| format!("KeyError: {e:#}"))?;
         let prompt = obs.prompt.clone().unwrap_or_default();
         self.requests += 1;
-        let seed = self.seed ^ self.requests.wrapping_mul(0x9e37_79b9);
+        let seed = super::policy::chunk_seed(self.seed, self.requests);
         let chunk = self.policy.chunk(&views, &q, &prompt, seed).map_err(|e| format!("RuntimeError: {e:#}"))?;
         let width = self.policy.card.architecture.action_dim;
         let actions = chunk.values.chunks_exact(width).map(<[f32]>::to_vec).collect();

@@ -59,7 +59,7 @@ impl LearnedPolicySource {
 fn answer(policy: &TrainedPolicy, decoder: &dyn LatentDecoder, request: &ChunkRequest, seed: u64) -> ChunkReply {
     let started = std::time::Instant::now();
     let result = policy.views(&request.images).and_then(|views| {
-        let chunk = policy.chunk(&views, &request.q0, &request.prompt, seed ^ request.id.wrapping_mul(0x9e37_79b9))?;
+        let chunk = policy.chunk(&views, &request.q0, &request.prompt, super::policy::chunk_seed(seed, request.id))?;
         let (frames, latent) = policy.commands(&chunk, &request.q0, decoder)?;
         Ok((frames, latent, chunk.rl_token))
     });

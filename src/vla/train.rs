@@ -6,16 +6,15 @@
 use super::card::{DataInfo, PolicyCard, TrainingInfo};
 use super::data::DemoSet;
 use super::loss::{BatchTensors, LossParts, SftObjective, parts};
-use super::net::{PolicyNet, PolicyShape, PrefixInput};
+use super::net::{PolicyNet, PolicyShape};
 use super::params::{NamedValues, clip_global_norm, ema_update, read_values, write_values};
 use super::policy::TrainedPolicy;
-use super::samples::{ActionSpace, HostBatch, Normalization, Samples, assemble};
+use super::samples::{ActionSpace, Normalization, Samples, assemble};
 use crate::codec::ActionCodec;
 use crate::codec::init::Init;
-use crate::codec::model::{tensor2, tensor3};
 use crate::config::SftConfig;
 use burn::optim::{AdamWConfig, GradientsParams};
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Device;
 use std::time::Instant;
 
 /// Validation chunks scored at each evaluation (evenly spaced over the held-out demonstrations).
@@ -51,18 +50,6 @@ pub struct SftProgress {
     pub val_loss: Option<f64>,
     pub elapsed_s: f64,
     pub eta_s: f64,
-}
-
-fn forward(net: &PolicyNet, b: &HostBatch, shape: &PolicyShape, device: &Device) -> Tensor<3> {
-    let n = b.size;
-    let prefix = net.prefix(PrefixInput {
-        patches: tensor3(b.patches.clone(), [n, shape.image_tokens(), shape.patch_dim()], device),
-        state: tensor2(b.state.clone(), [n, shape.state_dim], device),
-        prompt: tensor3(b.prompt.clone(), [n, shape.prompt_tokens, shape.prompt_vocab], device),
-    });
-    let x_t = tensor3(b.x_t.clone(), [n, shape.horizon, shape.action_dim], device);
-    let time = tensor2(b.time_features.clone(), [n, shape.d_model], device);
-    net.velocity(prefix, x_t, time)
 }
 
 /// AdamW with Table sft-schedule's betas, epsilon and weight decay (the policy and its readout).
@@ -122,7 +109,7 @@ impl Validation<'_> {
         let (mut sum, mut n) = (0.0, 0usize);
         for batch in self.chunks.chunks(run.config.batch_size) {
             let host = assemble(self.samples, batch, &run.demos.cameras, &run.config, norm, run.codec, false, &mut rng);
-            let v = forward(&net, &host, shape, &self.device);
+            let v = host.velocity(&net, shape, &self.device);
             let (total, flow, decoded) =
                 self.objective.loss(v, &BatchTensors::new(&host, shape.horizon, shape.action_dim, &self.device));
             sum += parts(&total, &flow, &decoded).total * batch.len() as f64;
@@ -177,7 +164,7 @@ pub fn train_policy(
     for step in 0..config.steps {
         let chunks = draw_chunks(&train, &pool_new, &pool_old, run.mix.as_ref(), config.batch_size, &mut rng);
         let host = assemble(&samples, &chunks, &run.demos.cameras, config, &norm, run.codec, true, &mut rng);
-        let v = forward(&net, &host, &shape, &ad);
+        let v = host.velocity(&net, &shape, &ad);
         let (total, flow, decoded) = objective.loss(v, &BatchTensors::new(&host, shape.horizon, shape.action_dim, &ad));
         last = parts(&total, &flow, &decoded);
         anyhow::ensure!(last.total.is_finite(), "the loss became non-finite at step {step} ({last:?})");
