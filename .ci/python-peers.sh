@@ -3,7 +3,7 @@
 # per lock file (its folder is named after the lock's hash, so a changed pin builds a new one) and
 # reused after: the venvs are the cache (pip keeps no wheels here, so a new venv downloads again).
 #
-#   bash .ci/python-peers.sh install   # build what is missing (both venvs; lerobot takes ~4 min, 8 GB)
+#   bash .ci/python-peers.sh install   # build what is missing (three venvs; each lerobot ~4 min, 6-8 GB)
 #   bash .ci/python-peers.sh env       # print the exports the tests read
 #   source .ci/python-peers.sh         # install, then export them into this shell
 #
@@ -33,12 +33,14 @@ peers_build() {
 peers_install() {
     peers_build python-peers "import mcap, openpi_client, websockets, colorednoise, rerun, pyarrow"
     peers_build lerobot "import lerobot.datasets.lerobot_dataset"
+    peers_build lerobot-v21 "import lerobot.datasets.lerobot_dataset"
 }
 
 peers_env() {
     echo "export DEXLOOP_PY_CONFORMANCE=1"
     echo "export DEXLOOP_PYTHON=$(peers_venv python-peers)/bin/python"
     echo "export DEXLOOP_LEROBOT_PYTHON=$(peers_venv lerobot)/bin/python"
+    echo "export DEXLOOP_LEROBOT_V21_PYTHON=$(peers_venv lerobot-v21)/bin/python"
 }
 
 if [ "${BASH_SOURCE[0]}" != "$0" ]; then

@@ -23,11 +23,15 @@ pub enum DatasetCommand {
 
 #[derive(Subcommand, Debug)]
 pub enum ExportCommand {
-    /// A LeRobotDataset v3.0 folder of the session's demonstrations and corrections. The session
-    /// folder is given with `--session <dir>` (here it names the recorded session, not a settings file).
+    /// A LeRobotDataset folder of the demonstrations and corrections of one or more sessions. The
+    /// session folders are given with `--session <dir>`, once per session (here it names recorded
+    /// sessions, not a settings file).
     Lerobot {
         #[arg(long)]
         out: PathBuf,
+        /// v2.1 is what stock openpi reads (its pinned LeRobot, lerobot 0.3.x); v3.0 is lerobot 0.4.x's.
+        #[arg(long, default_value = "v2.1")]
+        format: crate::dataset::lerobot::Format,
         /// Export up to this DAgger round, weighted as its manifest (default: the newest round).
         #[arg(long)]
         round: Option<u32>,
@@ -40,6 +44,13 @@ pub enum ExportCommand {
         /// Store camera frames as images in the parquet even when ffmpeg is available.
         #[arg(long)]
         images: bool,
+        /// Map a session's camera name onto the dataset's (`OLD=NEW`; repeat for more).
+        #[arg(long = "rename-camera", value_name = "OLD=NEW")]
+        renames: Vec<crate::dataset::lerobot::CameraRenames>,
+        /// Leave out episodes whose fps, cameras or frame sizes differ from the first episode's
+        /// (listed in the report) instead of refusing the export.
+        #[arg(long)]
+        skip_mismatched: bool,
     },
 }
 
@@ -78,19 +89,24 @@ pub(super) fn dataset(what: &DatasetCommand, session: Option<&Path>) -> anyhow::
     }
 }
 
-/// `export lerobot`: `session_dir` is the global `--session`, which names the recorded session here.
-pub(super) fn export(what: &ExportCommand, session_dir: Option<&Path>) -> anyhow::Result<()> {
-    let ExportCommand::Lerobot { out, round, latent, settings, images } = what;
-    let session_dir = session_dir.ok_or_else(|| anyhow::anyhow!("--session <dir> is required"))?.to_path_buf();
+/// `export lerobot`: `sessions` are the global `--session`s, which name recorded sessions here.
+pub(super) fn export(what: &ExportCommand, sessions: &[PathBuf]) -> anyhow::Result<()> {
+    let ExportCommand::Lerobot { out, format, round, latent, settings, images, renames, skip_mismatched } = what;
+    if sessions.is_empty() {
+        anyhow::bail!("--session <dir> is required (once per session to merge)");
+    }
     let settings = load_session(settings.as_deref())?;
     let options = crate::dataset::lerobot::ExportOptions {
-        session_dir,
+        sessions: sessions.to_vec(),
         out: out.clone(),
+        format: *format,
         round: *round,
         alpha_new: settings.dagger.alpha_new,
         fps: settings.control.rate_hz.round() as u32,
         storage: crate::dataset::lerobot::storage_for(*images),
         latent: latent.clone(),
+        renames: crate::dataset::lerobot::CameraRenames::merged(renames),
+        skip_mismatched: *skip_mismatched,
     };
     print_json(&crate::dataset::lerobot::export_lerobot(&options)?)
 }

@@ -29,9 +29,10 @@ pub struct Cli {
     /// Rig description (default: the simulated rig).
     #[arg(long, global = true)]
     pub rig: Option<PathBuf>,
-    /// Session settings (default: built-in paper constants).
-    #[arg(long, global = true)]
-    pub session: Option<PathBuf>,
+    /// Session settings (default: built-in paper constants). `export lerobot` takes recorded
+    /// session folders here instead, as many as it merges.
+    #[arg(long = "session", global = true)]
+    pub sessions: Vec<PathBuf>,
     /// With no command: run the demo scenario headless even where a display is available.
     #[arg(long)]
     pub headless: bool,
@@ -187,13 +188,17 @@ pub enum Command {
 /// Run the parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     let rig = cli.rig.clone().unwrap_or_else(|| paths::project_root().join(paths::SIM_RIG));
-    let session = cli.session.as_deref();
+    let exports = matches!(cli.command, Some(Command::Export { .. }));
+    if cli.sessions.len() > 1 && !exports {
+        anyhow::bail!("--session was given {} times: only `export lerobot` takes several", cli.sessions.len());
+    }
+    let session = cli.sessions.first().map(PathBuf::as_path);
     let Some(command) = &cli.command else { return station::run_default(&rig, session, cli.headless) };
     match command {
         Command::Headless { scenario, clock, command_log, policy, out, name, progress, codec, rerun } => {
             let options = crate::session::headless::HeadlessOptions {
                 rig,
-                session: cli.session.clone(),
+                session: session.map(PathBuf::from),
                 scenario: scenario.clone(),
                 clock: *clock,
                 command_log: command_log.clone(),
@@ -227,7 +232,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Recover { path, json } => data::print_report(&crate::record::recover(path)?, *json),
         Command::Label { session_dir, episode, outcome } => data::label(session_dir, *episode, *outcome),
         Command::Dataset { what } => data::dataset(what, session),
-        Command::Export { what } => data::export(what, cli.session.as_deref()),
+        Command::Export { what } => data::export(what, &cli.sessions),
         Command::Bench { what } => bench::bench(what, &rig, session),
         Command::Experiment { what } => bench::experiment(what, &rig),
         #[cfg(feature = "codec")]

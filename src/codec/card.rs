@@ -255,7 +255,4 @@ fn text_hash(text: &str, hash: &str) -> Option<String> {
     Some(hex(&Sha256::digest(blank.as_bytes())))
 }
 
-/// SHA-256 (hex) of bytes.
-pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
-    hex(&Sha256::digest(bytes))
-}
+pub(crate) use crate::record::sha256_hex;

@@ -12,6 +12,10 @@ pub struct RigConfig {
     pub name: String,
     #[serde(default)]
     pub description: String,
+    /// Which station this is, recorded into every episode so merged datasets keep their source
+    /// apart (default: the rig's name; give each physical station its own).
+    #[serde(default)]
+    pub station_id: String,
     pub kinematics: KinematicsConfig,
     pub calibration: CalibrationConfig,
     pub robot: RobotConfig,

@@ -18,6 +18,7 @@ pub use self::core::{ControlCore, ControlInputs, Frame, StepOutput};
 pub use alignment::Alignment;
 pub use events::{AlarmSource, ControlEvent, EventKind, Mode};
 pub use policy_source::{
-    ChunkReply, ChunkRequest, PolicyChunk, PolicyFault, PolicySource, SharedPolicy, SourceCommand,
+    BUILTIN_POLICY_VERSION, ChunkReply, ChunkRequest, PolicyChunk, PolicyFault, PolicySource, SharedPolicy,
+    SourceCommand,
 };
 pub use request::ControlRequest;

@@ -82,6 +82,9 @@ pub enum SourceCommand {
 }
 
 /// Produces chunks on request. Both calls must return at once.
+/// The version recorded for dexloop's built-in (scripted) policies.
+pub const BUILTIN_POLICY_VERSION: &str = concat!("dexloop ", env!("CARGO_PKG_VERSION"));
+
 pub trait PolicySource: Send {
     /// Start working on a request; a previous unanswered request may be abandoned.
     fn request(&mut self, request: ChunkRequest);
@@ -89,6 +92,12 @@ pub trait PolicySource: Send {
     fn poll(&mut self, now_ns: u64) -> Option<ChunkReply>;
     /// A short identifier for recordings (model name, server URL).
     fn describe(&self) -> String;
+
+    /// The version of what [`PolicySource::describe`] names, for recordings. Built-in policies are
+    /// versioned with dexloop itself.
+    fn version(&self) -> String {
+        BUILTIN_POLICY_VERSION.to_string()
+    }
 
     /// Carry out an operator's [`SourceCommand`] (on the control thread). Sources without
     /// episodes ignore it.

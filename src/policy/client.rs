@@ -118,6 +118,17 @@ impl PolicySource for OpenpiClient {
         s
     }
 
+    /// What the server's metadata reports (`policy_version`, else `version`), if it did yet.
+    fn version(&self) -> String {
+        let meta = self.monitor.stats().metadata;
+        let reported = meta.as_ref().and_then(|m| {
+            ["policy_version", "version"]
+                .iter()
+                .find_map(|k| m.other.get(*k).and_then(|v| v.as_str()).map(String::from))
+        });
+        reported.unwrap_or_else(|| "unreported".to_string())
+    }
+
     fn wait_reply(&mut self, _now_ns: u64, timeout: Duration) -> Option<ChunkReply> {
         self.replies.recv_timeout(timeout).ok()
     }

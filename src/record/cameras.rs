@@ -32,22 +32,30 @@ impl CameraTrack {
 
 /// Every camera stream of a finished episode file, by camera name.
 pub fn read_cameras(path: &Path) -> Result<BTreeMap<String, CameraTrack>, RecordError> {
+    Ok(read_cameras_and_meta(path)?.0)
+}
+
+/// [`read_cameras`] and the episode's metadata (`dexloop.episode`) in the same pass over the file.
+pub fn read_cameras_and_meta(
+    path: &Path,
+) -> Result<(BTreeMap<String, CameraTrack>, Option<crate::record::EpisodeMeta>), RecordError> {
     let mut cameras: BTreeMap<String, Vec<(u64, Vec<u8>)>> = BTreeMap::new();
-    for_each_message(path, |msg| {
+    let contents = for_each_message(path, |msg| {
         if let Some(name) = msg.topic.strip_prefix(CAMERA_PREFIX) {
             let image: CompressedImageMsg = decode_json(path, &msg)?;
             cameras.entry(name.to_string()).or_default().push((image.timestamp.to_ns(), image.data.0));
         }
         Ok(())
     })?;
-    Ok(cameras
+    let tracks = cameras
         .into_iter()
         .map(|(name, mut images)| {
             images.sort_by_key(|(t, _)| *t);
             let (capture_ns, jpeg) = images.into_iter().unzip();
             (name, CameraTrack { capture_ns, jpeg })
         })
-        .collect())
+        .collect();
+    Ok((tracks, contents.episode_meta()?))
 }
 
 #[cfg(test)]

@@ -226,6 +226,16 @@ impl fmt::Display for FileReport {
                 or_dash(&m.codec_id),
                 m.software_version
             )?;
+            let short = |h: &str| h.get(..12).unwrap_or(or_dash(h)).to_string();
+            writeln!(
+                f,
+                "  station {} at {} Hz, rig sha256 {}, calibration sha256 {}, policy version {}",
+                or_dash(&m.station_id),
+                m.control_rate_hz,
+                short(&m.rig_sha256),
+                short(&m.calibration_sha256),
+                or_dash(&m.policy_version)
+            )?;
         }
         match (&self.end, self.dropped) {
             (Some(e), _) => {

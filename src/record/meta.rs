@@ -16,6 +16,12 @@ pub(crate) const EPISODE_KIND_METADATA: &str = "dexloop.episode_kind";
 /// Name of the metadata record `recover` adds to a recovered file.
 pub(crate) const RECOVERY_METADATA: &str = "dexloop.recovery";
 
+/// SHA-256 (lower-case hex) of bytes: the content ids of recordings, rig files, models.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// What produced an episode.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -108,6 +114,15 @@ pub struct EpisodeMeta {
     pub software_version: String,
     /// Episode start on the session clock (ns).
     pub start_time_ns: u64,
+    /// The station that recorded it (the rig's `station_id`, else its name).
+    pub station_id: String,
+    /// SHA-256 of the rig file and of the glove calibration file (`none` where there is none).
+    pub rig_sha256: String,
+    pub calibration_sha256: String,
+    /// The version of `policy_id` (its weights' hash, or what its server reports).
+    pub policy_version: String,
+    /// The control rate the episode was recorded at (0 in files written before it was recorded).
+    pub control_rate_hz: f64,
 }
 
 impl EpisodeMeta {
@@ -126,6 +141,11 @@ impl EpisodeMeta {
             codec_id: String::new(),
             software_version: env!("CARGO_PKG_VERSION").to_string(),
             start_time_ns,
+            station_id: String::new(),
+            rig_sha256: String::new(),
+            calibration_sha256: String::new(),
+            policy_version: String::new(),
+            control_rate_hz: 0.0,
         }
     }
 
@@ -144,6 +164,11 @@ impl EpisodeMeta {
         m.insert("codec_id".into(), self.codec_id.clone());
         m.insert("software_version".into(), self.software_version.clone());
         m.insert("start_time_ns".into(), self.start_time_ns.to_string());
+        m.insert("station_id".into(), self.station_id.clone());
+        m.insert("rig_sha256".into(), self.rig_sha256.clone());
+        m.insert("calibration_sha256".into(), self.calibration_sha256.clone());
+        m.insert("policy_version".into(), self.policy_version.clone());
+        m.insert("control_rate_hz".into(), format!("{}", self.control_rate_hz));
         m
     }
 
@@ -164,6 +189,12 @@ impl EpisodeMeta {
             codec_id: text(m, "codec_id")?,
             software_version: text(m, "software_version")?,
             start_time_ns: number(m, "start_time_ns")?,
+            // Recordings from before provenance was recorded lack these keys.
+            station_id: m.get("station_id").cloned().unwrap_or_default(),
+            rig_sha256: m.get("rig_sha256").cloned().unwrap_or_default(),
+            calibration_sha256: m.get("calibration_sha256").cloned().unwrap_or_default(),
+            policy_version: m.get("policy_version").cloned().unwrap_or_default(),
+            control_rate_hz: if m.contains_key("control_rate_hz") { number(m, "control_rate_hz")? } else { 0.0 },
         })
     }
 }

@@ -42,7 +42,7 @@ use inspect::InspectReport;
 pub(crate) use inspect::inspect;
 #[cfg(test)]
 use messages::LogLevel;
-pub use meta::{EpisodeEnd, EpisodeKind, EpisodeMeta, Outcome};
+pub use meta::{EpisodeEnd, EpisodeKind, EpisodeMeta, Outcome, sha256_hex};
 pub use reader::{RecordedFrame, read_frames};
 pub use recorder::{Backpressure, Disposition, EpisodeSummary, Recorder, RecorderOptions, RecorderStats};
 pub use recover::{RecoverReport, recover};

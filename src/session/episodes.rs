@@ -42,13 +42,47 @@ pub enum EpisodeAction {
     },
 }
 
-/// Identifiers written into every episode's metadata.
+/// Identifiers written into every episode's metadata: the station's provenance.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct EpisodeDefaults {
     pub rig: String,
     pub calibration_id: String,
     pub policy_id: String,
+    pub policy_version: String,
     pub codec_id: String,
+    pub station_id: String,
+    pub rig_sha256: String,
+    pub calibration_sha256: String,
+    pub control_rate_hz: f64,
+}
+
+impl EpisodeDefaults {
+    /// The provenance of a station on `rig` at `rate_hz`: its files by content hash, so a merged
+    /// dataset can tell which episodes shared a rig and a glove calibration.
+    pub(crate) fn for_station(
+        rig: &super::station::LoadedRig,
+        rate_hz: f64,
+        policy: (String, String),
+        codec_id: String,
+    ) -> Self {
+        let file_hash = |path: &std::path::Path| {
+            std::fs::read(path).map_or_else(|_| "none".to_string(), |bytes| crate::record::sha256_hex(&bytes))
+        };
+        let calibration = rig.dir.join(&rig.config.calibration.gloves);
+        let station_id =
+            if rig.config.station_id.is_empty() { rig.config.name.clone() } else { rig.config.station_id.clone() };
+        EpisodeDefaults {
+            rig: rig.config.name.clone(),
+            calibration_id: rig.config.calibration.gloves.display().to_string(),
+            policy_id: policy.0,
+            policy_version: policy.1,
+            codec_id,
+            station_id,
+            rig_sha256: file_hash(&rig.path),
+            calibration_sha256: file_hash(&calibration),
+            control_rate_hz: rate_hz,
+        }
+    }
 }
 
 /// State shared by the control-thread side and the worker.
@@ -146,8 +180,14 @@ impl Shared {
                 meta.dagger_round = dagger_round;
                 meta.rig = self.defaults.rig.clone();
                 meta.calibration_id = self.defaults.calibration_id.clone();
-                meta.policy_id = self.defaults.policy_id.clone();
-                meta.codec_id = self.defaults.codec_id.clone();
+                let d = &self.defaults;
+                meta.policy_id = d.policy_id.clone();
+                meta.policy_version = d.policy_version.clone();
+                meta.codec_id = d.codec_id.clone();
+                meta.station_id = d.station_id.clone();
+                meta.rig_sha256 = d.rig_sha256.clone();
+                meta.calibration_sha256 = d.calibration_sha256.clone();
+                meta.control_rate_hz = d.control_rate_hz;
                 self.begin(meta);
             }
             EpisodeAction::Stop { outcome } => self.finish(Disposition::Keep(outcome.unwrap_or(Outcome::Unlabelled))),

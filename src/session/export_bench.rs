@@ -1,9 +1,9 @@
-//! `dexloop bench export`: LeRobot export throughput on a freshly recorded scenario, with videos
-//! (where ffmpeg is installed) and with images.
+//! `dexloop bench export`: LeRobot export throughput on a freshly recorded scenario, in both
+//! layouts (v2.1 and v3.0), with videos (where ffmpeg is installed) and with images.
 
 use super::headless::{HeadlessOptions, run_headless};
 use crate::config::SessionConfig;
-use crate::dataset::lerobot::{ExportOptions, ExportReport, ImageStorage, export_lerobot, ffmpeg_available};
+use crate::dataset::lerobot::{ExportOptions, ExportReport, Format, ImageStorage, export_lerobot, ffmpeg_available};
 use std::path::Path;
 
 /// Record `scenario` on `rig` into a temporary folder, export it each way, delete it.
@@ -18,17 +18,15 @@ pub(crate) fn bench_export(rig: &Path, scenario: &Path, session: &SessionConfig)
         storages.insert(0, ImageStorage::Video);
     }
     let mut reports = Vec::new();
-    for storage in storages {
-        let export = ExportOptions {
-            session_dir: dir.join("bench"),
-            out: dir.join(format!("lerobot-{storage:?}")),
-            round: None,
-            alpha_new: session.dagger.alpha_new,
-            fps: session.control.rate_hz.round() as u32,
-            storage,
-            latent: None,
-        };
-        reports.push(export_lerobot(&export)?);
+    for format in [Format::V21, Format::V30] {
+        for &storage in &storages {
+            let mut export =
+                ExportOptions::new(&dir.join("bench"), &dir.join(format!("{format}-{storage:?}")), storage);
+            export.format = format;
+            export.alpha_new = session.dagger.alpha_new;
+            export.fps = session.control.rate_hz.round() as u32;
+            reports.push(export_lerobot(&export)?);
+        }
     }
     std::fs::remove_dir_all(&dir).ok();
     Ok(reports)

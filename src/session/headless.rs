@@ -159,7 +159,10 @@ pub fn run_headless_with_policy(
         prompt: scenario.prompt.clone(),
         scripted_latency_s: scenario.policy_latency_s,
     };
-    let policy_id = policy.as_ref().map_or_else(|| "scripted-local".to_string(), |p| p.describe());
+    let policy_id = policy.as_ref().map_or_else(
+        || ("scripted-local".to_string(), crate::control::BUILTIN_POLICY_VERSION.to_string()),
+        |p| (p.describe(), p.version()),
+    );
     let mut station = Station::build(&rig, station_options, policy)?;
     let (summary, shared) = SummaryObserver::new(station.control_loop.start_ns());
     let log = Arc::new(Mutex::new(Vec::new()));
@@ -201,12 +204,12 @@ pub fn run_headless_with_policy(
         for partial in recorder.leftover_partials() {
             tracing::warn!("unfinished recording {} found: run `dexloop recover` on it", partial.display());
         }
-        let defaults = EpisodeDefaults {
-            rig: rig.config.name.clone(),
-            calibration_id: rig.config.calibration.gloves.display().to_string(),
-            policy_id,
-            codec_id: options.codec.as_ref().map(|c| c.display().to_string()).unwrap_or_default(),
+        let codec_id = match &options.codec {
+            Some(dir) => latent_decoder(Some(dir))?.describe(),
+            None => String::new(),
         };
+        let rate_hz = station.control_loop.core.config().control.rate_hz;
+        let defaults = EpisodeDefaults::for_station(&rig, rate_hz, policy_id, codec_id);
         let (episodes, log) = EpisodeRecorder::new(recorder, defaults, !station.clock.is_virtual())?;
         station.control_loop = station.control_loop.with_episodes(episodes);
         Some(log)

@@ -6,7 +6,7 @@
 use super::observation::SmallView;
 use crate::codec::episodes::{collect_ext, operator_drove};
 use crate::layout::JointVector;
-use crate::record::cameras::read_cameras;
+use crate::record::cameras::{read_cameras, read_cameras_and_meta};
 use crate::record::jpeg::decode_jpeg;
 use crate::record::read_frames;
 use std::collections::BTreeMap;
@@ -105,15 +105,12 @@ pub fn load_demos(
 
 fn read_file(file: &Path, cameras: &[String], image_size: usize, min_frames: usize) -> anyhow::Result<Vec<Demo>> {
     let frames = read_frames(file)?;
-    let tracks = read_cameras(file)?;
+    let (tracks, meta) = read_cameras_and_meta(file)?;
     if let Some(missing) = cameras.iter().find(|c| !tracks.contains_key(*c)) {
         let names: Vec<&String> = tracks.keys().collect();
         anyhow::bail!("{}: no camera {missing:?} (it has {names:?}; the policy reads {cameras:?})", file.display());
     }
-    let prompt = crate::record::reader::for_each_message(file, |_| Ok(()))?
-        .episode_meta()?
-        .map(|m| m.prompt)
-        .unwrap_or_default();
+    let prompt = meta.map(|m| m.prompt).unwrap_or_default();
     // Each recorded JPEG is decoded and downsampled once, however many frames show it.
     let mut cache: BTreeMap<(usize, usize), SmallView> = BTreeMap::new();
     let mut view = |camera: usize, time_ns: u64| -> anyhow::Result<SmallView> {

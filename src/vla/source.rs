@@ -27,6 +27,8 @@ pub struct LearnedPolicySource {
     requests: Sender<ChunkRequest>,
     replies: Receiver<ChunkReply>,
     name: String,
+    /// The weights' SHA-256.
+    version: String,
 }
 
 impl LearnedPolicySource {
@@ -38,6 +40,7 @@ impl LearnedPolicySource {
     ) -> anyhow::Result<Self> {
         check_codec(&policy, decoder.as_ref())?;
         let name = format!("dexloop-policy-{}", policy.card.weights_sha256.get(..12).unwrap_or_default());
+        let version = policy.card.weights_sha256.clone();
         let (requests, inbox) = channel::<ChunkRequest>();
         let (outbox, replies) = channel();
         std::thread::Builder::new().name("policy".into()).spawn(move || {
@@ -52,7 +55,7 @@ impl LearnedPolicySource {
                 }
             }
         })?;
-        Ok(LearnedPolicySource { requests, replies, name })
+        Ok(LearnedPolicySource { requests, replies, name, version })
     }
 }
 
@@ -89,5 +92,9 @@ impl PolicySource for LearnedPolicySource {
 
     fn describe(&self) -> String {
         self.name.clone()
+    }
+
+    fn version(&self) -> String {
+        self.version.clone()
     }
 }

@@ -42,12 +42,14 @@ pub fn python_peers(check: &str) -> Option<String> {
     None
 }
 
-/// The Python interpreter with `lerobot` (`DEXLOOP_LEROBOT_PYTHON`), or a skip naming `check`.
-pub fn lerobot_python(check: &str) -> Option<String> {
-    match std::env::var("DEXLOOP_LEROBOT_PYTHON") {
+/// The Python interpreter with the `lerobot` that reads `format` ("v3.0": 0.4.4 from
+/// `DEXLOOP_LEROBOT_PYTHON`; "v2.1": 0.3.3 from `DEXLOOP_LEROBOT_V21_PYTHON`), or a skip naming `check`.
+pub fn lerobot_python(format: &str, check: &str) -> Option<String> {
+    let var = if format == "v2.1" { "DEXLOOP_LEROBOT_V21_PYTHON" } else { "DEXLOOP_LEROBOT_PYTHON" };
+    match std::env::var(var) {
         Ok(python) if !python.is_empty() => Some(python),
         _ => {
-            skipped(check, "DEXLOOP_LEROBOT_PYTHON=<python with lerobot>, from `source .ci/python-peers.sh`");
+            skipped(check, &format!("{var}=<python with lerobot>, from `source .ci/python-peers.sh`"));
             None
         }
     }

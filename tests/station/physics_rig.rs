@@ -121,15 +121,7 @@ fn recording_replay_and_export_work_on_the_physics_rig() {
     let report =
         dexloop::session::episode_replay::replay(&session_dir.join("0000.mcap"), &rig, &Default::default()).unwrap();
     assert!(report.identical, "{report:?}");
-    let export = ExportOptions {
-        session_dir: session_dir.clone(),
-        out: dir.path().join("lerobot"),
-        round: None,
-        alpha_new: 0.3,
-        fps: 30,
-        storage: ImageStorage::Images,
-        latent: None,
-    };
+    let export = ExportOptions::new(&session_dir, &dir.path().join("lerobot"), ImageStorage::Images);
     let exported = export_lerobot(&export).unwrap();
     assert!(exported.frames > 0, "{exported:?}");
 }

@@ -2,8 +2,8 @@
 //! JPEG that was the latest at its time (cameras run on their own clocks; a frame shows what the
 //! station had seen by then).
 
-use crate::record::cameras::{CameraTrack, read_cameras};
-use crate::record::{RecordedFrame, read_frames};
+use crate::record::cameras::{CameraTrack, read_cameras_and_meta};
+use crate::record::{EpisodeMeta, RecordedFrame, read_frames, sha256_hex};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -12,16 +12,21 @@ pub(crate) struct SourceEpisode {
     pub frames: Vec<RecordedFrame>,
     /// By camera name (`/camera/<name>`).
     pub cameras: BTreeMap<String, CameraTrack>,
+    /// `dexloop.episode` (absent in a file without it).
+    pub meta: Option<EpisodeMeta>,
+    /// SHA-256 of the file.
+    pub sha256: String,
 }
 
-/// Read the frames and camera images of an episode file.
+/// Read the frames, camera images and metadata of an episode file.
 pub(crate) fn read_episode(path: &Path) -> anyhow::Result<SourceEpisode> {
     let frames = read_frames(path)?;
     if frames.is_empty() {
         anyhow::bail!("{}: the episode has no control frames", path.display());
     }
-    let cameras = read_cameras(path)?;
-    Ok(SourceEpisode { frames, cameras })
+    let (cameras, meta) = read_cameras_and_meta(path)?;
+    let bytes = std::fs::read(path).map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
+    Ok(SourceEpisode { frames, cameras, meta, sha256: sha256_hex(&bytes) })
 }
 
 /// Width and height from a baseline or progressive JPEG's frame header.

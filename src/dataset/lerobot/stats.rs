@@ -31,6 +31,17 @@ impl FeatureStats {
         }
     }
 
+    /// Take in every sample of `other` (stats of the same feature).
+    pub fn absorb(&mut self, other: FeatureStats) {
+        if self.dims.iter().all(Vec::is_empty) {
+            *self = other;
+            return;
+        }
+        for (dim, more) in self.dims.iter_mut().zip(other.dims) {
+            dim.extend(more);
+        }
+    }
+
     pub fn count(&self) -> usize {
         self.dims.first().map_or(0, Vec::len)
     }
@@ -112,5 +123,12 @@ mod tests {
         let v = s.to_json().unwrap();
         assert_eq!(v["mean"], json!([[[0.0]], [[0.5]], [[1.0]]]));
         assert!(FeatureStats::new(1).to_json().is_none());
+        let mut whole = FeatureStats::default();
+        whole.absorb(s);
+        let mut more = FeatureStats::image(3);
+        more.push([1.0, 0.5, 0.0]);
+        whole.absorb(more);
+        let v = whole.to_json().unwrap();
+        assert_eq!((v["count"].clone(), v["mean"].clone()), (json!([2]), json!([[[0.5]], [[0.5]], [[0.5]]])));
     }
 }

@@ -23,8 +23,10 @@ pub(crate) struct Columns {
 }
 
 impl Columns {
+    /// Columns are nullable, as Hugging Face `datasets` writes them: it takes a column's type
+    /// from the schema metadata only where the field matches that type exactly.
     fn add(&mut self, name: &str, array: ArrayRef) {
-        self.fields.push(Field::new(name, array.data_type().clone(), false));
+        self.fields.push(Field::new(name, array.data_type().clone(), true));
         self.arrays.push(array);
     }
 

@@ -145,7 +145,10 @@ impl LiveSession {
         #[cfg(not(feature = "codec"))]
         let policy: Option<Box<dyn crate::control::PolicySource>> = None;
         // Recordings name the policy that drives: the residual over its reference, when RL runs.
-        let policy_id = policy.as_ref().map_or_else(|| "scripted-local".to_string(), |p| p.describe());
+        let policy_id = policy.as_ref().map_or_else(
+            || ("scripted-local".to_string(), crate::control::BUILTIN_POLICY_VERSION.to_string()),
+            |p| (p.describe(), p.version()),
+        );
         let station = Station::build(&rig, station_options, policy)?;
         let recorder_options = RecorderOptions {
             rig: rig.config.name.clone(),
@@ -159,12 +162,7 @@ impl LiveSession {
         for partial in recorder.leftover_partials() {
             tracing::warn!("unfinished recording {} found: run `dexloop recover` on it", partial.display());
         }
-        let defaults = EpisodeDefaults {
-            rig: rig.config.name.clone(),
-            calibration_id: rig.config.calibration.gloves.display().to_string(),
-            policy_id,
-            codec_id: String::new(),
-        };
+        let defaults = EpisodeDefaults::for_station(&rig, options.session.control.rate_hz, policy_id, String::new());
         let threaded = !station.clock.is_virtual();
         let (episodes, log) = EpisodeRecorder::new(recorder, defaults, threaded)?;
         let (tx, rx) = crossbeam_channel::bounded(INBOX_CAPACITY);
