@@ -81,10 +81,10 @@ pub enum SourceCommand {
     StartJoint,
 }
 
-/// Produces chunks on request. Both calls must return at once.
 /// The version recorded for dexloop's built-in (scripted) policies.
 pub const BUILTIN_POLICY_VERSION: &str = concat!("dexloop ", env!("CARGO_PKG_VERSION"));
 
+/// Produces chunks on request. Both calls must return at once.
 pub trait PolicySource: Send {
     /// Start working on a request; a previous unanswered request may be abandoned.
     fn request(&mut self, request: ChunkRequest);

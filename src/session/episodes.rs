@@ -42,18 +42,15 @@ pub enum EpisodeAction {
     },
 }
 
-/// Identifiers written into every episode's metadata: the station's provenance.
-#[derive(Clone, Debug, Default)]
-pub(crate) struct EpisodeDefaults {
-    pub rig: String,
-    pub calibration_id: String,
-    pub policy_id: String,
-    pub policy_version: String,
-    pub codec_id: String,
-    pub station_id: String,
-    pub rig_sha256: String,
-    pub calibration_sha256: String,
-    pub control_rate_hz: f64,
+/// What every episode's metadata starts from: the station's provenance (rig, calibration,
+/// policy, codec, control rate). An episode fills in its own kind, task, prompt, round and start.
+#[derive(Clone, Debug)]
+pub(crate) struct EpisodeDefaults(EpisodeMeta);
+
+impl Default for EpisodeDefaults {
+    fn default() -> Self {
+        EpisodeDefaults(EpisodeMeta::new(EpisodeKind::Demonstration, "", "", 0))
+    }
 }
 
 impl EpisodeDefaults {
@@ -62,7 +59,7 @@ impl EpisodeDefaults {
     pub(crate) fn for_station(
         rig: &super::station::LoadedRig,
         rate_hz: f64,
-        policy: (String, String),
+        (policy_id, policy_version): (String, String),
         codec_id: String,
     ) -> Self {
         let file_hash = |path: &std::path::Path| {
@@ -71,17 +68,18 @@ impl EpisodeDefaults {
         let calibration = rig.dir.join(&rig.config.calibration.gloves);
         let station_id =
             if rig.config.station_id.is_empty() { rig.config.name.clone() } else { rig.config.station_id.clone() };
-        EpisodeDefaults {
+        EpisodeDefaults(EpisodeMeta {
             rig: rig.config.name.clone(),
             calibration_id: rig.config.calibration.gloves.display().to_string(),
-            policy_id: policy.0,
-            policy_version: policy.1,
+            policy_id,
+            policy_version,
             codec_id,
             station_id,
             rig_sha256: file_hash(&rig.path),
             calibration_sha256: file_hash(&calibration),
             control_rate_hz: rate_hz,
-        }
+            ..EpisodeDefaults::default().0
+        })
     }
 }
 
@@ -176,18 +174,8 @@ impl Shared {
         match action {
             EpisodeAction::Start { kind, task, prompt, dagger_round } => {
                 self.finish(Disposition::Keep(Outcome::Unlabelled));
-                let mut meta = EpisodeMeta::new(kind, &task, &prompt, now_ns);
-                meta.dagger_round = dagger_round;
-                meta.rig = self.defaults.rig.clone();
-                meta.calibration_id = self.defaults.calibration_id.clone();
-                let d = &self.defaults;
-                meta.policy_id = d.policy_id.clone();
-                meta.policy_version = d.policy_version.clone();
-                meta.codec_id = d.codec_id.clone();
-                meta.station_id = d.station_id.clone();
-                meta.rig_sha256 = d.rig_sha256.clone();
-                meta.calibration_sha256 = d.calibration_sha256.clone();
-                meta.control_rate_hz = d.control_rate_hz;
+                let meta =
+                    EpisodeMeta { kind, task, prompt, dagger_round, start_time_ns: now_ns, ..self.defaults.0.clone() };
                 self.begin(meta);
             }
             EpisodeAction::Stop { outcome } => self.finish(Disposition::Keep(outcome.unwrap_or(Outcome::Unlabelled))),
