@@ -54,10 +54,11 @@ impl Default for EpisodeDefaults {
 }
 
 impl EpisodeDefaults {
-    /// The provenance of a station on `rig` at `rate_hz`: its files by content hash, so a merged
-    /// dataset can tell which episodes shared a rig and a glove calibration.
+    /// The provenance of a station on the rig loaded from `rig_file` (relative paths inside are
+    /// `rig_dir`'s) at `rate_hz`: its files by content hash, so a merged dataset can tell which
+    /// episodes shared a rig and a glove calibration.
     pub(crate) fn for_station(
-        rig: &super::station::LoadedRig,
+        (rig, rig_file, rig_dir): (&crate::config::RigConfig, &std::path::Path, &std::path::Path),
         rate_hz: f64,
         (policy_id, policy_version): (String, String),
         codec_id: String,
@@ -65,17 +66,16 @@ impl EpisodeDefaults {
         let file_hash = |path: &std::path::Path| {
             std::fs::read(path).map_or_else(|_| "none".to_string(), |bytes| crate::record::sha256_hex(&bytes))
         };
-        let calibration = rig.dir.join(&rig.config.calibration.gloves);
-        let station_id =
-            if rig.config.station_id.is_empty() { rig.config.name.clone() } else { rig.config.station_id.clone() };
+        let calibration = rig_dir.join(&rig.calibration.gloves);
+        let station_id = if rig.station_id.is_empty() { rig.name.clone() } else { rig.station_id.clone() };
         EpisodeDefaults(EpisodeMeta {
-            rig: rig.config.name.clone(),
-            calibration_id: rig.config.calibration.gloves.display().to_string(),
+            rig: rig.name.clone(),
+            calibration_id: rig.calibration.gloves.display().to_string(),
             policy_id,
             policy_version,
             codec_id,
             station_id,
-            rig_sha256: file_hash(&rig.path),
+            rig_sha256: file_hash(rig_file),
             calibration_sha256: file_hash(&calibration),
             control_rate_hz: rate_hz,
             ..EpisodeDefaults::default().0

@@ -209,7 +209,7 @@ pub fn run_headless_with_policy(
             None => String::new(),
         };
         let rate_hz = station.control_loop.core.config().control.rate_hz;
-        let defaults = EpisodeDefaults::for_station(&rig, rate_hz, policy_id, codec_id);
+        let defaults = EpisodeDefaults::for_station((&rig.config, &rig.path, &rig.dir), rate_hz, policy_id, codec_id);
         let (episodes, log) = EpisodeRecorder::new(recorder, defaults, !station.clock.is_virtual())?;
         station.control_loop = station.control_loop.with_episodes(episodes);
         Some(log)

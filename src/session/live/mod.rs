@@ -162,7 +162,12 @@ impl LiveSession {
         for partial in recorder.leftover_partials() {
             tracing::warn!("unfinished recording {} found: run `dexloop recover` on it", partial.display());
         }
-        let defaults = EpisodeDefaults::for_station(&rig, options.session.control.rate_hz, policy_id, String::new());
+        let defaults = EpisodeDefaults::for_station(
+            (&rig.config, &rig.path, &rig.dir),
+            options.session.control.rate_hz,
+            policy_id,
+            String::new(),
+        );
         let threaded = !station.clock.is_virtual();
         let (episodes, log) = EpisodeRecorder::new(recorder, defaults, threaded)?;
         let (tx, rx) = crossbeam_channel::bounded(INBOX_CAPACITY);
