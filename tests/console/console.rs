@@ -365,6 +365,9 @@ fn calibration_flow_saves_and_rl_panel_shows_its_learner() {
     assert!(h.query_by_label("1200 transitions, 9 episodes").is_some());
 }
 
+/// Wide enough for the recorder's counts label at any count, inside the side panel (px).
+const COUNTS_MASK_WIDTH: f32 = 300.0;
+
 /// Snapshots of the main screen: idle, recording, rollback selection, blending, alarm.
 #[test]
 fn main_screen_snapshots() {
@@ -383,10 +386,11 @@ fn main_screen_snapshots() {
     let mut results = egui_kittest::SnapshotResults::new();
     let mut shot = |h: &mut Harness<ConsoleApp>, name: &str| {
         h.run_steps(2);
-        // The recorder thread's byte and frame counts depend on how far it got.
+        // The recorder thread's byte and frame counts depend on how far it got; the mask has a
+        // fixed width, since the label's own width changes with the number of digits.
         let counts = h.query_by_label_contains(" frames, ").map(|n| n.rect());
         if let Some(rect) = counts {
-            h.mask(rect);
+            h.mask(egui::Rect::from_min_size(rect.min, egui::vec2(COUNTS_MASK_WIDTH, rect.height())));
         }
         results.add(h.try_snapshot_options(name, &options));
     };
