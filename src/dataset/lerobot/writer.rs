@@ -53,8 +53,8 @@ struct EpisodeRow {
     from: u64,
     batch_share: f64,
     provenance: EpisodeProvenance,
-    /// The episode's own stats (v2.1 `meta/episodes_stats.jsonl`).
-    stats: Value,
+    /// The episode's own stats (v2.1 `meta/episodes_stats.jsonl`; v3.0 keeps only the whole's).
+    stats: Option<Value>,
 }
 
 impl EpisodeRow {
@@ -247,7 +247,7 @@ impl<'a> Writer<'a> {
             let rows = std::mem::take(&mut self.rows);
             self.write_data(rows, episode_index)?;
         }
-        let episode_stats = stats_json(&stats);
+        let episode_stats = (self.format() == Format::V21).then(|| stats_json(&stats));
         for (key, s) in stats {
             self.stats.entry(key).or_default().absorb(s);
         }
