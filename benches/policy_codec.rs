@@ -55,18 +55,18 @@ fn codec(c: &mut Criterion) {
     let expect = ResultExpectation { horizon: 32, action_space: Some(ActionSpace::Raw), rl_token_dim: 2048 };
 
     c.bench_function("encode_observation_3x224x224_state54_prompt", |b| {
-        b.iter(|| encode_observation(&keys, StateDtype::F32, black_box(&q0), black_box(&images), prompt))
+        b.iter(|| encode_observation(&keys, StateDtype::F32, black_box(&q0), black_box(&images), prompt, None))
     });
     c.bench_function("decode_result_32x54_rl_token2048", |b| b.iter(|| decode_result(black_box(&result), &expect)));
     c.bench_function("per_request_encode_obs_plus_decode_result_to_chunk", |b| {
         b.iter(|| {
-            let obs = encode_observation(&keys, StateDtype::F32, black_box(&q0), black_box(&images), prompt);
+            let obs = encode_observation(&keys, StateDtype::F32, black_box(&q0), black_box(&images), prompt, None);
             let decoded = decode_result(black_box(&result), &expect).map_err(|e| e.into_fault());
             let chunk = decoded.and_then(|r| chunk_from_result(1, &q0, r, ActionFrame::RelativeToQ0, &ArmsOnlyDecoder));
             (obs.map(|o| o.len()), chunk.map(|c| c.frames.len()))
         })
     });
-    if let Ok(obs) = encode_observation(&keys, StateDtype::F32, &q0, &images, prompt) {
+    if let Ok(obs) = encode_observation(&keys, StateDtype::F32, &q0, &images, prompt, None) {
         c.bench_function("server_decode_observation_3x224x224", |b| {
             b.iter(|| decode_observation(black_box(&obs), &keys.state_key, &keys.prompt_key))
         });
@@ -98,7 +98,7 @@ fn loopback(c: &mut Criterion) {
     c.bench_function("loopback_round_trip_hold_policy_3x224x224", |b| {
         b.iter(|| {
             id += 1;
-            client.request(ChunkRequest { id, q0, issued_ns: 0, images: images.clone(), prompt: "pick".into() });
+            client.request(ChunkRequest { id, q0, issued_ns: 0, images: images.clone(), prompt: "pick".into(), rtc: None });
             client.wait_reply(0, Duration::from_secs(5))
         })
     });

@@ -218,6 +218,16 @@ impl JointVector {
         self.block(block).iter().zip(other.block(block)).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)
     }
 
+    /// `self - other`, joint by joint.
+    pub(crate) fn minus(&self, other: &JointVector) -> JointVector {
+        JointVector(std::array::from_fn(|i| self.0[i] - other.0[i]))
+    }
+
+    /// `self + w * other`, joint by joint.
+    pub(crate) fn plus_scaled(&self, other: &JointVector, w: f64) -> JointVector {
+        JointVector(std::array::from_fn(|i| self.0[i] + w * other.0[i]))
+    }
+
     /// Little-endian bytes, for byte-exact determinism checks and binary logs.
     pub(crate) fn to_le_bytes(&self) -> Vec<u8> {
         self.0.iter().flat_map(|v| v.to_le_bytes()).collect()

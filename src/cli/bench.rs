@@ -74,6 +74,27 @@ pub enum ExperimentCommand {
         #[arg(long)]
         runs: bool,
     },
+    /// Sync, async and rtc chunk execution of one policy against a simulated server delay, on a
+    /// physics carry task (`--rig`, default devices/sim_physics.toml): holds, splice steps, time to
+    /// complete, success.
+    Chunking {
+        /// The server's delay from request to reply (ms).
+        #[arg(long, default_value_t = 300.0)]
+        latency_ms: f64,
+        /// Each reply's delay is drawn uniformly within +- this of the latency (ms).
+        #[arg(long, default_value_t = 50.0)]
+        jitter_ms: f64,
+        #[arg(long, default_value_t = 20)]
+        seeds: u64,
+        #[arg(long, default_value_t = 1)]
+        first_seed: u64,
+        /// Also list every run.
+        #[arg(long)]
+        runs: bool,
+        /// Write the report and the carry's progress per mode (chunking.json, .png, .svg) here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// The simulated operator's demonstrations on the physics rig (`--rig`, default
     /// devices/sim_physics.toml): how often seeds F..F+N-1 pass the scenario's marker task.
     Demonstrations {
@@ -161,13 +182,39 @@ fn jitter(
     print_json(&report)
 }
 
+/// The kinematic default rig has no marker: the physics rig stands in for it.
+fn physics_rig(rig: &Path) -> PathBuf {
+    let root = paths::project_root();
+    if rig == root.join(paths::SIM_RIG) { root.join(paths::PHYSICS_RIG) } else { rig.to_path_buf() }
+}
+
 pub(super) fn experiment(what: &ExperimentCommand, rig: &Path) -> anyhow::Result<()> {
     let (seeds, runs) = match what {
         ExperimentCommand::Takeover { seeds, runs } => (seeds, runs),
+        ExperimentCommand::Chunking { latency_ms, jitter_ms, seeds, first_seed, runs, out } => {
+            anyhow::ensure!(
+                latency_ms.is_finite() && *latency_ms >= 0.0 && jitter_ms.is_finite() && (0.0..=*latency_ms).contains(jitter_ms),
+                "--latency-ms must be >= 0 and --jitter-ms within [0, latency]"
+            );
+            let plan = crate::experiment::chunking::ChunkingPlan {
+                latency_ms: *latency_ms,
+                jitter_ms: *jitter_ms,
+                seeds: *seeds,
+                first_seed: *first_seed,
+            };
+            let mut report = crate::experiment::chunking::run_experiment(&LoadedRig::load(&physics_rig(rig))?, &plan)?;
+            if let Some(dir) = out {
+                crate::experiment::chunking::write_plots(&report, dir)?;
+                std::fs::write(dir.join("chunking.json"), serde_json::to_string_pretty(&report)?)?;
+            }
+            if !runs {
+                report.runs.clear();
+            }
+            return print_json(&report);
+        }
         ExperimentCommand::Demonstrations { seeds, first_seed, skill, attempts, scenario, runs, record } => {
             let root = paths::project_root();
-            // The kinematic default rig has no marker: the physics rig stands in for it.
-            let rig = if rig == root.join(paths::SIM_RIG) { root.join(paths::PHYSICS_RIG) } else { rig.to_path_buf() };
+            let rig = physics_rig(rig);
             let plan = crate::session::physics_bench::DemonstrationPlan {
                 seeds: *first_seed..=first_seed.saturating_add(seeds.saturating_sub(1)),
                 skill: *skill,

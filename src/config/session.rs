@@ -100,17 +100,60 @@ impl Default for SafetyConfig {
     }
 }
 
-/// Waiting for the policy.
+/// How chunks are executed while the next one is computed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ChunkExecution {
+    /// The paper's: run C frames, then hold until the next chunk arrives.
+    #[default]
+    Sync,
+    /// Ask for the next chunk while the current one runs, timed from the measured turnaround, and
+    /// splice it in at the frame it actually starts on.
+    Async,
+    /// As `async`, and tell the server which frames will run before its answer can arrive (the
+    /// `dexloop_rtc` observation key), so a server that knows the key continues them.
+    Rtc,
+}
+
+impl ChunkExecution {
+    pub fn name(self) -> &'static str {
+        match self {
+            ChunkExecution::Sync => "sync",
+            ChunkExecution::Async => "async",
+            ChunkExecution::Rtc => "rtc",
+        }
+    }
+
+    pub const ALL: [ChunkExecution; 3] = [ChunkExecution::Sync, ChunkExecution::Async, ChunkExecution::Rtc];
+}
+
+/// Waiting for the policy, and executing its chunks.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PolicyTimingConfig {
     /// A chunk not received within this time of its query is a fault (s).
     pub chunk_timeout_s: f64,
+    /// `sync` (the paper's), `async` or `rtc`.
+    pub execution: ChunkExecution,
+    /// Async and rtc send the next request when the frames still to run of the current chunk's C
+    /// cover this percentile of the recent turnarounds, plus one frame.
+    pub turnaround_percentile: f64,
+    /// How many recent turnarounds the percentile is taken over.
+    pub turnaround_window: usize,
+    /// Over how many frames a splice's offset from the running command fades out, so a new chunk
+    /// continues the command instead of jumping to where it starts.
+    pub splice_fade_frames: usize,
 }
 
 impl Default for PolicyTimingConfig {
     fn default() -> Self {
-        PolicyTimingConfig { chunk_timeout_s: 2.0 }
+        PolicyTimingConfig {
+            chunk_timeout_s: 2.0,
+            execution: ChunkExecution::Sync,
+            turnaround_percentile: 0.95,
+            turnaround_window: 16,
+            splice_fade_frames: 8,
+        }
     }
 }
 
@@ -537,6 +580,15 @@ impl Validate for SessionConfig {
             "policy.chunk_timeout_s",
             "must be > 0 and at most 600",
         )?;
+        let p = &self.policy;
+        ensure(
+            (0.5..=1.0).contains(&p.turnaround_percentile),
+            file,
+            "policy.turnaround_percentile",
+            "must be in [0.5, 1]",
+        )?;
+        ensure((1..=1000).contains(&p.turnaround_window), file, "policy.turnaround_window", "must be in 1..=1000")?;
+        ensure(p.splice_fade_frames <= 1000, file, "policy.splice_fade_frames", "must be at most 1000")?;
         let d = &self.dagger;
         // The window is kept in memory, one frame per tick.
         ensure(up_to(d.rollback_window_s, 600.0), file, "dagger.rollback_window_s", "must be > 0 and at most 600")?;

@@ -9,6 +9,7 @@ use super::alarms::Alarms;
 use super::alignment::{Alignment, align};
 use super::chunks::ChunkExecutor;
 use super::events::{AlarmSource, ControlEvent, EventKind, Mode};
+use super::latency::{TickLatency, age_ms};
 use super::policy_source::{ChunkReply, ChunkRequest};
 use super::request::ControlRequest;
 use super::rollback::{BufferedFrame, RollbackBuffer, interpolated_path};
@@ -72,6 +73,8 @@ pub struct StepOutput {
     pub events: Vec<ControlEvent>,
     /// A chunk the engine must ask the policy source for.
     pub policy_request: Option<ChunkRequest>,
+    /// Where the time went this tick (the engine adds the camera frames' age to a query).
+    pub latency: TickLatency,
 }
 
 /// A rollback in progress: the path back and the point it ends at.
@@ -106,7 +109,7 @@ impl ControlCore {
         let safety =
             SafetyStage::new(retarget.joint_limits(), config.safety.max_step_rad, config.safety.max_tracking_error_rad);
         ControlCore {
-            chunks: ChunkExecutor::new(config.chunk, config.policy),
+            chunks: ChunkExecutor::new(config.chunk, config.policy, config.control.period_ns()),
             buffer: RollbackBuffer::new(secs_to_ns(config.dagger.rollback_window_s)),
             config,
             retarget,
@@ -154,6 +157,12 @@ impl ControlCore {
         let tick = self.tick;
         self.tick += 1;
 
+        let mut latency = TickLatency {
+            glove_age_ms: inputs.gloves.each_ref().map(|g| age_ms(g.as_ref(), now_ns)),
+            tracker_age_ms: inputs.trackers.each_ref().map(|t| age_ms(t.as_ref(), now_ns)),
+            robot_age_ms: age_ms(inputs.robot.as_ref(), now_ns),
+            ..Default::default()
+        };
         let robot = self.fresh_robot_state(inputs, now_ns, &mut events);
         match &robot {
             Some(state) if self.reseed || self.safety.last().is_none() => {
@@ -162,7 +171,7 @@ impl ControlCore {
             }
             Some(_) => {}
             None if self.safety.last().is_none() => {
-                return StepOutput { command: None, frame: None, events, policy_request: None };
+                return StepOutput { command: None, frame: None, events, policy_request: None, latency };
             }
             None => self.reseed = true,
         }
@@ -210,9 +219,11 @@ impl ControlCore {
             Mode::Rollback => self.rollback_command(&held, now_ns, &mut events),
             Mode::Policy => {
                 let q0 = robot.as_ref().map(|s| &s.value.q);
-                let step = self.chunks.step(inputs.policy_reply.as_ref(), q0, now_ns, &mut self.alarms, &mut events);
+                let reply = inputs.policy_reply.as_ref();
+                let step = self.chunks.step(reply, q0, &held, now_ns, &mut self.alarms, &mut events);
                 policy_request = step.request;
                 policy_frame = step.frame;
+                latency.policy = step.timing;
                 step.command.unwrap_or(held)
             }
         };
@@ -262,7 +273,7 @@ impl ControlCore {
             alignment,
             blend_alpha,
         };
-        StepOutput { command: Some(executed), frame: Some(frame), events, policy_request }
+        StepOutput { command: Some(executed), frame: Some(frame), events, policy_request, latency }
     }
 
     fn set_mode(&mut self, to: Mode, reason: &str, now_ns: u64, events: &mut Vec<ControlEvent>) {

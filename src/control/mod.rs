@@ -8,6 +8,7 @@ pub mod blend;
 pub mod chunks;
 pub mod core;
 pub mod events;
+pub mod latency;
 pub mod policy_source;
 pub mod request;
 pub mod rollback;
@@ -16,9 +17,11 @@ pub mod teleop;
 
 pub use self::core::{ControlCore, ControlInputs, Frame, StepOutput};
 pub use alignment::Alignment;
+pub use chunks::PolicyLatency;
 pub use events::{AlarmSource, ControlEvent, EventKind, Mode};
+pub use latency::TickLatency;
 pub use policy_source::{
-    BUILTIN_POLICY_VERSION, ChunkReply, ChunkRequest, PolicyChunk, PolicyFault, PolicySource, SharedPolicy,
-    SourceCommand,
+    BUILTIN_POLICY_VERSION, ChunkReply, ChunkRequest, PolicyChunk, PolicyFault, PolicySource, RtcPrefix,
+    SharedPolicy, SourceCommand,
 };
 pub use request::ControlRequest;

@@ -18,10 +18,23 @@ pub struct ChunkRequest {
     /// Camera frames for the observation, by camera name (filled in by the engine).
     pub images: Vec<(String, Arc<Image>)>,
     pub prompt: String,
+    /// Real-time chunking (`policy.execution = "rtc"`): what will run before the answer arrives.
+    pub rtc: Option<RtcPrefix>,
+}
+
+/// The frames of the running chunk that will execute between a query and the earliest tick its
+/// answer can be used: a server that knows the extension makes its chunk continue them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RtcPrefix {
+    /// The estimated delay: the answer's first `delay_frames` frames will be past when it arrives.
+    pub delay_frames: usize,
+    /// Absolute joint commands for the ticks after the query (`delay_frames` of them), so the
+    /// answer's frame `i` should equal `commands[i]` for `i < delay_frames`.
+    pub commands: Vec<JointVector>,
 }
 
 /// An executable chunk: `horizon` absolute joint commands for the frames after `q0`.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Default)]
 pub struct PolicyChunk {
     pub request_id: u64,
     pub frames: Vec<JointVector>,
@@ -31,6 +44,8 @@ pub struct PolicyChunk {
     pub rl_token: Option<Arc<Vec<f32>>>,
     /// Server-side inference time, if reported.
     pub server_infer_ms: Option<f64>,
+    /// The server's whole previous cycle, if reported (openpi's `server_timing.prev_total_ms`).
+    pub server_prev_total_ms: Option<f64>,
 }
 
 /// Why a source could not deliver a chunk.
@@ -48,6 +63,8 @@ pub enum PolicyFault {
     NonFinite { frame: usize },
     #[error("no chunk within {timeout_ms} ms")]
     Timeout { timeout_ms: u64 },
+    #[error("chunk arrived {late_frames} frames late: all {horizon} of its frames are past")]
+    Stale { late_frames: usize, horizon: usize },
 }
 
 /// A reply to one request.

@@ -1,6 +1,7 @@
-//! Success-rate curves (transitions on x, success 0..1 on y) as PNG and as SVG. The PNG is drawn
-//! by a tiny rasteriser (no fonts: the axes are 0..max transitions and 0..1 with grid lines every
-//! 0.25 and every 1000 transitions); the SVG carries the same curves with labels.
+//! Curves with a 0..1 value on y (a success rate over transitions, the share of a carry still to
+//! go over milliseconds) as PNG and as SVG. The PNG is drawn by a tiny rasteriser (no fonts: the
+//! axes are 0..max x and 0..1 with grid lines every 0.25 and every 1000 x units); the SVG carries
+//! the same curves with labels.
 
 use std::path::Path;
 
@@ -90,7 +91,7 @@ pub(crate) fn write_png(path: &Path, curves: &[Curve]) -> anyhow::Result<()> {
 }
 
 /// The same curves as SVG, with axis labels and a legend.
-pub(crate) fn svg(title: &str, curves: &[Curve]) -> String {
+pub(crate) fn svg(title: &str, x_label: &str, curves: &[Curve]) -> String {
     let xmax = x_max(curves);
     let mut s = format!(
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{W}\" height=\"{H}\" font-family=\"sans-serif\" font-size=\"12\">\n\
@@ -106,7 +107,7 @@ pub(crate) fn svg(title: &str, curves: &[Curve]) -> String {
         );
     }
     let (_, ybase) = to_px(0.0, 0.0, xmax);
-    s += &format!("<text x=\"{}\" y=\"{}\">transitions</text>\n", W / 2, ybase + 30.0);
+    s += &format!("<text x=\"{}\" y=\"{}\">{x_label}</text>\n", W / 2, ybase + 30.0);
     for (i, c) in curves.iter().enumerate() {
         let pts: Vec<String> =
             c.points.iter().map(|p| to_px(p.0, p.1, xmax)).map(|(x, y)| format!("{x:.1},{y:.1}")).collect();

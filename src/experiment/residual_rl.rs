@@ -602,7 +602,7 @@ pub(crate) fn plot_task(out: &Path, task: SynergyTaskKind) -> anyhow::Result<std
     let png = out.join(format!("{}.png", task.name()));
     write_png(&png, &curves)?;
     let title = format!("{}: eval success rate vs transitions", task.name());
-    std::fs::write(png.with_extension("svg"), svg(&title, &curves))?;
+    std::fs::write(png.with_extension("svg"), svg(&title, "transitions", &curves))?;
     Ok(png)
 }
 

@@ -64,6 +64,7 @@ pub fn chunk_from_result(
         latent,
         rl_token: result.rl_token.map(Arc::new),
         server_infer_ms: result.timing.server_infer_ms.or(result.timing.policy_infer_ms),
+        server_prev_total_ms: result.timing.prev_total_ms,
     })
 }
 

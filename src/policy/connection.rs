@@ -324,6 +324,7 @@ async fn serve(
         &request.q0,
         &request.images,
         &request.prompt,
+        request.rtc.as_ref(),
     ) {
         Ok(b) => b,
         Err(e) => {

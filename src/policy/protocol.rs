@@ -7,7 +7,7 @@ use super::msgpack_numpy::{
     self, DType, MsgpackWriter, NdArray, NdArrayError, NdArrayView, decode_ndarray, decode_number, kind_name, str_field,
 };
 use crate::config::PolicyEndpointConfig;
-use crate::control::PolicyFault;
+use crate::control::{PolicyFault, RtcPrefix};
 use crate::devices::Image;
 use crate::layout::{JOINT_DIM, JointVector, LATENT_DIM};
 use rmpv::ValueRef;
@@ -282,12 +282,17 @@ pub enum StateDtype {
 /// Encode an observation: each camera frame under its configured key as `uint8` `H x W x 3`, the
 /// measured state as a 54-long float array under `state_key`, the prompt as a str under
 /// `prompt_key`. Cameras without a configured key are not sent.
+///
+/// With `rtc`, two extension keys go too (devices/PROTOCOLS.md, "Real-time chunking"):
+/// [`RTC_PREFIX_KEY`], the absolute joint commands that will run before the answer can be used
+/// (`d x 54` float32), and [`RTC_DELAY_KEY`], `d`. A server that does not know them ignores them.
 pub fn encode_observation(
     keys: &PolicyEndpointConfig,
     state_dtype: StateDtype,
     q0: &JointVector,
     images: &[(String, Arc<Image>)],
     prompt: &str,
+    rtc: Option<&RtcPrefix>,
 ) -> Result<Vec<u8>, ProtocolError> {
     let keyed: Vec<(&str, &Image)> = keys
         .image_keys
@@ -299,7 +304,8 @@ pub fn encode_observation(
     let image_bytes: usize = keyed.iter().map(|(_, i)| i.rgb.len()).sum();
     // Headers are small; reserving the payload avoids regrowing a half-megabyte buffer.
     let mut w = MsgpackWriter::with_capacity(image_bytes + JOINT_DIM * 8 + prompt.len() + 512);
-    w.map_len(keyed.len() + 2);
+    let rtc = rtc.filter(|r| !r.commands.is_empty());
+    w.map_len(keyed.len() + 2 + if rtc.is_some() { 2 } else { 0 });
     for (key, image) in keyed {
         let shape = [image.height as usize, image.width as usize, 3];
         let view = NdArrayView::new(DType::U8, &shape, &image.rgb)
@@ -317,8 +323,20 @@ pub fn encode_observation(
     }
     w.str(&keys.prompt_key);
     w.str(prompt);
+    if let Some(rtc) = rtc {
+        let flat: Vec<f32> = rtc.commands.iter().flat_map(|q| q.as_slice().iter().map(|&v| v as f32)).collect();
+        w.str(RTC_PREFIX_KEY);
+        w.ndarray_f32(&[rtc.commands.len(), JOINT_DIM], &flat)?;
+        w.str(RTC_DELAY_KEY);
+        w.uint(rtc.delay_frames as u64);
+    }
     Ok(w.into_bytes())
 }
+
+/// Real-time chunking: the commands that run before the answer is used (`d x 54` float32).
+pub const RTC_PREFIX_KEY: &str = "dexloop_rtc/prefix";
+/// Real-time chunking: the estimated delay `d` in frames (an int).
+pub const RTC_DELAY_KEY: &str = "dexloop_rtc/delay_frames";
 
 /// An observation as the server reads it.
 #[derive(Clone, Debug, PartialEq, Default)]
@@ -329,6 +347,8 @@ pub struct Observation {
     pub state: Vec<f64>,
     /// The prompt under the prompt key, if present.
     pub prompt: Option<String>,
+    /// The real-time chunking extension, if the client sent it.
+    pub rtc: Option<RtcPrefix>,
 }
 
 impl Observation {
@@ -347,6 +367,7 @@ pub fn decode_observation(bytes: &[u8], state_key: &str, prompt_key: &str) -> Re
     };
     let mut obs = Observation::default();
     let mut have_state = false;
+    let (mut rtc_prefix, mut rtc_delay) = (None, None);
     for (k, v) in entries {
         let ValueRef::String(key) = k else { continue };
         let Some(key) = key.as_str() else { continue };
@@ -359,6 +380,10 @@ pub fn decode_observation(bytes: &[u8], state_key: &str, prompt_key: &str) -> Re
             have_state = true;
         } else if key == prompt_key {
             obs.prompt = Some(expect_str(key, v)?.to_string());
+        } else if key == RTC_PREFIX_KEY {
+            rtc_prefix = Some(decode_rtc_prefix(v)?);
+        } else if key == RTC_DELAY_KEY {
+            rtc_delay = Some(expect_count(key, v)?);
         } else if let Some(array) = decode_ndarray(v)? {
             let shape = array.shape();
             if array.dtype() == DType::U8 && shape.len() == 3 && shape[2] == 3 {
@@ -369,7 +394,37 @@ pub fn decode_observation(bytes: &[u8], state_key: &str, prompt_key: &str) -> Re
     if !have_state {
         return Err(ProtocolError::MissingKey { key: state_key.to_string() });
     }
+    obs.rtc = match (rtc_prefix, rtc_delay) {
+        (None, None) => None,
+        (Some(commands), Some(delay_frames)) if delay_frames == commands.len() => {
+            Some(RtcPrefix { delay_frames, commands })
+        }
+        (Some(commands), Some(delay_frames)) => {
+            return Err(ProtocolError::WrongShape {
+                key: RTC_PREFIX_KEY.into(),
+                shape: vec![commands.len(), JOINT_DIM],
+                expected: format!("{delay_frames} rows, as {RTC_DELAY_KEY} says"),
+            });
+        }
+        (Some(_), None) => return Err(ProtocolError::MissingKey { key: RTC_DELAY_KEY.into() }),
+        (None, Some(_)) => return Err(ProtocolError::MissingKey { key: RTC_PREFIX_KEY.into() }),
+    };
     Ok(obs)
+}
+
+/// The prefix array: `d x 54` finite floats.
+fn decode_rtc_prefix(v: &ValueRef<'_>) -> Result<Vec<JointVector>, ProtocolError> {
+    let key = RTC_PREFIX_KEY;
+    let array = decode_ndarray(v)?.ok_or_else(|| wrong_type(key, "ndarray", v))?;
+    let shape = array.shape().to_vec();
+    if shape.len() != 2 || shape[1] != JOINT_DIM {
+        return Err(ProtocolError::WrongShape { key: key.into(), shape, expected: format!("d x {JOINT_DIM}") });
+    }
+    let flat = array.to_f64_vec()?;
+    if let Some(index) = flat.iter().position(|x| !x.is_finite()) {
+        return Err(ProtocolError::NonFinite { key: key.into(), index });
+    }
+    Ok(flat.chunks_exact(JOINT_DIM).filter_map(JointVector::from_slice).collect())
 }
 
 /// Timing a server reports with each result.
@@ -540,7 +595,7 @@ mod tests {
         q0[3] = 0.25;
         let head = Arc::new(Image { width: 4, height: 2, rgb: Arc::new((0..24).collect()) });
         let images = vec![("head".to_string(), head.clone()), ("unmapped".to_string(), head.clone())];
-        let bytes = encode_observation(&keys, StateDtype::F32, &q0, &images, "pick").unwrap();
+        let bytes = encode_observation(&keys, StateDtype::F32, &q0, &images, "pick", None).unwrap();
         let obs = decode_observation(&bytes, &keys.state_key, &keys.prompt_key).unwrap();
         assert_eq!(obs.state.len(), JOINT_DIM);
         assert_eq!(obs.state[3], 0.25);
@@ -553,7 +608,7 @@ mod tests {
         let state = decode_ndarray(str_field(&value, "observation/state").unwrap()).unwrap().unwrap();
         assert_eq!(state.dtype().numpy_str(), "<f4");
 
-        let bytes64 = encode_observation(&keys, StateDtype::F64, &q0, &images, "pick").unwrap();
+        let bytes64 = encode_observation(&keys, StateDtype::F64, &q0, &images, "pick", None).unwrap();
         let value = msgpack_numpy::unpack(&bytes64).unwrap();
         let state = decode_ndarray(str_field(&value, "observation/state").unwrap()).unwrap().unwrap();
         assert_eq!(state.dtype().numpy_str(), "<f8");
@@ -563,7 +618,7 @@ mod tests {
     fn bad_image_buffer_is_named() {
         let keys = PolicyEndpointConfig::default();
         let bad = Arc::new(Image { width: 4, height: 2, rgb: Arc::new(vec![0; 5]) });
-        let err = encode_observation(&keys, StateDtype::F32, &JointVector::zeros(), &[("wrist_left".into(), bad)], "")
+        let err = encode_observation(&keys, StateDtype::F32, &JointVector::zeros(), &[("wrist_left".into(), bad)], "", None)
             .unwrap_err();
         assert!(err.to_string().starts_with("image `observation/images/wrist_left`"), "{err}");
     }

@@ -216,6 +216,7 @@ mod tests {
             images: vec![("head".into(), NdArray::from_u8(vec![8, 8, 3], vec![shade; 192]).unwrap())],
             state,
             prompt: Some("pick".into()),
+            rtc: None,
         }
     }
 

@@ -5,7 +5,7 @@
 use super::jpeg::encode_jpeg;
 use super::messages::*;
 use super::schema::*;
-use crate::control::{ControlEvent, Frame, PolicyChunk};
+use crate::control::{ControlEvent, Frame, PolicyChunk, TickLatency};
 use crate::devices::{GloveSample, Image, Stamped, TrackerPose};
 use crate::layout::{JointVector, Side};
 use serde::Serialize;
@@ -29,6 +29,9 @@ pub enum RecordMessage {
     Glove { side: Side, sample: Stamped<GloveSample> },
     /// A chunk the control core received.
     PolicyChunk { received_ns: u64, q0: JointVector, chunk: PolicyChunk, latency_ms: f64 },
+    /// A control frame with its latency budget, which also goes to `/control/latency` (written
+    /// with the frame, so a cut-off file never has one without the other).
+    Tick { frame: Frame, latency: TickLatency },
     /// A control event.
     Event(ControlEvent),
     /// A free-text note from the session or the operator.
@@ -40,7 +43,7 @@ impl RecordMessage {
     /// refusals.
     pub fn topic(&self) -> String {
         match self {
-            RecordMessage::Frame(_) => FRAMES_KEY.to_string(),
+            RecordMessage::Frame(_) | RecordMessage::Tick { .. } => FRAMES_KEY.to_string(),
             RecordMessage::Camera { name, .. } => camera_topic(name),
             RecordMessage::Tracker { side, .. } => tracker_topic(*side),
             RecordMessage::Glove { side, .. } => glove_topic(*side),
@@ -54,7 +57,7 @@ impl RecordMessage {
     pub(crate) fn queued_bytes(&self) -> usize {
         let own = std::mem::size_of::<RecordMessage>();
         own + match self {
-            RecordMessage::Frame(_) => 0,
+            RecordMessage::Frame(_) | RecordMessage::Tick { .. } => 0,
             RecordMessage::Camera { name, image } => name.len() + image.value.rgb.len(),
             RecordMessage::Tracker { .. } | RecordMessage::Glove { .. } => 0,
             RecordMessage::PolicyChunk { chunk, .. } => {
@@ -116,6 +119,11 @@ pub(crate) fn encode(msg: &RecordMessage, jpeg_quality: u8) -> Result<Encoded, S
     let mut out = Encoded::default();
     match msg {
         RecordMessage::Frame(f) => encode_frame(f, &mut out)?,
+        RecordMessage::Tick { frame, latency } => {
+            encode_frame(frame, &mut out)?;
+            let body = TickLatencyMsg { tick: frame.tick, timestamp: Time::from_ns(frame.time_ns), latency: *latency };
+            push(&mut out, TOPIC_LATENCY.to_string(), SchemaKind::TickLatency, frame.time_ns, &body)?;
+        }
         RecordMessage::Camera { name, image } => {
             let jpeg = encode_jpeg(&image.value, jpeg_quality).map_err(|e| format!("{}: {e}", camera_topic(name)))?;
             let body = CompressedImageMsg {
@@ -166,6 +174,7 @@ pub(crate) fn encode(msg: &RecordMessage, jpeg_quality: u8) -> Result<Encoded, S
                 request_id: chunk.request_id,
                 latency_ms: finite(*latency_ms),
                 server_infer_ms: chunk.server_infer_ms.and_then(finite),
+                server_prev_total_ms: chunk.server_prev_total_ms.and_then(finite),
                 q0: *q0,
                 horizon: chunk.frames.len(),
                 frames: chunk.frames.clone(),

@@ -67,6 +67,7 @@ pub fn read_inputs(path: &Path) -> Result<RecordedInputs, RecordError> {
                 latent: m.latent,
                 rl_token: m.rl_token.map(std::sync::Arc::new),
                 server_infer_ms: m.server_infer_ms,
+                server_prev_total_ms: m.server_prev_total_ms,
             };
             inputs.chunks.push((m.timestamp.to_ns(), chunk));
         } else if msg.topic == TOPIC_EVENTS {

@@ -5,8 +5,10 @@
 use super::RecordError;
 use super::index::{EpisodeEntry, INDEX_FILE, SessionIndex};
 use super::meta::{EpisodeEnd, EpisodeMeta, Outcome};
-use super::reader::for_each_message;
-use super::schema::{PER_FRAME_TOPICS, TOPIC_MODE};
+use super::latency_summary::LatencySummary;
+use super::messages::TickLatencyMsg;
+use super::reader::{decode_json, for_each_message};
+use super::schema::{PER_FRAME_TOPICS, TOPIC_LATENCY, TOPIC_MODE};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt;
@@ -44,6 +46,9 @@ pub(crate) struct FileReport {
     pub dropped: Option<u64>,
     /// The label in the session index, if the file sits in a session directory.
     pub outcome: Option<Outcome>,
+    /// The per-tick latency budget (absent in recordings made before it was recorded).
+    #[serde(default)]
+    pub latency: Option<LatencySummary>,
 }
 
 /// One episode of a session.
@@ -101,8 +106,12 @@ pub(crate) fn inspect_file(path: &Path) -> Result<FileReport, RecordError> {
     let mut topics: BTreeMap<String, TopicReport> = BTreeMap::new();
     let mut messages = 0u64;
     let mut span: Option<(u64, u64)> = None;
+    let mut latency = Vec::new();
     let contents = for_each_message(path, |m| {
         messages += 1;
+        if m.topic == TOPIC_LATENCY {
+            latency.push(decode_json::<TickLatencyMsg>(path, &m)?.latency);
+        }
         span = Some(match span {
             Some((lo, hi)) => (lo.min(m.log_time_ns), hi.max(m.log_time_ns)),
             None => (m.log_time_ns, m.log_time_ns),
@@ -138,6 +147,7 @@ pub(crate) fn inspect_file(path: &Path) -> Result<FileReport, RecordError> {
         dropped: end.as_ref().map(|e| e.dropped),
         end,
         outcome: None,
+        latency: LatencySummary::of(&latency),
     })
 }
 
@@ -249,6 +259,9 @@ impl fmt::Display for FileReport {
         }
         for t in &self.topics {
             writeln!(f, "  {:<22} {:>7} msgs  {}", t.topic, t.messages, t.schema)?;
+        }
+        if let Some(latency) = &self.latency {
+            latency.fmt(f)?;
         }
         Ok(())
     }

@@ -215,6 +215,9 @@ pub(crate) struct PolicyChunkMsg {
     pub request_id: u64,
     pub latency_ms: Option<f64>,
     pub server_infer_ms: Option<f64>,
+    /// Absent in recordings made before it was recorded.
+    #[serde(default)]
+    pub server_prev_total_ms: Option<f64>,
     #[serde(with = "joints")]
     pub q0: JointVector,
     pub horizon: usize,
@@ -222,6 +225,15 @@ pub(crate) struct PolicyChunkMsg {
     pub frames: Vec<JointVector>,
     pub latent: Option<Vec<Vec<f32>>>,
     pub rl_token: Option<Vec<f32>>,
+}
+
+/// `/control/latency`: `dexloop.TickLatency`, one per control frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) struct TickLatencyMsg {
+    pub tick: u64,
+    pub timestamp: Time,
+    #[serde(flatten)]
+    pub latency: crate::control::TickLatency,
 }
 
 /// Foxglove log levels.

@@ -6,7 +6,7 @@
 //! - [`writer`]: one episode file: `.partial`, timed chunk flushes, atomic finish.
 //! - [`encode`] / [`messages`] / [`schema`]: what is recorded, as JSON with JSON schemas.
 //! - [`meta`]: episode metadata records. [`index`]: the session index and labels.
-//! - [`reader`], [`inspect`], [`recover`]: reading back, reporting, salvaging.
+//! - [`reader`], [`inspect`] (with [`latency_summary`]), [`recover`]: reading back, reporting, salvaging.
 //!
 //! Depends on `control`, `devices`, `layout` and `clock` types only; never on the UI.
 
@@ -20,6 +20,7 @@ pub mod index;
 pub mod inputs;
 pub(crate) mod inspect;
 pub(crate) mod jpeg;
+pub(crate) mod latency_summary;
 pub(crate) mod messages;
 pub mod meta;
 pub mod reader;

@@ -20,6 +20,8 @@ pub(crate) const PER_FRAME_TOPICS: [&str; 4] = [TOPIC_MEASURED, TOPIC_COMMAND, T
 pub(crate) const TOPIC_EVENTS: &str = "/events";
 /// Every policy chunk the control core received.
 pub(crate) const TOPIC_POLICY_CHUNK: &str = "/policy/chunk";
+/// The latency budget of each control frame (input ages, chunk turnaround, holds).
+pub(crate) const TOPIC_LATENCY: &str = "/control/latency";
 /// World-from-tracker transforms as `foxglove.FrameTransforms`.
 pub(crate) const TOPIC_TF: &str = "/tf";
 /// The frame tracker poses are expressed in.
@@ -63,11 +65,12 @@ pub enum SchemaKind {
     Log,
     CompressedImage,
     FrameTransforms,
+    TickLatency,
 }
 
 impl SchemaKind {
     /// All schemas, in a fixed order.
-    pub const ALL: [SchemaKind; 10] = [
+    pub const ALL: [SchemaKind; 11] = [
         SchemaKind::MeasuredState,
         SchemaKind::JointCommand,
         SchemaKind::OperatorCommand,
@@ -78,6 +81,7 @@ impl SchemaKind {
         SchemaKind::Log,
         SchemaKind::CompressedImage,
         SchemaKind::FrameTransforms,
+        SchemaKind::TickLatency,
     ];
 
     /// The schema name written into the MCAP schema record.
@@ -93,6 +97,7 @@ impl SchemaKind {
             SchemaKind::Log => "foxglove.Log",
             SchemaKind::CompressedImage => "foxglove.CompressedImage",
             SchemaKind::FrameTransforms => "foxglove.FrameTransforms",
+            SchemaKind::TickLatency => "dexloop.TickLatency",
         }
     }
 
@@ -216,6 +221,25 @@ impl SchemaKind {
                     "frames": {"type": "array", "items": joints("Absolute joint command (rad)")},
                     "latent": {"type": ["array", "null"], "items": {"type": "array", "items": {"type": "number"}}, "description": "Latent chunk (H x 32), if the policy acts in latent space"},
                     "rl_token": {"type": ["array", "null"], "items": {"type": "number"}},
+                }),
+            ),
+            SchemaKind::TickLatency => object(
+                "dexloop.TickLatency",
+                "Where the time went at one control frame: input ages and the policy's chunk timing",
+                json!({
+                    "tick": tick(),
+                    "timestamp": time("Control frame time"),
+                    "glove_age_ms": {"type": "array", "items": {"type": ["number", "null"]}, "description": "Age of the left and right glove samples used (ms)"},
+                    "tracker_age_ms": {"type": "array", "items": {"type": ["number", "null"]}, "description": "Age of the left and right tracker samples used (ms)"},
+                    "robot_age_ms": {"type": ["number", "null"], "description": "Age of the robot state (ms)"},
+                    "camera_age_ms": {"type": ["number", "null"], "description": "A query went out: age of the oldest camera frame it carried (ms)"},
+                    "turnaround_ms": {"type": ["number", "null"], "description": "A reply arrived: request to reply (ms)"},
+                    "server_infer_ms": {"type": ["number", "null"], "description": "The server's server_timing.infer_ms"},
+                    "server_prev_total_ms": {"type": ["number", "null"], "description": "The server's server_timing.prev_total_ms"},
+                    "frames_while_waiting": {"type": ["integer", "null"], "description": "A reply arrived: chunk frames executed while it was awaited"},
+                    "dropped_frames": {"type": ["integer", "null"], "description": "A chunk was spliced in (async, rtc): its first frames already past"},
+                    "estimated_delay_frames": {"type": ["integer", "null"], "description": "Async and rtc: the delay planned for (frames)"},
+                    "hold": {"type": "boolean", "description": "Policy mode and no chunk frame ran: the robot held"},
                 }),
             ),
             SchemaKind::Log => json!({

@@ -287,6 +287,7 @@ mod tests {
                 latent: Some(self.latent.iter().map(|r| r.to_vec()).collect()),
                 rl_token: self.token.then(|| Arc::new(vec![0.2; 4])),
                 server_infer_ms: None,
+                server_prev_total_ms: None,
             }));
         }
         fn poll(&mut self, _now_ns: u64) -> Option<ChunkReply> {
@@ -320,7 +321,7 @@ mod tests {
     }
 
     fn request(id: u64) -> ChunkRequest {
-        ChunkRequest { id, q0: JointVector([0.2; 54]), issued_ns: 0, images: Vec::new(), prompt: String::new() }
+        ChunkRequest { id, q0: JointVector([0.2; 54]), issued_ns: 0, images: Vec::new(), prompt: String::new(), rtc: None }
     }
 
     fn frames(reply: ChunkReply) -> PolicyChunk {

@@ -76,6 +76,11 @@ impl CameraHub {
         self.latest.iter().map(|(n, f)| (n.clone(), Arc::new(f.value.clone()))).collect()
     }
 
+    /// Capture time of the oldest of the newest frames, if there are any.
+    pub(crate) fn oldest_capture_ns(&self) -> Option<u64> {
+        self.latest.iter().map(|(_, f)| f.capture_ns).min()
+    }
+
     pub fn stop(&mut self) {
         if let Mode::Threaded { stop, threads, .. } = &mut self.mode {
             stop.store(true, Ordering::Relaxed);

@@ -322,7 +322,7 @@ impl ControlLoop {
             }
         }
 
-        let output = self.core.step(&inputs, now_ns);
+        let mut output = self.core.step(&inputs, now_ns);
         if let Some(cmd) = &output.command {
             self.devices.robot.send_command(cmd, now_ns);
         }
@@ -343,6 +343,8 @@ impl ControlLoop {
         if let Some(mut request) = output.policy_request.clone() {
             request.images = self.cameras.latest_images();
             request.prompt = self.prompt.clone();
+            output.latency.camera_age_ms =
+                self.cameras.oldest_capture_ns().map(|t| crate::clock::ns_to_secs(now_ns.saturating_sub(t)) * 1e3);
             if let Some(policy) = self.policy.as_mut() {
                 policy.request(request);
                 self.policy_outstanding = true;

@@ -373,7 +373,7 @@ impl TickObserver for EpisodeRecorder {
             self.send(RecordMessage::Event(e.clone()));
         }
         if let Some(frame) = &out.frame {
-            self.send(RecordMessage::Frame(frame.clone()));
+            self.send(RecordMessage::Tick { frame: frame.clone(), latency: out.latency });
         }
     }
 }

@@ -95,6 +95,13 @@ impl ResidualStack {
         seed: u64,
         faults: LearnerFaultPlan,
     ) -> anyhow::Result<Self> {
+        // The critic values the C frames from a chunk's start (Table model_zoo (d)); a spliced
+        // chunk runs other frames, so its transition would not be the one learnt from.
+        anyhow::ensure!(
+            session.policy.execution == crate::config::ChunkExecution::Sync,
+            "residual RL needs policy.execution = \"sync\" (the session says \"{}\"): its transitions are the C frames from each chunk's start",
+            session.policy.execution.name()
+        );
         let rl = &session.rl;
         let start = rest_posture(rig)?;
         let (serving, space, matched) = serving_for(&codec, run.task, run.variant, session, seed, start)?;
@@ -157,7 +164,7 @@ fn reference_chunks(
         scenes.put(SynergyScene::draw(task, MATCH_SCENE_SEED, e));
         let mut q = start;
         for _ in 0..EPISODE_FRAMES / session.chunk.executed {
-            let obs = Observation { images: Vec::new(), state: q.as_slice().to_vec(), prompt: None };
+            let obs = Observation { images: Vec::new(), state: q.as_slice().to_vec(), prompt: None, rtc: None };
             let z: Vec<[f32; LATENT_DIM]> = policy
                 .infer(&obs)
                 .map_err(|e| anyhow::anyhow!(e))?

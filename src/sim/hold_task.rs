@@ -172,7 +172,7 @@ impl PolicySource for HoldReferencePolicy {
             // Started before anyone said what to hold: keep still.
             Some(None) => vec![request.q0; self.horizon],
         };
-        let chunk = PolicyChunk { request_id: request.id, frames, latent: None, rl_token: None, server_infer_ms: None };
+        let chunk = PolicyChunk { request_id: request.id, frames, latent: None, ..Default::default() };
         self.pending.push_back(ChunkReply::Chunk(chunk));
     }
 

@@ -2,6 +2,8 @@
 //! Simulation is a first-class mode of the same graph: these types implement the device traits.
 
 pub mod camera;
+pub(crate) mod carry_task;
+pub(crate) mod delayed_policy;
 pub(crate) mod grip;
 pub mod hold_task;
 pub(crate) mod marker_grasp;

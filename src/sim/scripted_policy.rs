@@ -81,7 +81,7 @@ impl PolicySource for ScriptedPolicy {
             }
             ScriptedFault::Silent => return,
         }
-        let chunk = PolicyChunk { request_id: request.id, frames, latent: None, rl_token: None, server_infer_ms: None };
+        let chunk = PolicyChunk { request_id: request.id, frames, latent: None, ..Default::default() };
         self.pending.push_back((request.issued_ns + self.latency_ns, ChunkReply::Chunk(chunk)));
     }
 

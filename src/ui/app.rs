@@ -211,6 +211,7 @@ impl ConsoleApp {
                 snapshot.policy_chunks,
                 health.snapshot_age_s * 1e3
             ));
+            ui.label(policy_timing_text(&snapshot.policy_timing));
             if let Some(why) = health.stopped {
                 let text = RichText::new(format!("CONTROL LOOP STOPPED: {why}")).color(Color32::WHITE).strong();
                 egui::Frame::new().fill(Color32::from_rgb(200, 30, 30)).inner_margin(4.0).show(ui, |ui| ui.label(text));
@@ -278,4 +279,20 @@ impl ConsoleApp {
             self.confirm(yes);
         }
     }
+}
+
+/// The policy's latency budget in one line: execution mode, turnaround, holds, splice drops.
+fn policy_timing_text(t: &crate::session::live::PolicyTimingView) -> String {
+    let ms = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{v:.0}"));
+    let mut text = format!(
+        "{} chunks: turnaround {} ms (p95 {})  holds {}",
+        t.execution,
+        ms(t.last_turnaround_ms),
+        ms(t.p95_turnaround_ms),
+        t.hold_ticks
+    );
+    if let Some(d) = t.last_dropped_frames {
+        text += &format!("  spliced at frame {d}");
+    }
+    text
 }

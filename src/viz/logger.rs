@@ -216,6 +216,9 @@ impl Logger {
             let r = self.rec.log("control/blend_alpha", &Scalars::new([alpha]));
             self.check(r);
         }
+        if let Some(latency) = &t.latency {
+            self.latency(latency, f.mode == crate::control::Mode::Policy);
+        }
         for log in &t.logs {
             self.text(log);
         }
@@ -232,6 +235,34 @@ impl Logger {
             self.check(r);
             let r = self.rec.log(format!("{base}/flange/hand"), &LineStrips3D::new(s.fingers));
             self.check(r);
+        }
+    }
+
+    /// The tick's latency budget under `latency/`: input ages every tick, the policy's figures
+    /// at the ticks they describe, and in policy mode whether the robot held (0 or 1).
+    fn latency(&mut self, l: &crate::control::TickLatency, policy_mode: bool) {
+        let p = &l.policy;
+        let frames = |v: Option<u32>| v.map(f64::from);
+        let figures = [
+            ("glove_age_ms/left", l.glove_age_ms[0]),
+            ("glove_age_ms/right", l.glove_age_ms[1]),
+            ("tracker_age_ms/left", l.tracker_age_ms[0]),
+            ("tracker_age_ms/right", l.tracker_age_ms[1]),
+            ("robot_age_ms", l.robot_age_ms),
+            ("camera_age_ms", l.camera_age_ms),
+            ("turnaround_ms", p.turnaround_ms),
+            ("server_infer_ms", p.server_infer_ms),
+            ("server_prev_total_ms", p.server_prev_total_ms),
+            ("frames_while_waiting", frames(p.frames_while_waiting)),
+            ("dropped_frames", frames(p.dropped_frames)),
+            ("estimated_delay_frames", frames(p.estimated_delay_frames)),
+            ("hold", policy_mode.then_some(if p.hold { 1.0 } else { 0.0 })),
+        ];
+        for (name, value) in figures {
+            if let Some(v) = value {
+                let r = self.rec.log(format!("latency/{name}"), &Scalars::new([v]));
+                self.check(r);
+            }
         }
     }
 

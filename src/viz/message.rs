@@ -1,6 +1,6 @@
 //! What the logging thread is handed: owned snapshots, so the sender never waits on Rerun.
 
-use crate::control::Frame;
+use crate::control::{Frame, TickLatency};
 use crate::devices::{Image, TrackerPose};
 use crate::layout::Side;
 use crate::record::messages::LogMsg;
@@ -22,6 +22,8 @@ pub struct TickSnapshot {
     pub images: Vec<(String, VizImage)>,
     /// Tracker poses that are new since the previous tick.
     pub trackers: Vec<(Side, TrackerPose)>,
+    /// Where the time went (absent when replaying a recording made before it was recorded).
+    pub latency: Option<TickLatency>,
 }
 
 /// RL progress: a critic value and/or a success rate at a tick.

@@ -28,6 +28,7 @@ impl TickObserver for VizObserver {
                 .map(|(name, img)| (name.clone(), VizImage::Raw(img.value.clone())))
                 .collect(),
             trackers: report.new_trackers.iter().map(|(side, pose)| (*side, pose.value)).collect(),
+            latency: Some(report.output.latency),
         };
         self.sender.send(VizMessage::Tick(Box::new(snapshot)));
     }

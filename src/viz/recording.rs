@@ -46,6 +46,7 @@ pub fn send_recording(path: &Path, sender: &VizSender) -> anyhow::Result<u64> {
             logs: logs.iter().filter(|l| in_window(l.timestamp.to_ns())).cloned().collect(),
             images,
             trackers,
+            latency: None,
         };
         sender.send(VizMessage::Tick(Box::new(snapshot)));
         previous = Some(t);

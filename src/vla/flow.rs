@@ -23,14 +23,47 @@ pub fn target_field(z: &[f32], eps: &[f32]) -> Vec<f32> {
 }
 
 /// Integrate `dx/dt = v(x, t)` from `x = noise` at t = 1 down to t = 0 in `steps` Euler steps.
-pub fn integrate(noise: Vec<f32>, steps: usize, mut field: impl FnMut(&[f32], f32) -> Vec<f32>) -> Vec<f32> {
+pub fn integrate(noise: Vec<f32>, steps: usize, field: impl FnMut(&[f32], f32) -> Vec<f32>) -> Vec<f32> {
+    integrate_guided(noise, steps, field, None)
+}
+
+/// What a chunk must continue (real-time chunking): per value, a target and how strongly the
+/// integration is pulled to it (1 on the frames that will already have run, fading after).
+pub struct Inpainting<'a> {
+    pub target: &'a [f32],
+    pub weight: &'a [f32],
+}
+
+/// [`integrate`], inpainting `guide`: at every step the clean chunk the field points to,
+/// `z = x - t v`, is pulled to the target by the weight, and the step goes on the straight path
+/// between that chunk and its noise `eps = x + (1 - t) v`. With zero weights this is exactly the
+/// Euler step `x - dt v`.
+pub fn integrate_guided(
+    noise: Vec<f32>,
+    steps: usize,
+    mut field: impl FnMut(&[f32], f32) -> Vec<f32>,
+    guide: Option<&Inpainting<'_>>,
+) -> Vec<f32> {
     let dt = 1.0 / steps.max(1) as f32;
     let mut x = noise;
     for k in 0..steps.max(1) {
         let t = 1.0 - k as f32 * dt;
         let v = field(&x, t);
-        for (x, v) in x.iter_mut().zip(&v) {
-            *x -= dt * v;
+        match guide {
+            None => {
+                for (x, v) in x.iter_mut().zip(&v) {
+                    *x -= dt * v;
+                }
+            }
+            Some(g) => {
+                for (i, (x, v)) in x.iter_mut().zip(&v).enumerate() {
+                    let (z, eps) = (*x - t * v, *x + (1.0 - t) * v);
+                    let w = g.weight.get(i).copied().unwrap_or(0.0);
+                    let z = z + w * (g.target.get(i).copied().unwrap_or(z) - z);
+                    let s = t - dt;
+                    *x = s * eps + (1.0 - s) * z;
+                }
+            }
         }
     }
     x
@@ -39,6 +72,30 @@ pub fn integrate(noise: Vec<f32>, steps: usize, mut field: impl FnMut(&[f32], f3
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn inpainting_pins_the_guided_values_and_leaves_zero_weights_alone() {
+        let noise: Vec<f32> = (0..8).map(|i| i as f32 * 0.3 - 1.0).collect();
+        // A field that flows every value to 0.5.
+        let field = |x: &[f32], t: f32| x.iter().map(|x| (x - 0.5) / t.max(1e-3)).collect::<Vec<f32>>();
+        let plain = integrate(noise.clone(), 10, field);
+        let zeros = [0.0f32; 8];
+        let none = Inpainting { target: &zeros, weight: &zeros };
+        let same = integrate_guided(noise.clone(), 10, field, Some(&none));
+        for (a, b) in plain.iter().zip(&same) {
+            assert!((a - b).abs() < 1e-5, "zero weights change nothing: {a} against {b}");
+        }
+        let target = [2.0f32; 8];
+        let weight = [1.0, 1.0, 1.0, 0.5, 0.0, 0.0, 0.0, 0.0];
+        let guided = integrate_guided(noise, 10, field, Some(&Inpainting { target: &target, weight: &weight }));
+        for i in 0..3 {
+            assert!((guided[i] - 2.0).abs() < 1e-4, "value {i} is the target: {}", guided[i]);
+        }
+        assert!(guided[3] > 0.6 && guided[3] < 2.0, "half weight lands between: {}", guided[3]);
+        for i in 4..8 {
+            assert!((guided[i] - plain[i]).abs() < 1e-5);
+        }
+    }
 
     #[test]
     fn the_flow_time_follows_the_scaled_beta() {

@@ -4,7 +4,7 @@
 //! and the seed. Latent chunks are decoded by the station's codec exactly as pi0.5's would be.
 
 use super::card::{self, PolicyCard};
-use super::flow::integrate;
+use super::flow::{Inpainting, integrate_guided};
 use super::net::{PolicyNet, PrefixInput, flow_time_features};
 use super::observation::SmallView;
 use super::params::write_values;
@@ -15,7 +15,8 @@ use crate::codec::model::{tensor2, tensor3};
 use crate::config::SftConfig;
 use crate::devices::Image;
 use crate::latent::LatentDecoder;
-use crate::layout::{JointVector, LATENT_DIM};
+use crate::control::RtcPrefix;
+use crate::layout::{Block, JointVector, LATENT_DIM};
 use burn::tensor::{Device, Tensor};
 use std::path::Path;
 
@@ -134,6 +135,21 @@ impl TrainedPolicy {
 
     /// One chunk (`H x A`, un-normalised) for an observation, from noise seeded by `seed`.
     pub fn chunk(&self, views: &[Vec<f32>], q: &JointVector, prompt: &str, seed: u64) -> anyhow::Result<RawChunk> {
+        self.chunk_continuing(views, q, prompt, seed, None)
+    }
+
+    /// [`Self::chunk`] that continues `rtc`'s frames (real-time chunking): the flow integration
+    /// inpaints them (weight 1 on the prefix, halving over the frames after it). A raw policy is
+    /// guided on all 54 coordinates, a latent one on its arm offsets: its hand latents would need
+    /// the codec's encoder, which the server does not load.
+    pub fn chunk_continuing(
+        &self,
+        views: &[Vec<f32>],
+        q: &JointVector,
+        prompt: &str,
+        seed: u64,
+        rtc: Option<&RtcPrefix>,
+    ) -> anyhow::Result<RawChunk> {
         let shape = &self.card.architecture;
         let (h, a, d) = (shape.horizon, shape.action_dim, shape.d_model);
         let prefix = self.prefix(views, q, prompt);
@@ -145,8 +161,10 @@ impl TrainedPolicy {
             None => None,
         };
         let noise = Init::new(seed).normal(h * a);
+        let guide = rtc.map(|r| self.inpainting(r, q));
+        let guide = guide.as_ref().map(|(target, weight)| Inpainting { target, weight });
         let mut failure = None;
-        let mut values = integrate(noise, self.config().euler_steps, |x, t| {
+        let mut values = integrate_guided(noise, self.config().euler_steps, |x, t| {
             let x_t = tensor3(x.to_vec(), [1, h, a], &self.device);
             let time = tensor2(flow_time_features(&[t], d), [1, d], &self.device);
             let v = self.net.velocity(prefix.clone(), x_t, time);
@@ -154,13 +172,40 @@ impl TrainedPolicy {
                 failure = Some(format!("{e:?}"));
                 vec![0.0; h * a]
             })
-        });
+        }, guide.as_ref());
         if let Some(e) = failure {
             anyhow::bail!("reading the policy's output: {e}");
         }
         self.card.normalization.denormalize_actions(&mut values);
         anyhow::ensure!(values.iter().all(|v| v.is_finite()), "the policy produced a non-finite chunk");
         Ok(RawChunk { values, horizon: h, rl_token })
+    }
+
+    /// The normalised target and the weights that make a chunk continue `rtc`'s frames.
+    fn inpainting(&self, rtc: &RtcPrefix, q0: &JointVector) -> (Vec<f32>, Vec<f32>) {
+        let shape = &self.card.architecture;
+        let (h, a) = (shape.horizon, shape.action_dim);
+        let mut target = vec![0.0f32; h * a];
+        let mut weight = vec![0.0f32; h * a];
+        let guided: Vec<(usize, usize)> = match self.card.action_space {
+            ActionSpace::Raw => (0..a).map(|k| (k, k)).collect(),
+            ActionSpace::Latent => [Block::ArmLeft, Block::ArmRight]
+                .iter()
+                .flat_map(|arm| arm.joint_range().zip(arm.latent_range()))
+                .collect(),
+        };
+        let d = rtc.commands.len().min(h);
+        for i in 0..h {
+            let w = if i < d { 1.0 } else { 0.5f32.powi((i - d + 1) as i32) };
+            let command = rtc.commands.get(i).or(rtc.commands.last());
+            let Some(command) = command.filter(|_| w > 1e-3) else { continue };
+            for &(joint, col) in &guided {
+                target[i * a + col] = (command[joint] - q0[joint]) as f32;
+                weight[i * a + col] = w;
+            }
+        }
+        self.card.normalization.normalize_actions(&mut target);
+        (target, weight)
     }
 
     /// Absolute commands for the frames after `q0`, and the latent chunk when the policy is latent.

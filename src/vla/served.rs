@@ -49,6 +49,8 @@ impl SimPolicy for ServedPolicy {
             ("policy", serde_json::Value::from("dexloop-sft")),
             ("model", card.weights_sha256.get(..12).unwrap_or_default().into()),
             ("codec_id", card.codec_id.clone().into()),
+            // It reads the real-time chunking keys (devices/PROTOCOLS.md).
+            ("dexloop_rtc", true.into()),
         ];
         let mut meta = ServerMetadata::raw_relative(card.architecture.horizon, &extra);
         meta.rl_token_dim = self.policy.rl_token_dim();
@@ -78,7 +80,10 @@ impl SimPolicy for ServedPolicy {
         let prompt = obs.prompt.clone().unwrap_or_default();
         self.requests += 1;
         let seed = super::policy::chunk_seed(self.seed, self.requests);
-        let chunk = self.policy.chunk(&views, &q, &prompt, seed).map_err(|e| format!("RuntimeError: {e:#}"))?;
+        let chunk = self
+            .policy
+            .chunk_continuing(&views, &q, &prompt, seed, obs.rtc.as_ref())
+            .map_err(|e| format!("RuntimeError: {e:#}"))?;
         let width = self.policy.card.architecture.action_dim;
         let actions = chunk.values.chunks_exact(width).map(<[f32]>::to_vec).collect();
         Ok(InferOutput { actions, rl_token: chunk.rl_token })

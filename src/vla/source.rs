@@ -62,7 +62,8 @@ impl LearnedPolicySource {
 fn answer(policy: &TrainedPolicy, decoder: &dyn LatentDecoder, request: &ChunkRequest, seed: u64) -> ChunkReply {
     let started = std::time::Instant::now();
     let result = policy.views(&request.images).and_then(|views| {
-        let chunk = policy.chunk(&views, &request.q0, &request.prompt, super::policy::chunk_seed(seed, request.id))?;
+        let seed = super::policy::chunk_seed(seed, request.id);
+        let chunk = policy.chunk_continuing(&views, &request.q0, &request.prompt, seed, request.rtc.as_ref())?;
         let (frames, latent) = policy.commands(&chunk, &request.q0, decoder)?;
         Ok((frames, latent, chunk.rl_token))
     });
@@ -73,6 +74,7 @@ fn answer(policy: &TrainedPolicy, decoder: &dyn LatentDecoder, request: &ChunkRe
             latent,
             rl_token: rl_token.map(Arc::new),
             server_infer_ms: Some(started.elapsed().as_secs_f64() * 1e3),
+            server_prev_total_ms: None,
         }),
         Err(e) => ChunkReply::Fault { request_id: request.id, fault: PolicyFault::ServerError(format!("{e:#}")) },
     }

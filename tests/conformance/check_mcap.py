@@ -25,6 +25,8 @@ except ImportError:  # pragma: no cover - environment problem, not a conformance
     sys.exit(2)
 
 PER_FRAME_TOPICS = ["/robot/measured", "/robot/command", "/operator/command", "/control/mode"]
+# Written with each frame by the station (synthetic test files may lack it).
+LATENCY_TOPIC = "/control/latency"
 EPISODE_KEYS = [
     "session", "episode", "task", "prompt", "kind", "dagger_round", "rig", "calibration_id",
     "policy_id", "codec_id", "software_version", "start_time_ns",
@@ -88,6 +90,8 @@ def check_file(path: Path, problems: list) -> Counter:
             frames = [counts.get(t, 0) for t in PER_FRAME_TOPICS]
             if len(set(frames)) != 1:
                 bad(f"per-frame topics disagree: {dict(zip(PER_FRAME_TOPICS, frames))}")
+            if LATENCY_TOPIC in counts and counts[LATENCY_TOPIC] != frames[0]:
+                bad(f"{LATENCY_TOPIC} has {counts[LATENCY_TOPIC]} messages for {frames[0]} frames")
             if end is not None and int(end["frames"]) != frames[0]:
                 bad(f"dexloop.episode_end says {end['frames']} frames, file has {frames[0]}")
             if not header.library:

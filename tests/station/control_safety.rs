@@ -109,7 +109,7 @@ proptest! {
                     for j in 0..JOINT_DIM { q[j] = values[(f + j) % values.len()]; }
                     q
                 }).collect();
-                inputs.policy_reply = Some(ChunkReply::Chunk(PolicyChunk { request_id: id, frames, latent: None, rl_token: None, server_infer_ms: None }));
+                inputs.policy_reply = Some(ChunkReply::Chunk(PolicyChunk { request_id: id, frames, latent: None, rl_token: None, server_infer_ms: None, server_prev_total_ms: None }));
             }
             let out = core.step(&inputs, now);
             if let Some(req) = &out.policy_request { last_request_id = Some(req.id); }

@@ -100,6 +100,7 @@ fn run(c: &Case) -> (Vec<Frame>, Vec<[f64; HAND_DOF]>, ControlCore) {
                 latent: None,
                 rl_token: None,
                 server_infer_ms: None,
+                server_prev_total_ms: None,
             }));
         }
         let out = core.step(&inputs, now);

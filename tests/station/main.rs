@@ -7,6 +7,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 
+mod chunk_execution;
 mod config_files;
 mod control_safety;
 mod dagger_properties;

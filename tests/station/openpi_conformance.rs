@@ -127,7 +127,7 @@ fn ask(client: &mut OpenpiClient, id: u64, q0: &JointVector, prompt: &str) -> Ch
         .iter()
         .map(|n| (n.to_string(), Arc::new(Image::black(224, 224))))
         .collect();
-    client.request(ChunkRequest { id, q0: *q0, issued_ns: 0, images, prompt: prompt.into() });
+    client.request(ChunkRequest { id, q0: *q0, issued_ns: 0, images, prompt: prompt.into(), rtc: None });
     let reply = client.wait_reply(0, Duration::from_secs(15)).expect("no reply within the bound");
     assert_eq!(reply.request_id(), id);
     reply

@@ -17,7 +17,7 @@ mod snapshot;
 pub use actions::{EpisodeSettings, OperatorAction, commands_for};
 pub use calibration_run::{CalibrationRun, CalibrationStatus};
 pub(crate) use device_health::DeviceRow;
-pub use snapshot::{EpisodeRow, LiveSnapshot, OpenEpisode, RecordingStatus, Thumbnail};
+pub use snapshot::{EpisodeRow, LiveSnapshot, OpenEpisode, PolicyTimingView, RecordingStatus, Thumbnail};
 
 use super::control_loop::{ControlLoop, LoopCommand};
 use super::episodes::{EpisodeDefaults, EpisodeLog, EpisodeRecorder};

@@ -100,7 +100,25 @@ pub struct LiveSnapshot {
     pub last_takeover: Option<(bool, f64)>,
     pub recent_events: Vec<String>,
     pub policy_chunks: u64,
+    pub policy_timing: PolicyTimingView,
 }
+
+/// What the console shows of the policy's latency budget.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PolicyTimingView {
+    /// `sync`, `async` or `rtc`.
+    pub execution: &'static str,
+    /// The last request-to-reply turnaround and the 95th percentile of the recent ones (ms).
+    pub last_turnaround_ms: Option<f64>,
+    pub p95_turnaround_ms: Option<f64>,
+    /// Policy-mode ticks the robot held, this session.
+    pub hold_ticks: u64,
+    /// Frames the last spliced chunk dropped (async, rtc).
+    pub last_dropped_frames: Option<u32>,
+}
+
+/// Turnarounds the console's percentile is taken over.
+const RECENT_TURNAROUNDS: usize = 32;
 
 impl LiveSnapshot {
     /// A snapshot of nothing (before a first tick), for tests and placeholders.
@@ -123,6 +141,7 @@ impl LiveSnapshot {
             last_takeover: None,
             recent_events: Vec::new(),
             policy_chunks: 0,
+            policy_timing: PolicyTimingView::default(),
         }
     }
 }
@@ -161,6 +180,8 @@ pub(super) struct SnapshotObserver {
     last_takeover: Option<(bool, f64)>,
     recent_events: VecDeque<String>,
     policy_chunks: u64,
+    policy_timing: PolicyTimingView,
+    turnarounds: VecDeque<f64>,
 }
 
 impl SnapshotObserver {
@@ -187,6 +208,30 @@ impl SnapshotObserver {
             last_takeover: None,
             recent_events: VecDeque::new(),
             policy_chunks: 0,
+            policy_timing: PolicyTimingView {
+                execution: station.control_loop.core.config().policy.execution.name(),
+                ..PolicyTimingView::default()
+            },
+            turnarounds: VecDeque::new(),
+        }
+    }
+
+    fn note_latency(&mut self, report: &TickReport) {
+        let p = &report.output.latency.policy;
+        let view = &mut self.policy_timing;
+        view.hold_ticks += u64::from(p.hold);
+        if p.dropped_frames.is_some() {
+            view.last_dropped_frames = p.dropped_frames;
+        }
+        if let Some(t) = p.turnaround_ms {
+            view.last_turnaround_ms = Some(t);
+            self.turnarounds.push_back(t);
+            if self.turnarounds.len() > RECENT_TURNAROUNDS {
+                self.turnarounds.pop_front();
+            }
+            let mut sorted: Vec<f64> = self.turnarounds.iter().copied().collect();
+            sorted.sort_by(f64::total_cmp);
+            view.p95_turnaround_ms = Some(sorted[((sorted.len() - 1) as f64 * 0.95).round() as usize]);
         }
     }
 
@@ -243,6 +288,7 @@ impl TickObserver for SnapshotObserver {
                 }
             }
         }
+        self.note_latency(report);
         let devices = self.devices.observe(report, &self.camera_names);
         let open_episode = self.log.open_episode().map(|(index, meta)| OpenEpisode {
             index,
@@ -283,6 +329,7 @@ impl TickObserver for SnapshotObserver {
             last_takeover: self.last_takeover,
             recent_events: self.recent_events.iter().cloned().collect(),
             policy_chunks: self.policy_chunks,
+            policy_timing: self.policy_timing.clone(),
         };
         self.slot.put(Arc::new(snapshot));
     }
