@@ -98,7 +98,14 @@ fn loopback(c: &mut Criterion) {
     c.bench_function("loopback_round_trip_hold_policy_3x224x224", |b| {
         b.iter(|| {
             id += 1;
-            client.request(ChunkRequest { id, q0, issued_ns: 0, images: images.clone(), prompt: "pick".into(), rtc: None });
+            client.request(ChunkRequest {
+                id,
+                q0,
+                issued_ns: 0,
+                images: images.clone(),
+                prompt: "pick".into(),
+                rtc: None,
+            });
             client.wait_reply(0, Duration::from_secs(5))
         })
     });

@@ -193,7 +193,10 @@ pub(super) fn experiment(what: &ExperimentCommand, rig: &Path) -> anyhow::Result
         ExperimentCommand::Takeover { seeds, runs } => (seeds, runs),
         ExperimentCommand::Chunking { latency_ms, jitter_ms, seeds, first_seed, runs, out } => {
             anyhow::ensure!(
-                latency_ms.is_finite() && *latency_ms >= 0.0 && jitter_ms.is_finite() && (0.0..=*latency_ms).contains(jitter_ms),
+                latency_ms.is_finite()
+                    && *latency_ms >= 0.0
+                    && jitter_ms.is_finite()
+                    && (0.0..=*latency_ms).contains(jitter_ms),
                 "--latency-ms must be >= 0 and --jitter-ms within [0, latency]"
             );
             let plan = crate::experiment::chunking::ChunkingPlan {

@@ -150,7 +150,13 @@ impl ChunkExecutor {
         }
     }
 
-    fn fault(&mut self, request_id: u64, fault: &PolicyFault, retry_at_ns: u64, ctx: (&mut Alarms, &mut Vec<ControlEvent>, u64)) {
+    fn fault(
+        &mut self,
+        request_id: u64,
+        fault: &PolicyFault,
+        retry_at_ns: u64,
+        ctx: (&mut Alarms, &mut Vec<ControlEvent>, u64),
+    ) {
         let (alarms, events, now_ns) = ctx;
         let message = fault.to_string();
         events.push(ControlEvent {
@@ -371,7 +377,13 @@ mod tests {
 
     impl Rig {
         fn new(execution: ChunkExecution) -> Rig {
-            Rig { ex: executor(execution), alarms: Alarms::default(), tick: 0, held: JointVector::zeros(), steps: Vec::new() }
+            Rig {
+                ex: executor(execution),
+                alarms: Alarms::default(),
+                tick: 0,
+                held: JointVector::zeros(),
+                steps: Vec::new(),
+            }
         }
 
         fn now(&self) -> u64 {

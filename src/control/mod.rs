@@ -21,7 +21,7 @@ pub use chunks::PolicyLatency;
 pub use events::{AlarmSource, ControlEvent, EventKind, Mode};
 pub use latency::TickLatency;
 pub use policy_source::{
-    BUILTIN_POLICY_VERSION, ChunkReply, ChunkRequest, PolicyChunk, PolicyFault, PolicySource, RtcPrefix,
-    SharedPolicy, SourceCommand,
+    BUILTIN_POLICY_VERSION, ChunkReply, ChunkRequest, PolicyChunk, PolicyFault, PolicySource, RtcPrefix, SharedPolicy,
+    SourceCommand,
 };
 pub use request::ControlRequest;

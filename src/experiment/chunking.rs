@@ -223,7 +223,12 @@ fn experiment_rig(rig: &LoadedRig) -> anyhow::Result<LoadedRig> {
 }
 
 /// Run one seed with one variant; `None` if the operator never got the marker up.
-pub(crate) fn run_one(rig: &LoadedRig, seed: u64, variant: Variant, plan: &ChunkingPlan) -> anyhow::Result<Option<ChunkingRun>> {
+pub(crate) fn run_one(
+    rig: &LoadedRig,
+    seed: u64,
+    variant: Variant,
+    plan: &ChunkingPlan,
+) -> anyhow::Result<Option<ChunkingRun>> {
     let rig = experiment_rig(rig)?;
     let mut session = SessionConfig::default();
     session.policy.execution = variant.execution;

@@ -618,8 +618,9 @@ mod tests {
     fn bad_image_buffer_is_named() {
         let keys = PolicyEndpointConfig::default();
         let bad = Arc::new(Image { width: 4, height: 2, rgb: Arc::new(vec![0; 5]) });
-        let err = encode_observation(&keys, StateDtype::F32, &JointVector::zeros(), &[("wrist_left".into(), bad)], "", None)
-            .unwrap_err();
+        let err =
+            encode_observation(&keys, StateDtype::F32, &JointVector::zeros(), &[("wrist_left".into(), bad)], "", None)
+                .unwrap_err();
         assert!(err.to_string().starts_with("image `observation/images/wrist_left`"), "{err}");
     }
 

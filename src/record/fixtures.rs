@@ -141,5 +141,12 @@ pub fn synthetic_chunk(request_id: u64, horizon: usize) -> PolicyChunk {
         })
         .collect();
     let latent = (0..horizon).map(|k| (0..LATENT_DIM).map(|d| ((k * d) as f32 * 0.01).sin()).collect()).collect();
-    PolicyChunk { request_id, frames, latent: Some(latent), rl_token: None, server_infer_ms: Some(41.5), server_prev_total_ms: Some(60.0) }
+    PolicyChunk {
+        request_id,
+        frames,
+        latent: Some(latent),
+        rl_token: None,
+        server_infer_ms: Some(41.5),
+        server_prev_total_ms: Some(60.0),
+    }
 }

@@ -4,9 +4,9 @@
 
 use super::RecordError;
 use super::index::{EpisodeEntry, INDEX_FILE, SessionIndex};
-use super::meta::{EpisodeEnd, EpisodeMeta, Outcome};
 use super::latency_summary::LatencySummary;
 use super::messages::TickLatencyMsg;
+use super::meta::{EpisodeEnd, EpisodeMeta, Outcome};
 use super::reader::{decode_json, for_each_message};
 use super::schema::{PER_FRAME_TOPICS, TOPIC_LATENCY, TOPIC_MODE};
 use serde::{Deserialize, Serialize};

@@ -70,7 +70,11 @@ impl LatencySummary {
 
 impl fmt::Display for LatencySummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        writeln!(f, "  latency over {} ticks, {} policy hold ticks (median / p95 / max):", self.ticks, self.hold_ticks)?;
+        writeln!(
+            f,
+            "  latency over {} ticks, {} policy hold ticks (median / p95 / max):",
+            self.ticks, self.hold_ticks
+        )?;
         for (name, s) in &self.figures {
             writeln!(f, "    {name:<24} {:>9.2} {:>9.2} {:>9.2}  ({} ticks)", s.median, s.p95, s.max, s.count)?;
         }
@@ -84,7 +88,8 @@ mod tests {
 
     #[test]
     fn spreads_are_taken_over_the_ticks_that_have_the_figure() {
-        let mut ticks: Vec<TickLatency> = (0..100).map(|i| TickLatency { robot_age_ms: Some(f64::from(i)), ..Default::default() }).collect();
+        let mut ticks: Vec<TickLatency> =
+            (0..100).map(|i| TickLatency { robot_age_ms: Some(f64::from(i)), ..Default::default() }).collect();
         ticks[3].policy.turnaround_ms = Some(300.0);
         ticks[4].policy.hold = true;
         let s = LatencySummary::of(&ticks).unwrap_or_default();

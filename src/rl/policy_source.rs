@@ -321,7 +321,14 @@ mod tests {
     }
 
     fn request(id: u64) -> ChunkRequest {
-        ChunkRequest { id, q0: JointVector([0.2; 54]), issued_ns: 0, images: Vec::new(), prompt: String::new(), rtc: None }
+        ChunkRequest {
+            id,
+            q0: JointVector([0.2; 54]),
+            issued_ns: 0,
+            images: Vec::new(),
+            prompt: String::new(),
+            rtc: None,
+        }
     }
 
     fn frames(reply: ChunkReply) -> PolicyChunk {

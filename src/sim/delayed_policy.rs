@@ -99,7 +99,14 @@ mod tests {
 
     fn request(id: u64, rtc: bool) -> ChunkRequest {
         let rtc = rtc.then(|| RtcPrefix { delay_frames: 1, commands: vec![JointVector::zeros()] });
-        ChunkRequest { id, q0: JointVector::zeros(), issued_ns: 1_000_000_000, images: Vec::new(), prompt: String::new(), rtc }
+        ChunkRequest {
+            id,
+            q0: JointVector::zeros(),
+            issued_ns: 1_000_000_000,
+            images: Vec::new(),
+            prompt: String::new(),
+            rtc,
+        }
     }
 
     #[test]

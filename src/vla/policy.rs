@@ -13,9 +13,9 @@ use super::samples::{ActionSpace, ObservationRows, observation_rows};
 use crate::codec::init::Init;
 use crate::codec::model::{tensor2, tensor3};
 use crate::config::SftConfig;
+use crate::control::RtcPrefix;
 use crate::devices::Image;
 use crate::latent::LatentDecoder;
-use crate::control::RtcPrefix;
 use crate::layout::{Block, JointVector, LATENT_DIM};
 use burn::tensor::{Device, Tensor};
 use std::path::Path;
@@ -164,15 +164,20 @@ impl TrainedPolicy {
         let guide = rtc.map(|r| self.inpainting(r, q));
         let guide = guide.as_ref().map(|(target, weight)| Inpainting { target, weight });
         let mut failure = None;
-        let mut values = integrate_guided(noise, self.config().euler_steps, |x, t| {
-            let x_t = tensor3(x.to_vec(), [1, h, a], &self.device);
-            let time = tensor2(flow_time_features(&[t], d), [1, d], &self.device);
-            let v = self.net.velocity(prefix.clone(), x_t, time);
-            v.into_data().try_to_vec::<f32>().unwrap_or_else(|e| {
-                failure = Some(format!("{e:?}"));
-                vec![0.0; h * a]
-            })
-        }, guide.as_ref());
+        let mut values = integrate_guided(
+            noise,
+            self.config().euler_steps,
+            |x, t| {
+                let x_t = tensor3(x.to_vec(), [1, h, a], &self.device);
+                let time = tensor2(flow_time_features(&[t], d), [1, d], &self.device);
+                let v = self.net.velocity(prefix.clone(), x_t, time);
+                v.into_data().try_to_vec::<f32>().unwrap_or_else(|e| {
+                    failure = Some(format!("{e:?}"));
+                    vec![0.0; h * a]
+                })
+            },
+            guide.as_ref(),
+        );
         if let Some(e) = failure {
             anyhow::bail!("reading the policy's output: {e}");
         }

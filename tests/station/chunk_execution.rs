@@ -38,8 +38,9 @@ fn faults(c: &Collected) -> Vec<String> {
 #[test]
 fn every_mode_runs_against_a_server_that_does_not_know_the_rtc_keys() {
     let dir = tempfile::tempdir().unwrap();
-    let server = serve("127.0.0.1:0".parse().unwrap(), Box::new(ScriptedSimPolicy::new("hold", 1)), ServeOptions::default())
-        .unwrap();
+    let server =
+        serve("127.0.0.1:0".parse().unwrap(), Box::new(ScriptedSimPolicy::new("hold", 1)), ServeOptions::default())
+            .unwrap();
     for mode in ChunkExecution::ALL {
         let mut headless = common::options("remote_policy.toml");
         headless.policy_url = Some(server.url());

@@ -64,7 +64,14 @@ fn q0() -> JointVector {
 }
 
 fn ask(client: &mut OpenpiClient, id: u64) -> ChunkReply {
-    client.request(ChunkRequest { id, q0: q0(), issued_ns: 0, images: images(), prompt: "pick up the cube".into(), rtc: None });
+    client.request(ChunkRequest {
+        id,
+        q0: q0(),
+        issued_ns: 0,
+        images: images(),
+        prompt: "pick up the cube".into(),
+        rtc: None,
+    });
     let reply = client.wait_reply(0, REPLY_WAIT).expect("no reply within the bound");
     assert_eq!(reply.request_id(), id);
     reply
