@@ -111,6 +111,42 @@ fn a_policy_trained_from_recordings_drives_the_rig_reads_out_an_rl_token_and_is_
     assert_eq!((eval.trials, eval.policy_faults), (1, 0), "{eval:?}");
     assert!(eval.policy_chunks >= 12, "{eval:?}");
 
+    // Real-time chunking: given the frames that will run before its answer, the policy's flow
+    // integration inpaints them (a latent policy on its arm offsets) and its chunk continues them.
+    let image = Arc::new(dexloop::devices::Image { width: 224, height: 224, rgb: Arc::new(vec![90; 224 * 224 * 3]) });
+    let images: Vec<(String, Arc<dexloop::devices::Image>)> =
+        demos.cameras.iter().map(|c| (c.clone(), image.clone())).collect();
+    let views = loaded.views(&images).unwrap();
+    let q0 = demos.demos[0].states[0];
+    let prompt = "pick up the marker with the right hand";
+    let free = loaded.chunk(&views, &q0, prompt, 7).unwrap();
+    let (free_frames, _) = loaded.commands(&free, &q0, &*codec).unwrap();
+    let arms = |q: &dexloop::layout::JointVector| -> Vec<f64> {
+        [dexloop::layout::Block::ArmLeft, dexloop::layout::Block::ArmRight].iter().flat_map(|b| q.block(*b).to_vec()).collect()
+    };
+    let commands: Vec<dexloop::layout::JointVector> = free_frames[..8]
+        .iter()
+        .map(|q| {
+            let mut q = *q;
+            for j in dexloop::layout::Block::ArmRight.joint_range() {
+                q[j] += 0.05;
+            }
+            q
+        })
+        .collect();
+    let rtc = dexloop::control::RtcPrefix { delay_frames: 8, commands: commands.clone() };
+    let guided = loaded.chunk_continuing(&views, &q0, prompt, 7, Some(&rtc)).unwrap();
+    let (guided_frames, _) = loaded.commands(&guided, &q0, &*codec).unwrap();
+    let off = |frames: &[dexloop::layout::JointVector]| {
+        frames[..8]
+            .iter()
+            .zip(&commands)
+            .flat_map(|(a, b)| arms(a).into_iter().zip(arms(b)).map(|(x, y)| (x - y).abs()))
+            .fold(0.0, f64::max)
+    };
+    assert!(off(&free_frames) > 0.049, "without the prefix the chunk goes its own way");
+    assert!(off(&guided_frames) < 1e-3, "the guided chunk runs through the prefix: {}", off(&guided_frames));
+
     // On the openpi protocol, for the reference client: latent chunks and the readout's token.
     let Some(python) = crate::common::python_peers("the reference openpi client against serve-policy --model") else {
         return;
