@@ -122,7 +122,10 @@ fn a_policy_trained_from_recordings_drives_the_rig_reads_out_an_rl_token_and_is_
     let free = loaded.chunk(&views, &q0, prompt, 7).unwrap();
     let (free_frames, _) = loaded.commands(&free, &q0, &*codec).unwrap();
     let arms = |q: &dexloop::layout::JointVector| -> Vec<f64> {
-        [dexloop::layout::Block::ArmLeft, dexloop::layout::Block::ArmRight].iter().flat_map(|b| q.block(*b).to_vec()).collect()
+        [dexloop::layout::Block::ArmLeft, dexloop::layout::Block::ArmRight]
+            .iter()
+            .flat_map(|b| q.block(*b).to_vec())
+            .collect()
     };
     let commands: Vec<dexloop::layout::JointVector> = free_frames[..8]
         .iter()

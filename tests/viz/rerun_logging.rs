@@ -81,6 +81,14 @@ fn a_live_scenario_logs_skeletons_cameras_commands_and_events() {
         }
     }
     expect.insert("control/blend_alpha".into(), blend);
+    // The latency budget: a hold flag at every policy-mode tick, a turnaround at every reply.
+    let policy_mode = c.frames.iter().filter(|f| f.mode == dexloop::control::Mode::Policy).count() as u64;
+    let chunks =
+        shown.iter().filter(|e| matches!(e.kind, dexloop::control::EventKind::PolicyChunkStarted { .. })).count();
+    assert!(chunks > 0);
+    expect.insert("latency/hold".into(), policy_mode);
+    expect.insert("latency/turnaround_ms".into(), chunks as u64);
+    expect.insert("latency/robot_age_ms".into(), measured);
     expect.insert("log/events".into(), shown.len() as u64 - alarms);
     expect.insert("log/alarms".into(), alarms);
     expect.insert("cameras/head".into(), stats["images_logged"].as_u64().unwrap() / 3);
