@@ -11,6 +11,7 @@
 //! the success rate. A fourth row runs `rtc` against a server that ignores the extension keys,
 //! as openpi's own server does.
 
+use super::takeover::{PICK_PATIENCE_S, experiment_rig};
 use super::takeover_task::{PhysicsHold, TakeoverTask};
 use crate::clock::{ns_to_secs, secs_to_ns};
 use crate::config::{ChunkExecution, SessionConfig};
@@ -32,8 +33,6 @@ use nalgebra::Point3;
 use serde::Serialize;
 use std::sync::{Arc, Mutex};
 
-/// How long the operator has to pick the marker up (three tries) before the seed is left out (s).
-const PICK_PATIENCE_S: f64 = 21.0;
 /// How long the policy runs once it has the marker (s).
 const CARRY_S: f64 = 6.0;
 /// The marker is where the carry takes it when its centre is this close (m).
@@ -212,16 +211,6 @@ impl TickObserver for CarryWatcher {
     }
 }
 
-/// The rig without cameras (nobody looks at them here), with an operator who tries a pick up to
-/// three times.
-fn experiment_rig(rig: &LoadedRig) -> anyhow::Result<LoadedRig> {
-    anyhow::ensure!(rig.config.is_physics(), "experiment chunking needs the physics rig (devices/sim_physics.toml)");
-    let mut config = rig.config.clone();
-    config.cameras.clear();
-    config.operator.grasp.attempts = 3;
-    Ok(LoadedRig { config, dir: rig.dir.clone(), path: rig.path.clone() })
-}
-
 /// Run one seed with one variant; `None` if the operator never got the marker up.
 pub(crate) fn run_one(
     rig: &LoadedRig,
@@ -229,7 +218,9 @@ pub(crate) fn run_one(
     variant: Variant,
     plan: &ChunkingPlan,
 ) -> anyhow::Result<Option<ChunkingRun>> {
-    let rig = experiment_rig(rig)?;
+    anyhow::ensure!(rig.config.is_physics(), "experiment chunking needs the physics rig (devices/sim_physics.toml)");
+    // The takeover experiment's: no cameras (nobody looks at them here), three tries at the pick.
+    let rig = experiment_rig(rig);
     let mut session = SessionConfig::default();
     session.policy.execution = variant.execution;
     let engage_blend_s = session.dagger.blend_s;

@@ -231,11 +231,11 @@ impl TickObserver for OperatorAgent {
 
 /// How long the physics rig's operator has to pick the marker up (three tries) before the seed is
 /// left out.
-const PICK_PATIENCE_S: f64 = 21.0;
+pub(crate) const PICK_PATIENCE_S: f64 = 21.0;
 
 /// The rig the experiment runs on: the physics rig without its cameras (nobody looks at them here)
 /// and with an operator who tries a pick up to three times.
-fn experiment_rig(rig: &LoadedRig) -> LoadedRig {
+pub(crate) fn experiment_rig(rig: &LoadedRig) -> LoadedRig {
     let mut config = rig.config.clone();
     if config.is_physics() {
         config.cameras.clear();
