@@ -7,11 +7,11 @@
 //!   its C cover a high percentile of the recent turnarounds plus one frame. A chunk continues
 //!   from the state measured at its query, so if `k` frames of the running chunk were executed
 //!   since then (the query's tick included), it starts at its frame `k`: the frames it would have
-//!   run meanwhile are dropped. The current chunk keeps
-//!   running (into its last H - C frames) until the next one arrives, and the robot holds only if
-//!   it runs out. At the splice the new chunk is offset to continue the running command, and the
-//!   offset fades out over `policy.splice_fade_frames`: the first spliced step is the new chunk's
-//!   own step, never a jump for the safety stage to hide.
+//!   run meanwhile are dropped. The current chunk keeps running (into its last H - C frames) until
+//!   the next one arrives, and the robot holds only if it runs out. At the splice the new chunk is
+//!   offset to continue the running command, and the offset fades out over
+//!   `policy.splice_fade_frames`: the first spliced step is the new chunk's own step, never a jump
+//!   for the safety stage to hide.
 //! - `rtc`: as `async`, and the query also carries the frames of the running chunk that will run
 //!   before the answer can arrive ([`RtcPrefix`]), for a server that continues them.
 
@@ -88,6 +88,12 @@ pub(crate) struct ChunkExecutor {
     /// The first turnaround (a server warming up) has been dropped from the window.
     warm: bool,
     next_request_id: u64,
+}
+
+/// The share of a splice offset still applied `faded` frames after the splice, fading to nothing
+/// over `frames`.
+fn fade_weight(faded: usize, frames: usize) -> f64 {
+    (1.0 - faded as f64 / frames.max(1) as f64).max(0.0)
 }
 
 fn validate(chunk: &PolicyChunk, horizon: usize) -> Result<(), PolicyFault> {
@@ -246,16 +252,10 @@ impl ChunkExecutor {
         let mut prefix: Vec<JointVector> = (from..from + n).map(|i| frames.get(i).copied().unwrap_or(last)).collect();
         if let Some((offset, faded)) = running.fade {
             for (k, q) in prefix.iter_mut().enumerate() {
-                *q = q.plus_scaled(&offset, self.fade_weight(faded + k));
+                *q = q.plus_scaled(&offset, fade_weight(faded + k, self.timing.splice_fade_frames));
             }
         }
         Some(RtcPrefix { delay_frames: n, commands: prefix })
-    }
-
-    /// The share of a splice offset still applied `faded` frames after the splice.
-    fn fade_weight(&self, faded: usize) -> f64 {
-        let n = self.timing.splice_fade_frames as f64;
-        (1.0 - faded as f64 / n).max(0.0)
     }
 
     fn wants_query(&self, now_ns: u64) -> bool {
@@ -322,8 +322,7 @@ impl ChunkExecutor {
                 let i = run.next_frame;
                 let mut command = run.chunk.frames[i];
                 if let Some((offset, faded)) = &mut run.fade {
-                    let weight = (1.0 - *faded as f64 / fade as f64).max(0.0);
-                    command = command.plus_scaled(offset, weight);
+                    command = command.plus_scaled(offset, fade_weight(*faded, fade));
                     *faded += 1;
                 }
                 step.command = Some(command);
