@@ -313,7 +313,7 @@ mod tests {
         let serving = ResidualServing::new(
             ResidualSpace::latent(&rl, &chunk),
             ExplorationNoise::from_config(&rl),
-            vec![3.0; 9],
+            [vec![3.0; 9], vec![3.0; 9]],
             5,
         );
         let decoder = Box::new(ActionCodec::untrained(arch, 1).unwrap());

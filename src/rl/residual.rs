@@ -119,12 +119,17 @@ fn latent_block(d: usize) -> Block {
     Block::ALL.into_iter().find(|b| b.latent_range().contains(&d)).unwrap_or(Block::HandRight)
 }
 
-/// `z = z_ref + dz` over an H x 32 latent chunk, with every hand latent clamped to the codec's
-/// envelope b^z (`envelope[k]` bounds latent k of either hand).
-pub fn compose_latent(z_ref: &[f32], dz: &[f32], envelope: &[f32]) -> Vec<f32> {
+/// Each hand's latent envelope b^z, indexed by [`Side::index`]: `[side][k]` bounds latent `k` of
+/// that hand (each hand's codec has its own).
+pub type HandEnvelopes = [Vec<f32>; 2];
+
+/// `z = z_ref + dz` over an H x 32 latent chunk, with every hand latent clamped to its own hand's
+/// envelope b^z.
+pub fn compose_latent(z_ref: &[f32], dz: &[f32], envelopes: &HandEnvelopes) -> Vec<f32> {
     let mut z: Vec<f32> = z_ref.iter().zip(dz).map(|(a, b)| a + b).collect();
     for frame in z.chunks_exact_mut(LATENT_DIM) {
         for side in Side::BOTH {
+            let envelope = &envelopes[side.index()];
             for (k, d) in Block::hand(side).latent_range().enumerate() {
                 let b = envelope.get(k).copied().unwrap_or(f32::INFINITY);
                 frame[d] = frame[d].clamp(-b, b);
@@ -234,12 +239,27 @@ mod tests {
     fn compose_clamps_hand_latents_to_the_envelope_only() {
         let z_ref = vec![0.9f32; 2 * 32];
         let dz = vec![0.2f32; 2 * 32];
-        let envelope = vec![1.0f32; 9];
-        let z = compose_latent(&z_ref, &dz, &envelope);
+        let envelopes = [vec![1.0f32; 9], vec![1.0f32; 9]];
+        let z = compose_latent(&z_ref, &dz, &envelopes);
         assert!((z[0] - 1.1).abs() < 1e-6, "arm latents are not clamped");
         assert_eq!(z[7], 1.0);
         assert_eq!(z[32 + 31], 1.0);
         assert!((z[32 + 16] - 1.1).abs() < 1e-6);
+    }
+
+    #[test]
+    fn each_hand_is_clamped_by_its_own_envelope() {
+        let z_ref = vec![0.0f32; 32];
+        let dz = vec![5.0f32; 32];
+        // Left hand b^z 0.5 + 0.1 k, right hand 2.0 - 0.1 k: they differ at every k.
+        let envelopes =
+            [(0..9).map(|k| 0.5 + 0.1 * k as f32).collect(), (0..9).map(|k| 2.0 - 0.1 * k as f32).collect()];
+        let z = compose_latent(&z_ref, &dz, &envelopes);
+        for side in Side::BOTH {
+            for (k, d) in Block::hand(side).latent_range().enumerate() {
+                assert!((z[d] - envelopes[side.index()][k]).abs() < 1e-6, "{side:?} latent {k}: {}", z[d]);
+            }
+        }
     }
 
     #[test]

@@ -69,7 +69,7 @@ pub(crate) struct ResidualServing {
     space: ResidualSpace,
     noise: ExplorationNoise,
     /// b^z per hand latent (ignored by the raw variant, whose space is 54-D).
-    envelope: Vec<f32>,
+    envelopes: super::residual::HandEnvelopes,
     phase: Phase,
     /// Evaluation mode: no exploration noise.
     evaluating: bool,
@@ -84,11 +84,21 @@ pub(crate) struct ResidualServing {
 }
 
 impl ResidualServing {
-    pub fn new(space: ResidualSpace, noise: ExplorationNoise, envelope: Vec<f32>, seed: u64) -> Self {
+    /// Each hand's latent envelope the composed chunk is clamped to.
+    pub(crate) fn envelopes(&self) -> &super::residual::HandEnvelopes {
+        &self.envelopes
+    }
+
+    pub fn new(
+        space: ResidualSpace,
+        noise: ExplorationNoise,
+        envelopes: super::residual::HandEnvelopes,
+        seed: u64,
+    ) -> Self {
         ResidualServing {
             space,
             noise,
-            envelope,
+            envelopes,
             phase: Phase::Warmup,
             evaluating: false,
             actor: None,
@@ -192,7 +202,7 @@ impl ResidualServing {
             }
         }
         let action = if w == crate::layout::LATENT_DIM {
-            compose_latent(input.reference, &residual, &self.envelope)
+            compose_latent(input.reference, &residual, &self.envelopes)
         } else {
             input.reference.iter().zip(&residual).map(|(a, b)| a + b).collect()
         };
@@ -258,7 +268,7 @@ mod tests {
     fn serving(scope: ResidualScope) -> ResidualServing {
         let rl = RlConfig { scope, ..RlConfig::default() };
         let space = ResidualSpace::latent(&rl, &ChunkConfig { horizon: H, executed: C });
-        ResidualServing::new(space, ExplorationNoise::from_config(&rl), vec![1.0; 9], 3)
+        ResidualServing::new(space, ExplorationNoise::from_config(&rl), [vec![1.0; 9], vec![1.0; 9]], 3)
     }
 
     fn actor(version: u64, bias: f32) -> Arc<ActorSnapshot> {

@@ -8,7 +8,7 @@ use crate::codec::ActionCodec;
 use crate::config::SessionConfig;
 use crate::devices::slot::LatestSlot;
 use crate::latent::LatentDecoder;
-use crate::layout::{JOINT_DIM, JointVector, LATENT_DIM};
+use crate::layout::{JOINT_DIM, JointVector, LATENT_DIM, Side};
 use crate::policy::protocol::Observation;
 use crate::policy::synergy_task_policy::SynergyTaskPolicy;
 use crate::policy::{ClientOptions, OpenpiClient, ServeOptions, ServerHandle, SimPolicy, serve};
@@ -191,7 +191,9 @@ fn serving_for(
     start: JointVector,
 ) -> anyhow::Result<(ResidualServing, ResidualSpace, Option<RawMatch>)> {
     let (rl, chunk) = (&session.rl, &session.chunk);
-    let envelope = codec.card.hands[1].latent_envelope.clone();
+    // Each hand is bounded by its own codec's b^z.
+    let envelope_of = |side: Side| codec.card.hand(side).map(|h| h.latent_envelope.clone()).unwrap_or_default();
+    let envelope = [envelope_of(Side::Left), envelope_of(Side::Right)];
     let latent = ResidualSpace::latent(rl, chunk);
     let noise = ExplorationNoise::from_config(rl);
     match variant {
@@ -212,4 +214,29 @@ fn serving_for(
 fn rest_posture(rig: &LoadedRig) -> anyhow::Result<JointVector> {
     let limits = crate::retarget::Retargeter::from_rig(&rig.config, &rig.dir)?.joint_limits();
     Ok(crate::session::rig::start_posture(&rig.config, &limits))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use crate::codec::Architecture;
+    use crate::config::CodecConfig;
+
+    #[test]
+    fn each_hand_is_bounded_by_its_own_codec_envelope() {
+        let arch =
+            Architecture::from_config(&CodecConfig { d_model: 16, layers: 1, heads: 2, ..CodecConfig::default() }, 32);
+        let mut codec = ActionCodec::untrained(arch, 1).unwrap();
+        for hand in &mut codec.card.hands {
+            hand.latent_envelope = vec![if hand.side == Side::Left { 0.5 } else { 2.0 }; 9];
+        }
+        let codec = Arc::new(codec);
+        let session = SessionConfig::default();
+        let start = JointVector::zeros();
+        let (serving, _, _) =
+            serving_for(&codec, SynergyTaskKind::Rotate, ResidualVariant::Latent, &session, 0, start).unwrap();
+        assert_eq!(serving.envelopes()[Side::Left.index()], vec![0.5; 9]);
+        assert_eq!(serving.envelopes()[Side::Right.index()], vec![2.0; 9]);
+    }
 }
