@@ -85,6 +85,7 @@ pub(crate) struct ResidualServing {
 
 impl ResidualServing {
     /// Each hand's latent envelope the composed chunk is clamped to.
+    #[cfg(test)]
     pub(crate) fn envelopes(&self) -> &super::residual::HandEnvelopes {
         &self.envelopes
     }
