@@ -26,12 +26,12 @@ peers_build() {
     mkdir -p "$peers_cache"
     python3 -m venv "$venv"
     "$venv/bin/pip" install --quiet --disable-pip-version-check --no-deps -r "$peers_here/$name.lock"
-    "$venv/bin/python" -c "$check"
+    WUJI_TELEMETRY_DISABLE=1 "$venv/bin/python" -c "$check"
     touch "$venv/.ready"
 }
 
 peers_install() {
-    peers_build python-peers "import mcap, openpi_client, websockets, colorednoise, rerun, pyarrow"
+    peers_build python-peers "import mcap, openpi_client, websockets, colorednoise, rerun, pyarrow, wuji_sdk"
     peers_build lerobot "import lerobot.datasets.lerobot_dataset"
     peers_build lerobot-v21 "import lerobot.datasets.lerobot_dataset"
 }

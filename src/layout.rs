@@ -293,7 +293,7 @@ impl JointLimits {
 
 /// Published Wuji hand joint limits (radians), per finger joint, thumb first.
 /// Fingers 2-5 share one set; the thumb has its own.
-pub(crate) fn wuji_hand_limits() -> [(f64, f64); HAND_DOF] {
+pub fn wuji_hand_limits() -> [(f64, f64); HAND_DOF] {
     const THUMB: [(f64, f64); 4] = [(0.0475, 1.6033), (-0.1387, 0.9324), (-0.4642, 1.5623), (-0.4699, 1.5568)];
     const FINGER: [(f64, f64); 4] = [(-0.16, 1.56), (-0.37, 0.37), (-0.48, 1.55), (-0.47, 1.57)];
     let mut out = [(0.0, 0.0); HAND_DOF];

@@ -29,3 +29,4 @@ mod scenario_faults;
 mod serial_glove_pty;
 mod takeover_experiment;
 mod udp_devices;
+mod wuji_glove_bridge;
