@@ -110,8 +110,16 @@ fn wuji_landmarks_reach_the_station_as_wuji_joint_angles() {
     // joints 3 and 4 curl; the fist bends them all, the flat hand none.
     for finger in 1..5 {
         let (flex, curl) = (finger * 4, finger * 4 + 2);
-        assert!(right.angles_rad[flex] > 1.0 && right.angles_rad[curl] > 1.0, "fist finger {finger}: {:?}", right.angles_rad);
-        assert!(left.angles_rad[flex] < 0.4 && left.angles_rad[curl] < 0.4, "flat finger {finger}: {:?}", left.angles_rad);
+        assert!(
+            right.angles_rad[flex] > 1.0 && right.angles_rad[curl] > 1.0,
+            "fist finger {finger}: {:?}",
+            right.angles_rad
+        );
+        assert!(
+            left.angles_rad[flex] < 0.4 && left.angles_rad[curl] < 0.4,
+            "flat finger {finger}: {:?}",
+            left.angles_rad
+        );
         assert!(right.angles_rad[flex + 1].abs() < 0.37, "spread stays in its range");
     }
 }
