@@ -9,9 +9,8 @@ use dexloop::control::{ChunkRequest, PolicySource};
 use dexloop::devices::Image;
 use dexloop::latent::ArmsOnlyDecoder;
 use dexloop::layout::{JOINT_DIM, JointVector};
-use dexloop::policy::protocol::{
-    ResultExpectation, ResultTiming, decode_observation, decode_result, encode_observation, encode_result,
-};
+use dexloop::policy::observation::{decode_observation, encode_observation};
+use dexloop::policy::protocol::{ResultExpectation, ResultTiming, decode_result, encode_result};
 use dexloop::policy::{
     ActionFrame, ActionSpace, ClientOptions, HoldSimPolicy, OpenpiClient, ServeOptions, StateDtype, chunk_from_result,
     serve,

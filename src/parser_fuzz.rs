@@ -151,7 +151,7 @@ proptest! {
     #[test]
     fn msgpack_numpy_messages(bytes in vec(any::<u8>(), 0..600), flips in flips(), cut in 0.0f64..=1.0) {
         let _ = ServerMetadata::decode(&bytes);
-        let _ = protocol::decode_observation(&bytes, "observation/state", "prompt");
+        let _ = crate::policy::observation::decode_observation(&bytes, "observation/state", "prompt");
         let _ = protocol::decode_result(&bytes, &expectation());
         if let Ok(r) = protocol::decode_result(&damage(&result_msg(), &flips, cut), &expectation()) {
             prop_assert!(r.actions.len() == 4 && r.actions.iter().all(|row| row.len() == 54));

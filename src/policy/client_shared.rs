@@ -1,7 +1,8 @@
 //! What the client's API (on the control thread) and its connection worker share: the options,
 //! the per-chunk timing, the counters and the monitor that holds them.
 
-use super::protocol::{ActionFrame, ServerMetadata, StateDtype};
+use super::observation::StateDtype;
+use super::protocol::{ActionFrame, ServerMetadata};
 use crate::config::{ChunkConfig, PolicyEndpointConfig, PolicyTimingConfig};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};

@@ -318,7 +318,7 @@ async fn serve(
         send_reply(replies, monitor, ChunkReply::Fault { request_id: request.id, fault }, Some(timing));
     };
 
-    let bytes = match protocol::encode_observation(
+    let bytes = match super::observation::encode_observation(
         &options.endpoint,
         options.state_dtype,
         &request.q0,

@@ -2,7 +2,8 @@
 //! competence: each episode (one client connection) the grip drifts open with probability
 //! `1 - competence`, so about `competence` of the episodes succeed.
 
-use super::protocol::{DEFAULT_RL_TOKEN_DIM, Observation, ServerMetadata};
+use super::observation::Observation;
+use super::protocol::{DEFAULT_RL_TOKEN_DIM, ServerMetadata};
 use super::sim_policy::{InferOutput, SimPolicy};
 use crate::config::{ChunkConfig, ControlConfig};
 use crate::layout::{JOINT_DIM, JointVector};

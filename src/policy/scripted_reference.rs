@@ -7,7 +7,8 @@
 //! again, and the arms settle halfway back. Each action row is `target(s_t) - q0`, so chunks
 //! correct whatever tracking error the robot has.
 
-use super::protocol::{DEFAULT_RL_TOKEN_DIM, Observation, ServerMetadata};
+use super::observation::Observation;
+use super::protocol::{DEFAULT_RL_TOKEN_DIM, ServerMetadata};
 use super::sim_policy::{InferOutput, SimPolicy};
 use crate::config::{ChunkConfig, ControlConfig};
 use crate::layout::{ARM_DOF, Block, JOINT_DIM, JOINTS_PER_FINGER, Side, finger_of, wuji_hand_limits};

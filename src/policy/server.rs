@@ -4,7 +4,8 @@
 //! thread and runtime, so tests and the CLI use it the same way.
 
 use super::fault_plan::{FaultPlan, FaultState, InjectedFault};
-use super::protocol::{self, Observation, ResultTiming};
+use super::observation::{self, Observation};
+use super::protocol::{self, ResultTiming};
 use super::sim_policy::{InferOutput, SimPolicy};
 use crate::config::PolicyEndpointConfig;
 use futures_util::{SinkExt, StreamExt};
@@ -399,7 +400,7 @@ async fn session(mut ws: ServerWs, shared: &Shared) -> Result<(), String> {
             Some(InjectedFault::TextError(msg)) => return fail(&mut ws, msg).await,
             _ => {}
         }
-        let obs = match protocol::decode_observation(&bytes, &shared.options.state_key, &shared.options.prompt_key) {
+        let obs = match observation::decode_observation(&bytes, &shared.options.state_key, &shared.options.prompt_key) {
             Ok(obs) => obs,
             Err(e) => return fail(&mut ws, &format!("ValueError: bad observation: {e}")).await,
         };

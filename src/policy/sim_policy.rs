@@ -1,7 +1,8 @@
 //! What the simulated policy server runs: the [`SimPolicy`] trait and the trivial [`HoldSimPolicy`].
 //! Task-aware sim policies implement the same trait; the server does not care which one it serves.
 
-use super::protocol::{Observation, ServerMetadata};
+use super::observation::Observation;
+use super::protocol::ServerMetadata;
 use crate::config::ChunkConfig;
 use crate::layout::JOINT_DIM;
 

@@ -7,7 +7,8 @@
 //! before each episode (the scene reset); a new scene in the slot starts the episode's clock, so
 //! one connection serves a whole run.
 
-use super::protocol::{ActionSpace, Observation, ServerMetadata};
+use super::observation::Observation;
+use super::protocol::{ActionSpace, ServerMetadata};
 use super::sim_policy::{InferOutput, SimPolicy};
 use crate::codec::ActionCodec;
 use crate::devices::slot::LatestSlot;

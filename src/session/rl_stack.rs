@@ -9,7 +9,7 @@ use crate::config::SessionConfig;
 use crate::devices::slot::LatestSlot;
 use crate::latent::LatentDecoder;
 use crate::layout::{JOINT_DIM, JointVector, LATENT_DIM, Side};
-use crate::policy::protocol::Observation;
+use crate::policy::observation::Observation;
 use crate::policy::synergy_task_policy::SynergyTaskPolicy;
 use crate::policy::{ClientOptions, OpenpiClient, ServeOptions, ServerHandle, SimPolicy, serve};
 use crate::rl::learner::{Learner, LearnerFaultPlan};
