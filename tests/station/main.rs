@@ -30,3 +30,4 @@ mod serial_glove_pty;
 mod takeover_experiment;
 mod udp_devices;
 mod wuji_glove_bridge;
+mod wuji_hand_endpoint;

@@ -1,0 +1,100 @@
+//! The Wuji Hand endpoint (`devices/bridges/wuji_hand_endpoint.py`) with Wuji's official
+//! `wujihandpy` (in the conformance venv), between the station's robot-bridge client and an arm
+//! endpoint (dexloop's sim endpoint standing in for the arm vendor's). With no hand attached it
+//! reports both hands absent in the SDK's own words as the robot's e-stop, so the station would hold
+//! everything; it still relays every command to the arms and their measured state back; when the
+//! commands stop, its command watchdog holds and says so; it never fails.
+
+use crate::common;
+use dexloop::clock::{Clock, RealClock};
+use dexloop::config::{RigConfig, SimRobotConfig};
+use dexloop::devices::Robot;
+use dexloop::drivers::robot_bridge::{BridgeClientConfig, BridgeRobot};
+use dexloop::drivers::sim_robot_endpoint::{EndpointConfig, SimRobotEndpoint};
+use dexloop::retarget::Retargeter;
+use dexloop::session::rig::start_posture;
+use dexloop::sim::robot::{SharedRobot, SimRobot};
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+#[test]
+fn the_wuji_hand_endpoint_relays_the_arms_and_reports_absent_hands_as_an_estop() {
+    let Some(python) = common::python_peers("the Wuji Hand endpoint against the official wujihandpy") else { return };
+    let clock: Arc<dyn Clock> = Arc::new(RealClock::default());
+    let (config, dir) = RigConfig::load(&common::root().join("devices/sim.toml")).unwrap();
+    let limits = Retargeter::from_rig(&config, &dir).unwrap().joint_limits();
+    let start = start_posture(&config, &limits);
+    let cfg = SimRobotConfig { lag_s: 0.05, noise_rad: 0.0, state_rate_hz: 100.0 };
+    let robot = SharedRobot::new(SimRobot::new(cfg, 1, limits, start, clock.now_ns()));
+    let arms_config =
+        EndpointConfig { bind: "127.0.0.1:0".into(), command_timeout_s: 0.25, state_rate_hz: 100.0, key: None };
+    let arms = SimRobotEndpoint::spawn(arms_config, robot, clock.clone()).unwrap();
+    let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let bind = format!("127.0.0.1:{port}");
+    let adapter = Command::new(python)
+        .arg(common::root().join("devices/bridges/wuji_hand_endpoint.py"))
+        .args(["--bind", &bind, "--arms", &arms.local_addr.to_string(), "--seconds", "4", "--retry-s", "0.3"])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let client = BridgeClientConfig { addr: bind, heartbeat_s: 0.05, watchdog_s: 0.3, key: None };
+    let mut bridge = BridgeRobot::connect(client, clock.clone()).unwrap();
+
+    // Drive the left shoulder 0.1 rad from where it starts, for a second.
+    let mut target = start;
+    target[0] += 0.1;
+    let t0 = Instant::now();
+    let mut seen = None;
+    while t0.elapsed() < Duration::from_millis(1200) {
+        bridge.send_command(&target, clock.now_ns());
+        std::thread::sleep(Duration::from_millis(33));
+        seen = bridge.state(clock.now_ns());
+    }
+    let state = seen.expect("a state through the adapter").value;
+    let fault = state.fault.clone().unwrap_or_default();
+    for side in ["left", "right"] {
+        assert!(fault.contains(&format!("{side} hand: absent: No device found")), "{fault}");
+    }
+    assert!(state.estop, "absent hands are the robot's e-stop");
+    assert!(arms.status().commands > 20, "the arm endpoint got the relayed commands: {:?}", arms.status());
+    assert!((state.q[0] - target[0]).abs() < 0.02, "the arm state comes back from the arm endpoint: {}", state.q[0]);
+
+    // The station stops sending (its client is gone): the adapter's command watchdog holds, and
+    // its state says so. Read it on a raw socket, after one command of our own.
+    drop(bridge);
+    let raw = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    raw.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
+    raw.send_to(&command(7, &target), format!("127.0.0.1:{port}")).unwrap();
+    let t1 = Instant::now();
+    let (mut fresh, mut held) = (false, false);
+    let mut buf = [0u8; 8192];
+    while t1.elapsed() < Duration::from_millis(900) {
+        if let Ok(n) = raw.recv(&mut buf) {
+            let (flags, since) = (buf[5], t1.elapsed());
+            assert!(n >= 460 && &buf[..4] == b"DXRS");
+            fresh |= since < Duration::from_millis(150) && flags & 2 == 0;
+            held |= since > Duration::from_millis(400) && flags & 2 != 0;
+        }
+    }
+    assert!(fresh && held, "holding only once commands stop: fresh {fresh}, held {held}");
+    let out = adapter.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && !stderr.contains("Traceback"), "{stderr}");
+    assert!(stderr.matches("right hand: absent:").count() >= 2, "tried again: {stderr}");
+}
+
+/// A robot-bridge command datagram, version 1 (devices/PROTOCOLS.md).
+fn command(sequence: u32, q: &dexloop::layout::JointVector) -> Vec<u8> {
+    let mut b = b"DXRC".to_vec();
+    b.extend_from_slice(&[1, 0, 0, 0]);
+    b.extend_from_slice(&sequence.to_le_bytes());
+    b.extend_from_slice(&0u64.to_le_bytes());
+    for v in q.0 {
+        b.extend_from_slice(&v.to_le_bytes());
+    }
+    let crc = crc32fast::hash(&b);
+    b.extend_from_slice(&crc.to_le_bytes());
+    b
+}
