@@ -31,7 +31,7 @@ peers_build() {
 }
 
 peers_install() {
-    peers_build python-peers "import mcap, openpi_client, websockets, colorednoise, rerun, pyarrow, wuji_sdk, wujihandpy"
+    peers_build python-peers "import mcap, openpi_client, websockets, colorednoise, rerun, pyarrow, wuji_sdk, wujihandpy, openvr"
     peers_build lerobot "import lerobot.datasets.lerobot_dataset"
     peers_build lerobot-v21 "import lerobot.datasets.lerobot_dataset"
 }

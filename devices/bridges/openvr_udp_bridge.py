@@ -67,32 +67,53 @@ def run_fake(sock, to, serials, rate, seconds):
         time.sleep(max(0.0, t0 + k * period - time.monotonic()))
 
 
-def run_openvr(sock, to, rate, seconds):
-    import openvr  # pip install openvr
+def run_openvr(sock, to, rate, seconds, retry_s):
+    """Stream SteamVR's trackers; while SteamVR is not there, say so in OpenVR's words and try
+    again every `retry_s`. Nothing OpenVR raises stops the bridge."""
+    try:
+        import openvr  # pip install openvr
+    except ImportError:
+        print("openvr_udp_bridge.py: the OpenVR bindings are missing: pip install openvr", file=sys.stderr)
+        return 2
+    t0 = time.monotonic()
+    running = lambda: seconds is None or time.monotonic() - t0 < seconds  # noqa: E731
+    while running():
+        try:
+            system = openvr.init(openvr.VRApplication_Other)
+        except Exception as e:  # openvr.error_code.InitError_*: SteamVR not installed or not running
+            why = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+            print(f"trackers: absent: {why}", file=sys.stderr, flush=True)
+            time.sleep(min(retry_s, max(0.0, seconds - (time.monotonic() - t0))) if seconds is not None else retry_s)
+            continue
+        try:
+            stream_openvr(openvr, system, sock, to, rate, running)
+        except Exception as e:
+            print(f"trackers: lost: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+        finally:
+            openvr.shutdown()
+    return 0
 
-    system = openvr.init(openvr.VRApplication_Other)
+
+def stream_openvr(openvr, system, sock, to, rate, running):
     t0 = time.monotonic()
     period = 1.0 / rate
     k = 0
-    try:
-        while seconds is None or time.monotonic() - t0 < seconds:
-            poses = system.getDeviceToAbsoluteTrackingPose(openvr.TrackingUniverseStanding, 0,
-                                                           openvr.k_unMaxTrackedDeviceCount)
-            stamp = now_us()
-            for i in range(openvr.k_unMaxTrackedDeviceCount):
-                if system.getTrackedDeviceClass(i) != openvr.TrackedDeviceClass_GenericTracker:
-                    continue
-                serial = system.getStringTrackedDeviceProperty(i, openvr.Prop_SerialNumber_String)
-                p = poses[i]
-                m = p.mDeviceToAbsoluteTracking
-                valid = bool(p.bPoseIsValid) and p.eTrackingResult == openvr.TrackingResult_Running_OK
-                pos = (m[0][3], m[1][3], m[2][3])
-                q = matrix_to_quat_xyzw(m) if valid else (0.0, 0.0, 0.0, 1.0)
-                sock.sendto(encode(serial, valid, stamp, pos, q), to)
-            k += 1
-            time.sleep(max(0.0, t0 + k * period - time.monotonic()))
-    finally:
-        openvr.shutdown()
+    while running():
+        poses = system.getDeviceToAbsoluteTrackingPose(openvr.TrackingUniverseStanding, 0,
+                                                       openvr.k_unMaxTrackedDeviceCount)
+        stamp = now_us()
+        for i in range(openvr.k_unMaxTrackedDeviceCount):
+            if system.getTrackedDeviceClass(i) != openvr.TrackedDeviceClass_GenericTracker:
+                continue
+            serial = system.getStringTrackedDeviceProperty(i, openvr.Prop_SerialNumber_String)
+            p = poses[i]
+            m = p.mDeviceToAbsoluteTracking
+            valid = bool(p.bPoseIsValid) and p.eTrackingResult == openvr.TrackingResult_Running_OK
+            pos = (m[0][3], m[1][3], m[2][3])
+            q = matrix_to_quat_xyzw(m) if valid else (0.0, 0.0, 0.0, 1.0)
+            sock.sendto(encode(serial, valid, stamp, pos, q), to)
+        k += 1
+        time.sleep(max(0.0, t0 + k * period - time.monotonic()))
 
 
 def main():
@@ -101,6 +122,7 @@ def main():
     ap.add_argument("--rate", type=float, default=250.0, help="poses per second per tracker")
     ap.add_argument("--seconds", type=float, default=None, help="stop after this long")
     ap.add_argument("--fake", nargs="+", metavar="SERIAL", help="send synthetic poses for these serials")
+    ap.add_argument("--retry-s", type=float, default=1.0, help="seconds between tries to reach SteamVR")
     a = ap.parse_args()
     host, port = a.to.rsplit(":", 1)
     to = (host, int(port))
@@ -108,7 +130,7 @@ def main():
     if a.fake:
         run_fake(sock, to, a.fake, a.rate, a.seconds)
     else:
-        run_openvr(sock, to, a.rate, a.seconds)
+        return run_openvr(sock, to, a.rate, a.seconds, a.retry_s)
     return 0
 
 

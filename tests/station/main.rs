@@ -28,6 +28,7 @@ mod robot_bridge;
 mod scenario_faults;
 mod serial_glove_pty;
 mod takeover_experiment;
+mod tracker_bridge;
 mod udp_devices;
 mod wuji_glove_bridge;
 mod wuji_hand_endpoint;
