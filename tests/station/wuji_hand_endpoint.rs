@@ -21,6 +21,14 @@ use std::time::{Duration, Instant};
 #[test]
 fn the_wuji_hand_endpoint_relays_the_arms_and_reports_absent_hands_as_an_estop() {
     let Some(python) = common::python_peers("the Wuji Hand endpoint against the official wujihandpy") else { return };
+    // The mapping: a hand block's 20 joints are wujihandpy's 5 fingers x 4 joints, finger-major
+    // (the firmware order wuji-sdk's `WujiHandJointHandle` documents: thumb_joint1 .. pinky_joint4).
+    let mapping = Command::new(&python)
+        .current_dir(common::root().join("devices/bridges"))
+        .args(["-c", "import wuji_hand_endpoint as e; b = list(range(20)); a = e.five_by_four(b); assert a[0] == [0, 1, 2, 3] and a[4] == [16, 17, 18, 19], a; assert e.hand_block(a) == b"])
+        .output()
+        .unwrap();
+    assert!(mapping.status.success(), "{}", String::from_utf8_lossy(&mapping.stderr));
     let clock: Arc<dyn Clock> = Arc::new(RealClock::default());
     let (config, dir) = RigConfig::load(&common::root().join("devices/sim.toml")).unwrap();
     let limits = Retargeter::from_rig(&config, &dir).unwrap().joint_limits();
