@@ -231,7 +231,7 @@ impl SnapshotObserver {
             }
             let mut sorted: Vec<f64> = self.turnarounds.iter().copied().collect();
             sorted.sort_by(f64::total_cmp);
-            view.p95_turnaround_ms = Some(sorted[((sorted.len() - 1) as f64 * 0.95).round() as usize]);
+            view.p95_turnaround_ms = Some(crate::session::jitter::quantile(&sorted, 0.95));
         }
     }
 
