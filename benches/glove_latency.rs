@@ -76,6 +76,7 @@ fn main() {
             sequence: seq,
             angles_rad: std::array::from_fn(|i| sample.angles_rad[i] as f32),
             confidence: std::array::from_fn(|i| sample.confidence[i] as f32),
+            device_time_us: None,
         };
         seq += 1;
         let bytes = frame.encode();

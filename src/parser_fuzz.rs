@@ -35,7 +35,7 @@ fn flips() -> impl Strategy<Value = Vec<(usize, u8)>> {
 }
 
 fn glove(seq: u32, angle: f32) -> GloveFrame {
-    GloveFrame { hand: Side::Left, sequence: seq, angles_rad: [angle; 20], confidence: [1.0; 20] }
+    GloveFrame { hand: Side::Left, sequence: seq, angles_rad: [angle; 20], confidence: [1.0; 20], device_time_us: None }
 }
 
 fn frame_is_sane(f: &GloveFrame) -> bool {

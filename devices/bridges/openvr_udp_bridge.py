@@ -3,6 +3,9 @@
 
 Format: devices/PROTOCOLS.md, "Tracker datagrams (UDP)" (magic DXTK, version 1). Standard library
 only, plus `pyopenvr` (`pip install openvr`) for the real mode. See devices/bridges/README.md.
+About once a second SteamVR is reported to the station (a device report, "Device reports"):
+connected with the trackers it sees, or absent in OpenVR's words. --auth-key seals every datagram
+with the rig's trackers.auth_key.
 
     python3 openvr_udp_bridge.py --to 127.0.0.1:9871 --rate 250
     python3 openvr_udp_bridge.py --to 127.0.0.1:9871 --fake LHR-0A1B2C3D LHR-4E5F6A7B --seconds 5
@@ -15,6 +18,8 @@ import struct
 import sys
 import time
 import zlib
+
+from dexloop_link import Link, encode_report
 
 MAGIC = b"DXTK"
 VERSION = 1
@@ -54,7 +59,11 @@ def now_us():
     return time.monotonic_ns() // 1000
 
 
-def run_fake(sock, to, serials, rate, seconds):
+def report(send, state, message):
+    send(encode_report({"device": "openvr", "state": state, "message": message}))
+
+
+def run_fake(send, serials, rate, seconds):
     t0 = time.monotonic()
     period = 1.0 / rate
     k = 0
@@ -62,12 +71,12 @@ def run_fake(sock, to, serials, rate, seconds):
         t = time.monotonic() - t0
         for i, serial in enumerate(serials):
             pos = (0.4 + 0.05 * math.cos(t), (0.25 if i % 2 == 0 else -0.25) + 0.05 * math.sin(t), 1.0)
-            sock.sendto(encode(serial, True, now_us(), pos, (0.0, 0.0, 0.0, 1.0)), to)
+            send(encode(serial, True, now_us(), pos, (0.0, 0.0, 0.0, 1.0)))
         k += 1
         time.sleep(max(0.0, t0 + k * period - time.monotonic()))
 
 
-def run_openvr(sock, to, rate, seconds, retry_s):
+def run_openvr(send, rate, seconds, retry_s):
     """Stream SteamVR's trackers; while SteamVR is not there, say so in OpenVR's words and try
     again every `retry_s`. Nothing OpenVR raises stops the bridge."""
     try:
@@ -83,22 +92,28 @@ def run_openvr(sock, to, rate, seconds, retry_s):
         except Exception as e:  # openvr.error_code.InitError_*: SteamVR not installed or not running
             why = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
             print(f"trackers: absent: {why}", file=sys.stderr, flush=True)
+            report(send, "absent", why)
             time.sleep(min(retry_s, max(0.0, seconds - (time.monotonic() - t0))) if seconds is not None else retry_s)
             continue
         try:
-            stream_openvr(openvr, system, sock, to, rate, running)
+            stream_openvr(openvr, system, send, rate, running)
         except Exception as e:
             print(f"trackers: lost: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+            report(send, "absent", f"lost: {type(e).__name__}: {e}")
         finally:
             openvr.shutdown()
     return 0
 
 
-def stream_openvr(openvr, system, sock, to, rate, running):
+def stream_openvr(openvr, system, send, rate, running):
     t0 = time.monotonic()
     period = 1.0 / rate
-    k = 0
+    k, next_report, seen = 0, t0, set()
     while running():
+        if time.monotonic() >= next_report:
+            next_report += 1.0
+            report(send, "connected", f"{len(seen)} trackers: {', '.join(sorted(seen)) or 'none'}")
+            seen = set()
         poses = system.getDeviceToAbsoluteTrackingPose(openvr.TrackingUniverseStanding, 0,
                                                        openvr.k_unMaxTrackedDeviceCount)
         stamp = now_us()
@@ -111,7 +126,8 @@ def stream_openvr(openvr, system, sock, to, rate, running):
             valid = bool(p.bPoseIsValid) and p.eTrackingResult == openvr.TrackingResult_Running_OK
             pos = (m[0][3], m[1][3], m[2][3])
             q = matrix_to_quat_xyzw(m) if valid else (0.0, 0.0, 0.0, 1.0)
-            sock.sendto(encode(serial, valid, stamp, pos, q), to)
+            seen.add(serial)
+            send(encode(serial, valid, stamp, pos, q))
         k += 1
         time.sleep(max(0.0, t0 + k * period - time.monotonic()))
 
@@ -123,14 +139,21 @@ def main():
     ap.add_argument("--seconds", type=float, default=None, help="stop after this long")
     ap.add_argument("--fake", nargs="+", metavar="SERIAL", help="send synthetic poses for these serials")
     ap.add_argument("--retry-s", type=float, default=1.0, help="seconds between tries to reach SteamVR")
+    ap.add_argument("--auth-key", help="the link's key file (the rig's trackers.auth_key)")
     a = ap.parse_args()
     host, port = a.to.rsplit(":", 1)
     to = (host, int(port))
+    try:
+        link = Link(a.auth_key)
+    except (OSError, ValueError) as e:
+        print(f"openvr_udp_bridge.py: --auth-key: {e}", file=sys.stderr)
+        return 2
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    send = lambda payload: sock.sendto(link.seal(payload), to)  # noqa: E731
     if a.fake:
-        run_fake(sock, to, a.fake, a.rate, a.seconds)
+        run_fake(send, a.fake, a.rate, a.seconds)
     else:
-        return run_openvr(sock, to, a.rate, a.seconds, a.retry_s)
+        return run_openvr(send, a.rate, a.seconds, a.retry_s)
     return 0
 
 

@@ -18,8 +18,15 @@ Safety, as the protocol asks of an endpoint:
 - joint error codes and over-temperature (--max-temperature-c, 70) are faults and e-stops too, and
   the hand is held.
 
-Run it on the host the hands are plugged into (USB); the station link is loopback there, so it
-needs no key. Without hands it reports them absent in the SDK's own words and keeps trying.
+About once a second each hand is reported to the station as a device report (devices/PROTOCOLS.md,
+"Device reports"): connected, absent or faulty in the SDK's words, its firmware version, and its
+joint error codes and temperatures as alerts; `dexloop devices check` and the console show them.
+
+Run it on the host the hands are plugged into (USB). A loopback station link needs no key; off
+loopback give --auth-key (the rig's robot.auth_key): commands are then opened and states and
+reports sealed with it. --arms-auth-key keys the link to the arm endpoint the same way (commands
+are re-sealed for it, its states opened). Without hands it reports them absent in the SDK's own
+words and keeps trying.
 
     python3 devices/bridges/wuji_hand_endpoint.py --bind 127.0.0.1:9870 --arms 127.0.0.1:9880
 """
@@ -32,11 +39,14 @@ import threading
 import time
 import zlib
 
+from dexloop_link import Link, LinkRefused, encode_report
+
 JOINT_DIM = 54
 HAND_BLOCK = {"left": (14, 34), "right": (34, 54)}
 COMMAND_LEN = 456
 FLAG_NO_COMMAND = 2
 FLAG_ESTOP, FLAG_HOLDING = 1, 2
+REPORT_PERIOD_S = 1.0
 
 
 def parse_command(b):
@@ -89,6 +99,7 @@ class WujiHandLink:
     def __init__(self, side, args):
         self.side, self.args = side, args
         self.fault = f"{side} hand: not connected yet"
+        self.report = {"device": "wuji_hand", "side": side, "state": "absent", "message": "not connected yet", "alerts": []}
         self.positions = None  # the last measured 20 joints
         self.target = None
         self.lock = threading.Lock()
@@ -104,12 +115,21 @@ class WujiHandLink:
         with self.lock:
             return self.positions, self.fault
 
+    def device_report(self):
+        with self.lock:
+            return dict(self.report)
+
+    def set_report(self, **fields):
+        with self.lock:
+            self.report.update(fields)
+
     def run(self):
         try:
             import wujihandpy
         except ImportError:
             with self.lock:
                 self.fault = f"{self.side} hand: wujihandpy is missing (pip install wujihandpy)"
+            self.set_report(state="absent", message="wujihandpy is missing (pip install wujihandpy)")
             return
         while not self.stop.is_set():
             try:
@@ -117,6 +137,7 @@ class WujiHandLink:
             except Exception as e:  # the SDK's ConnectionError and friends; none may stop the adapter
                 with self.lock:
                     self.fault, self.positions = f"{self.side} hand: absent: {e}", None
+                self.set_report(state="absent", message=str(e), firmware=None, alerts=[])
                 print(f"{self.side} hand: absent: {e}", file=sys.stderr, flush=True)
                 self.stop.wait(self.args.retry_s)
                 continue
@@ -125,10 +146,16 @@ class WujiHandLink:
             except Exception as e:
                 with self.lock:
                     self.fault, self.positions = f"{self.side} hand: lost: {e}", None
+                self.set_report(state="absent", message=f"lost: {e}")
                 print(f"{self.side} hand: lost: {e}", file=sys.stderr, flush=True)
                 self.stop.wait(self.args.retry_s)
 
     def drive(self, wujihandpy, hand):
+        try:
+            firmware = f"0x{int(hand.read_firmware_version()):08x}"
+        except Exception:
+            firmware = None
+        self.set_report(state="connected", message=None, firmware=firmware, alerts=[])
         hand.write_joint_enabled(True)
         last_check, check_fault = 0.0, ""
         with hand.realtime_controller(enable_upstream=True, filter=wujihandpy.filter.LowPass(cutoff_freq=10.0)) as ctl:
@@ -141,6 +168,12 @@ class WujiHandLink:
                     bad = [f"joint {j} error 0x{c:04x}" for j, c in enumerate(errors) if c]
                     bad += [f"joint {j} at {t:.0f} C" for j, t in enumerate(temperatures) if t > self.args.max_temperature_c]
                     check_fault = f"{self.side} hand: " + ", ".join(bad) if bad else ""
+                    hottest = max(temperatures) if temperatures else None
+                    self.set_report(
+                        state="fault" if bad else "connected",
+                        message=f"hottest joint {hottest:.0f} C" if hottest is not None else None,
+                        alerts=bad,
+                    )
                 with self.lock:
                     self.positions, self.fault = measured, check_fault
                     target = None if check_fault else self.target
@@ -160,7 +193,14 @@ def main():
     parser.add_argument("--retry-s", type=float, default=1.0, help="seconds between tries to reach an absent hand")
     parser.add_argument("--max-temperature-c", type=float, default=70.0)
     parser.add_argument("--seconds", type=float, default=None, help="stop after this long (default: run until killed)")
+    parser.add_argument("--auth-key", help="the station link's key file (the rig's robot.auth_key)")
+    parser.add_argument("--arms-auth-key", help="the arm endpoint link's key file")
     args = parser.parse_args()
+    try:
+        station_link, arms_link = Link(args.auth_key), Link(args.arms_auth_key)
+    except (OSError, ValueError) as e:
+        print(f"wuji_hand_endpoint.py: {e}", file=sys.stderr)
+        return 2
 
     host, port = args.bind.rsplit(":", 1)
     station = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -177,15 +217,20 @@ def main():
     peer, command_seq, last_command_t, state_seq = None, 0, None, 0
     commanded = [0.0] * JOINT_DIM
     arm_q, arm_flags, arm_fault, arm_t = None, 0, "", None
-    started, next_state = time.monotonic(), time.monotonic()
+    started, next_state, next_report = time.monotonic(), time.monotonic(), time.monotonic()
     while args.seconds is None or time.monotonic() - started < args.seconds:
         try:
             data, addr = station.recvfrom(2048)
+            try:
+                data = station_link.open(data)
+            except LinkRefused as e:
+                print(f"command refused from {addr[0]}:{addr[1]}: {e}", file=sys.stderr, flush=True)
+                data = b""
             parsed = parse_command(data)
             if parsed is not None:
                 peer, (command_seq, flags, q) = addr, parsed
                 last_command_t = time.monotonic()
-                arms.sendto(data, arms_addr)  # the arm vendor's endpoint gets the station's datagram as it is
+                arms.sendto(arms_link.seal(data), arms_addr)  # the arm vendor's endpoint gets the station's command as it is
                 if not flags & FLAG_NO_COMMAND:
                     commanded = q
                     for side, link in hands.items():
@@ -195,9 +240,12 @@ def main():
             pass
         while True:
             try:
-                state = parse_state(arms.recv(8192))
+                state = parse_state(arms_link.open(arms.recv(8192)))
             except (BlockingIOError, socket.timeout):
                 break
+            except LinkRefused as e:
+                print(f"arm state refused: {e}", file=sys.stderr, flush=True)
+                continue
             if state is not None:
                 arm_flags, arm_fault, arm_q = state
                 arm_t = time.monotonic()
@@ -223,8 +271,12 @@ def main():
             if fault or positions is None:
                 faults.append(fault or f"{side} hand: no measurement")
         flags = (FLAG_ESTOP if faults or arm_flags & FLAG_ESTOP else 0) | (FLAG_HOLDING if holding else 0)
-        station.sendto(encode_state(state_seq, command_seq, flags, q, "; ".join(faults)), peer)
+        station.sendto(station_link.seal(encode_state(state_seq, command_seq, flags, q, "; ".join(faults))), peer)
         state_seq += 1
+        if now >= next_report:
+            next_report = now + REPORT_PERIOD_S
+            for link in hands.values():
+                station.sendto(station_link.seal(encode_report(link.device_report())), peer)
     for link in hands.values():
         link.stop.set()
     print("wuji hand endpoint stopped", file=sys.stderr, flush=True)

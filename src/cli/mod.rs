@@ -148,11 +148,18 @@ pub enum Command {
         #[command(subcommand)]
         what: station::DevicesCommand,
     },
-    /// Fit the glove calibration (flat, fist, spread) on the simulated operator and save it.
+    /// Calibrate the gloves and save the station's map: flat, fist and spread on the simulated
+    /// operator, or, with `gloves.kind = "wuji"`, the Wuji SDK's own flow through the glove bridge.
     Calibrate {
         /// Where to write the calibration (default: the rig's calibration file).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Wuji Gloves: calibrate only this hand (default: left, then right).
+        #[arg(long, value_parser = ["left", "right"])]
+        side: Option<String>,
+        /// Wuji Gloves: give up after this long (the SDK's own default is 900 s).
+        #[arg(long, default_value_t = 900.0)]
+        timeout_s: f64,
     },
     /// The operator console on the rig (what `dexloop` with no command opens where there is a display).
     #[cfg(feature = "gui")]
@@ -214,7 +221,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Console { console } => station::run_console(&rig, session, console),
         Command::Replay { path, rerun } => station::replay(&rig, session, path, rerun.as_ref()),
         Command::Config => station::print_config(&rig, session),
-        Command::Calibrate { out } => station::calibrate(&rig, out.as_deref()),
+        Command::Calibrate { out, side, timeout_s } => {
+            station::calibrate(&rig, out.as_deref(), side.as_deref(), *timeout_s)
+        }
         Command::SimRobot { bind, command_timeout_s, seconds } => {
             station::sim_robot(&rig, bind, *command_timeout_s, *seconds)
         }

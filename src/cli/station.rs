@@ -164,11 +164,24 @@ pub(super) fn devices(rig: &Path, what: &DevicesCommand) -> anyhow::Result<()> {
     if missing.is_empty() { Ok(()) } else { anyhow::bail!("required device(s) missing: {}", missing.join(", ")) }
 }
 
-pub(super) fn calibrate(rig: &Path, out: Option<&Path>) -> anyhow::Result<()> {
+pub(super) fn calibrate(rig: &Path, out: Option<&Path>, side: Option<&str>, timeout_s: f64) -> anyhow::Result<()> {
+    use crate::layout::Side;
     let loaded = LoadedRig::load(rig)?;
-    let path = crate::session::calibration::calibrate_sim_gloves(&loaded, out, |pose| {
-        eprintln!("calibration: hold a {} hand", pose.name())
-    })?;
+    let path = if let crate::config::GlovesConfig::Wuji { .. } = loaded.config.gloves {
+        let sides = match side {
+            Some("left") => vec![Side::Left],
+            Some("right") => vec![Side::Right],
+            _ => Side::BOTH.to_vec(),
+        };
+        crate::session::calibration::calibrate_wuji_gloves(&loaded, out, &sides, timeout_s, |side, p| {
+            eprintln!("calibration: {side:?} glove: {}", p.line())
+        })?
+    } else {
+        anyhow::ensure!(side.is_none(), "--side is for Wuji Gloves (gloves.kind = \"wuji\")");
+        crate::session::calibration::calibrate_sim_gloves(&loaded, out, |pose| {
+            eprintln!("calibration: hold a {} hand", pose.name())
+        })?
+    };
     eprintln!("calibration: saved {}", path.display());
     Ok(())
 }

@@ -221,6 +221,26 @@ pub enum GlovesConfig {
         #[serde(default)]
         auth_key: Option<PathBuf>,
     },
+    /// Wuji Gloves through devices/bridges/wuji_glove_udp_bridge.py: the UDP link above, whose
+    /// bridge also reports the gloves (serial, firmware, alerts) and runs the SDK's own glove
+    /// calibration when `dexloop calibrate` or the console asks.
+    Wuji {
+        bind: String,
+        #[serde(default)]
+        auth_key: Option<PathBuf>,
+    },
+}
+
+impl GlovesConfig {
+    /// The UDP link's address and key, for the kinds that listen on one.
+    pub fn udp_link(&self) -> Option<(&str, Option<&std::path::Path>)> {
+        match self {
+            GlovesConfig::Udp { bind, auth_key } | GlovesConfig::Wuji { bind, auth_key } => {
+                Some((bind, auth_key.as_deref()))
+            }
+            GlovesConfig::Sim { .. } | GlovesConfig::Serial { .. } => None,
+        }
+    }
 }
 
 /// One camera.
@@ -463,7 +483,7 @@ impl RigConfig {
             TrackersConfig::Sim { .. } => None,
         };
         let gloves = match &mut self.gloves {
-            GlovesConfig::Udp { auth_key, .. } => auth_key.as_mut(),
+            GlovesConfig::Udp { auth_key, .. } | GlovesConfig::Wuji { auth_key, .. } => auth_key.as_mut(),
             _ => None,
         };
         [robot, trackers, gloves].into_iter().flatten()
@@ -580,7 +600,7 @@ impl Validate for RigConfig {
                 }
                 ensure(left.path != right.path, file, "gloves.right.path", "must differ from gloves.left.path")?;
             }
-            GlovesConfig::Udp { bind, auth_key } => {
+            GlovesConfig::Udp { bind, auth_key } | GlovesConfig::Wuji { bind, auth_key } => {
                 ensure(socket_addr(bind), file, "gloves.bind", "must be host:port")?;
                 ensure(keyed_off_loopback(bind, auth_key), file, "gloves.bind", UNKEYED)?;
             }

@@ -50,6 +50,9 @@ impl TrackerPose {
 pub struct GloveSample {
     pub angles_rad: [f64; HAND_DOF],
     pub confidence: [f64; HAND_DOF],
+    /// The glove's own capture time in microseconds, on its clock, when it sends one (frame version
+    /// 2); kept next to the station's capture time, never used in its place.
+    pub device_time_us: Option<u64>,
 }
 
 /// The robot's measured state.

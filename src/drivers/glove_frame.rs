@@ -1,13 +1,15 @@
-//! The glove frame, version 1: one hand's 20 joint angles and confidences, as sent by a glove over
-//! serial (a byte stream, framed by sync bytes) or UDP (one frame per datagram).
+//! The glove frame: one hand's 20 joint angles and confidences, as sent by a glove over serial (a
+//! byte stream, framed by sync bytes) or UDP (one frame per datagram). Version 2 adds the glove's
+//! own capture time after the sequence number; everything after it moves 8 bytes on.
 //!
 //! ```text
 //! offset size field
 //!      0    2 sync            0xD5 0x47
-//!      2    1 version         1
+//!      2    1 version         1 or 2
 //!      3    1 hand            0 = left, 1 = right
-//!      4    2 payload_len     u16 LE, 160 in version 1
+//!      4    2 payload_len     u16 LE, 160 in version 1, 168 in version 2
 //!      6    4 sequence        u32 LE, +1 per frame per hand, wraps
+//!    (10    8 device_time_us  u64 LE, version 2 only: the glove's clock at capture)
 //!     10   80 angles_rad      20 x f32 LE
 //!     90   80 confidence      20 x f32 LE, 0..1
 //!    170    4 crc32           u32 LE, CRC-32 (IEEE, as crc32fast) of bytes 2..170
@@ -21,11 +23,25 @@ use crate::layout::{HAND_DOF, Side};
 
 pub(crate) const SYNC: [u8; 2] = [0xD5, 0x47];
 pub(crate) const VERSION: u8 = 1;
+/// The version that carries the glove's capture time.
+pub(crate) const VERSION_TIMED: u8 = 2;
 pub(crate) const HEADER_LEN: usize = 10;
 pub(crate) const PAYLOAD_LEN: usize = HAND_DOF * 4 * 2;
+const DEVICE_TIME_LEN: usize = 8;
 pub(crate) const CRC_LEN: usize = 4;
 /// Bytes of one whole version-1 frame.
 pub const FRAME_LEN: usize = HEADER_LEN + PAYLOAD_LEN + CRC_LEN;
+/// Bytes of one whole version-2 frame.
+pub const FRAME_LEN_TIMED: usize = FRAME_LEN + DEVICE_TIME_LEN;
+
+/// Payload length of a frame version (None: a version this station does not read).
+fn payload_len(version: u8) -> Option<usize> {
+    match version {
+        VERSION => Some(PAYLOAD_LEN),
+        VERSION_TIMED => Some(PAYLOAD_LEN + DEVICE_TIME_LEN),
+        _ => None,
+    }
+}
 
 /// One decoded frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -34,20 +50,27 @@ pub struct GloveFrame {
     pub sequence: u32,
     pub angles_rad: [f32; HAND_DOF],
     pub confidence: [f32; HAND_DOF],
+    /// The glove's own capture time in microseconds (version 2; its clock, not the station's).
+    pub device_time_us: Option<u64>,
 }
 
 impl GloveFrame {
-    /// The frame's bytes, CRC included.
+    /// The frame's bytes, CRC included: version 2 when it carries a device time, else version 1.
     pub fn encode(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(FRAME_LEN);
+        let version = if self.device_time_us.is_some() { VERSION_TIMED } else { VERSION };
+        let payload = payload_len(version).unwrap_or(PAYLOAD_LEN);
+        let mut out = Vec::with_capacity(HEADER_LEN + payload + CRC_LEN);
         out.extend_from_slice(&SYNC);
-        out.push(VERSION);
+        out.push(version);
         out.push(match self.hand {
             Side::Left => 0,
             Side::Right => 1,
         });
-        out.extend_from_slice(&(PAYLOAD_LEN as u16).to_le_bytes());
+        out.extend_from_slice(&(payload as u16).to_le_bytes());
         out.extend_from_slice(&self.sequence.to_le_bytes());
+        if let Some(t) = self.device_time_us {
+            out.extend_from_slice(&t.to_le_bytes());
+        }
         for a in self.angles_rad.iter().chain(self.confidence.iter()) {
             out.extend_from_slice(&a.to_le_bytes());
         }
@@ -58,7 +81,11 @@ impl GloveFrame {
 
     /// The sample the device traits carry.
     pub fn sample(&self) -> crate::devices::GloveSample {
-        let mut s = crate::devices::GloveSample { angles_rad: [0.0; HAND_DOF], confidence: [0.0; HAND_DOF] };
+        let mut s = crate::devices::GloveSample {
+            angles_rad: [0.0; HAND_DOF],
+            confidence: [0.0; HAND_DOF],
+            device_time_us: self.device_time_us,
+        };
         for i in 0..HAND_DOF {
             s.angles_rad[i] = f64::from(self.angles_rad[i]);
             s.confidence[i] = f64::from(self.confidence[i]);
@@ -72,35 +99,42 @@ impl GloveFrame {
 pub enum FrameError {
     #[error("glove frame CRC mismatch (sequence field {sequence})")]
     Crc { sequence: u32 },
-    #[error("glove frame truncated after {got} of {FRAME_LEN} bytes")]
+    #[error("glove frame truncated after {got} bytes")]
     Truncated { got: usize },
-    #[error("glove frame version {0} is not supported (want {VERSION})")]
+    #[error("glove frame version {0} is not supported (want {VERSION} or {VERSION_TIMED})")]
     Version(u8),
-    #[error("glove frame payload length {0} (want {PAYLOAD_LEN})")]
-    Length(u16),
+    #[error("glove frame payload length {got} (want {want} in version {version})")]
+    Length { got: u16, want: usize, version: u8 },
     #[error("glove frame hand id {0} (want 0 or 1)")]
     Hand(u8),
     #[error("glove frame has a non-finite value")]
     NonFinite,
-    #[error("glove datagram of {0} bytes (want {FRAME_LEN})")]
+    #[error("glove datagram of {0} bytes (want {FRAME_LEN}, or {FRAME_LEN_TIMED} in version 2)")]
     Size(usize),
 }
 
 /// Decode exactly one frame (a UDP datagram, or a candidate found by the parser).
 pub fn decode(bytes: &[u8]) -> Result<GloveFrame, FrameError> {
-    if bytes.len() != FRAME_LEN {
+    let len = check_header(bytes)?;
+    if bytes.len() != len {
         return Err(FrameError::Size(bytes.len()));
     }
-    check_header(bytes)?;
-    let (body, crc_bytes) = bytes.split_at(FRAME_LEN - CRC_LEN);
+    let (body, crc_bytes) = bytes.split_at(len - CRC_LEN);
     let sequence = u32::from_le_bytes([bytes[6], bytes[7], bytes[8], bytes[9]]);
     let crc = u32::from_le_bytes([crc_bytes[0], crc_bytes[1], crc_bytes[2], crc_bytes[3]]);
     if crc32fast::hash(&body[2..]) != crc {
         return Err(FrameError::Crc { sequence });
     }
     let hand = if bytes[3] == 0 { Side::Left } else { Side::Right };
-    let mut frame = GloveFrame { hand, sequence, angles_rad: [0.0; HAND_DOF], confidence: [0.0; HAND_DOF] };
-    for (i, chunk) in body[HEADER_LEN..].chunks_exact(4).enumerate() {
+    let (device_time_us, values) = if bytes[2] == VERSION_TIMED {
+        let (t, rest) = body[HEADER_LEN..].split_at(DEVICE_TIME_LEN);
+        (t.try_into().ok().map(u64::from_le_bytes), rest)
+    } else {
+        (None, &body[HEADER_LEN..])
+    };
+    let mut frame =
+        GloveFrame { hand, sequence, angles_rad: [0.0; HAND_DOF], confidence: [0.0; HAND_DOF], device_time_us };
+    for (i, chunk) in values.chunks_exact(4).enumerate() {
         let v = f32::from_le_bytes([chunk[0], chunk[1], chunk[2], chunk[3]]);
         if !v.is_finite() {
             return Err(FrameError::NonFinite);
@@ -114,23 +148,22 @@ pub fn decode(bytes: &[u8]) -> Result<GloveFrame, FrameError> {
     Ok(frame)
 }
 
-/// Check sync, version, hand and length of a header (at least `HEADER_LEN` bytes).
-fn check_header(bytes: &[u8]) -> Result<(), FrameError> {
+/// Check sync, version, hand and length of a header (at least `HEADER_LEN` bytes); the length of
+/// the whole frame it announces.
+fn check_header(bytes: &[u8]) -> Result<usize, FrameError> {
     let h = bytes.get(..HEADER_LEN).ok_or(FrameError::Size(bytes.len()))?;
     if h[..2] != SYNC {
         return Err(FrameError::Size(bytes.len()));
     }
-    if h[2] != VERSION {
-        return Err(FrameError::Version(h[2]));
-    }
+    let want = payload_len(h[2]).ok_or(FrameError::Version(h[2]))?;
     if h[3] > 1 {
         return Err(FrameError::Hand(h[3]));
     }
     let len = u16::from_le_bytes([h[4], h[5]]);
-    if usize::from(len) != PAYLOAD_LEN {
-        return Err(FrameError::Length(len));
+    if usize::from(len) != want {
+        return Err(FrameError::Length { got: len, want, version: h[2] });
     }
-    Ok(())
+    Ok(HEADER_LEN + want + CRC_LEN)
 }
 
 /// Counters of a [`FrameParser`].
@@ -172,21 +205,21 @@ impl FrameParser {
             if rest.len() < HEADER_LEN {
                 break;
             }
-            if let Err(e) = check_header(rest) {
-                self.counters.malformed += 1;
-                self.last_error = Some(e);
-                pos += 2;
-                continue;
-            }
-            if rest.len() < FRAME_LEN {
-                break;
-            }
-            let candidate = &rest[..FRAME_LEN];
+            let len = match check_header(rest) {
+                Ok(len) => len,
+                Err(e) => {
+                    self.counters.malformed += 1;
+                    self.last_error = Some(e);
+                    pos += 2;
+                    continue;
+                }
+            };
+            let Some(candidate) = rest.get(..len) else { break };
             match decode(candidate) {
                 Ok(frame) => {
                     self.counters.frames += 1;
                     out.push(frame);
-                    pos += FRAME_LEN;
+                    pos += len;
                 }
                 Err(e) => {
                     // A sync inside a bad candidate means the frame was cut short by the next one.
@@ -223,7 +256,13 @@ mod tests {
     use super::*;
 
     fn frame(seq: u32) -> GloveFrame {
-        let mut f = GloveFrame { hand: Side::Right, sequence: seq, angles_rad: [0.0; 20], confidence: [1.0; 20] };
+        let mut f = GloveFrame {
+            hand: Side::Right,
+            sequence: seq,
+            angles_rad: [0.0; 20],
+            confidence: [1.0; 20],
+            device_time_us: None,
+        };
         for (i, a) in f.angles_rad.iter_mut().enumerate() {
             *a = i as f32 * 0.05 + seq as f32 * 1e-3;
         }
@@ -263,5 +302,29 @@ mod tests {
         assert_eq!(out.iter().map(|f| f.sequence).collect::<Vec<_>>(), vec![0, 3]);
         assert_eq!(p.counters.garbage_bytes, 5 + FRAME_LEN as u64 - 2);
         assert_eq!((p.counters.crc_errors, p.counters.truncated), (1, 1));
+    }
+
+    #[test]
+    fn version_two_carries_the_device_time_and_mixes_with_version_one_on_a_stream() {
+        let timed = GloveFrame { device_time_us: Some(1_234_567_890_123), ..frame(1) };
+        let bytes = timed.encode();
+        assert_eq!((bytes.len(), bytes[2]), (FRAME_LEN_TIMED, VERSION_TIMED));
+        assert_eq!(decode(&bytes), Ok(timed));
+        assert_eq!(timed.sample().device_time_us, Some(1_234_567_890_123));
+        let mut stream = frame(0).encode();
+        stream.extend(&bytes);
+        stream.extend(frame(2).encode());
+        let mut p = FrameParser::default();
+        let mut out = Vec::new();
+        for c in stream.chunks(5) {
+            p.push(c, &mut out);
+        }
+        assert_eq!(out, vec![frame(0), timed, frame(2)]);
+        // A version-1 length in a version-2 header is malformed, and says why.
+        let mut wrong = bytes.clone();
+        wrong[4] = PAYLOAD_LEN as u8;
+        let err = decode(&wrong).unwrap_err();
+        assert_eq!(err, FrameError::Length { got: PAYLOAD_LEN as u16, want: PAYLOAD_LEN + 8, version: 2 });
+        assert!(err.to_string().contains("want 168 in version 2"), "{err}");
     }
 }

@@ -19,6 +19,8 @@ pub struct SlotGloves {
     pub drivers: Vec<(String, DriverThread)>,
     /// The bound address of a UDP glove receiver.
     pub local_addr: Option<std::net::SocketAddr>,
+    /// The way back to a UDP glove bridge (reports, calibration requests).
+    pub link: Option<super::glove_link::GloveLink>,
 }
 
 impl Gloves for SlotGloves {

@@ -3,8 +3,10 @@
 //! A device fault is a counter and a `last_error`, never a panic. Wire formats are in
 //! `devices/PROTOCOLS.md`.
 
+pub mod device_report;
 pub(crate) mod frame_convert;
 pub mod glove_frame;
+pub mod glove_link;
 pub mod glove_sink;
 pub mod link_auth;
 pub mod one_euro;

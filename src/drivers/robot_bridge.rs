@@ -323,7 +323,12 @@ fn client_loop(
         }
         match socket.recv(&mut buf) {
             Ok(n) => {
-                match buf.get(..n).and_then(|b| admit(opener.as_mut(), b, &config.addr, stats)).map(StateMsg::decode) {
+                let authentic = buf.get(..n).and_then(|b| admit(opener.as_mut(), b, &config.addr, stats));
+                if let Some(report) = authentic.filter(|b| super::device_report::is_report(b)) {
+                    stats.receive_report(report, &config.addr, clock.now_ns());
+                    continue;
+                }
+                match authentic.map(StateMsg::decode) {
                     Some(Ok(m)) => {
                         let rx_ns = clock.now_ns();
                         let behind = last_state_seq

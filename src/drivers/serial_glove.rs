@@ -45,6 +45,7 @@ pub(crate) fn serial_gloves(
         right: r,
         drivers: vec![("gloves.left".into(), dl), ("gloves.right".into(), dr)],
         local_addr: None,
+        link: None,
     })
 }
 

@@ -1,5 +1,6 @@
 //! Health counters every driver publishes: what arrived, what was wrong, and how fast.
 
+use super::device_report::{MAX_LIST, ReportedDevice, decode_report};
 use std::sync::{Arc, Mutex};
 
 /// Counters and the last error of one driver. Counters only grow.
@@ -40,6 +41,8 @@ pub struct DriverStats {
     pub rate_hz: f64,
     /// The most recent fault, in words.
     pub last_error: Option<String>,
+    /// What a vendor bridge on this link last reported of each of its devices.
+    pub reported: Vec<ReportedDevice>,
 }
 
 /// A shared, lock-protected [`DriverStats`]; the driver thread writes, anyone reads a copy.
@@ -86,6 +89,28 @@ impl StatsHandle {
     /// Record a fault (it stays as `last_error` until the next one).
     pub fn error(&self, message: String) {
         self.update(|s| s.last_error = Some(message));
+    }
+
+    /// Read a bridge's device report datagram: keep it as the newest of its device (by label), or
+    /// count it malformed with the reason.
+    pub(crate) fn receive_report(&self, bytes: &[u8], from: impl std::fmt::Display, now_ns: u64) {
+        match decode_report(bytes) {
+            Ok(report) => self.note_report(report, now_ns),
+            Err(e) => self.update(|s| {
+                s.malformed += 1;
+                s.last_error = Some(format!("datagram from {from}: {e}"));
+            }),
+        }
+    }
+
+    fn note_report(&self, mut report: ReportedDevice, now_ns: u64) {
+        report.received_ns = now_ns;
+        let label = report.label();
+        self.update(|s| match s.reported.iter().position(|r| r.label() == label) {
+            Some(i) => s.reported[i] = report,
+            None if s.reported.len() < MAX_LIST => s.reported.push(report),
+            None => {}
+        });
     }
 }
 
@@ -185,6 +210,32 @@ impl SequenceTracker {
 
 #[cfg(test)]
 mod tests {
+    use super::super::device_report::encode_report;
+
+    #[test]
+    fn a_newer_report_of_a_device_replaces_the_older_and_a_bad_one_is_counted() {
+        let stats = StatsHandle::default();
+        let glove = |state: &str| ReportedDevice {
+            device: "wuji_glove".into(),
+            side: Some("left".into()),
+            state: state.into(),
+            ..Default::default()
+        };
+        stats.receive_report(&encode_report(&glove("connected")), "peer", 5);
+        stats.receive_report(&encode_report(&glove("absent")), "peer", 9);
+        let right = ReportedDevice { side: Some("right".into()), ..glove("connected") };
+        stats.receive_report(&encode_report(&right), "peer", 10);
+        let s = stats.snapshot();
+        assert_eq!(
+            s.reported,
+            vec![ReportedDevice { received_ns: 9, ..glove("absent") }, ReportedDevice { received_ns: 10, ..right }]
+        );
+        stats.receive_report(b"DXDS\x01", "peer", 11);
+        let s = stats.snapshot();
+        assert_eq!(s.malformed, 1);
+        assert!(s.last_error.unwrap().contains("datagram from peer: device report of 5 bytes is cut short"));
+    }
+
     use super::*;
 
     #[test]

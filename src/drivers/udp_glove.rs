@@ -1,18 +1,22 @@
 //! A glove pair streaming [`super::glove_frame`] frames as UDP datagrams (one frame per datagram,
 //! both hands on one port). Datagrams may be reordered or repeated: a frame whose sequence number is
 //! not newer than the last one published for its hand is dropped and counted; a datagram that is
-//! not exactly one valid frame is counted as a CRC error or malformed.
+//! not exactly one valid frame is counted as a CRC error or malformed. A vendor bridge's device
+//! reports arrive on the same port, and its calibration flow is requested back through it
+//! ([`GloveLink`]).
 
+use super::device_report::is_report;
 use super::glove_frame::{FrameError, decode};
+use super::glove_link::GloveLink;
 use super::glove_sink::{GloveSink, GloveSlot, SlotGloves};
-use super::link_auth::{LinkKey, Opener, admit};
+use super::link_auth::{LinkKey, Opener, Sealer, admit};
 use super::stats::{SequenceTracker, StatsHandle};
 use super::thread::{DriverError, DriverThread};
 use crate::clock::Clock;
 use crate::layout::Side;
-use std::net::UdpSocket;
-use std::sync::Arc;
+use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 /// Receive timeout; bounds how long a stop request waits.
@@ -25,12 +29,17 @@ const SILENT_NS: u64 = crate::clock::NS_PER_S;
 pub fn udp_gloves(bind: &str, key: Option<LinkKey>, clock: Arc<dyn Clock>) -> Result<SlotGloves, DriverError> {
     let socket = bind_udp(bind, RECV_TIMEOUT)?;
     let local_addr = socket.local_addr().ok();
+    let back =
+        socket.try_clone().map_err(|source| DriverError::Socket { what: "sharing", addr: bind.to_string(), source })?;
+    let peer = Arc::new(Mutex::new(None));
     let (l, r) = (GloveSlot::default(), GloveSlot::default());
-    let (ls, rs) = (l.clone(), r.clone());
+    let (ls, rs, heard) = (l.clone(), r.clone(), peer.clone());
+    let opener = key.clone().map(Opener::new);
     let thread = DriverThread::spawn("glove-udp", move |stop, stats| {
-        udp_loop(&socket, key.clone().map(Opener::new), [&ls, &rs], clock.as_ref(), &stop, &stats)
+        udp_loop(&socket, opener, [&ls, &rs], &heard, clock.as_ref(), &stop, &stats)
     })?;
-    Ok(SlotGloves { left: l, right: r, drivers: vec![("gloves.udp".into(), thread)], local_addr })
+    let link = GloveLink::new(back, peer, key.map(Sealer::new), thread.stats.clone());
+    Ok(SlotGloves { left: l, right: r, drivers: vec![("gloves.udp".into(), thread)], local_addr, link: Some(link) })
 }
 
 /// Bind a UDP socket with a receive timeout, naming the address on failure.
@@ -45,6 +54,7 @@ fn udp_loop(
     socket: &UdpSocket,
     mut opener: Option<Opener>,
     slots: [&GloveSlot; 2],
+    peer: &Mutex<Option<SocketAddr>>,
     clock: &dyn Clock,
     stop: &AtomicBool,
     stats: &StatsHandle,
@@ -61,6 +71,11 @@ fn udp_loop(
                 let now_ns = clock.now_ns();
                 let Some(bytes) = buf.get(..n) else { continue };
                 let Some(bytes) = admit(opener.as_mut(), bytes, from, stats) else { continue };
+                *peer.lock().unwrap_or_else(|p| p.into_inner()) = Some(from);
+                if is_report(bytes) {
+                    stats.receive_report(bytes, from, now_ns);
+                    continue;
+                }
                 match decode(bytes) {
                     Ok(frame) => {
                         let i = usize::from(frame.hand == Side::Right);

@@ -259,6 +259,10 @@ fn tracker_loop(
         let Some(bytes) = buf.get(..n) else { continue };
         let Some(bytes) = admit(opener.as_mut(), bytes, from, stats) else { continue };
         let now_ns = clock.now_ns();
+        if super::device_report::is_report(bytes) {
+            stats.receive_report(bytes, from, now_ns);
+            continue;
+        }
         // The socket's own counters: every authentic datagram heard, good or bad.
         stats.sample(now_ns);
         let d = match Some(bytes).map(TrackerDatagram::decode) {

@@ -165,6 +165,7 @@ pub(crate) fn encode(msg: &RecordMessage, jpeg_quality: u8) -> Result<Encoded, S
                 timestamp: Time::from_ns(sample.capture_ns),
                 angles_rad: sample.value.angles_rad.iter().map(|v| finite(*v)).collect(),
                 confidence: sample.value.confidence.iter().map(|v| finite(*v)).collect(),
+                device_time_us: sample.value.device_time_us,
             };
             push(&mut out, glove_topic(*side), SchemaKind::GloveSample, sample.capture_ns, &body)?;
         }

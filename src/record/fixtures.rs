@@ -126,7 +126,7 @@ pub fn synthetic_glove(capture_ns: u64) -> Stamped<GloveSample> {
     for (j, a) in angles_rad.iter_mut().enumerate() {
         *a = 0.6 + 0.5 * (t + j as f64 * 0.2).sin();
     }
-    Stamped::new(capture_ns, GloveSample { angles_rad, confidence: [0.95; HAND_DOF] })
+    Stamped::new(capture_ns, GloveSample { angles_rad, confidence: [0.95; HAND_DOF], device_time_us: None })
 }
 
 /// A policy chunk of `horizon` frames with a latent chunk.

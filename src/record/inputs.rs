@@ -39,7 +39,11 @@ fn tracker_from(msg: &TrackerPoseMsg) -> Stamped<TrackerPose> {
 
 fn glove_from(msg: &GloveSampleMsg) -> Stamped<GloveSample> {
     // Non-finite readings were recorded as null; they come back as NaN, as the core saw them.
-    let mut s = GloveSample { angles_rad: [f64::NAN; HAND_DOF], confidence: [0.0; HAND_DOF] };
+    let mut s = GloveSample {
+        angles_rad: [f64::NAN; HAND_DOF],
+        confidence: [0.0; HAND_DOF],
+        device_time_us: msg.device_time_us,
+    };
     for (j, a) in msg.angles_rad.iter().take(HAND_DOF).enumerate() {
         s.angles_rad[j] = a.unwrap_or(f64::NAN);
     }

@@ -206,6 +206,9 @@ pub(crate) struct GloveSampleMsg {
     pub timestamp: Time,
     pub angles_rad: Vec<Option<f64>>,
     pub confidence: Vec<Option<f64>>,
+    /// The glove's own capture time (µs, its clock); null when it sends none, absent in older files.
+    #[serde(default)]
+    pub device_time_us: Option<u64>,
 }
 
 /// `/policy/chunk`: `dexloop.PolicyChunk`.

@@ -206,6 +206,7 @@ impl SchemaKind {
                     "timestamp": time("When the glove was sampled"),
                     "angles_rad": fixed_numbers(HAND_DOF, "Sensor angles (rad, glove scale), Wuji joint order"),
                     "confidence": fixed_numbers(HAND_DOF, "Per-sensor confidence in 0..1"),
+                    "device_time_us": {"type": ["integer", "null"], "minimum": 0, "description": "The glove's own capture time (microseconds, its clock); null when it sends none"},
                 }),
             ),
             SchemaKind::PolicyChunk => object(

@@ -82,6 +82,25 @@ fn record_small_episode(root: &Path, session: &str, frames: u64) -> EpisodeSumma
 }
 
 #[test]
+fn a_gloves_own_time_stamp_is_recorded_next_to_the_stations() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = Recorder::start(dir.path(), "s1", options()).unwrap();
+    rec.begin_episode(meta()).unwrap();
+    let img = synthetic_image(16, 16, 0.0, 0);
+    let mut timed = synthetic_glove(ORIGIN_NS + 1_000);
+    timed.value.device_time_us = Some(987_654_321);
+    for k in 0..3 {
+        send_tick(&rec, k, &[("head", &img)]);
+    }
+    rec.send(RecordMessage::Glove { side: Side::Left, sample: timed.clone() }).unwrap();
+    let file = rec.end_episode(Disposition::Keep(Outcome::Unlabelled)).unwrap().file.unwrap();
+    let inputs = inputs::read_inputs(&file).unwrap();
+    let left = &inputs.gloves[Side::Left.index()];
+    assert!(left.contains(&timed), "the timed sample comes back whole");
+    assert!(left.iter().filter(|s| **s != timed).all(|s| s.value.device_time_us.is_none()));
+}
+
+#[test]
 fn episode_with_all_topics_reads_back() {
     let dir = tempfile::tempdir().unwrap();
     let rec = Recorder::start(dir.path(), "s1", options()).unwrap();

@@ -317,6 +317,7 @@ mod tests {
                     (joints[j] - self.offset_rad[j]) / self.gain[j] + rng.random_range(-self.noise_rad..self.noise_rad)
                 }),
                 confidence: [1.0; HAND_DOF],
+                device_time_us: None,
             }
         }
 
@@ -396,7 +397,7 @@ mod tests {
     fn apply_clamps_and_never_returns_nan() {
         let limits = wuji_hand_limits();
         let map = HandMap::identity();
-        let mut sample = GloveSample { angles_rad: [5.0; HAND_DOF], confidence: [1.0; HAND_DOF] };
+        let mut sample = GloveSample { angles_rad: [5.0; HAND_DOF], confidence: [1.0; HAND_DOF], device_time_us: None };
         sample.angles_rad[1] = -5.0;
         sample.angles_rad[2] = f64::NAN;
         sample.angles_rad[0] = f64::INFINITY;

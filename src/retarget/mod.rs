@@ -325,10 +325,10 @@ mod tests {
         let mut cal = GloveCalibration::identity("test");
         cal.left.gain = [2.0; HAND_DOF];
         r.set_calibration(cal);
-        let sample = GloveSample { angles_rad: [0.1; HAND_DOF], confidence: [1.0; HAND_DOF] };
+        let sample = GloveSample { angles_rad: [0.1; HAND_DOF], confidence: [1.0; HAND_DOF], device_time_us: None };
         let (left, right) = (r.hand_command(Side::Left, &sample), r.hand_command(Side::Right, &sample));
         assert!((left[4] - 0.2).abs() < 1e-12 && (right[4] - 0.1).abs() < 1e-12);
-        let wide = GloveSample { angles_rad: [3.0; HAND_DOF], confidence: [1.0; HAND_DOF] };
+        let wide = GloveSample { angles_rad: [3.0; HAND_DOF], confidence: [1.0; HAND_DOF], device_time_us: None };
         let q = r.hand_command(Side::Right, &wide);
         assert!(q.iter().zip(wuji_hand_limits()).all(|(v, (_, hi))| *v == hi));
     }

@@ -1,11 +1,17 @@
 //! The glove calibration flow: the operator holds a flat hand, a fist and a spread hand in turn;
 //! glove samples from each are averaged and a per-joint map is fitted for both hands. The GUI shows
-//! the same steps; `dexloop calibrate` runs them on the simulated operator.
+//! the same steps; `dexloop calibrate` runs them on the simulated operator. Wuji Gloves bring their
+//! own flow, run by their SDK in the bridge ([`calibrate_through_bridge`]); the station's map is then
+//! the identity, since the bridge already sends Wuji Hand joints.
 
-use crate::clock::{NS_PER_S, secs_to_ns};
+use crate::clock::{Clock, NS_PER_S, RealClock, ns_to_secs, secs_to_ns};
 use crate::devices::{GloveSample, Gloves};
+use crate::drivers::device_report::CalibrationProgress;
+use crate::drivers::glove_link::GloveLink;
+use crate::drivers::glove_sink::side_name;
 use crate::layout::Side;
 use crate::retarget::glove::{CalibrationError, CalibrationPose, GloveCalibration, fit_hand_map};
+use std::sync::Arc;
 
 /// How long each pose is sampled, and how long the operator gets to settle into it first.
 #[derive(Clone, Copy, Debug)]
@@ -100,6 +106,118 @@ pub(crate) fn calibrate_sim_gloves(
     )?;
     let path = out.map(std::path::Path::to_path_buf).unwrap_or_else(|| rig.dir.join(&rig.config.calibration.gloves));
     calibration.save(&path)?;
+    Ok(path)
+}
+
+/// How long a bridge may take to be heard at all (it may be starting), and to answer a request
+/// (its first connection attempt may still be under way).
+const BRIDGE_HEARD_S: f64 = 10.0;
+const BRIDGE_ANSWER_S: f64 = 15.0;
+
+/// Run the glove bridge's own calibration flow for each of `sides` in turn, through `link`,
+/// reporting each new progress line; the SDK's result per side. An absent glove, a bridge that is
+/// not there or does not answer, a failed flow and `timeout_s` are errors in words.
+pub(crate) fn calibrate_through_bridge(
+    link: &GloveLink,
+    sides: &[Side],
+    timeout_s: f64,
+    clock: &dyn Clock,
+    mut progress: impl FnMut(Side, &CalibrationProgress),
+) -> anyhow::Result<Vec<(Side, String)>> {
+    let start = clock.now_ns();
+    let elapsed = |clock: &dyn Clock| ns_to_secs(clock.now_ns().saturating_sub(start));
+    while link.peer().is_none() {
+        anyhow::ensure!(
+            elapsed(clock) < BRIDGE_HEARD_S,
+            "no glove bridge heard within {BRIDGE_HEARD_S} s: start devices/bridges/wuji_glove_udp_bridge.py --to <gloves.bind>"
+        );
+        clock.sleep_until_ns(clock.now_ns() + POLL_NS);
+    }
+    let mut results = Vec::new();
+    for &side in sides {
+        let id = link.request_calibration(side).map_err(anyhow::Error::msg)?;
+        let asked = clock.now_ns();
+        let mut last = None;
+        loop {
+            if let Some(p) = link.calibration(side, id) {
+                if last.as_ref() != Some(&p) {
+                    progress(side, &p);
+                }
+                match p.state.as_str() {
+                    "done" => {
+                        results.push((side, p.result.clone().unwrap_or_default()));
+                        break;
+                    }
+                    "failed" => anyhow::bail!(
+                        "the {} glove's calibration failed: {}",
+                        side_name(side),
+                        p.result.as_deref().unwrap_or("no reason given")
+                    ),
+                    _ => {}
+                }
+                last = Some(p);
+            } else if ns_to_secs(clock.now_ns().saturating_sub(asked)) > BRIDGE_ANSWER_S {
+                anyhow::bail!(
+                    "the glove bridge did not answer the {} glove's calibration request within {BRIDGE_ANSWER_S} s ({})",
+                    side_name(side),
+                    bridge_says(link, side)
+                );
+            }
+            anyhow::ensure!(
+                elapsed(clock) < timeout_s,
+                "the glove calibration took longer than {timeout_s} s ({})",
+                bridge_says(link, side)
+            );
+            clock.sleep_until_ns(clock.now_ns() + POLL_NS);
+        }
+    }
+    Ok(results)
+}
+
+const POLL_NS: u64 = 50_000_000;
+
+/// What the bridge last reported of `side`'s glove, for an error message.
+fn bridge_says(link: &GloveLink, side: Side) -> String {
+    let name = side_name(side);
+    link.stats
+        .snapshot()
+        .reported
+        .iter()
+        .find(|r| r.side.as_deref() == Some(name))
+        .map_or_else(|| format!("the bridge reported no {name} glove"), |r| r.line())
+}
+
+/// The station's map after a bridge calibrated the gloves: the identity, named after the gloves'
+/// serials as the bridge reports them (so a recording's calibration hash tells them apart).
+pub(crate) fn identity_after_bridge(link: &GloveLink) -> GloveCalibration {
+    let reported = link.stats.snapshot().reported;
+    let serial = |side: Side| {
+        reported
+            .iter()
+            .find(|r| r.side.as_deref() == Some(side_name(side)))
+            .and_then(|r| r.serial.clone())
+            .unwrap_or_else(|| "unknown".into())
+    };
+    GloveCalibration::identity(&format!("wuji-glove {} {}", serial(Side::Left), serial(Side::Right)))
+}
+
+/// `dexloop calibrate` on a rig with Wuji Gloves: the SDK's flow for `sides` through the bridge,
+/// then the identity map saved to `out` (default: the rig's calibration file).
+pub(crate) fn calibrate_wuji_gloves(
+    rig: &super::station::LoadedRig,
+    out: Option<&std::path::Path>,
+    sides: &[Side],
+    timeout_s: f64,
+    mut progress: impl FnMut(Side, &CalibrationProgress),
+) -> anyhow::Result<std::path::PathBuf> {
+    let clock: Arc<dyn Clock> = Arc::new(RealClock::default());
+    let gloves = super::rig::udp_gloves_of(&rig.config, clock.clone())?;
+    let link = gloves.link.as_ref().ok_or_else(|| anyhow::anyhow!("the glove receiver has no way back"))?;
+    for (side, result) in calibrate_through_bridge(link, sides, timeout_s, clock.as_ref(), &mut progress)? {
+        eprintln!("calibration: {} glove done: {result}", side_name(side));
+    }
+    let path = out.map(std::path::Path::to_path_buf).unwrap_or_else(|| rig.dir.join(&rig.config.calibration.gloves));
+    identity_after_bridge(link).save(&path)?;
     Ok(path)
 }
 

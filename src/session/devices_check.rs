@@ -1,5 +1,6 @@
 //! `dexloop devices check`: start the rig's drivers, listen for a while, and report per device
-//! whether it is present, its rate, the age of its newest sample and its errors.
+//! whether it is present, its rate, the age of its newest sample and its errors, and below it what
+//! its vendor bridge reports of the devices behind it.
 
 use super::rig::build_devices;
 use super::station::LoadedRig;
@@ -73,6 +74,10 @@ impl CheckReport {
                 age,
                 errors
             ));
+            // What a vendor bridge says of the devices behind this driver (serial, firmware, alerts).
+            for r in d.stats.iter().flat_map(|s| &s.reported) {
+                out.push_str(&format!("    {}\n", r.line()));
+            }
         }
         out
     }

@@ -109,6 +109,7 @@ pub fn replay(path: &Path, rig: &LoadedRig, session: &SessionConfig) -> anyhow::
         cameras: Vec::new(),
         sim: None,
         status: Vec::new(),
+        glove_link: None,
     };
     let retarget = Retargeter::from_rig(&rig.config, &rig.dir)?;
     let clock: Arc<dyn Clock> = Arc::new(VirtualClock::starting_at(start_ns));

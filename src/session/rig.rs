@@ -5,6 +5,8 @@ use crate::clock::Clock;
 use crate::config::{CameraSource, GlovesConfig, RigConfig, RobotConfig, SimRobotConfig, TrackersConfig};
 use crate::devices::slot::LatestSlot;
 use crate::devices::{Camera, Gloves, Robot, WristTrackers};
+use crate::drivers::glove_link::GloveLink;
+use crate::drivers::glove_sink::SlotGloves;
 use crate::drivers::link_auth::LinkKey;
 use crate::drivers::robot_bridge::{BridgeClientConfig, BridgeRobot};
 use crate::drivers::stats::StatsHandle;
@@ -34,6 +36,8 @@ pub struct DeviceSet {
     pub sim: Option<SimHandles>,
     /// Health of every real driver, for `devices check` and the UI.
     pub status: Vec<DeviceStatus>,
+    /// The way back to a UDP glove bridge (its calibration flow), when the gloves have one.
+    pub glove_link: Option<GloveLink>,
 }
 
 /// One real device's name (as in the rig, e.g. `gloves.left`), whether the rig needs it, and its
@@ -107,6 +111,7 @@ pub fn build_devices(
     };
     let operator = SharedOperator::new(SimOperator::new(rig.operator.clone(), seed, tracker_hz, glove_hz));
     let mut status = Vec::new();
+    let mut glove_link = None;
     let trackers: Box<dyn WristTrackers> = match &rig.trackers {
         TrackersConfig::Sim { .. } => Box::new(operator.clone()),
         TrackersConfig::Udp { bind, roles, one_euro, auth_key } => {
@@ -130,13 +135,12 @@ pub fn build_devices(
             }
             Box::new(g)
         }
-        GlovesConfig::Udp { bind, auth_key } => {
-            let key = link_key(auth_key.as_deref(), "gloves.auth_key")?;
-            let g = crate::drivers::udp_glove::udp_gloves(bind, key, clock.clone())
-                .context("starting the UDP glove receiver (gloves.bind)")?;
+        GlovesConfig::Udp { .. } | GlovesConfig::Wuji { .. } => {
+            let mut g = udp_gloves_of(rig, clock.clone())?;
             for (name, d) in &g.drivers {
                 status.push(DeviceStatus { name: name.clone(), required: true, stats: d.stats.clone() });
             }
+            glove_link = g.link.take();
             Box::new(g)
         }
     };
@@ -186,7 +190,14 @@ pub fn build_devices(
             }
         }
     }
-    Ok(DeviceSet { trackers, gloves, robot, cameras, sim, status })
+    Ok(DeviceSet { trackers, gloves, robot, cameras, sim, status, glove_link })
+}
+
+/// The UDP glove receiver of a rig whose gloves arrive over UDP (`udp`, `wuji`).
+pub(crate) fn udp_gloves_of(rig: &RigConfig, clock: Arc<dyn Clock>) -> anyhow::Result<SlotGloves> {
+    let (bind, key) = rig.gloves.udp_link().ok_or_else(|| anyhow::anyhow!("gloves.kind is not udp or wuji"))?;
+    let key = link_key(key, "gloves.auth_key")?;
+    crate::drivers::udp_glove::udp_gloves(bind, key, clock).context("starting the UDP glove receiver (gloves.bind)")
 }
 
 /// The link key at `path` (a rig field named `field`), if the rig keys that link.

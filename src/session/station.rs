@@ -50,6 +50,8 @@ pub(crate) struct Station {
     pub clock: Arc<dyn Clock>,
     /// Health of every real driver (empty for an all-sim rig), for the device panel.
     pub device_status: Vec<super::rig::DeviceStatus>,
+    /// The way back to a glove bridge (its own calibration flow), when the gloves have one.
+    pub glove_link: Option<crate::drivers::glove_link::GloveLink>,
 }
 
 /// How to build a station.
@@ -79,6 +81,7 @@ impl Station {
             .with_context(|| format!("starting the devices of rig {}", rig.path.display()))?;
         let sim = devices.sim.clone();
         let device_status = devices.status.clone();
+        let glove_link = devices.glove_link.clone();
         let core = ControlCore::new(options.session.clone(), retarget);
         let mut control_loop = ControlLoop::new(core, devices, clock.clone()).with_prompt(&options.prompt);
         control_loop = match policy {
@@ -95,6 +98,6 @@ impl Station {
                     .with_scripted_fault_hook(Box::new(move |f: ScriptedFault| hook_handle.with(|p| p.set_fault(f))))
             }
         };
-        Ok(Station { control_loop, sim, clock, device_status })
+        Ok(Station { control_loop, sim, clock, device_status, glove_link })
     }
 }

@@ -313,7 +313,7 @@ impl SimOperator {
             let n = noise::normal(self.seed, STREAM_GLOVE_NOISE + side.index() as u64 * 100 + j as u64, index);
             angles[j] = (joints[j] - model.offset_rad[j]) / model.gain[j] + self.config.glove_noise_rad * n;
         }
-        GloveSample { angles_rad: angles, confidence: [0.95; HAND_DOF] }
+        GloveSample { angles_rad: angles, confidence: [0.95; HAND_DOF], device_time_us: None }
     }
 
     /// Latest glove sample at `now_ns`: during a dropout, the last one before it (so it goes stale).

@@ -159,7 +159,11 @@ impl ConsoleApp {
             egui::ScrollArea::vertical().show(ui, |ui| {
                 devices_panel::devices_ui(ui, &snapshot.devices);
                 ui.separator();
-                actions.extend(devices_panel::calibration_ui(ui, &self.session.calibration()));
+                actions.extend(devices_panel::calibration_ui(
+                    ui,
+                    &self.session.calibration(),
+                    self.session.calibration_by_bridge(),
+                ));
                 ui.separator();
                 ui.heading("Keys");
                 key_map_ui(ui);

@@ -42,15 +42,19 @@ pub(crate) fn devices_ui(ui: &mut egui::Ui, rows: &[DeviceRow]) {
 }
 
 /// The calibration flow; returns the action when the operator starts it.
-pub(crate) fn calibration_ui(ui: &mut egui::Ui, status: &CalibrationStatus) -> Option<OperatorAction> {
+pub(crate) fn calibration_ui(ui: &mut egui::Ui, status: &CalibrationStatus, by_bridge: bool) -> Option<OperatorAction> {
     ui.heading("Glove calibration");
-    let running = matches!(status, CalibrationStatus::Holding(_));
+    let running = matches!(status, CalibrationStatus::Holding(_) | CalibrationStatus::Bridge(_));
     let clicked = ui.add_enabled(!running, egui::Button::new("Calibrate gloves")).clicked();
     match status {
+        CalibrationStatus::Idle if by_bridge => {
+            ui.label("the Wuji SDK's own flow, left then right, in the glove bridge")
+        }
         CalibrationStatus::Idle => ui.label("flat, fist, spread: about 1.5 s each"),
         CalibrationStatus::Holding(pose) => {
             ui.label(RichText::new(format!("hold a {} hand", pose.name())).strong().size(18.0))
         }
+        CalibrationStatus::Bridge(line) => ui.label(RichText::new(line).strong().size(16.0)),
         CalibrationStatus::Saved(path) => ui.label(format!("saved {} (applies at the next start)", path.display())),
         CalibrationStatus::Failed(why) => ui.colored_label(Color32::from_rgb(230, 60, 50), format!("failed: {why}")),
     };

@@ -90,7 +90,7 @@ proptest! {
                 inputs.gloves[i] = t.gloves[i].as_ref().map(|(a, conf, age)| {
                     let mut angles = [0.0; HAND_DOF];
                     angles.copy_from_slice(a);
-                    Stamped::new(now.saturating_sub(*age), GloveSample { angles_rad: angles, confidence: [*conf; HAND_DOF] })
+                    Stamped::new(now.saturating_sub(*age), GloveSample { angles_rad: angles, confidence: [*conf; HAND_DOF], device_time_us: None })
                 });
                 inputs.trackers[i] = t.trackers[i].as_ref().map(|(v, valid, age)| Stamped::new(now.saturating_sub(*age), tracker_pose(v, *valid)));
             }

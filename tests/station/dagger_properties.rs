@@ -48,7 +48,7 @@ fn glove(c: &Case, t_s: f64) -> GloveSample {
     for j in 0..HAND_DOF {
         angles[j] = c.gesture[j] + 0.2 * (std::f64::consts::TAU * c.drift_hz * t_s + j as f64).sin();
     }
-    GloveSample { angles_rad: angles, confidence: [1.0; HAND_DOF] }
+    GloveSample { angles_rad: angles, confidence: [1.0; HAND_DOF], device_time_us: None }
 }
 
 fn run(c: &Case) -> (Vec<Frame>, Vec<[f64; HAND_DOF]>, ControlCore) {

@@ -110,3 +110,65 @@ fn a_present_robot_bridge_passes() {
     let rate = robot["rate_hz"].as_f64().unwrap();
     assert!((70.0..130.0).contains(&rate), "state rate {rate}");
 }
+
+#[test]
+fn the_wuji_rig_check_shows_what_each_vendor_bridge_reports() {
+    // devices/example_wuji.toml with its three bridges running and no hardware: each link is heard,
+    // and below it the devices behind it, absent in their SDK's own words.
+    let Some(python) = crate::common::python_peers("the Wuji bridges against the official SDKs") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let (robot, trackers, gloves) = (unused_udp_port(), unused_udp_port(), unused_udp_port());
+    let d = devices_dir();
+    let text = std::fs::read_to_string(d.join("example_wuji.toml"))
+        .unwrap()
+        .replace("\"kinematics/", &format!("\"{}/kinematics/", d.display()))
+        .replace("\"calibration/", &format!("\"{}/calibration/", d.display()))
+        .replace("127.0.0.1:9870", &format!("127.0.0.1:{robot}"))
+        .replace("127.0.0.1:9871", &format!("127.0.0.1:{trackers}"))
+        .replace("127.0.0.1:9872", &format!("127.0.0.1:{gloves}"));
+    let rig = dir.path().join("wuji.toml");
+    std::fs::write(&rig, text).unwrap();
+    let bridges = d.join("bridges");
+    let spawn = |script: &str, args: Vec<String>| {
+        Command::new(&python)
+            .arg(bridges.join(script))
+            .args(args)
+            .env("HOME", dir.path()) // no SteamVR here
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let s = |v: &str| v.to_string();
+    let children = [
+        spawn("wuji_glove_udp_bridge.py", vec![s("--to"), format!("127.0.0.1:{gloves}"), s("--seconds"), s("6")]),
+        spawn("openvr_udp_bridge.py", vec![s("--to"), format!("127.0.0.1:{trackers}"), s("--seconds"), s("6")]),
+        spawn(
+            "wuji_hand_endpoint.py",
+            vec![s("--bind"), format!("127.0.0.1:{robot}"), s("--arms"), s("127.0.0.1:9"), s("--seconds"), s("6")],
+        ),
+    ];
+    let out = Command::new(env!("CARGO_BIN_EXE_dexloop"))
+        .args(["devices", "check", "--listen-s", "3", "--rig"])
+        .arg(&rig)
+        .output()
+        .unwrap();
+    for mut c in children {
+        c.wait().unwrap();
+    }
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the wrist trackers are required and absent:\n{stdout}\n{stderr}");
+    for (line, says) in [
+        ("    wuji_glove left: absent", "Device not found"),
+        ("    wuji_glove right: absent", "Device not found"),
+        ("    wuji_hand left: absent", "No device found"),
+        ("    wuji_hand right: absent", "No device found"),
+        ("    openvr: absent", "InitError_"),
+    ] {
+        let found = stdout.lines().find(|l| l.starts_with(line)).unwrap_or_else(|| panic!("{line}:\n{stdout}"));
+        assert!(found.contains(says), "{found}");
+    }
+    // The hand endpoint's link itself is present (it answers with states and its faults).
+    let bridge = stdout.lines().find(|l| l.starts_with("robot.bridge")).unwrap();
+    assert!(bridge.contains("PRESENT"), "{bridge}");
+}

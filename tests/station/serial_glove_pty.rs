@@ -46,7 +46,7 @@ fn open_pty() -> Pty {
 }
 
 fn frame(hand: Side, seq: u32) -> GloveFrame {
-    let mut f = GloveFrame { hand, sequence: seq, angles_rad: [0.0; 20], confidence: [0.9; 20] };
+    let mut f = GloveFrame { hand, sequence: seq, angles_rad: [0.0; 20], confidence: [0.9; 20], device_time_us: None };
     for (i, a) in f.angles_rad.iter_mut().enumerate() {
         *a = (i as f32) * 0.01;
     }
@@ -202,6 +202,7 @@ fn arb_frame() -> impl Strategy<Value = GloveFrame> {
             sequence,
             angles_rad,
             confidence,
+            device_time_us: None,
         },
     )
 }
@@ -251,7 +252,7 @@ proptest! {
         }
         // A live stream keeps going: two more frames flush a candidate that started inside a
         // damaged frame near the end.
-        let tail = GloveFrame { hand: Side::Left, sequence: 7, angles_rad: [9.0; 20], confidence: [1.0; 20] };
+        let tail = GloveFrame { hand: Side::Left, sequence: 7, angles_rad: [9.0; 20], confidence: [1.0; 20], device_time_us: None };
         bytes.extend(tail.encode());
         bytes.extend(tail.encode());
         let mut p = FrameParser::default();

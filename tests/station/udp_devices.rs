@@ -31,7 +31,7 @@ fn wait_for(stats: &StatsHandle, what: &str, ok: impl Fn(&DriverStats) -> bool) 
 }
 
 fn glove(hand: Side, seq: u32) -> Vec<u8> {
-    let mut f = GloveFrame { hand, sequence: seq, angles_rad: [0.1; 20], confidence: [1.0; 20] };
+    let mut f = GloveFrame { hand, sequence: seq, angles_rad: [0.1; 20], confidence: [1.0; 20], device_time_us: None };
     f.angles_rad[0] = seq as f32;
     f.encode()
 }

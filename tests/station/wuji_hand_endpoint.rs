@@ -3,12 +3,15 @@
 //! endpoint (dexloop's sim endpoint standing in for the arm vendor's). With no hand attached it
 //! reports both hands absent in the SDK's own words as the robot's e-stop, so the station would hold
 //! everything; it still relays every command to the arms and their measured state back; when the
-//! commands stop, its command watchdog holds and says so; it never fails.
+//! commands stop, its command watchdog holds and says so; it never fails. Each hand is reported
+//! (a device report) in the SDK's words; over keyed links the endpoint opens what the station and
+//! the arms send and seals what it sends back, and refuses an unsealed command.
 
 use crate::common;
 use dexloop::clock::{Clock, RealClock};
 use dexloop::config::{RigConfig, SimRobotConfig};
 use dexloop::devices::Robot;
+use dexloop::drivers::link_auth::LinkKey;
 use dexloop::drivers::robot_bridge::{BridgeClientConfig, BridgeRobot};
 use dexloop::drivers::sim_robot_endpoint::{EndpointConfig, SimRobotEndpoint};
 use dexloop::retarget::Retargeter;
@@ -29,26 +32,7 @@ fn the_wuji_hand_endpoint_relays_the_arms_and_reports_absent_hands_as_an_estop()
         .output()
         .unwrap();
     assert!(mapping.status.success(), "{}", String::from_utf8_lossy(&mapping.stderr));
-    let clock: Arc<dyn Clock> = Arc::new(RealClock::default());
-    let (config, dir) = RigConfig::load(&common::root().join("devices/sim.toml")).unwrap();
-    let limits = Retargeter::from_rig(&config, &dir).unwrap().joint_limits();
-    let start = start_posture(&config, &limits);
-    let cfg = SimRobotConfig { lag_s: 0.05, noise_rad: 0.0, state_rate_hz: 100.0 };
-    let robot = SharedRobot::new(SimRobot::new(cfg, 1, limits, start, clock.now_ns()));
-    let arms_config =
-        EndpointConfig { bind: "127.0.0.1:0".into(), command_timeout_s: 0.25, state_rate_hz: 100.0, key: None };
-    let arms = SimRobotEndpoint::spawn(arms_config, robot, clock.clone()).unwrap();
-    let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let bind = format!("127.0.0.1:{port}");
-    let adapter = Command::new(python)
-        .arg(common::root().join("devices/bridges/wuji_hand_endpoint.py"))
-        .args(["--bind", &bind, "--arms", &arms.local_addr.to_string(), "--seconds", "4", "--retry-s", "0.3"])
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_millis(500));
-    let client = BridgeClientConfig { addr: bind, heartbeat_s: 0.05, watchdog_s: 0.3, key: None };
-    let mut bridge = BridgeRobot::connect(client, clock.clone()).unwrap();
+    let Loopback { clock, start, arms, adapter, port, mut bridge, _dir } = loopback(python, None, 4.0);
 
     // Drive the left shoulder 0.1 rad from where it starts, for a second.
     let mut target = start;
@@ -68,6 +52,7 @@ fn the_wuji_hand_endpoint_relays_the_arms_and_reports_absent_hands_as_an_estop()
     assert!(state.estop, "absent hands are the robot's e-stop");
     assert!(arms.status().commands > 20, "the arm endpoint got the relayed commands: {:?}", arms.status());
     assert!((state.q[0] - target[0]).abs() < 0.02, "the arm state comes back from the arm endpoint: {}", state.q[0]);
+    assert_hands_reported_absent(&bridge);
 
     // The station stops sending (its client is gone): the adapter's command watchdog holds, and
     // its state says so. Read it on a raw socket, after one command of our own.
@@ -80,6 +65,9 @@ fn the_wuji_hand_endpoint_relays_the_arms_and_reports_absent_hands_as_an_estop()
     let mut buf = [0u8; 8192];
     while t1.elapsed() < Duration::from_millis(900) {
         if let Ok(n) = raw.recv(&mut buf) {
+            if &buf[..4] == b"DXDS" {
+                continue; // a device report
+            }
             let (flags, since) = (buf[5], t1.elapsed());
             assert!(n >= 460 && &buf[..4] == b"DXRS");
             fresh |= since < Duration::from_millis(150) && flags & 2 == 0;
@@ -91,6 +79,96 @@ fn the_wuji_hand_endpoint_relays_the_arms_and_reports_absent_hands_as_an_estop()
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success() && !stderr.contains("Traceback"), "{stderr}");
     assert!(stderr.matches("right hand: absent:").count() >= 2, "tried again: {stderr}");
+}
+
+/// The station's client, the adapter and the arm endpoint (dexloop's sim endpoint) on loopback.
+struct Loopback {
+    clock: Arc<dyn Clock>,
+    start: dexloop::layout::JointVector,
+    arms: SimRobotEndpoint,
+    adapter: std::process::Child,
+    port: u16,
+    bridge: BridgeRobot,
+    _dir: tempfile::TempDir,
+}
+
+/// Start the loopback; with `key`, every link is keyed with it (its file given to the adapter).
+fn loopback(python: String, key: Option<u8>, seconds: f64) -> Loopback {
+    let clock: Arc<dyn Clock> = Arc::new(RealClock::default());
+    let (config, dir) = RigConfig::load(&common::root().join("devices/sim.toml")).unwrap();
+    let limits = Retargeter::from_rig(&config, &dir).unwrap().joint_limits();
+    let start = start_posture(&config, &limits);
+    let cfg = SimRobotConfig { lag_s: 0.05, noise_rad: 0.0, state_rate_hz: 100.0 };
+    let robot = SharedRobot::new(SimRobot::new(cfg, 1, limits, start, clock.now_ns()));
+    let tmp = tempfile::tempdir().unwrap();
+    let key = key.map(|byte| {
+        use std::os::unix::fs::PermissionsExt;
+        let path = tmp.path().join("robot.key");
+        std::fs::write(&path, format!("{}\n", format!("{byte:02x}").repeat(32))).unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+        (LinkKey::load(&path).unwrap(), path)
+    });
+    let arms_config = EndpointConfig {
+        bind: "127.0.0.1:0".into(),
+        command_timeout_s: 0.25,
+        state_rate_hz: 100.0,
+        key: key.as_ref().map(|k| k.0.clone()),
+    };
+    let arms = SimRobotEndpoint::spawn(arms_config, robot, clock.clone()).unwrap();
+    let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let bind = format!("127.0.0.1:{port}");
+    let mut cmd = Command::new(python);
+    cmd.arg(common::root().join("devices/bridges/wuji_hand_endpoint.py"))
+        .args(["--bind", &bind, "--arms", &arms.local_addr.to_string(), "--retry-s", "0.3"])
+        .args(["--seconds", &seconds.to_string()]);
+    if let Some((_, path)) = &key {
+        cmd.arg("--auth-key").arg(path).arg("--arms-auth-key").arg(path);
+    }
+    let adapter = cmd.stderr(Stdio::piped()).spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let client = BridgeClientConfig { addr: bind, heartbeat_s: 0.05, watchdog_s: 0.3, key: key.map(|k| k.0) };
+    let bridge = BridgeRobot::connect(client, clock.clone()).unwrap();
+    Loopback { clock, start, arms, adapter, port, bridge, _dir: tmp }
+}
+
+/// Both hands reported to the client as absent, in wujihandpy's words.
+fn assert_hands_reported_absent(bridge: &BridgeRobot) {
+    let reported = bridge.thread.stats.snapshot().reported;
+    for side in ["left", "right"] {
+        let r = reported.iter().find(|r| r.side.as_deref() == Some(side) && r.device == "wuji_hand");
+        let r = r.unwrap_or_else(|| panic!("the {side} hand is reported: {reported:?}"));
+        assert_eq!(r.state, "absent", "{r:?}");
+        assert!(r.message.as_deref().unwrap_or("").contains("No device found"), "{r:?}");
+    }
+}
+
+#[test]
+fn over_keyed_links_the_wuji_hand_endpoint_opens_and_seals_everything_and_refuses_the_unsealed() {
+    let Some(python) = common::python_peers("the Wuji Hand endpoint against the official wujihandpy") else { return };
+    let Loopback { clock, start, arms, adapter, port, mut bridge, _dir } = loopback(python, Some(0x6b), 2.5);
+    let mut target = start;
+    target[7] += 0.1;
+    let t0 = Instant::now();
+    let mut seen = None;
+    while t0.elapsed() < Duration::from_millis(1300) {
+        bridge.send_command(&target, clock.now_ns());
+        std::thread::sleep(Duration::from_millis(33));
+        seen = bridge.state(clock.now_ns()).or(seen);
+    }
+    let state = seen.expect("a sealed state through the adapter").value;
+    assert!((state.q[7] - target[7]).abs() < 0.02, "the keyed arm endpoint moved: {}", state.q[7]);
+    assert_hands_reported_absent(&bridge);
+    let stats = bridge.thread.stats.snapshot();
+    assert_eq!(stats.rejected_auth, 0, "{stats:?}");
+    assert!(arms.status().commands > 20, "{:?}", arms.status());
+    std::net::UdpSocket::bind("127.0.0.1:0").unwrap().send_to(&command(3, &target), ("127.0.0.1", port)).unwrap();
+    let out = adapter.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && !stderr.contains("Traceback"), "{stderr}");
+    assert!(
+        stderr.contains("command refused from 127.0.0.1") && stderr.contains("unauthenticated datagram"),
+        "{stderr}"
+    );
 }
 
 /// A robot-bridge command datagram, version 1 (devices/PROTOCOLS.md).

@@ -1,12 +1,17 @@
 //! The glove calibration flow run from the console: flat, fist and spread in turn on its own
 //! named thread (it waits between poses), with its progress in a latest-value slot and the result
 //! saved to the rig's calibration file under `devices/`. The simulated operator obeys the prompts;
-//! real gloves are calibrated with `dexloop calibrate` on their own rig.
+//! Wuji Gloves run their SDK's own flow in their bridge, followed here step by step; other real
+//! gloves are calibrated with `dexloop calibrate` on their own rig.
 
 use crate::clock::Clock;
 use crate::devices::slot::LatestSlot;
+use crate::drivers::glove_link::GloveLink;
+use crate::layout::Side;
 use crate::retarget::glove::CalibrationPose;
-use crate::session::calibration::{CalibrationTiming, calibrate_gloves};
+use crate::session::calibration::{
+    CalibrationTiming, calibrate_gloves, calibrate_through_bridge, identity_after_bridge,
+};
 use crate::sim::operator::SharedOperator;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -18,6 +23,8 @@ pub enum CalibrationStatus {
     Idle,
     /// The operator is asked to hold this pose.
     Holding(CalibrationPose),
+    /// The glove bridge runs its SDK's flow; its newest progress line.
+    Bridge(String),
     Saved(PathBuf),
     Failed(String),
 }
@@ -25,6 +32,7 @@ pub enum CalibrationStatus {
 /// Starts the flow and reports on it.
 pub struct CalibrationRun {
     operator: Option<SharedOperator>,
+    bridge: Option<GloveLink>,
     glove_name: String,
     out: PathBuf,
     clock: Arc<dyn Clock>,
@@ -34,11 +42,35 @@ pub struct CalibrationRun {
 impl CalibrationRun {
     pub(super) fn new(
         operator: Option<SharedOperator>,
+        bridge: Option<GloveLink>,
         glove_name: String,
         out: PathBuf,
         clock: Arc<dyn Clock>,
     ) -> Self {
-        CalibrationRun { operator, glove_name, out, clock, status: LatestSlot::default() }
+        CalibrationRun { operator, bridge, glove_name, out, clock, status: LatestSlot::default() }
+    }
+
+    /// The gloves calibrate through their bridge's SDK flow (not the station's three poses).
+    pub fn by_bridge(&self) -> bool {
+        self.operator.is_none() && self.bridge.is_some()
+    }
+
+    /// The bridge's flow for both hands on the `calibration` thread, then the identity map saved.
+    fn start_bridge(&self, link: GloveLink) -> anyhow::Result<()> {
+        let (status, clock, out) = (self.status.clone(), self.clock.clone(), self.out.clone());
+        status.put(CalibrationStatus::Bridge("asking the glove bridge".into()));
+        std::thread::Builder::new().name("calibration".into()).spawn(move || {
+            let report = |side: Side, p: &crate::drivers::device_report::CalibrationProgress| {
+                status.put(CalibrationStatus::Bridge(format!("{side:?} glove: {}", p.line())))
+            };
+            let outcome = calibrate_through_bridge(&link, &Side::BOTH, 900.0, clock.as_ref(), report)
+                .and_then(|_| Ok(identity_after_bridge(&link).save(&out)?));
+            status.put(match outcome {
+                Ok(()) => CalibrationStatus::Saved(out),
+                Err(e) => CalibrationStatus::Failed(format!("{e:#}")),
+            });
+        })?;
+        Ok(())
     }
 
     pub fn status(&self) -> CalibrationStatus {
@@ -48,8 +80,11 @@ impl CalibrationRun {
     /// Start the flow on the `calibration` thread. The poses are timed on the session clock: a
     /// virtual clock samples them at once, a real one gives the operator time to hold each.
     pub fn start(&self) -> anyhow::Result<()> {
-        if let CalibrationStatus::Holding(_) = self.status() {
+        if let CalibrationStatus::Holding(_) | CalibrationStatus::Bridge(_) = self.status() {
             anyhow::bail!("a calibration is already running");
+        }
+        if let (None, Some(link)) = (&self.operator, &self.bridge) {
+            return self.start_bridge(link.clone());
         }
         let Some(operator) = self.operator.clone() else {
             anyhow::bail!("this rig's gloves are real: calibrate them with `dexloop calibrate --rig <rig>`");

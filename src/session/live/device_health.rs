@@ -6,10 +6,15 @@ use crate::clock::{NS_PER_S, ns_to_secs, secs_to_ns};
 use crate::config::{ControlConfig, RigConfig};
 use crate::control::AlarmSource;
 use crate::devices::DeviceHealth;
+use crate::drivers::device_report::ReportedDevice;
+use crate::drivers::stats::DriverStats;
 use crate::layout::Side;
 use crate::session::observer::TickReport;
 use crate::session::rig::DeviceStatus;
 use std::collections::BTreeMap;
+
+/// Bridges report their devices about once a second; silence this long makes the row stale.
+const REPORT_SILENT_S: f64 = 3.0;
 
 /// A camera frame older than this many frame periods is stale.
 const CAMERA_STALE_PERIODS: f64 = 3.0;
@@ -154,14 +159,17 @@ impl DeviceHealthMonitor {
             device.meter.roll(now_ns);
             rows.push(device.row(now_ns, alarms));
         }
-        rows.extend(self.drivers.iter().map(|d| driver_row(d, now_ns)));
+        for d in &self.drivers {
+            let stats = d.stats.snapshot();
+            rows.push(driver_row(d, &stats, now_ns));
+            rows.extend(stats.reported.iter().map(|r| reported_row(r, now_ns)));
+        }
         rows
     }
 }
 
 /// A real driver's own view of its device.
-fn driver_row(device: &DeviceStatus, now_ns: u64) -> DeviceRow {
-    let stats = device.stats.snapshot();
+fn driver_row(device: &DeviceStatus, stats: &DriverStats, now_ns: u64) -> DeviceRow {
     let age_s = (stats.last_sample_ns > 0).then(|| ns_to_secs(now_ns.saturating_sub(stats.last_sample_ns)));
     let state = match (age_s, stats.connected) {
         (None, _) if device.required => DeviceHealth::Error("required device never heard from".into()),
@@ -170,4 +178,61 @@ fn driver_row(device: &DeviceStatus, now_ns: u64) -> DeviceRow {
         (Some(_), true) => DeviceHealth::Ok,
     };
     DeviceRow { name: device.name.clone(), kind: "driver", rate_hz: stats.rate_hz, age_s, state }
+}
+
+/// A device as its vendor bridge reports it: its identity in the name, its state in the SDK's words.
+fn reported_row(r: &ReportedDevice, now_ns: u64) -> DeviceRow {
+    let mut name = format!("  {}", r.label());
+    for v in [&r.serial, &r.firmware].into_iter().flatten() {
+        name.push_str(&format!(" {v}"));
+    }
+    let said = || {
+        let mut words = r.message.clone().unwrap_or_else(|| r.state.clone());
+        if !r.alerts.is_empty() {
+            words.push_str(&format!("; alerts: {}", r.alerts.join(", ")));
+        }
+        words
+    };
+    let age_s = ns_to_secs(now_ns.saturating_sub(r.received_ns));
+    let state = match r.state.as_str() {
+        _ if age_s > REPORT_SILENT_S => DeviceHealth::Stale(format!("the bridge last reported {age_s:.0} s ago")),
+        "connected" if r.alerts.is_empty() => DeviceHealth::Ok,
+        "calibrating" => DeviceHealth::Stale(r.calibration.as_ref().map_or_else(said, |c| c.line())),
+        _ => DeviceHealth::Error(said()),
+    };
+    DeviceRow { name, kind: "bridge", rate_hz: 0.0, age_s: Some(age_s), state }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(state: &str) -> ReportedDevice {
+        ReportedDevice {
+            device: "wuji_hand".into(),
+            side: Some("left".into()),
+            state: state.into(),
+            firmware: Some("0x01020304".into()),
+            received_ns: NS_PER_S,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_bridges_report_is_a_row_with_its_identity_and_the_sdks_words() {
+        let ok = reported_row(&report("connected"), 2 * NS_PER_S);
+        assert_eq!(
+            (ok.name.as_str(), &ok.state, ok.age_s),
+            ("  wuji_hand left 0x01020304", &DeviceHealth::Ok, Some(1.0))
+        );
+        let absent = ReportedDevice { message: Some("No device found for VID=0x0483".into()), ..report("absent") };
+        assert_eq!(reported_row(&absent, NS_PER_S).state, DeviceHealth::Error("No device found for VID=0x0483".into()));
+        let hot = ReportedDevice { alerts: vec!["joint 3 at 74 C".into()], ..report("connected") };
+        assert_eq!(
+            reported_row(&hot, NS_PER_S).state,
+            DeviceHealth::Error("connected; alerts: joint 3 at 74 C".into())
+        );
+        let silent = reported_row(&report("connected"), 5 * NS_PER_S);
+        assert_eq!(silent.state, DeviceHealth::Stale("the bridge last reported 4 s ago".into()));
+    }
 }

@@ -179,6 +179,7 @@ impl LiveSession {
             options.calibration_out.clone().unwrap_or_else(|| rig.dir.join(&rig.config.calibration.gloves));
         let calibration = CalibrationRun::new(
             station.sim.as_ref().map(|s| s.operator.clone()),
+            station.glove_link.clone(),
             format!("sim-glove-{}", rig.config.operator.glove_serial),
             calibration_out,
             station.clock.clone(),
@@ -361,6 +362,11 @@ impl LiveSession {
 
     pub fn calibration(&self) -> CalibrationStatus {
         self.calibration.status()
+    }
+
+    /// The gloves calibrate through their bridge's own flow (Wuji Gloves).
+    pub fn calibration_by_bridge(&self) -> bool {
+        self.calibration.by_bridge()
     }
 
     /// Stop the loop, finish the open episode (kept, unlabelled) and wait for the recorder.
