@@ -120,3 +120,68 @@ impl CalibrationRun {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::RealClock;
+    use crate::drivers::device_report::{CalibrateRequest, CalibrationProgress, ReportedDevice, encode_report};
+    use std::time::{Duration, Instant};
+
+    #[test]
+    fn the_consoles_flow_runs_the_bridges_calibration_and_saves_the_identity() {
+        // The console's button on a Wuji rig: no simulated operator, a glove bridge on the link.
+        // A peer answers as the bridge does (the bridge itself runs against the real SDK in
+        // tests/station/wuji_glove_bridge.rs).
+        let clock: Arc<dyn Clock> = Arc::new(RealClock::default());
+        let gloves = crate::drivers::udp_glove::udp_gloves("127.0.0.1:0", None, clock.clone()).unwrap();
+        let to = gloves.local_addr.unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("gloves.toml");
+        let run = CalibrationRun::new(None, gloves.link.clone(), "unused".into(), out.clone(), clock);
+        assert!(run.by_bridge());
+        let peer = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        peer.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
+        let report = |side: &str, calibration| ReportedDevice {
+            device: "wuji_glove".into(),
+            side: Some(side.into()),
+            state: "connected".into(),
+            serial: Some(format!("WG-{side}")),
+            calibration,
+            ..Default::default()
+        };
+        for side in ["left", "right"] {
+            peer.send_to(&encode_report(&report(side, None)), to).unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+        run.start().unwrap();
+        assert!(run.start().is_err(), "one flow at a time");
+        let (mut seen_running, t0) = (false, Instant::now());
+        while t0.elapsed() < Duration::from_secs(10) {
+            let mut buf = [0u8; 64];
+            if let Ok((n, _)) = peer.recv_from(&mut buf) {
+                let r = CalibrateRequest::decode(&buf[..n]).unwrap();
+                let side = if r.side == Side::Left { "left" } else { "right" };
+                for state in ["running", "done"] {
+                    let p = CalibrationProgress {
+                        request_id: r.request_id,
+                        state: state.into(),
+                        step_total: 3,
+                        ..Default::default()
+                    };
+                    peer.send_to(&encode_report(&report(side, Some(p))), to).unwrap();
+                    std::thread::sleep(Duration::from_millis(120));
+                    seen_running |=
+                        matches!(run.status(), CalibrationStatus::Bridge(line) if line.contains("running step 1/3"));
+                }
+            }
+            if let CalibrationStatus::Saved(_) | CalibrationStatus::Failed(_) = run.status() {
+                break;
+            }
+        }
+        assert_eq!(run.status(), CalibrationStatus::Saved(out.clone()));
+        assert!(seen_running, "the console shows the bridge's steps");
+        let saved = crate::retarget::glove::GloveCalibration::load(&out).unwrap();
+        assert_eq!(saved.glove, "wuji-glove WG-left WG-right");
+    }
+}
