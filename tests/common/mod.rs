@@ -64,3 +64,14 @@ pub fn skipped(check: &str, needs: &str) {
     assert!(std::env::var("DEXLOOP_REQUIRE_ALL_CHECKS").as_deref() != Ok("1"), "{message}");
     let _ = writeln!(std::io::stderr(), "{message}");
 }
+
+/// A link key file in `dir` (one line of 32 bytes `byte`, readable by its owner only, as the
+/// station and the bridges require), and the key as the station loads it.
+pub fn key_file(dir: &Path, name: &str, byte: u8) -> (PathBuf, dexloop::drivers::link_auth::LinkKey) {
+    use std::os::unix::fs::PermissionsExt;
+    let path = dir.join(name);
+    std::fs::write(&path, format!("# test key\n{}\n", format!("{byte:02x}").repeat(32))).unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let key = dexloop::drivers::link_auth::LinkKey::load(&path).unwrap();
+    (path, key)
+}

@@ -6,19 +6,9 @@
 use crate::common;
 use dexloop::clock::{Clock, RealClock};
 use dexloop::config::{OneEuroConfig, TrackerRole, TrackerRoleConfig};
-use dexloop::drivers::link_auth::LinkKey;
 use dexloop::drivers::udp_trackers::udp_trackers;
 use std::process::Command;
 use std::sync::Arc;
-
-fn key_file(dir: &std::path::Path) -> (std::path::PathBuf, LinkKey) {
-    use std::os::unix::fs::PermissionsExt;
-    let path = dir.join("trackers.key");
-    std::fs::write(&path, format!("{}\n", "a7".repeat(32))).unwrap();
-    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
-    let key = LinkKey::load(&path).unwrap();
-    (path, key)
-}
 
 #[test]
 fn without_steamvr_the_tracker_bridge_reports_absent_and_tries_again() {
@@ -26,7 +16,7 @@ fn without_steamvr_the_tracker_bridge_reports_absent_and_tries_again() {
         return;
     };
     let home = tempfile::tempdir().unwrap();
-    let (key_path, key) = key_file(home.path());
+    let (key_path, key) = common::key_file(home.path(), "trackers.key", 0xa7);
     let clock: Arc<dyn Clock> = Arc::new(RealClock::default());
     let roles = [TrackerRoleConfig {
         serial: "LHR-FAKE0001".into(),

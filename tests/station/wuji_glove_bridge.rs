@@ -9,7 +9,6 @@ use crate::common;
 use dexloop::clock::{Clock, RealClock};
 use dexloop::devices::Gloves;
 use dexloop::drivers::glove_link::GloveLink;
-use dexloop::drivers::link_auth::LinkKey;
 use dexloop::drivers::udp_glove::udp_gloves;
 use dexloop::layout::{Side, wuji_hand_limits};
 use std::process::Command;
@@ -71,16 +70,6 @@ fn an_absent_wuji_glove_is_reported_in_the_sdks_words_tried_again_and_cannot_be_
     assert_eq!(link.stats.snapshot().samples, 0);
 }
 
-/// A key file for the link, readable by its owner only.
-fn key_file(dir: &std::path::Path, byte: u8) -> (std::path::PathBuf, LinkKey) {
-    use std::os::unix::fs::PermissionsExt;
-    let path = dir.join("gloves.key");
-    std::fs::write(&path, format!("# test key\n{}\n", format!("{byte:02x}").repeat(32))).unwrap();
-    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
-    let key = LinkKey::load(&path).unwrap();
-    (path, key)
-}
-
 /// MediaPipe's 21 landmarks (m, wrist at the origin, fingers along +y) of a flat hand or a fist,
 /// mirrored for the left hand.
 fn landmarks(side: Side, fist: bool) -> Vec<[f64; 3]> {
@@ -112,7 +101,7 @@ fn wuji_landmarks_reach_the_station_as_wuji_joint_angles() {
     let Some(python) = common::python_peers("the Wuji Glove bridge against the official wuji-sdk") else { return };
     let clock: Arc<dyn Clock> = Arc::new(RealClock::default());
     let dir = tempfile::tempdir().unwrap();
-    let (key_path, key) = key_file(dir.path(), 0x3c);
+    let (key_path, key) = common::key_file(dir.path(), "gloves.key", 0x3c);
     let mut gloves = udp_gloves("127.0.0.1:0", Some(key), clock.clone()).unwrap();
     let to = gloves.local_addr.unwrap();
     let stats = gloves.drivers[0].1.stats.clone();

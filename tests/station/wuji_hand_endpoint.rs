@@ -11,7 +11,6 @@ use crate::common;
 use dexloop::clock::{Clock, RealClock};
 use dexloop::config::{RigConfig, SimRobotConfig};
 use dexloop::devices::Robot;
-use dexloop::drivers::link_auth::LinkKey;
 use dexloop::drivers::robot_bridge::{BridgeClientConfig, BridgeRobot};
 use dexloop::drivers::sim_robot_endpoint::{EndpointConfig, SimRobotEndpoint};
 use dexloop::retarget::Retargeter;
@@ -102,11 +101,8 @@ fn loopback(python: String, key: Option<u8>, seconds: f64) -> Loopback {
     let robot = SharedRobot::new(SimRobot::new(cfg, 1, limits, start, clock.now_ns()));
     let tmp = tempfile::tempdir().unwrap();
     let key = key.map(|byte| {
-        use std::os::unix::fs::PermissionsExt;
-        let path = tmp.path().join("robot.key");
-        std::fs::write(&path, format!("{}\n", format!("{byte:02x}").repeat(32))).unwrap();
-        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
-        (LinkKey::load(&path).unwrap(), path)
+        let (path, key) = common::key_file(tmp.path(), "robot.key", byte);
+        (key, path)
     });
     let arms_config = EndpointConfig {
         bind: "127.0.0.1:0".into(),
