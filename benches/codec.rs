@@ -51,7 +51,13 @@ fn latency(c: &mut Criterion, codec: &ActionCodec) {
 
 fn train_steps() {
     let a = arch();
-    let config = CodecConfig::default();
+    // CODEC_BENCH_MICRO=4096 runs a batch-4096 step in one pass (the default accumulates passes
+    // of `codec.micro_batch`).
+    let micro_batch = std::env::var("CODEC_BENCH_MICRO")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(CodecConfig::default().micro_batch);
+    let config = CodecConfig { micro_batch, ..CodecConfig::default() };
     let (h, l) = (a.horizon, a.latent_dim);
     let batches: Vec<usize> = std::env::var("CODEC_BENCH_BATCHES")
         .ok()
@@ -76,7 +82,7 @@ fn train_steps() {
         }
         times.sort_by(f64::total_cmp);
         println!(
-            "train step b{b}: median {:.1} ms, min {:.1} ms over {iters} steps ({:.0} windows/s)",
+            "train step b{b} (passes of {micro_batch}): median {:.1} ms, min {:.1} ms over {iters} steps ({:.0} windows/s)",
             times[times.len() / 2],
             times[0],
             b as f64 / (times[times.len() / 2] / 1e3)

@@ -63,11 +63,20 @@ pub struct Reproducibility {
     pub split_seed: u64,
     /// The backend and the CPU features its kernels dispatch on.
     pub backend: String,
+    /// `[codec] micro_batch`: a batch above it sums its passes' gradients in this grouping
+    /// (absent on cards written before it existed, which trained in one pass).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub micro_batch: Option<usize>,
 }
 
 impl Reproducibility {
     pub(crate) fn of(config: &crate::config::CodecConfig) -> Self {
-        Reproducibility { train_seed: config.train_seed, split_seed: config.split_seed, backend: backend_description() }
+        Reproducibility {
+            train_seed: config.train_seed,
+            split_seed: config.split_seed,
+            backend: backend_description(),
+            micro_batch: Some(config.micro_batch),
+        }
     }
 }
 

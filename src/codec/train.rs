@@ -14,7 +14,7 @@ use super::vae::{Architecture, HandVae};
 use crate::config::CodecConfig;
 use crate::layout::{HAND_DOF, Side};
 use burn::module::Module;
-use burn::optim::{AdamWConfig, GradientsParams};
+use burn::optim::{AdamWConfig, GradientsAccumulator, GradientsParams};
 use burn::tensor::{Device, Tensor};
 use std::time::Instant;
 
@@ -113,6 +113,7 @@ pub struct Trainer {
     optim: burn::optim::ModuleOptimizer,
     loss_fn: CodecLoss,
     arch: Architecture,
+    micro_batch: usize,
     device: Device,
 }
 
@@ -125,6 +126,7 @@ impl Trainer {
             optim: AdamWConfig::new().with_weight_decay(config.weight_decay as f32).with_epsilon(1e-8).init(),
             loss_fn: CodecLoss::new(config, &device),
             arch: *arch,
+            micro_batch: config.micro_batch.max(1),
             device,
         }
     }
@@ -135,7 +137,9 @@ impl Trainer {
     }
 
     /// One update on a batch of `b` standardized windows (`x`: `b x H x 20`, `q0`: `b x 20`) with
-    /// posterior noise `eps` (`b x H x L`). Returns the (lazy) reconstruction loss and KL.
+    /// posterior noise `eps` (`b x H x L`). Returns the (lazy) reconstruction loss and KL. A batch
+    /// larger than `codec.micro_batch` runs as several passes whose gradients, each weighted by
+    /// its share of the batch (the losses are batch means), add up before the one update.
     pub fn step(
         &mut self,
         x: &[f32],
@@ -147,18 +151,43 @@ impl Trainer {
     ) -> Result<(Tensor<1>, Tensor<1>), CodecError> {
         let (h, l) = (self.arch.horizon, self.arch.latent_dim);
         let model = self.model.take().ok_or_else(|| CodecError::Backend("trainer lost its model".into()))?;
-        let x = tensor3(x.to_vec(), [b, h, HAND_DOF], &self.device);
-        let q = tensor2(q0.to_vec(), [b, HAND_DOF], &self.device);
+        let micro = self.micro_batch.clamp(1, b.max(1));
+        let mut accumulated = GradientsAccumulator::new();
+        let mut totals: Option<(Tensor<1>, Tensor<1>)> = None;
+        for start in (0..b).step_by(micro) {
+            let m = micro.min(b - start);
+            let part = |v: &[f32], width: usize| v.get(start * width..(start + m) * width).map(<[f32]>::to_vec);
+            let missing = || CodecError::Data(format!("a batch of {b} needs {b} windows, noise and q0"));
+            let xs = tensor3(part(x, h * HAND_DOF).ok_or_else(missing)?, [m, h, HAND_DOF], &self.device);
+            let qs = tensor2(part(q0, HAND_DOF).ok_or_else(missing)?, [m, HAND_DOF], &self.device);
+            let es = tensor3(part(&eps, h * l).ok_or_else(missing)?, [m, h, l], &self.device);
+            let (recon, kl) = self.losses(&model, xs, qs, es);
+            let mut loss = recon.clone() + kl.clone().mul_scalar(kl_beta);
+            let (mut recon, mut kl) = (recon.detach(), kl.detach());
+            if m < b {
+                // A share of the batch: its mean counts for m / b of the batch's.
+                let share = m as f64 / b as f64;
+                loss = loss.mul_scalar(share);
+                (recon, kl) = (recon.mul_scalar(share), kl.mul_scalar(share));
+            }
+            accumulated.accumulate(&model, GradientsParams::from_grads(loss.backward(), &model));
+            totals = Some(match totals {
+                None => (recon, kl),
+                Some((r, k)) => (r + recon, k + kl),
+            });
+        }
+        let (recon, kl) = totals.ok_or_else(|| CodecError::Data("a training step needs at least one window".into()))?;
+        self.model = Some(self.optim.step(lr, model, accumulated.grads()));
+        Ok((recon, kl))
+    }
+
+    /// The batch-mean reconstruction loss and KL of one pass (`x`: `m x H x 20`).
+    fn losses(&self, model: &HandVae, x: Tensor<3>, q: Tensor<2>, eps: Tensor<3>) -> (Tensor<1>, Tensor<1>) {
         let (mu, logvar) = model.encode(x.clone(), q.clone());
         let logvar = logvar.clamp(LOGVAR_RANGE.0, LOGVAR_RANGE.1);
-        let eps = tensor3(eps, [b, h, l], &self.device);
         let z = mu.clone() + logvar.clone().mul_scalar(0.5).exp() * eps;
         let recon = self.loss_fn.reconstruction(model.decode(z, q), x);
-        let kl = kl_divergence(mu, logvar);
-        let loss = recon.clone() + kl.clone().mul_scalar(kl_beta);
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        self.model = Some(self.optim.step(lr, model, grads));
-        Ok((recon.detach(), kl.detach()))
+        (recon, kl_divergence(mu, logvar))
     }
 }
 
@@ -255,6 +284,36 @@ pub fn train_hand(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_micro_batched_step_is_the_one_pass_step_to_rounding_and_repeats_exactly() {
+        let config = CodecConfig { d_model: 16, layers: 1, heads: 2, ..Default::default() };
+        let (horizon, b) = (8, 32);
+        let arch = Architecture::from_config(&config, horizon);
+        let device = Device::flex();
+        let mut rng = Init::new(5);
+        let x = rng.normal(b * horizon * HAND_DOF);
+        let q = rng.normal(b * HAND_DOF);
+        let eps = rng.normal(b * horizon * arch.latent_dim);
+        let trained_mu = |micro_batch: usize| {
+            let mut trainer = Trainer::new(&arch, &CodecConfig { micro_batch, ..config.clone() }, 1, &device);
+            for _ in 0..3 {
+                trainer.step(&x, &q, eps.clone(), b, 1e-2, 1e-3).unwrap();
+            }
+            let model = trainer.model().unwrap().valid();
+            let xs = tensor3(x.clone(), [b, horizon, HAND_DOF], &device);
+            let (mu, _) = model.encode(xs, tensor2(q.clone(), [b, HAND_DOF], &device));
+            mu.into_data().to_vec::<f32>().unwrap()
+        };
+        let whole = trained_mu(b);
+        let parts = trained_mu(8);
+        assert_eq!(parts, trained_mu(8), "four passes in a fixed order give the same weights every time");
+        let moved = whole.iter().zip(&trained_mu(usize::MAX)).map(|(a, c)| (a - c).abs()).fold(0.0f32, f32::max);
+        assert_eq!(moved, 0.0, "a micro batch at or above the batch is one pass");
+        let diff = whole.iter().zip(&parts).map(|(a, c)| (a - c).abs()).fold(0.0f32, f32::max);
+        let scale = whole.iter().map(|v| v.abs()).fold(0.0f32, f32::max);
+        assert!(diff <= 1e-4 * scale.max(1.0), "accumulated {diff} from the one-pass step (scale {scale})");
+    }
 
     #[test]
     fn percentile_envelope_per_column() {

@@ -225,8 +225,14 @@ pub struct CodecConfig {
     pub learning_rate: f64,
     /// AdamW decoupled weight decay.
     pub weight_decay: f64,
-    /// Chunks per training step. The paper uses 4096 on accelerators; 256 keeps a CPU step short.
+    /// Chunks per training step (paper: 4096). A smaller batch is `--batch-size` or this field
+    /// (256 keeps a CPU step near 1.5 s at paper size).
     pub batch_size: usize,
+    /// Chunks per forward and backward pass: a larger batch is accumulated over passes before its
+    /// one optimizer update (the same gradient, up to summation order). At 4096 in passes of 512
+    /// a paper-size step needs 1.2 GB instead of 8.2 GB and runs 3x faster on this CPU (smaller
+    /// working sets; bench/README.md). Training stays bit-stable: the passes run in a fixed order.
+    pub micro_batch: usize,
     /// Optimizer steps (paper: 30 k).
     pub steps: usize,
     /// Share of episodes held out for validation (episode-level split).
@@ -263,7 +269,8 @@ impl Default for CodecConfig {
             kl_weight: 3e-4,
             learning_rate: 3e-4,
             weight_decay: 1e-4,
-            batch_size: 256,
+            batch_size: 4096,
+            micro_batch: 512,
             steps: 30_000,
             val_fraction: 0.1,
             split_seed: 0,
@@ -312,6 +319,7 @@ impl CodecConfig {
         ensure(up_to(self.learning_rate, 1.0), file, "codec.learning_rate", "must be > 0 and at most 1")?;
         ensure(within(self.weight_decay, 0.0, 1.0), file, "codec.weight_decay", "must be in [0, 1]")?;
         ensure((1..=65_536).contains(&self.batch_size), file, "codec.batch_size", "must be in 1..=65536")?;
+        ensure((1..=65_536).contains(&self.micro_batch), file, "codec.micro_batch", "must be in 1..=65536")?;
         ensure((1..=100_000_000).contains(&self.steps), file, "codec.steps", "must be in 1..=100000000")?;
         for (v, field) in [(self.kl_zero_steps, "codec.kl_zero_steps"), (self.kl_ramp_steps, "codec.kl_ramp_steps")] {
             ensure(v <= 100_000_000, file, field, "must be at most 100000000")?;
