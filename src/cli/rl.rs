@@ -33,6 +33,9 @@ pub enum RlCommand {
         /// token and beta_residual 0 over whatever the session says).
         #[arg(long)]
         paper_scale: bool,
+        /// The paper's ablations to apply, comma-separated (recorded in the report).
+        #[arg(long, value_enum, value_delimiter = ',')]
+        ablate: Vec<crate::config::RlAblation>,
         /// The codec model folder (default: a sim codec trained once into `<out>/codec`).
         #[arg(long)]
         codec: Option<PathBuf>,
@@ -92,6 +95,7 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
             transitions,
             joint_at,
             paper_scale,
+            ablate,
             codec,
             out,
             json,
@@ -100,6 +104,10 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
             if !paper_scale {
                 session.rl = session.rl.sim_scale();
             }
+            for a in ablate {
+                session.rl = session.rl.ablated(*a);
+            }
+            let joint_at = if ablate.contains(&crate::config::RlAblation::NoCriticWarmup) { &0 } else { joint_at };
             let codec_dir = sim_codec(codec.as_deref(), out, &session)?;
             let options = RlExperimentOptions {
                 task: *task,
@@ -107,6 +115,7 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
                 seeds: (*first_seed..*first_seed + *seeds).collect(),
                 transitions: transitions.unwrap_or(session.rl.budget_transitions),
                 joint_at_transitions: *joint_at,
+                ablations: ablate.clone(),
                 session,
                 replay_dir: Some(out.join("replay")),
             };

@@ -451,6 +451,31 @@ impl RlConfig {
     pub fn sim_scale(&self) -> RlConfig {
         RlConfig { hidden_dim: 64, rl_token_dim: 32, beta_residual: 0.0, actor_adam_epsilon: 1e-4, ..self.clone() }
     }
+
+    /// This configuration with one of the paper's ablations applied (the critic warm-up is the
+    /// experiment's, not a field here: see [`RlAblation::NoCriticWarmup`]).
+    pub fn ablated(&self, ablation: RlAblation) -> RlConfig {
+        match ablation {
+            RlAblation::WhiteHandNoise => RlConfig { hand_noise_exponent: 0.0, ..self.clone() },
+            RlAblation::NoResidualPenalty => RlConfig { beta_residual: 0.0, ..self.clone() },
+            RlAblation::NoSmoothness => RlConfig { beta_smooth: 0.0, ..self.clone() },
+            RlAblation::NoCriticWarmup => self.clone(),
+        }
+    }
+}
+
+/// The paper's ablations of the residual learner (its ablation table), by name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum RlAblation {
+    /// White instead of 1/f^2 (Brownian) hand exploration noise: `hand_noise_exponent` 0.
+    WhiteHandNoise,
+    /// No residual-magnitude term R_dz in the actor loss: `beta_residual` 0.
+    NoResidualPenalty,
+    /// No smoothness term: `beta_smooth` 0.
+    NoSmoothness,
+    /// No critic warm-up: the joint phase (actor and critics) from the first transition.
+    NoCriticWarmup,
 }
 
 impl Default for RlConfig {
@@ -608,5 +633,29 @@ impl Validate for SessionConfig {
         self.sft.validate(file)?;
         self.rl.validate(file)?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_ablation_turns_off_its_one_term_and_parses_by_its_flag_name() {
+        let paper = RlConfig::default();
+        assert!(paper.hand_noise_exponent == 2.0 && paper.beta_residual > 0.0 && paper.beta_smooth > 0.0);
+        assert_eq!(paper.ablated(RlAblation::WhiteHandNoise), RlConfig { hand_noise_exponent: 0.0, ..paper.clone() });
+        assert_eq!(paper.ablated(RlAblation::NoResidualPenalty), RlConfig { beta_residual: 0.0, ..paper.clone() });
+        assert_eq!(paper.ablated(RlAblation::NoSmoothness), RlConfig { beta_smooth: 0.0, ..paper.clone() });
+        assert_eq!(paper.ablated(RlAblation::NoCriticWarmup), paper, "the experiment starts its joint phase at once");
+        use clap::ValueEnum;
+        let names: Vec<_> = RlAblation::value_variants()
+            .iter()
+            .filter_map(|a| a.to_possible_value())
+            .map(|v| v.get_name().to_string())
+            .collect();
+        assert_eq!(names, ["white-hand-noise", "no-residual-penalty", "no-smoothness", "no-critic-warmup"]);
+        let json: Vec<RlAblation> = serde_json::from_str(r#"["white-hand-noise","no-critic-warmup"]"#).unwrap();
+        assert_eq!(json, [RlAblation::WhiteHandNoise, RlAblation::NoCriticWarmup]);
     }
 }

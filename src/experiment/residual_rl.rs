@@ -38,6 +38,8 @@ pub struct RlExperimentOptions {
     pub transitions: usize,
     /// When the joint phase starts (the operator's J, here automatic).
     pub joint_at_transitions: usize,
+    /// The paper's ablations `session.rl` (and `joint_at_transitions`) already carry, to report.
+    pub ablations: Vec<crate::config::RlAblation>,
     pub session: SessionConfig,
     /// Each seed's replay buffer is written here (`<task>-<variant>-seed<N>.dxrb`), started
     /// afresh: a run's result must not depend on an earlier run's data. `None`: memory only.
@@ -105,6 +107,9 @@ pub struct RlExperimentReport {
     pub transitions: usize,
     pub hidden_dim: usize,
     pub rl_token_dim: usize,
+    /// The paper's ablations of this run (absent in reports from before they existed: none).
+    #[serde(default)]
+    pub ablations: Vec<crate::config::RlAblation>,
     /// Mean over seeds of each evaluation point: (transitions, success rate).
     pub mean_curve: Vec<(usize, f64)>,
     pub reference_success_rate: f64,
@@ -150,6 +155,7 @@ pub fn run_experiment(
         transitions: options.transitions,
         hidden_dim: rl.hidden_dim,
         rl_token_dim: rl.rl_token_dim,
+        ablations: options.ablations.clone(),
         mean_curve: Vec::new(),
         reference_success_rate: 0.0,
         final_success_rate: 0.0,
@@ -184,8 +190,10 @@ impl RlExperimentReport {
     }
 
     /// What must agree for two reports to be seeds of one comparison.
-    fn comparison(&self) -> (SynergyTaskKind, ResidualVariant, &str, usize, usize, usize) {
-        (self.task, self.variant, &self.codec_id, self.transitions, self.hidden_dim, self.rl_token_dim)
+    fn comparison(
+        &self,
+    ) -> (SynergyTaskKind, ResidualVariant, &str, usize, usize, usize, &[crate::config::RlAblation]) {
+        (self.task, self.variant, &self.codec_id, self.transitions, self.hidden_dim, self.rl_token_dim, &self.ablations)
     }
 
     /// One report of the seeds of `parts`, runs of the same comparison (task, variant, codec,
@@ -640,6 +648,7 @@ mod tests {
             transitions: 2000,
             hidden_dim: 64,
             rl_token_dim: 32,
+            ablations: Vec::new(),
             mean_curve: Vec::new(),
             reference_success_rate: 0.0,
             final_success_rate: 0.0,

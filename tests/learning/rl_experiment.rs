@@ -40,6 +40,7 @@ fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
             seeds: vec![3],
             transitions: 48,
             joint_at_transitions: 32,
+            ablations: Vec::new(),
             session: session.clone(),
             replay_dir: Some(replay.path().to_path_buf()),
         };
@@ -102,6 +103,7 @@ fn the_latent_residual_improves_on_the_frozen_reference() {
         seeds: vec![0],
         transitions,
         joint_at_transitions: transitions * 3 / 4,
+        ablations: Vec::new(),
         session,
         replay_dir: None,
     };
