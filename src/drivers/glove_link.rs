@@ -2,7 +2,7 @@
 //! from, what it reports of its gloves, and the request that it run a glove's own calibration flow
 //! (devices/PROTOCOLS.md, "Device reports").
 
-use super::device_report::{CalibrateRequest, CalibrationProgress};
+use super::device_report::{CalibrateRequest, CalibrationProgress, ReportedDevice};
 use super::link_auth::{Sealer, seal_if};
 use super::stats::StatsHandle;
 use crate::layout::Side;
@@ -55,15 +55,13 @@ impl GloveLink {
         Ok(request_id)
     }
 
+    /// What the bridge last reported of `side`'s glove.
+    pub fn reported(&self, side: Side) -> Option<ReportedDevice> {
+        self.stats.snapshot().reported.into_iter().find(|r| r.side.as_deref() == Some(side.name()))
+    }
+
     /// The progress the bridge reported for request `request_id` of `side`.
     pub fn calibration(&self, side: Side, request_id: u32) -> Option<CalibrationProgress> {
-        let name = match side {
-            Side::Left => "left",
-            Side::Right => "right",
-        };
-        self.stats.snapshot().reported.into_iter().find_map(|r| {
-            let c = r.calibration.filter(|c| c.request_id == request_id)?;
-            (r.side.as_deref() == Some(name)).then_some(c)
-        })
+        self.reported(side)?.calibration.filter(|c| c.request_id == request_id)
     }
 }

@@ -32,13 +32,6 @@ impl Gloves for SlotGloves {
     }
 }
 
-pub(crate) fn side_name(side: Side) -> &'static str {
-    match side {
-        Side::Left => "left",
-        Side::Right => "right",
-    }
-}
-
 /// Publish parsed frames of `hand` and fold parser counters into the stats.
 pub(crate) struct GloveSink {
     pub hand: Side,

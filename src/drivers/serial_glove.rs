@@ -6,7 +6,7 @@
 //! panic.
 
 use super::glove_frame::FrameParser;
-use super::glove_sink::{GloveSink, GloveSlot, SlotGloves, fold_parser, side_name};
+use super::glove_sink::{GloveSink, GloveSlot, SlotGloves, fold_parser};
 use super::stats::{SequenceTracker, StatsHandle};
 use super::thread::{DriverError, DriverThread, REOPEN_PERIOD, sleep_unless_stopped};
 use crate::clock::Clock;
@@ -27,7 +27,7 @@ pub fn spawn_serial_glove(
     slot: GloveSlot,
     clock: Arc<dyn Clock>,
 ) -> Result<DriverThread, DriverError> {
-    let name = format!("glove-serial-{}", side_name(hand));
+    let name = format!("glove-serial-{}", hand.name());
     DriverThread::spawn(&name, move |stop, stats| serial_loop(&port, hand, &slot, clock.as_ref(), &stop, &stats))
 }
 

@@ -8,7 +8,6 @@ use crate::clock::{Clock, NS_PER_S, RealClock, ns_to_secs, secs_to_ns};
 use crate::devices::{GloveSample, Gloves};
 use crate::drivers::device_report::CalibrationProgress;
 use crate::drivers::glove_link::GloveLink;
-use crate::drivers::glove_sink::side_name;
 use crate::layout::Side;
 use crate::retarget::glove::{CalibrationError, CalibrationPose, GloveCalibration, fit_hand_map};
 use std::sync::Arc;
@@ -150,7 +149,7 @@ pub(crate) fn calibrate_through_bridge(
                     }
                     "failed" => anyhow::bail!(
                         "the {} glove's calibration failed: {}",
-                        side_name(side),
+                        side.name(),
                         p.result.as_deref().unwrap_or("no reason given")
                     ),
                     _ => {}
@@ -159,7 +158,7 @@ pub(crate) fn calibrate_through_bridge(
             } else if ns_to_secs(clock.now_ns().saturating_sub(asked)) > BRIDGE_ANSWER_S {
                 anyhow::bail!(
                     "the glove bridge did not answer the {} glove's calibration request within {BRIDGE_ANSWER_S} s ({})",
-                    side_name(side),
+                    side.name(),
                     bridge_says(link, side)
                 );
             }
@@ -178,26 +177,13 @@ const POLL_NS: u64 = 50_000_000;
 
 /// What the bridge last reported of `side`'s glove, for an error message.
 fn bridge_says(link: &GloveLink, side: Side) -> String {
-    let name = side_name(side);
-    link.stats
-        .snapshot()
-        .reported
-        .iter()
-        .find(|r| r.side.as_deref() == Some(name))
-        .map_or_else(|| format!("the bridge reported no {name} glove"), |r| r.line())
+    link.reported(side).map_or_else(|| format!("the bridge reported no {} glove", side.name()), |r| r.line())
 }
 
 /// The station's map after a bridge calibrated the gloves: the identity, named after the gloves'
 /// serials as the bridge reports them (so a recording's calibration hash tells them apart).
 pub(crate) fn identity_after_bridge(link: &GloveLink) -> GloveCalibration {
-    let reported = link.stats.snapshot().reported;
-    let serial = |side: Side| {
-        reported
-            .iter()
-            .find(|r| r.side.as_deref() == Some(side_name(side)))
-            .and_then(|r| r.serial.clone())
-            .unwrap_or_else(|| "unknown".into())
-    };
+    let serial = |side: Side| link.reported(side).and_then(|r| r.serial).unwrap_or_else(|| "unknown".into());
     GloveCalibration::identity(&format!("wuji-glove {} {}", serial(Side::Left), serial(Side::Right)))
 }
 
@@ -214,7 +200,7 @@ pub(crate) fn calibrate_wuji_gloves(
     let gloves = super::rig::udp_gloves_of(&rig.config, clock.clone())?;
     let link = gloves.link.as_ref().ok_or_else(|| anyhow::anyhow!("the glove receiver has no way back"))?;
     for (side, result) in calibrate_through_bridge(link, sides, timeout_s, clock.as_ref(), &mut progress)? {
-        eprintln!("calibration: {} glove done: {result}", side_name(side));
+        eprintln!("calibration: {} glove done: {result}", side.name());
     }
     let path = out.map(std::path::Path::to_path_buf).unwrap_or_else(|| rig.dir.join(&rig.config.calibration.gloves));
     identity_after_bridge(link).save(&path)?;
