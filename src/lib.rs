@@ -5,6 +5,8 @@ pub mod cli;
 pub mod clock;
 #[cfg(feature = "codec")]
 pub mod codec;
+#[cfg(feature = "codec")]
+pub mod compute;
 pub mod config;
 pub mod control;
 pub mod dataset;

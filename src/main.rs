@@ -4,7 +4,11 @@ use clap::Parser;
 
 fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        // burn's GPU runtime logs every kernel it autotunes at info: only its warnings by default.
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,cubecl_runtime=warn,cubecl_wgpu=warn,burn_fusion=warn".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     match dexloop::cli::run(dexloop::cli::Cli::parse()) {

@@ -1,7 +1,7 @@
 //! `dexloop codec ...`: train, evaluate, seal and apply the hand-action codec, with progress on
 //! stderr.
 
-use super::print_json;
+use super::{DeviceArg, print_json};
 use crate::session::headless::load_session;
 use anyhow::Context;
 use clap::Subcommand;
@@ -44,6 +44,8 @@ pub enum CodecCommand {
         plot: Option<PathBuf>,
         #[command(flatten)]
         sim: SimDataArgs,
+        #[command(flatten)]
+        device: DeviceArg,
     },
     /// The paper's five compression methods (Frame PCA, Frame MLP, Frame Transformer, Chunk MLP,
     /// Chunk Transformer) on the same split and held-out windows, with the width sweep and plots.
@@ -89,16 +91,22 @@ pub struct TrainBudget {
     /// Chunks per step (default: session `codec.batch_size`).
     #[arg(long)]
     pub batch_size: Option<usize>,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 impl TrainBudget {
-    fn options(&self, config: &crate::config::CodecConfig, horizon: usize) -> crate::codec::TrainOptions {
-        crate::codec::TrainOptions {
+    fn options(
+        &self,
+        session: &crate::config::SessionConfig,
+        horizon: usize,
+    ) -> anyhow::Result<crate::codec::TrainOptions> {
+        Ok(crate::codec::TrainOptions {
             horizon,
-            steps: self.steps.unwrap_or(config.steps),
-            batch_size: self.batch_size.unwrap_or(config.batch_size),
-            device: burn::tensor::Device::flex(),
-        }
+            steps: self.steps.unwrap_or(session.codec.steps),
+            batch_size: self.batch_size.unwrap_or(session.codec.batch_size),
+            device: self.device.open(session)?,
+        })
     }
 }
 
@@ -176,7 +184,7 @@ pub(super) fn codec_command(what: &CodecCommand, session: Option<&Path>) -> anyh
     match what {
         CodecCommand::Train { data, out, budget, sim } => {
             let episodes = training_data(data, sim, session.control.rate_hz)?;
-            let options = budget.options(config, horizon);
+            let options = budget.options(&session, horizon)?;
             eprintln!(
                 "codec: {} episodes, {} steps per hand at batch {}, H = {horizon}, latent {}",
                 episodes.len(),
@@ -196,7 +204,7 @@ pub(super) fn codec_command(what: &CodecCommand, session: Option<&Path>) -> anyh
             );
             Ok(())
         }
-        CodecCommand::Eval { model, data, json, no_sweep, sweep_steps, plot, sim } => {
+        CodecCommand::Eval { model, data, json, no_sweep, sweep_steps, plot, sim, device } => {
             let codec = ActionCodec::load(model)?;
             let episodes = training_data(data, sim, session.control.rate_hz)?;
             let mut report = evaluate(&codec, &episodes, config)?;
@@ -205,7 +213,7 @@ pub(super) fn codec_command(what: &CodecCommand, session: Option<&Path>) -> anyh
                     horizon: codec.horizon(),
                     steps: sweep_steps.unwrap_or(codec.card.training.steps),
                     batch_size: codec.card.training.batch_size,
-                    device: burn::tensor::Device::flex(),
+                    device: device.open(&session)?,
                 };
                 let sides = crate::layout::Side::BOTH;
                 let mut printers: std::collections::BTreeMap<usize, _> = std::collections::BTreeMap::new();
@@ -226,7 +234,7 @@ pub(super) fn codec_command(what: &CodecCommand, session: Option<&Path>) -> anyh
         }
         CodecCommand::Compare { data, out, budget, json, sim } => {
             let episodes = training_data(data, sim, session.control.rate_hz)?;
-            let options = budget.options(config, horizon);
+            let options = budget.options(&session, horizon)?;
             let mut printers: std::collections::BTreeMap<String, _> = std::collections::BTreeMap::new();
             let report = crate::codec::compare::compare(&episodes, config, &options, &mut |label, p| {
                 printers.entry(label.to_string()).or_insert_with(|| progress_printer(label.to_string()))(p)

@@ -258,3 +258,26 @@ fn print_json<T: serde::Serialize + ?Sized>(value: &T) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string_pretty(value)?);
     Ok(())
 }
+
+/// `--device`: where a training command's learner runs.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct DeviceArg {
+    /// `cpu`, or `gpu` for burn's wgpu backend (default: session `compute.device`).
+    #[arg(long)]
+    pub device: Option<crate::config::ComputeDevice>,
+}
+
+impl DeviceArg {
+    /// The session with `--device` applied, so every learner of the command trains there.
+    fn apply(&self, session: &mut crate::config::SessionConfig) {
+        session.compute.device = self.device.unwrap_or(session.compute.device);
+    }
+
+    /// The device, opened, and said on stderr.
+    #[cfg(feature = "codec")]
+    fn open(&self, session: &crate::config::SessionConfig) -> anyhow::Result<burn::tensor::Device> {
+        let device = crate::compute::open(self.device.unwrap_or(session.compute.device))?;
+        eprintln!("training on {}", crate::compute::describe(&device));
+        Ok(device)
+    }
+}

@@ -41,6 +41,8 @@ pub enum PolicyCommand {
         /// earlier demonstrations and corrections.
         #[arg(long)]
         round: Option<u32>,
+        #[command(flatten)]
+        device: super::DeviceArg,
     },
     /// Train the RL-token readout of a trained policy on observations of recorded episodes and
     /// add it to the policy folder (`readout.safetensors`, the card's `readout`).
@@ -55,6 +57,8 @@ pub enum PolicyCommand {
         /// Updates (default: session `sft.readout_steps`).
         #[arg(long)]
         steps: Option<usize>,
+        #[command(flatten)]
+        device: super::DeviceArg,
     },
     /// Time one chunk of inference (three 224 x 224 views, 10 Euler steps, decoding) and one
     /// training update of the policy's network; with `--reference`, also write the chunk that
@@ -107,7 +111,7 @@ fn load_codec(dir: Option<&Path>) -> anyhow::Result<Option<Arc<crate::codec::Act
 
 pub(super) fn policy_command(what: &PolicyCommand, rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
     match what {
-        PolicyCommand::Train { data, codec, out, raw, max_episodes, steps, round } => {
+        PolicyCommand::Train { data, codec, out, raw, max_episodes, steps, round, device } => {
             let session = load_session(session)?;
             let mut config = session.sft.clone();
             config.steps = steps.unwrap_or(config.steps);
@@ -136,6 +140,7 @@ pub(super) fn policy_command(what: &PolicyCommand, rig: &Path, session: Option<&
                 codec: codec.as_deref(),
                 config,
                 horizon: session.chunk.horizon,
+                device: device.open(&session)?,
                 mix: round.map(|r| crate::vla::train::RoundMix {
                     round: r,
                     new_demos: (0..demos.demos.len()).filter(|&i| new_files.contains(&demos.demos[i].file)).collect(),
@@ -173,7 +178,7 @@ pub(super) fn policy_command(what: &PolicyCommand, rig: &Path, session: Option<&
             );
             print_json(&card.training.val_curve)
         }
-        PolicyCommand::Readout { policy, data, max_episodes, steps } => {
+        PolicyCommand::Readout { policy, data, max_episodes, steps, device } => {
             let session = load_session(session)?;
             let mut trained = crate::vla::TrainedPolicy::load(policy)?;
             if let Some(steps) = steps {
@@ -190,8 +195,9 @@ pub(super) fn policy_command(what: &PolicyCommand, rig: &Path, session: Option<&
                 session.rl.rl_token_dim
             );
             let mut last = std::time::Instant::now() - std::time::Duration::from_secs(2);
+            let device = device.open(&session)?;
             let (weights, info) =
-                crate::vla::readout_train::train_readout(&trained, &demos, session.rl.rl_token_dim, |p| {
+                crate::vla::readout_train::train_readout(&trained, &demos, session.rl.rl_token_dim, &device, |p| {
                     if p.val_loss.is_none() && last.elapsed().as_secs_f64() < 1.0 && p.step != p.steps {
                         return;
                     }

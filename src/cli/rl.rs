@@ -44,6 +44,9 @@ pub enum RlCommand {
         /// Print the report as JSON on stdout.
         #[arg(long)]
         json: bool,
+        /// Where the learner (and a sim codec trained here) runs.
+        #[command(flatten)]
+        device: super::DeviceArg,
     },
     /// Check a sim task's premises through the codec: the bound can make up the reference's
     /// deficit, latent residuals keep the grasp even, matched per-joint noise does not.
@@ -99,8 +102,10 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
             codec,
             out,
             json,
+            device,
         } => {
             let mut session = load_session(session)?;
+            device.apply(&mut session);
             if !paper_scale {
                 session.rl = session.rl.sim_scale();
             }

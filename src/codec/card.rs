@@ -54,14 +54,15 @@ pub struct TrainingInfo {
 
 /// The same data (`data_hash`), architecture, steps, batch and these give the same weights file,
 /// byte for byte, at any thread count (measured: 1 and 2 threads, paper size and small). Another
-/// CPU's kernels may round differently, so the CPU features are recorded too.
+/// CPU's kernels may round differently, and a GPU's differ again, so the backend with its CPU
+/// features or GPU adapter is recorded too.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Reproducibility {
     /// `[codec] train_seed` (weights, batches, posterior noise) and `split_seed` (the episode split).
     pub train_seed: u64,
     pub split_seed: u64,
-    /// The backend and the CPU features its kernels dispatch on.
+    /// The backend and the CPU features its kernels dispatch on, or the GPU adapter and driver.
     pub backend: String,
     /// `[codec] micro_batch`: a batch above it sums its passes' gradients in this grouping
     /// (absent on cards written before it existed, which trained in one pass).
@@ -70,31 +71,14 @@ pub struct Reproducibility {
 }
 
 impl Reproducibility {
-    pub(crate) fn of(config: &crate::config::CodecConfig) -> Self {
+    pub(crate) fn of(config: &crate::config::CodecConfig, device: &burn::tensor::Device) -> Self {
         Reproducibility {
             train_seed: config.train_seed,
             split_seed: config.split_seed,
-            backend: backend_description(),
+            backend: crate::compute::describe(device),
             micro_batch: Some(config.micro_batch),
         }
     }
-}
-
-/// burn's CPU backend and the vector extensions of this CPU that its kernels choose between.
-fn backend_description() -> String {
-    #[allow(unused_mut)]
-    let mut features: Vec<&str> = Vec::new();
-    #[cfg(target_arch = "x86_64")]
-    for (name, present) in [
-        ("avx2", std::arch::is_x86_feature_detected!("avx2")),
-        ("fma", std::arch::is_x86_feature_detected!("fma")),
-        ("avx512f", std::arch::is_x86_feature_detected!("avx512f")),
-    ] {
-        if present {
-            features.push(name);
-        }
-    }
-    format!("burn 0.22.1 flex on {} [{}]", std::env::consts::ARCH, features.join(" "))
 }
 
 /// The model card.

@@ -22,7 +22,6 @@ use crate::session::rl_stack::{ResidualRun, ResidualStack, ResidualVariant, Shar
 use crate::session::station::{ClockKind, LoadedRig, Station, StationOptions};
 use crate::sim::synergy_task::{EPISODE_FRAMES, GraspJudge, GraspMiss, SynergyScene, SynergyTaskKind};
 use anyhow::Context;
-use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -509,8 +508,8 @@ pub fn ensure_sim_codec(dir: &Path, session: &SessionConfig) -> anyhow::Result<(
     };
     let episodes =
         sim_episodes(&SimDataOptions { episodes: 40, seconds: 20.0, rate_hz: session.control.rate_hz, seed: 3 });
-    let options =
-        TrainOptions { horizon: session.chunk.horizon, steps, batch_size: config.batch_size, device: Device::flex() };
+    let device = crate::compute::open(session.compute.device)?;
+    let options = TrainOptions { horizon: session.chunk.horizon, steps, batch_size: config.batch_size, device };
     let mut codec = train_codec(&episodes, &config, &options, &mut |_| {})?;
     codec.save(dir).with_context(|| format!("saving the sim codec to {}", dir.display()))?;
     Ok(())

@@ -23,7 +23,6 @@ use crate::rl::td3::{LearnerDims, Td3};
 use crate::session::station::LoadedRig;
 use crate::sim::synergy_task::{EPISODE_FRAMES, SynergyScene, SynergyTaskKind};
 use anyhow::Context;
-use burn::tensor::Device;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -121,7 +120,8 @@ impl ResidualStack {
             ClientOptions::new(endpoint, &session.chunk, &session.policy),
             Box::new(codec.clone()),
         )?;
-        let td3 = Td3::new(space, LearnerDims { token: rl.rl_token_dim, state: JOINT_DIM }, rl, seed, &Device::flex());
+        let device = crate::compute::open(session.compute.device)?;
+        let td3 = Td3::new(space, LearnerDims { token: rl.rl_token_dim, state: JOINT_DIM }, rl, seed, &device);
         let dims = StepDims {
             token: rl.rl_token_dim,
             state: JOINT_DIM,

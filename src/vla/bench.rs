@@ -5,12 +5,13 @@
 //! reference chunk that `bench/pytorch_policy.py check` reproduces.
 
 use super::loss::{BatchTensors, SftObjective};
-use super::net::PolicyNet;
+use super::net::{PolicyNet, PolicyShape};
 use super::params::{clip_global_norm, ema_update, read_values};
 use super::policy::TrainedPolicy;
-use super::samples::HostBatch;
+use super::samples::{ActionSpace, HostBatch, Normalization};
 use crate::codec::ActionCodec;
 use crate::codec::init::Init;
+use crate::config::SftConfig;
 use crate::devices::Image;
 use crate::latent::LatentDecoder;
 use crate::layout::JointVector;
@@ -82,36 +83,92 @@ pub fn bench_policy(policy: &TrainedPolicy, codec: Option<&ActionCodec>) -> anyh
         let chunk = policy.chunk(&views, &q0, "pick up the marker", 7)?;
         policy.commands(&chunk, &q0, decoder).map(|_| ())
     })?;
-    let device = Device::flex().autodiff();
-    let mut net = PolicyNet::init(&shape, 3, &device);
-    let objective = SftObjective::new(policy.card.action_space, &config, &policy.card.normalization, codec, &device);
-    let mut optim = super::train::optimizer(&config);
-    let mut ema = read_values(&net);
-    let b = config.batch_size;
-    let (h, a) = (shape.horizon, shape.action_dim);
-    let host = HostBatch::random(&shape, b, &mut rng);
-    let mut slot = Some(net);
-    let train_step = timed(3.0, || {
-        let model = slot.take().ok_or_else(|| anyhow::anyhow!("lost the network"))?;
-        let v = host.velocity(&model, &shape, &device);
-        let (total, _, _) = objective.loss(v, &BatchTensors::new(&host, h, a, &device));
-        let mut grads = GradientsParams::from_grads(total.backward(), &model);
-        clip_global_norm(&model, &mut grads, config.grad_clip_norm);
-        let model = optim.step(1e-4, model, grads);
-        ema_update(&mut ema, &read_values(&model), config.ema_decay);
-        slot = Some(model);
-        Ok(())
-    })?;
-    net = slot.ok_or_else(|| anyhow::anyhow!("lost the network"))?;
+    let mut updates = SyntheticUpdates::new(
+        &shape,
+        &config,
+        policy.card.action_space,
+        &policy.card.normalization,
+        codec,
+        &Device::flex(),
+        3,
+    );
+    let train_step = timed(3.0, || updates.run(1e-4).map(|_| ()))?;
     Ok(PolicyBench {
-        parameters: read_values(&net).values().map(|(_, v)| v.len()).sum(),
+        parameters: updates.parameters(),
         threads: rayon::current_num_threads(),
         cameras: shape.cameras.len(),
         euler_steps: config.euler_steps,
         infer_chunk,
-        batch_size: b,
+        batch_size: config.batch_size,
         train_step,
     })
+}
+
+/// Training updates of a fresh network on one fixed batch of random values, each as `policy
+/// train` runs it: forward, eq. sft-loss with the frozen decoder, backward, global clip, AdamW,
+/// EMA. For timing, and for checking one device against another.
+pub struct SyntheticUpdates {
+    /// Always `Some` between calls; taken by value for the optimizer step.
+    net: Option<PolicyNet>,
+    objective: SftObjective,
+    optim: burn::optim::ModuleOptimizer,
+    ema: super::params::NamedValues,
+    host: HostBatch,
+    shape: PolicyShape,
+    config: SftConfig,
+    device: Device,
+}
+
+impl SyntheticUpdates {
+    /// A network of `shape` from `seed` on `device` (autodiff is added here), and its batch.
+    pub fn new(
+        shape: &PolicyShape,
+        config: &SftConfig,
+        space: ActionSpace,
+        norm: &Normalization,
+        codec: Option<&ActionCodec>,
+        device: &Device,
+        seed: u64,
+    ) -> Self {
+        let device = device.clone().autodiff();
+        let net = PolicyNet::init(shape, seed, &device);
+        let ema = read_values(&net);
+        let host = HostBatch::random(shape, config.batch_size, &mut Init::new(seed.wrapping_add(1)));
+        SyntheticUpdates {
+            net: Some(net),
+            objective: SftObjective::new(space, config, norm, codec, &device),
+            optim: super::train::optimizer(config),
+            ema,
+            host,
+            shape: shape.clone(),
+            config: config.clone(),
+            device,
+        }
+    }
+
+    /// One update at learning rate `lr`; returns the loss it stepped on.
+    pub fn run(&mut self, lr: f64) -> anyhow::Result<f64> {
+        let model = self.net.take().ok_or_else(|| anyhow::anyhow!("lost the network"))?;
+        let (h, a) = (self.shape.horizon, self.shape.action_dim);
+        let v = self.host.velocity(&model, &self.shape, &self.device);
+        let (total, _, _) = self.objective.loss(v, &BatchTensors::new(&self.host, h, a, &self.device));
+        let loss = total.clone().into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let mut grads = GradientsParams::from_grads(total.backward(), &model);
+        clip_global_norm(&model, &mut grads, self.config.grad_clip_norm);
+        let model = self.optim.step(lr, model, grads);
+        ema_update(&mut self.ema, &read_values(&model), self.config.ema_decay);
+        self.net = Some(model);
+        Ok(loss.first().copied().map_or(f64::NAN, f64::from))
+    }
+
+    /// The network's weights on the host (name to shape and values).
+    pub fn weights(&self) -> super::params::NamedValues {
+        self.net.as_ref().map(read_values).unwrap_or_default()
+    }
+
+    pub fn parameters(&self) -> usize {
+        self.weights().values().map(|(_, v)| v.len()).sum()
+    }
 }
 
 /// The inputs and output of one chunk, for the PyTorch check: prefix rows, the Euler noise, and

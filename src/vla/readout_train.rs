@@ -52,6 +52,7 @@ pub fn train_readout(
     policy: &TrainedPolicy,
     demos: &DemoSet,
     rl_dim: usize,
+    device: &Device,
     mut progress: impl FnMut(&ReadoutProgress),
 ) -> anyhow::Result<(NamedValues, ReadoutInfo)> {
     let config = &policy.card.training.config;
@@ -69,7 +70,7 @@ pub fn train_readout(
     let val: Vec<(usize, usize)> =
         crate::codec::train::evenly_spaced(val_all.len(), VAL_OBSERVATIONS).into_iter().map(|i| val_all[i]).collect();
     let shape = &policy.card.architecture;
-    let device = Device::flex();
+    let device = device.clone();
     let ad = device.clone().autodiff();
     let seed = config.train_seed.wrapping_add(7);
     let mut model = ReadoutTraining::init(

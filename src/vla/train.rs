@@ -36,6 +36,8 @@ pub struct SftRun<'a> {
     pub codec: Option<&'a ActionCodec>,
     pub config: SftConfig,
     pub horizon: usize,
+    /// Where the network trains (`compute::open`); the saved weights are host values either way.
+    pub device: Device,
     pub mix: Option<RoundMix>,
 }
 
@@ -145,7 +147,7 @@ pub fn train_policy(
         crate::codec::train::evenly_spaced(val_all.len(), VAL_CHUNKS).into_iter().map(|i| val_all[i]).collect();
     let shape = PolicyShape::new(config, run.demos.cameras.clone(), run.space.width(), run.horizon);
     shape.validate().map_err(anyhow::Error::msg)?;
-    let device = Device::flex();
+    let device = run.device.clone();
     let ad = device.clone().autodiff();
     let mut net = PolicyNet::init(&shape, config.train_seed, &ad);
     let objective = SftObjective::new(run.space, config, &norm, run.codec, &ad);

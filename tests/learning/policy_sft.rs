@@ -67,6 +67,7 @@ fn a_policy_trained_from_recordings_drives_the_rig_reads_out_an_rl_token_and_is_
         codec: Some(&codec),
         config: tiny(),
         horizon: 32,
+        device: burn::tensor::Device::flex(),
         mix: None,
     };
     let mut seen = Vec::new();
@@ -87,7 +88,8 @@ fn a_policy_trained_from_recordings_drives_the_rig_reads_out_an_rl_token_and_is_
 
     // The readout: a token of the configured width, saved into the policy folder.
     let loaded = TrainedPolicy::load(&model).unwrap();
-    let (readout, info) = dexloop::vla::readout_train::train_readout(&loaded, &demos, 24, |_| {}).unwrap();
+    let (readout, info) =
+        dexloop::vla::readout_train::train_readout(&loaded, &demos, 24, &burn::tensor::Device::flex(), |_| {}).unwrap();
     assert!(info.val_curve.iter().all(|(_, v)| v.is_finite()));
     assert!(readout.keys().all(|k| !k.starts_with("decoder")), "d_psi must not be kept");
     dexloop::vla::card::save_readout(&model, &mut card, info, &readout).unwrap();

@@ -1,0 +1,128 @@
+//! The GPU backend (feature `gpu`, burn's wgpu) agrees with the CPU backend on the three learners
+//! at test size: the codec's training run, Step 2's updates and TD3's steps, from the same seeds
+//! and data. In CI the GPU is Mesa's software Vulkan driver (lavapipe), so this checks the kernels
+//! and the wiring, not speed. Tolerances are relative: the GPU sums in another order.
+#![cfg(feature = "gpu")]
+
+use super::common::skipped;
+use burn::tensor::Device;
+use dexloop::codec::init::Init;
+use dexloop::codec::{Progress, SimDataOptions, TrainOptions, sim_episodes, train_codec};
+use dexloop::compute::{describe, open};
+use dexloop::config::{ChunkConfig, CodecConfig, ComputeDevice, RlConfig, SftConfig};
+use dexloop::rl::ResidualSpace;
+use dexloop::rl::td3::{Batch, LearnerDims, Td3};
+use dexloop::vla::ActionSpace;
+use dexloop::vla::bench::SyntheticUpdates;
+use dexloop::vla::net::PolicyShape;
+use dexloop::vla::samples::Normalization;
+
+fn gpu() -> Option<Device> {
+    match open(ComputeDevice::Gpu) {
+        Ok(device) => Some(device),
+        Err(e) => {
+            skipped("the GPU backend against the CPU", &format!("a Vulkan driver (mesa-vulkan-drivers): {e}"));
+            None
+        }
+    }
+}
+
+/// `a` and `b` agree to `rel` of their size (and `abs` near zero), element by element.
+fn assert_close(what: &str, a: &[f64], b: &[f64], rel: f64, abs: f64) {
+    assert_eq!(a.len(), b.len(), "{what}: {} against {} values", a.len(), b.len());
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!(x.is_finite() && y.is_finite(), "{what}[{i}]: {x} against {y}");
+        assert!((x - y).abs() <= abs + rel * x.abs().max(y.abs()), "{what}[{i}]: cpu {x}, gpu {y}");
+    }
+}
+
+/// One test, the learners one after another: run side by side, their first steps (where burn
+/// compiles and autotunes each kernel, minutes on a software driver) contend for the one queue.
+#[test]
+fn the_three_learners_train_on_the_gpu_as_on_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    assert!(describe(&gpu).contains("wgpu"), "{}", describe(&gpu));
+    codec_trains_alike(&gpu);
+    step_2_updates_alike(&gpu);
+    residual_learner_steps_alike(&gpu);
+}
+
+fn codec_trains_alike(gpu: &Device) {
+    let episodes = sim_episodes(&SimDataOptions { episodes: 4, seconds: 6.0, seed: 5, ..Default::default() });
+    let config = CodecConfig { d_model: 16, layers: 1, heads: 2, eval_every: 10, ..Default::default() };
+    let run = |device: &Device| {
+        let options = TrainOptions { horizon: 16, steps: 10, batch_size: 32, device: device.clone() };
+        let mut seen: Vec<Progress> = Vec::new();
+        let codec = train_codec(&episodes, &config, &options, &mut |p| seen.push(p.clone())).unwrap();
+        // The hands train side by side: order each hand's reports by step.
+        seen.sort_by_key(|p| (p.side.name(), p.step));
+        (codec, seen)
+    };
+    let (cpu_codec, cpu) = run(&Device::flex());
+    let (gpu_codec, on_gpu) = run(gpu);
+    let losses = |seen: &[Progress]| seen.iter().map(|p| p.loss).collect::<Vec<_>>();
+    assert_close("codec training loss per step", &losses(&cpu), &losses(&on_gpu), 1e-3, 1e-6);
+    for (c, g) in cpu_codec.card.hands.iter().zip(&gpu_codec.card.hands) {
+        assert_close("validation MAE per joint (deg)", &c.val_mae_deg, &g.val_mae_deg, 1e-2, 1e-3);
+    }
+    let backend = gpu_codec.card.training.reproducible_from.clone().unwrap().backend;
+    assert!(backend.contains("wgpu"), "the card names the GPU it trained on: {backend}");
+}
+
+fn tiny_policy() -> (SftConfig, PolicyShape, Normalization) {
+    let config =
+        SftConfig { d_model: 16, heads: 2, prefix_layers: 1, expert_layers: 1, batch_size: 4, ..SftConfig::default() };
+    let shape = PolicyShape::new(&config, vec!["head".into()], 54, 8);
+    let norm = Normalization {
+        state_mean: vec![0.0; 54],
+        state_std: vec![1.0; 54],
+        action_mean: vec![0.0; 54],
+        action_std: vec![1.0; 54],
+    };
+    (config, shape, norm)
+}
+
+fn step_2_updates_alike(gpu: &Device) {
+    let (config, shape, norm) = tiny_policy();
+    let losses = |device: &Device| {
+        let mut updates = SyntheticUpdates::new(&shape, &config, ActionSpace::Raw, &norm, None, device, 3);
+        (0..3).map(|_| updates.run(1e-3).unwrap()).collect::<Vec<_>>()
+    };
+    assert_close("Step 2 loss per update", &losses(&Device::flex()), &losses(gpu), 1e-3, 1e-6);
+}
+
+fn td3_batch(rl: &RlConfig, chunk: &ChunkConfig) -> Batch {
+    let b = rl.batch_size;
+    let mut r = Init::new(3);
+    let cw = chunk.horizon * 32;
+    Batch {
+        size: b,
+        token: r.normal(b * rl.rl_token_dim),
+        state: r.normal(b * 54),
+        reference: r.normal(b * cw),
+        residual: r.normal(b * cw).iter().map(|v| 0.01 * v).collect(),
+        reward: (0..b).map(|i| if i % 10 == 0 { -1.0 } else { 0.0 }).collect(),
+        done: (0..b).map(|i| if i % 10 == 0 { 1.0 } else { 0.0 }).collect(),
+        next_token: r.normal(b * rl.rl_token_dim),
+        next_state: r.normal(b * 54),
+        next_reference: r.normal(b * cw),
+        keep_reference: (0..b).map(|i| (i % 2) as f32).collect(),
+    }
+}
+
+fn residual_learner_steps_alike(gpu: &Device) {
+    let rl = RlConfig { batch_size: 16, ..RlConfig::default().sim_scale() };
+    let chunk = ChunkConfig::default();
+    let batch = td3_batch(&rl, &chunk);
+    let losses = |device: &Device| {
+        let space = ResidualSpace::latent(&rl, &chunk);
+        let mut td3 = Td3::new(space, LearnerDims { token: rl.rl_token_dim, state: 54 }, &rl, 7, device);
+        let mut out = Vec::new();
+        for joint in [false, true, true] {
+            let step = td3.step(&batch, joint).unwrap();
+            out.extend([step.critic, step.mean_q, step.actor.unwrap_or(0.0)]);
+        }
+        out
+    };
+    assert_close("TD3 critic loss, mean Q, actor loss per step", &losses(&Device::flex()), &losses(gpu), 1e-3, 1e-5);
+}
