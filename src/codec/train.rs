@@ -303,7 +303,7 @@ mod tests {
             let model = trainer.model().unwrap().valid();
             let xs = tensor3(x.clone(), [b, horizon, HAND_DOF], &device);
             let (mu, _) = model.encode(xs, tensor2(q.clone(), [b, HAND_DOF], &device));
-            mu.into_data().to_vec::<f32>().unwrap()
+            mu.into_data().try_to_vec::<f32>().unwrap()
         };
         let whole = trained_mu(b);
         let parts = trained_mu(8);

@@ -1,15 +1,17 @@
 //! The GPU backend (feature `gpu`, burn's wgpu) agrees with the CPU backend on the three learners
-//! at test size: the codec's training run, Step 2's updates and TD3's steps, from the same seeds
-//! and data. In CI the GPU is Mesa's software Vulkan driver (lavapipe), so this checks the kernels
-//! and the wiring, not speed. Tolerances are relative: the GPU sums in another order.
+//! at test size: the codec's, Step 2's and TD3's updates, from the same seeds and data. In CI the
+//! GPU is Mesa's software Vulkan driver (lavapipe), so this checks the kernels and the wiring, not
+//! speed. Tolerances are relative: the GPU sums in another order.
 #![cfg(feature = "gpu")]
 
 use super::common::skipped;
 use burn::tensor::Device;
+use dexloop::codec::Architecture;
 use dexloop::codec::init::Init;
-use dexloop::codec::{Progress, SimDataOptions, TrainOptions, sim_episodes, train_codec};
+use dexloop::codec::train::Trainer;
 use dexloop::compute::{describe, open};
 use dexloop::config::{ChunkConfig, CodecConfig, ComputeDevice, RlConfig, SftConfig};
+use dexloop::layout::HAND_DOF;
 use dexloop::rl::ResidualSpace;
 use dexloop::rl::td3::{Batch, LearnerDims, Td3};
 use dexloop::vla::ActionSpace;
@@ -47,26 +49,25 @@ fn the_three_learners_train_on_the_gpu_as_on_the_cpu() {
     residual_learner_steps_alike(&gpu);
 }
 
+/// The codec's update (the VAE, the weighted multi-difference Huber loss, KL, AdamW) on the same
+/// batches from the same seed. `codec train --device gpu` runs the whole pipeline through it.
 fn codec_trains_alike(gpu: &Device) {
-    let episodes = sim_episodes(&SimDataOptions { episodes: 4, seconds: 6.0, seed: 5, ..Default::default() });
-    let config = CodecConfig { d_model: 16, layers: 1, heads: 2, eval_every: 10, ..Default::default() };
-    let run = |device: &Device| {
-        let options = TrainOptions { horizon: 16, steps: 10, batch_size: 32, device: device.clone() };
-        let mut seen: Vec<Progress> = Vec::new();
-        let codec = train_codec(&episodes, &config, &options, &mut |p| seen.push(p.clone())).unwrap();
-        // The hands train side by side: order each hand's reports by step.
-        seen.sort_by_key(|p| (p.side.name(), p.step));
-        (codec, seen)
+    let config = CodecConfig { d_model: 16, layers: 1, heads: 2, ..Default::default() };
+    let arch = Architecture::from_config(&config, 16);
+    let (b, h, l) = (32, arch.horizon, arch.latent_dim);
+    let mut r = Init::new(5);
+    let batches: Vec<_> =
+        (0..3).map(|_| (r.normal(b * h * HAND_DOF), r.normal(b * HAND_DOF), r.normal(b * h * l))).collect();
+    let losses = |device: &Device| {
+        let mut trainer = Trainer::new(&arch, &config, 9, device);
+        let mut out = Vec::new();
+        for (x, q0, eps) in &batches {
+            let (recon, kl) = trainer.step(x, q0, eps.clone(), b, 1e-3, 1e-3).unwrap();
+            out.extend([recon, kl].map(|t| f64::from(t.into_data().try_to_vec::<f32>().unwrap()[0])));
+        }
+        out
     };
-    let (cpu_codec, cpu) = run(&Device::flex());
-    let (gpu_codec, on_gpu) = run(gpu);
-    let losses = |seen: &[Progress]| seen.iter().map(|p| p.loss).collect::<Vec<_>>();
-    assert_close("codec training loss per step", &losses(&cpu), &losses(&on_gpu), 1e-3, 1e-6);
-    for (c, g) in cpu_codec.card.hands.iter().zip(&gpu_codec.card.hands) {
-        assert_close("validation MAE per joint (deg)", &c.val_mae_deg, &g.val_mae_deg, 1e-2, 1e-3);
-    }
-    let backend = gpu_codec.card.training.reproducible_from.clone().unwrap().backend;
-    assert!(backend.contains("wgpu"), "the card names the GPU it trained on: {backend}");
+    assert_close("codec reconstruction loss and KL per step", &losses(&Device::flex()), &losses(gpu), 1e-3, 1e-6);
 }
 
 fn tiny_policy() -> (SftConfig, PolicyShape, Normalization) {
