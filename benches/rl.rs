@@ -20,25 +20,6 @@ use dexloop::rl::td3::{Batch, LearnerDims, Td3};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-fn batch(rl: &RlConfig, chunk: &ChunkConfig) -> Batch {
-    let b = rl.batch_size;
-    let mut r = Init::new(3);
-    let cw = chunk.horizon * 32;
-    Batch {
-        size: b,
-        token: r.normal(b * rl.rl_token_dim),
-        state: r.normal(b * 54),
-        reference: r.normal(b * cw),
-        residual: r.normal(b * cw).iter().map(|v| 0.01 * v).collect(),
-        reward: (0..b).map(|i| if i % 10 == 0 { -1.0 } else { 0.0 }).collect(),
-        done: (0..b).map(|i| if i % 10 == 0 { 1.0 } else { 0.0 }).collect(),
-        next_token: r.normal(b * rl.rl_token_dim),
-        next_state: r.normal(b * 54),
-        next_reference: r.normal(b * cw),
-        keep_reference: (0..b).map(|i| (i % 2) as f32).collect(),
-    }
-}
-
 fn main() {
     keep_freed_memory();
     let mut c = Criterion::default().configure_from_args().sample_size(10);
@@ -47,7 +28,7 @@ fn main() {
     let space = ResidualSpace::latent(&rl, &chunk);
     let dims = LearnerDims { token: rl.rl_token_dim, state: 54 };
     let mut td3 = Td3::new(space, dims, &rl, 1, &Device::flex());
-    let b = batch(&rl, &chunk);
+    let b = Batch::random(&rl, chunk.horizon, 3);
     for _ in 0..3 {
         td3.step(&b, true).unwrap();
     }

@@ -92,29 +92,10 @@ fn step_2_updates_alike(gpu: &Device) {
     assert_close("Step 2 loss per update", &losses(&Device::flex()), &losses(gpu), 1e-3, 1e-6);
 }
 
-fn td3_batch(rl: &RlConfig, chunk: &ChunkConfig) -> Batch {
-    let b = rl.batch_size;
-    let mut r = Init::new(3);
-    let cw = chunk.horizon * 32;
-    Batch {
-        size: b,
-        token: r.normal(b * rl.rl_token_dim),
-        state: r.normal(b * 54),
-        reference: r.normal(b * cw),
-        residual: r.normal(b * cw).iter().map(|v| 0.01 * v).collect(),
-        reward: (0..b).map(|i| if i % 10 == 0 { -1.0 } else { 0.0 }).collect(),
-        done: (0..b).map(|i| if i % 10 == 0 { 1.0 } else { 0.0 }).collect(),
-        next_token: r.normal(b * rl.rl_token_dim),
-        next_state: r.normal(b * 54),
-        next_reference: r.normal(b * cw),
-        keep_reference: (0..b).map(|i| (i % 2) as f32).collect(),
-    }
-}
-
 fn residual_learner_steps_alike(gpu: &Device) {
     let rl = RlConfig { batch_size: 16, ..RlConfig::default().sim_scale() };
     let chunk = ChunkConfig::default();
-    let batch = td3_batch(&rl, &chunk);
+    let batch = Batch::random(&rl, chunk.horizon, 3);
     let losses = |device: &Device| {
         let space = ResidualSpace::latent(&rl, &chunk);
         let mut td3 = Td3::new(space, LearnerDims { token: rl.rl_token_dim, state: 54 }, &rl, 7, device);

@@ -37,6 +37,30 @@ pub struct Batch {
     pub keep_reference: Vec<f32>,
 }
 
+impl Batch {
+    /// `rl.batch_size` transitions of random values over chunks of `horizon` latent frames, one in
+    /// ten terminal with reward -1, every other one keeping its reference: shapes, not data, for
+    /// the benchmarks and the device checks.
+    pub fn random(rl: &RlConfig, horizon: usize, seed: u64) -> Batch {
+        let b = rl.batch_size;
+        let mut r = crate::codec::init::Init::new(seed);
+        let cw = horizon * crate::layout::LATENT_DIM;
+        Batch {
+            size: b,
+            token: r.normal(b * rl.rl_token_dim),
+            state: r.normal(b * crate::layout::JOINT_DIM),
+            reference: r.normal(b * cw),
+            residual: r.normal(b * cw).iter().map(|v| 0.01 * v).collect(),
+            reward: (0..b).map(|i| if i % 10 == 0 { -1.0 } else { 0.0 }).collect(),
+            done: (0..b).map(|i| if i % 10 == 0 { 1.0 } else { 0.0 }).collect(),
+            next_token: r.normal(b * rl.rl_token_dim),
+            next_state: r.normal(b * crate::layout::JOINT_DIM),
+            next_reference: r.normal(b * cw),
+            keep_reference: (0..b).map(|i| (i % 2) as f32).collect(),
+        }
+    }
+}
+
 /// Losses of one step.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepLosses {
