@@ -2,12 +2,14 @@
 //! ([`SessionConfig`]), both TOML with unknown fields refused. The paper's constants live here, once,
 //! as the defaults of [`SessionConfig`].
 
+mod device;
 pub mod paths;
 mod physics;
 mod rig;
 mod session;
 mod sft;
 
+pub use device::{ComputeConfig, ComputeDevice};
 pub use physics::*;
 pub use rig::*;
 pub use session::*;
