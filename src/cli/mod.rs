@@ -268,15 +268,20 @@ pub struct DeviceArg {
 }
 
 impl DeviceArg {
+    /// `--device`, or the session's device without it.
+    fn choice(&self, session: &crate::config::SessionConfig) -> crate::config::ComputeDevice {
+        self.device.unwrap_or(session.compute.device)
+    }
+
     /// The session with `--device` applied, so every learner of the command trains there.
     fn apply(&self, session: &mut crate::config::SessionConfig) {
-        session.compute.device = self.device.unwrap_or(session.compute.device);
+        session.compute.device = self.choice(session);
     }
 
     /// The device, opened, and said on stderr.
     #[cfg(feature = "codec")]
     fn open(&self, session: &crate::config::SessionConfig) -> anyhow::Result<burn::tensor::Device> {
-        let device = crate::compute::open(self.device.unwrap_or(session.compute.device))?;
+        let device = crate::compute::open(self.choice(session))?;
         eprintln!("training on {}", crate::compute::describe(&device));
         Ok(device)
     }

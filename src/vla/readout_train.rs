@@ -70,7 +70,6 @@ pub fn train_readout(
     let val: Vec<(usize, usize)> =
         crate::codec::train::evenly_spaced(val_all.len(), VAL_OBSERVATIONS).into_iter().map(|i| val_all[i]).collect();
     let shape = &policy.card.architecture;
-    let device = device.clone();
     let ad = device.clone().autodiff();
     let seed = config.train_seed.wrapping_add(7);
     let mut model = ReadoutTraining::init(
@@ -84,7 +83,7 @@ pub fn train_readout(
     );
     let mut optim = super::train::optimizer(config);
     let mut ema = read_values(&model);
-    let val_eta = features(policy, demos, &val, &device);
+    let val_eta = features(policy, demos, &val, device);
     let mut rng = Init::new(seed);
     let (started, steps) = (Instant::now(), config.readout_steps);
     let mut val_curve = Vec::new();
@@ -106,7 +105,7 @@ pub fn train_readout(
                 shape.image_tokens(),
                 rl_dim,
                 0,
-                &device,
+                device,
             );
             let v = scalar(write_values(fresh, &ema).map_err(anyhow::Error::msg)?.loss(val_eta.clone()));
             val_curve.push((done, v));
