@@ -13,6 +13,8 @@ pub mod dataset;
 pub mod devices;
 pub mod drivers;
 pub mod experiment;
+#[cfg(feature = "fleet")]
+pub mod fleet;
 pub mod latent;
 pub mod layout;
 #[cfg(test)]

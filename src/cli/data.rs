@@ -19,6 +19,10 @@ pub enum DatasetCommand {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// The fleet's dataset host, and a station publishing to it (`serve`, `publish`, `fleet-export`).
+    #[cfg(feature = "fleet")]
+    #[command(flatten)]
+    Fleet(super::fleet::FleetDatasetCommand),
 }
 
 #[derive(Subcommand, Debug)]
@@ -80,7 +84,11 @@ pub(super) fn label(session_dir: &Path, episode: u32, outcome: crate::record::Ou
 }
 
 pub(super) fn dataset(what: &DatasetCommand, session: Option<&Path>) -> anyhow::Result<()> {
-    let DatasetCommand::Manifest { sessions, round, out } = what;
+    let (sessions, round, out) = match what {
+        DatasetCommand::Manifest { sessions, round, out } => (sessions, round, out),
+        #[cfg(feature = "fleet")]
+        DatasetCommand::Fleet(what) => return super::fleet::dataset_command(what),
+    };
     let alpha_new = load_session(session)?.dagger.alpha_new;
     let manifest = crate::dataset::manifest::build_manifest(sessions, *round, alpha_new)?;
     match out {

@@ -6,6 +6,8 @@ mod bench;
 #[cfg(feature = "codec")]
 mod codec;
 mod data;
+#[cfg(feature = "fleet")]
+mod fleet;
 #[cfg(feature = "codec")]
 mod policy;
 #[cfg(feature = "codec")]
@@ -96,6 +98,18 @@ pub enum Command {
     Dataset {
         #[command(subcommand)]
         what: data::DatasetCommand,
+    },
+    /// The residual learner as a service for the fleet's stations.
+    #[cfg(feature = "fleet")]
+    Learner {
+        #[command(subcommand)]
+        what: fleet::LearnerCommand,
+    },
+    /// The fleet: presence and status, a router, member keys.
+    #[cfg(feature = "fleet")]
+    Fleet {
+        #[command(subcommand)]
+        what: fleet::FleetCommand,
     },
     /// Label an episode of a session after it was closed (writes only the session index).
     Label {
@@ -241,6 +255,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Recover { path, json } => data::print_report(&crate::record::recover(path)?, *json),
         Command::Label { session_dir, episode, outcome } => data::label(session_dir, *episode, *outcome),
         Command::Dataset { what } => data::dataset(what, session),
+        #[cfg(feature = "fleet")]
+        Command::Learner { what } => fleet::learner_command(what, session),
+        #[cfg(feature = "fleet")]
+        Command::Fleet { what } => fleet::fleet_command(what),
         Command::Export { what } => data::export(what, &cli.sessions),
         Command::Bench { what } => bench::bench(what, &rig, session),
         Command::Experiment { what } => bench::experiment(what, &rig),

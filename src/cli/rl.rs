@@ -47,6 +47,10 @@ pub enum RlCommand {
         /// Where the learner (and a sim codec trained here) runs.
         #[command(flatten)]
         device: super::DeviceArg,
+        /// Learn on the fleet's learner (`dexloop learner serve`) named in this station's fleet
+        /// file, instead of in this process.
+        #[arg(long)]
+        fleet: Option<PathBuf>,
     },
     /// Check a sim task's premises through the codec: the bound can make up the reference's
     /// deficit, latent residuals keep the grasp even, matched per-joint noise does not.
@@ -103,6 +107,7 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
             out,
             json,
             device,
+            fleet,
         } => {
             let mut session = load_session(session)?;
             device.apply(&mut session);
@@ -123,6 +128,7 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
                 ablations: ablate.clone(),
                 session,
                 replay_dir: Some(out.join("replay")),
+                remote: fleet.as_deref().map(crate::config::FleetConfig::load).transpose()?,
             };
             let report = run_experiment(&LoadedRig::load(rig)?, &codec_dir, &options, &mut |p| {
                 eprintln!(

@@ -26,6 +26,17 @@ impl Lin {
         Ok(Lin { w: values(d.weight.val())?, b: values(d.bias.val())?, d_in, d_out })
     }
 
+    /// From a row-major `[d_in, d_out]` weight and a bias (a snapshot read back from the wire);
+    /// `None` when the lengths disagree.
+    pub(crate) fn from_parts(w: Vec<f32>, b: Vec<f32>, d_in: usize, d_out: usize) -> Option<Self> {
+        (w.len() == d_in.checked_mul(d_out)? && b.len() == d_out).then_some(Lin { w, b, d_in, d_out })
+    }
+
+    /// Weight, bias and shape, for writing the layer out.
+    pub(crate) fn parts(&self) -> (&[f32], &[f32], usize, usize) {
+        (&self.w, &self.b, self.d_in, self.d_out)
+    }
+
     /// Damage a weight, as a torn copy would (fault tests).
     #[cfg(test)]
     pub(crate) fn poison(&mut self) {
@@ -91,6 +102,15 @@ pub(crate) struct Ln {
 impl Ln {
     pub(crate) fn from(n: &Norm) -> Result<Self, CodecError> {
         Ok(Ln { g: values(n.gamma.val())?, b: values(n.beta.val())? })
+    }
+
+    /// From gain and bias; `None` when their lengths differ.
+    pub(crate) fn from_parts(g: Vec<f32>, b: Vec<f32>) -> Option<Self> {
+        (g.len() == b.len()).then_some(Ln { g, b })
+    }
+
+    pub(crate) fn parts(&self) -> (&[f32], &[f32]) {
+        (&self.g, &self.b)
     }
 
     pub(crate) fn all_finite(&self) -> bool {

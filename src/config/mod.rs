@@ -3,6 +3,7 @@
 //! as the defaults of [`SessionConfig`].
 
 mod device;
+mod fleet;
 pub mod paths;
 mod physics;
 mod rig;
@@ -10,6 +11,7 @@ mod session;
 mod sft;
 
 pub use device::{ComputeConfig, ComputeDevice};
+pub use fleet::{FleetConfig, FleetConfigError, valid_name};
 pub use physics::*;
 pub use rig::*;
 pub use session::*;

@@ -75,6 +75,11 @@ impl LinkKey {
         LinkKey::parse(&text).map_err(|why| KeyError::Format { path: path.to_path_buf(), why })
     }
 
+    /// The key's bytes (the fleet's signing seed is read through the same file rules).
+    pub(crate) fn bytes(&self) -> &[u8] {
+        &self.0
+    }
+
     fn tag(&self, signed: &[u8]) -> [u8; 32] {
         let mut mac = self.mac();
         mac.update(signed);

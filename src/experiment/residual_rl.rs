@@ -43,6 +43,8 @@ pub struct RlExperimentOptions {
     /// Each seed's replay buffer is written here (`<task>-<variant>-seed<N>.dxrb`), started
     /// afresh: a run's result must not depend on an earlier run's data. `None`: memory only.
     pub replay_dir: Option<PathBuf>,
+    /// Learn on the fleet's remote learner instead of in this process.
+    pub remote: Option<crate::config::FleetConfig>,
 }
 
 /// One evaluation of one seed.
@@ -357,7 +359,13 @@ fn run_seed(
             _ => {}
         }
     }
-    let run = ResidualRun { task: options.task, variant: options.variant, codec: codec_dir.to_path_buf(), replay };
+    let run = ResidualRun {
+        task: options.task,
+        variant: options.variant,
+        codec: codec_dir.to_path_buf(),
+        replay,
+        remote: options.remote.clone(),
+    };
     let stack = ResidualStack::start_with(rig, &run, codec.clone(), &session, seed, LearnerFaultPlan::default())?;
     let ResidualStack { scenes, source, mut learner, server, matched, .. } = stack;
     let mut seed_rig =
@@ -431,6 +439,11 @@ fn run_seed(
         }
         // Simulated time waits for the learner, so the run does not depend on the machine's speed.
         learner.wait_idle(Duration::from_secs(3600));
+        if let Some(alarm) = learner.alarm()
+            && !seed_rig.alarms.contains(&alarm)
+        {
+            seed_rig.alarms.push(alarm);
+        }
         if let Some(reason) = learner.stopped() {
             anyhow::bail!("seed {seed}: the learner stopped: {reason}");
         }

@@ -26,9 +26,9 @@ use std::time::Duration;
 const QUEUE_EPISODES: usize = 64;
 
 /// The training phase (Algorithm dexlrl's P).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub(crate) enum Phase {
+pub enum Phase {
     /// Actor output zero; critics train once the buffer is large enough.
     Warmup,
     /// The actor acts and trains after every critic step.
@@ -36,7 +36,7 @@ pub(crate) enum Phase {
 }
 
 /// What the learner reports after each episode.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub(crate) struct LearnerStatus {
     pub phase: Phase,
     pub episodes: usize,
@@ -193,6 +193,11 @@ impl Learner {
             Some(t) if t.is_finished() => Some("the learner thread ended".into()),
             _ => None,
         }
+    }
+
+    /// Episodes learned from (or failed on) since the start.
+    pub(crate) fn processed(&self) -> u64 {
+        self.processed.load(Ordering::Acquire)
     }
 
     /// Whether every submitted episode has been learned from.

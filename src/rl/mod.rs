@@ -26,6 +26,8 @@ pub(crate) mod host_values;
 #[cfg(feature = "codec")]
 pub mod learner;
 #[cfg(feature = "codec")]
+pub(crate) mod learner_link;
+#[cfg(feature = "codec")]
 pub(crate) mod matching;
 #[cfg(feature = "codec")]
 pub mod nets;

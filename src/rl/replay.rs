@@ -28,7 +28,7 @@ const VERSION: u32 = 1;
 const HEADER_LEN: usize = 4 + 4 + 5 * 4;
 
 /// The widths of one step's fields.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct StepDims {
     /// RL token h_rl.
     pub token: usize,
@@ -328,7 +328,9 @@ fn encode_header(d: StepDims) -> Vec<u8> {
     out
 }
 
-fn encode_episode(e: &Episode) -> Vec<u8> {
+/// One episode as the file's record (`EPIS`, length, payload, CRC-32): also the body of a fleet
+/// episode message.
+pub(crate) fn encode_episode(e: &Episode) -> Vec<u8> {
     let mut payload = Vec::new();
     payload.extend_from_slice(&(e.steps.len() as u32).to_le_bytes());
     payload.push(u8::from(e.success));
@@ -405,6 +407,15 @@ fn decode_file(bytes: &[u8], expected: StepDims, path: &Path) -> Result<Decoded,
         }
     }
     Ok(out)
+}
+
+/// An episode from exactly one record (a fleet message's body), or why it does not check out.
+pub(crate) fn decode_episode(bytes: &[u8], dims: StepDims) -> Result<Episode, String> {
+    let (episode, end) = decode_record(bytes, 0, dims)?;
+    if end != bytes.len() {
+        return Err(format!("{} bytes after the episode record", bytes.len() - end));
+    }
+    Ok(episode)
 }
 
 /// The record at `at` and the offset after it, or why it does not check out.

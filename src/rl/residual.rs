@@ -9,7 +9,8 @@ use crate::config::{ChunkConfig, ResidualScope, RlConfig};
 use crate::layout::{Block, JOINT_DIM, LATENT_DIM, Side};
 
 /// How one residual dimension turns corrections into a residual (eq. accumulate).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum DimRole {
     /// Arm joint: corrections are increments, summed over the frames and held after C.
     Arm,
@@ -19,7 +20,7 @@ pub enum DimRole {
 
 /// The space a residual lives in: the 32-D latent (the method) or the 54-D joint space (the raw
 /// baseline, eq. raw-residual), with per-dimension role, bound b^c and task mask.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ResidualSpace {
     pub horizon: usize,
     pub executed: usize,

@@ -80,6 +80,107 @@ impl ActorSnapshot {
         Ok(snapshot)
     }
 
+    /// The snapshot as a safetensors file (layers `token`, `state`, `chunk`, `fc1`, `norm1`, `fc2`,
+    /// `norm2`, `head`; metadata `version` and, for a critic, `value_low` / `value_high`): what a
+    /// remote learner sends its stations, readable by PyTorch as it is.
+    pub fn to_safetensors(&self) -> Vec<u8> {
+        use safetensors::tensor::{Dtype, TensorView};
+        let mut named: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+        let bytes = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        for (name, lin) in self.lins() {
+            let (w, b, d_in, d_out) = lin.parts();
+            named.push((format!("{name}.weight"), vec![d_in, d_out], bytes(w)));
+            named.push((format!("{name}.bias"), vec![d_out], bytes(b)));
+        }
+        for (name, ln) in [("norm1", &self.norm1), ("norm2", &self.norm2)] {
+            let (g, b) = ln.parts();
+            named.push((format!("{name}.gamma"), vec![g.len()], bytes(g)));
+            named.push((format!("{name}.beta"), vec![b.len()], bytes(b)));
+        }
+        let views = named.iter().filter_map(|(n, shape, data)| {
+            TensorView::new(Dtype::F32, shape.clone(), data).ok().map(|v| (n.clone(), v))
+        });
+        let mut meta = std::collections::HashMap::from([("version".to_string(), self.version.to_string())]);
+        if let Some(r) = self.value_range {
+            meta.insert("value_low".into(), r.low.to_string());
+            meta.insert("value_high".into(), r.high.to_string());
+        }
+        safetensors::serialize(views, Some(meta)).unwrap_or_else(|e| unreachable!("snapshot tensors serialise: {e}"))
+    }
+
+    /// Read [`Self::to_safetensors`] back, checking every shape and that every weight is finite.
+    pub fn from_safetensors(data: &[u8]) -> Result<Self, SnapshotError> {
+        use safetensors::SafeTensors;
+        let bad = |why: String| SnapshotError::Copy(format!("snapshot file: {why}"));
+        let (_, meta) = SafeTensors::read_metadata(data).map_err(|e| bad(e.to_string()))?;
+        let meta = meta.metadata().clone().unwrap_or_default();
+        let tensors = SafeTensors::deserialize(data).map_err(|e| bad(e.to_string()))?;
+        let floats = |name: &str| -> Result<(Vec<usize>, Vec<f32>), SnapshotError> {
+            let t = tensors.tensor(name).map_err(|_| bad(format!("no tensor {name}")))?;
+            if t.dtype() != safetensors::Dtype::F32 {
+                return Err(bad(format!("{name} is {:?}, not F32", t.dtype())));
+            }
+            let v = t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            Ok((t.shape().to_vec(), v))
+        };
+        let lin = |name: &str| -> Result<Lin, SnapshotError> {
+            let (shape, w) = floats(&format!("{name}.weight"))?;
+            let (_, b) = floats(&format!("{name}.bias"))?;
+            let [d_in, d_out] = shape[..] else { return Err(bad(format!("{name}.weight is not 2-D"))) };
+            Lin::from_parts(w, b, d_in, d_out).ok_or_else(|| bad(format!("{name}: weight and bias disagree")))
+        };
+        let ln = |name: &str| -> Result<Ln, SnapshotError> {
+            let (_, g) = floats(&format!("{name}.gamma"))?;
+            let (_, b) = floats(&format!("{name}.beta"))?;
+            Ln::from_parts(g, b).ok_or_else(|| bad(format!("{name}: gamma and beta disagree")))
+        };
+        let number = |key: &str| meta.get(key).map(|v| v.parse::<f64>().map_err(|_| bad(format!("{key} = {v}"))));
+        let version = meta
+            .get("version")
+            .ok_or_else(|| bad("no version".into()))?
+            .parse()
+            .map_err(|_| bad("version is not a number".into()))?;
+        let value_range = match (number("value_low").transpose()?, number("value_high").transpose()?) {
+            (Some(low), Some(high)) => Some(ValueRange { low, high }),
+            _ => None,
+        };
+        let snapshot = ActorSnapshot {
+            version,
+            token: lin("token")?,
+            state: lin("state")?,
+            chunk: lin("chunk")?,
+            fc1: lin("fc1")?,
+            norm1: ln("norm1")?,
+            fc2: lin("fc2")?,
+            norm2: ln("norm2")?,
+            head: lin("head")?,
+            value_range,
+        };
+        let width = |l: &Lin| l.parts().3;
+        let embedded = width(&snapshot.token) + width(&snapshot.state) + width(&snapshot.chunk);
+        if snapshot.fc1.d_in() != embedded
+            || snapshot.fc2.d_in() != width(&snapshot.fc1)
+            || snapshot.head.d_in() != width(&snapshot.fc2)
+            || snapshot.norm1.parts().0.len() != width(&snapshot.fc1)
+            || snapshot.norm2.parts().0.len() != width(&snapshot.fc2)
+        {
+            return Err(bad("the layers' widths do not chain".into()));
+        }
+        snapshot.check()?;
+        Ok(snapshot)
+    }
+
+    fn lins(&self) -> [(&'static str, &Lin); 6] {
+        [
+            ("token", &self.token),
+            ("state", &self.state),
+            ("chunk", &self.chunk),
+            ("fc1", &self.fc1),
+            ("fc2", &self.fc2),
+            ("head", &self.head),
+        ]
+    }
+
     /// A copy with one non-finite weight and a new version (fault tests).
     #[cfg(test)]
     pub(crate) fn corrupted(&self, version: u64) -> Self {
@@ -187,5 +288,22 @@ mod tests {
         w[5] = f32::NAN;
         actor.head.weight = burn::module::Param::from_tensor(tensor2(w, [32, dims.out], &device));
         assert_eq!(ActorSnapshot::from_actor(&actor, 9).err(), Some(SnapshotError::NonFinite { version: 9 }));
+    }
+
+    #[test]
+    fn a_snapshot_file_reads_back_to_the_same_actor_and_damage_is_refused() {
+        let (actor, dims) = random_actor();
+        let snapshot = ActorSnapshot::from_actor(&actor, 12).unwrap();
+        let bytes = snapshot.to_safetensors();
+        let back = ActorSnapshot::from_safetensors(&bytes).unwrap();
+        assert_eq!(back.version, 12);
+        let mut init = Init::new(4);
+        let (token, state, reference) = (init.normal(16), init.normal(54), init.normal(dims.chunk));
+        assert_eq!(back.forward(&token, &state, &reference), snapshot.forward(&token, &state, &reference));
+        let mut torn = bytes.clone();
+        torn.truncate(bytes.len() - 10);
+        assert!(ActorSnapshot::from_safetensors(&torn).is_err());
+        let poisoned = snapshot.corrupted(13).to_safetensors();
+        assert_eq!(ActorSnapshot::from_safetensors(&poisoned).err(), Some(SnapshotError::NonFinite { version: 13 }));
     }
 }

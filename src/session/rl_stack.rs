@@ -13,6 +13,7 @@ use crate::policy::observation::Observation;
 use crate::policy::synergy_task_policy::SynergyTaskPolicy;
 use crate::policy::{ClientOptions, OpenpiClient, ServeOptions, ServerHandle, SimPolicy, serve};
 use crate::rl::learner::{Learner, LearnerFaultPlan};
+use crate::rl::learner_link::LearnerLink;
 use crate::rl::matching::{RawMatch, match_raw_to_latent};
 use crate::rl::noise::ExplorationNoise;
 use crate::rl::policy_source::{ResidualPolicySource, ServingView};
@@ -52,6 +53,9 @@ pub struct ResidualRun {
     /// The learner's replay file: loaded when it exists (a resumed run), appended to after every
     /// labelled episode. `None` keeps the buffer in memory only.
     pub replay: Option<PathBuf>,
+    /// Learn on the fleet's remote learner (`dexloop learner serve`) instead of in this process;
+    /// the learner host keeps the replay data then, and `replay` is not used.
+    pub remote: Option<crate::config::FleetConfig>,
 }
 
 /// The residual source shared by the loop of each episode's station and its driver.
@@ -61,7 +65,7 @@ pub(crate) type SharedSource = crate::control::SharedPolicy<ResidualPolicySource
 pub(crate) struct ResidualStack {
     pub scenes: LatestSlot<SynergyScene>,
     pub source: SharedSource,
-    pub learner: Learner,
+    pub learner: Box<dyn LearnerLink>,
     pub server: ServerHandle,
     pub matched: Option<RawMatch>,
     /// What the replay file held at start (all zero for a fresh run).
@@ -120,8 +124,6 @@ impl ResidualStack {
             ClientOptions::new(endpoint, &session.chunk, &session.policy),
             Box::new(codec.clone()),
         )?;
-        let device = crate::compute::open(session.compute.device)?;
-        let td3 = Td3::new(space, LearnerDims { token: rl.rl_token_dim, state: JOINT_DIM }, rl, seed, &device);
         let dims = StepDims {
             token: rl.rl_token_dim,
             state: JOINT_DIM,
@@ -129,17 +131,50 @@ impl ResidualStack {
             horizon: session.chunk.horizon,
             residual: width,
         };
-        let (buffer, resumed) = match &run.replay {
-            Some(path) => ReplayBuffer::open(path, dims, rl)
-                .with_context(|| format!("opening the replay file {}", path.display()))?,
-            None => (ReplayBuffer::new(dims, rl), LoadReport::default()),
+        let (learner, resumed): (Box<dyn LearnerLink>, LoadReport) = match &run.remote {
+            Some(fleet) => (remote_learner(fleet, run, &codec, space, dims)?, LoadReport::default()),
+            None => {
+                let device = crate::compute::open(session.compute.device)?;
+                let td3 = Td3::new(space, LearnerDims { token: rl.rl_token_dim, state: JOINT_DIM }, rl, seed, &device);
+                let (buffer, resumed) = match &run.replay {
+                    Some(path) => ReplayBuffer::open(path, dims, rl)
+                        .with_context(|| format!("opening the replay file {}", path.display()))?,
+                    None => (ReplayBuffer::new(dims, rl), LoadReport::default()),
+                };
+                let learner =
+                    Learner::spawn(td3, buffer, rl, seed, faults).context("starting the rl-learner thread")?;
+                (Box::new(learner), resumed)
+            }
         };
-        let learner = Learner::spawn(td3, buffer, rl, seed, faults).context("starting the rl-learner thread")?;
-        let (actors, critics) = (learner.snapshot_slot(), learner.critic_slot());
-        let source = ResidualPolicySource::new(client, serving, Box::new(codec), Box::new(move || actors.get()))
-            .with_critic(Box::new(move || critics.get()));
+        let source = ResidualPolicySource::new(client, serving, Box::new(codec), learner.actors())
+            .with_critic(learner.critics());
         let view = source.view_slot();
         Ok(ResidualStack { scenes, source: SharedSource::new(source), learner, server, matched, resumed, view })
+    }
+}
+
+/// The fleet's learner for this run (feature `fleet`).
+fn remote_learner(
+    fleet: &crate::config::FleetConfig,
+    run: &ResidualRun,
+    codec: &Arc<ActionCodec>,
+    space: ResidualSpace,
+    dims: StepDims,
+) -> anyhow::Result<Box<dyn LearnerLink>> {
+    #[cfg(feature = "fleet")]
+    {
+        let remote = crate::fleet::remote_learner::RemoteRun {
+            policy_id: format!("synergy-{}", run.task.name()),
+            codec_id: codec.card.codec_id(),
+            space,
+            dims,
+        };
+        Ok(Box::new(crate::fleet::remote_learner::RemoteLearner::start(fleet, remote)?))
+    }
+    #[cfg(not(feature = "fleet"))]
+    {
+        let _ = (run, codec, space, dims);
+        anyhow::bail!("learning on the fleet learner of {} needs a build with the `fleet` feature", fleet.id)
     }
 }
 

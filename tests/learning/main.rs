@@ -11,6 +11,7 @@ mod codec_files;
 mod codec_model;
 mod codec_repro;
 mod codec_training;
+mod fleet;
 mod gpu_backend;
 mod policy_sft;
 mod rl_experiment;

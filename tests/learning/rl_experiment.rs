@@ -42,6 +42,7 @@ fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
             joint_at_transitions: 32,
             ablations: Vec::new(),
             session: session.clone(),
+            remote: None,
             replay_dir: Some(replay.path().to_path_buf()),
         };
         run_experiment(&rig(), &codec_dir, &options, &mut |_| {}).unwrap()
@@ -105,6 +106,7 @@ fn the_latent_residual_improves_on_the_frozen_reference() {
         joint_at_transitions: transitions * 3 / 4,
         ablations: Vec::new(),
         session,
+        remote: None,
         replay_dir: None,
     };
     let report = run_experiment(&rig(), &codec_dir, &options, &mut |p| {

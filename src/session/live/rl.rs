@@ -176,7 +176,7 @@ impl LiveRl {
         if let Some(reason) = self.stack.learner.stopped() {
             return Some(format!("rl-learner stopped: {reason}; the robot runs on the last good actor"));
         }
-        self.alarm.clone()
+        self.stack.learner.alarm().or_else(|| self.alarm.clone())
     }
 
     /// What the RL panel shows now. Read from latest-value slots only: the console never takes

@@ -1,0 +1,251 @@
+//! The fleet (feature `fleet`): stations learning on a remote learner over Zenoh, through a router
+//! started here (Zenoh's own router, in this process), on loopback.
+//! - One station on a remote learner learns exactly what it learns in one process.
+//! - Four stations feed one learner; the learner process is killed (SIGKILL) and restarted, and
+//!   so is one station: every labelled episode reaches the learner once, none twice.
+//! - Snapshots from another learner, or not signed by the configured one, are refused.
+#![cfg(feature = "fleet")]
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use crate::common;
+
+use common::rl::{shortened_session, sim_codec};
+use dexloop::config::{FleetConfig, SessionConfig};
+use dexloop::experiment::residual_rl::{RlExperimentOptions, RlExperimentReport, run_experiment};
+use dexloop::fleet::learner_host::{LearnerHost, LearnerHostOptions};
+use dexloop::fleet::session::{Mode, open};
+use dexloop::session::rl_stack::ResidualVariant;
+use dexloop::session::station::LoadedRig;
+use dexloop::sim::synergy_task::SynergyTaskKind;
+use std::path::Path;
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+fn rig() -> LoadedRig {
+    LoadedRig::load(&common::root().join("devices/sim.toml")).unwrap()
+}
+
+/// A router on a free loopback port; its endpoint.
+fn router() -> (zenoh::Session, String) {
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut config = FleetConfig::local("router", &[]);
+    config.listen = vec![endpoint.clone()];
+    (open(&config, Mode::Router).unwrap(), endpoint)
+}
+
+fn station(id: &str, endpoint: &str, outbox: &Path) -> FleetConfig {
+    let mut config = FleetConfig::local(id, &[endpoint.to_string()]);
+    config.learner = Some("learner-a".into());
+    config.outbox = Some(outbox.join(id));
+    config
+}
+
+fn options(session: &SessionConfig, seed: u64, transitions: usize, remote: Option<FleetConfig>) -> RlExperimentOptions {
+    RlExperimentOptions {
+        task: SynergyTaskKind::Rotate,
+        variant: ResidualVariant::Latent,
+        seeds: vec![seed],
+        transitions,
+        joint_at_transitions: 32,
+        ablations: Vec::new(),
+        session: session.clone(),
+        replay_dir: None,
+        remote,
+    }
+}
+
+fn curve(r: &RlExperimentReport) -> Vec<(usize, f64, Option<dexloop::rl::learner::LossPoint>)> {
+    r.runs[0].curve.iter().map(|p| (p.transitions, p.success_rate, p.losses)).collect()
+}
+
+fn inbox_files(state: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(state.join("inbox"))
+        .map(|d| d.filter_map(|e| e.ok()?.file_name().into_string().ok()).filter(|n| n.ends_with(".dxfe")).collect())
+        .unwrap_or_default();
+    names.sort();
+    names
+}
+
+fn outbox_files(outbox: &Path) -> Vec<String> {
+    std::fs::read_dir(outbox)
+        .map(|d| d.filter_map(|e| e.ok()?.file_name().into_string().ok()).filter(|n| n.ends_with(".dxfe")).collect())
+        .unwrap_or_default()
+}
+
+#[test]
+fn a_station_on_a_remote_learner_learns_what_it_learns_in_one_process() {
+    let _ = tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).try_init();
+    let session = shortened_session(24, 20, 4);
+    let codec = sim_codec(&session);
+    let (_router, endpoint) = router();
+    let dir = tempfile::tempdir().unwrap();
+    let learner = LearnerHost::start(LearnerHostOptions {
+        fleet: FleetConfig::local("learner-a", &[endpoint.clone()]),
+        session: session.clone(),
+        state: dir.path().join("learner"),
+        seed: 3,
+    })
+    .unwrap();
+    let fleet = station("station-1", &endpoint, dir.path());
+    let remote = run_experiment(&rig(), &codec, &options(&session, 3, 48, Some(fleet)), &mut |_| {}).unwrap();
+    let local = run_experiment(&rig(), &codec, &options(&session, 3, 48, None), &mut |_| {}).unwrap();
+    assert_eq!(curve(&remote), curve(&local), "the same seed learns the same, over Zenoh or in one process");
+    assert!(remote.runs[0].alarms.is_empty(), "{:?}", remote.runs[0].alarms);
+    let status = learner.status();
+    let account = &status.stations["station-1"];
+    let episodes = remote.runs[0].curve.last().unwrap().episodes as u64;
+    assert_eq!((status.episodes, account.accepted, account.duplicates), (episodes, episodes, 0));
+    assert!(status.actor_version.is_some() && status.updates > 0, "{status:?}");
+    assert_eq!(inbox_files(&dir.path().join("learner")).len() as u64, episodes);
+    assert!(outbox_files(&dir.path().join("station-1")).is_empty(), "every episode acknowledged");
+    learner.shutdown().unwrap();
+}
+
+fn write_fleet_file(path: &Path, config: &FleetConfig) {
+    std::fs::write(path, toml::to_string(config).unwrap()).unwrap();
+}
+
+fn dexloop() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_dexloop"));
+    c.env("RUST_LOG", "warn");
+    c
+}
+
+fn learner_process(fleet_file: &Path, state: &Path, session_file: &Path) -> Child {
+    dexloop()
+        .args(["--session", session_file.to_str().unwrap(), "learner", "serve", "--paper-scale", "--seed", "5"])
+        .arg("--fleet")
+        .arg(fleet_file)
+        .arg("--state")
+        .arg(state)
+        .spawn()
+        .unwrap()
+}
+
+fn station_process(fleet_file: &Path, session_file: &Path, codec: &Path, seed: u64, out: &Path) -> Child {
+    dexloop()
+        .args(["--session", session_file.to_str().unwrap(), "rl", "experiment", "--task", "rotate", "--variant"])
+        .args(["latent", "--seeds", "1", "--paper-scale", "--transitions", "96", "--joint-at", "32"])
+        .args(["--first-seed", &seed.to_string()])
+        .arg("--codec")
+        .arg(codec)
+        .arg("--out")
+        .arg(out)
+        .arg("--fleet")
+        .arg(fleet_file)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+fn wait_until(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !done() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Stations 1-3 run in this process, station 4 and the learner as processes; the learner and
+/// station 4 are killed (SIGKILL) mid-run and started again.
+#[test]
+fn four_stations_feed_one_learner_and_kills_lose_nothing() {
+    let session = shortened_session(24, 10, 2);
+    let codec = sim_codec(&session);
+    let (_router, endpoint) = router();
+    let dir = tempfile::tempdir().unwrap();
+    let session_file = dir.path().join("session.toml");
+    std::fs::write(&session_file, toml::to_string(&session).unwrap()).unwrap();
+    let learner_file = dir.path().join("learner.toml");
+    write_fleet_file(&learner_file, &FleetConfig::local("learner-a", &[endpoint.clone()]));
+    let state = dir.path().join("learner");
+    let mut learner = learner_process(&learner_file, &state, &session_file);
+
+    let station4 = station("station-4", &endpoint, dir.path());
+    let station4_file = dir.path().join("station-4.toml");
+    write_fleet_file(&station4_file, &station4);
+    let out4 = dir.path().join("out4");
+    let mut killed_station = station_process(&station4_file, &session_file, &codec, 40, &out4);
+
+    let threads: Vec<_> = (1..=3)
+        .map(|k| {
+            let (session, codec) = (session.clone(), codec.clone());
+            let fleet = station(&format!("station-{k}"), &endpoint, dir.path());
+            std::thread::spawn(move || {
+                run_experiment(&rig(), &codec, &options(&session, 10 * k, 96, Some(fleet)), &mut |_| {}).unwrap()
+            })
+        })
+        .collect();
+
+    // Kill the learner once it holds episodes of every station; the stations wait for it.
+    let of = |station: &str, names: &[String]| names.iter().filter(|n| n.contains(&format!(".{station}."))).count();
+    wait_until("episodes of every station at the learner", Duration::from_secs(300), || {
+        let names = inbox_files(&state);
+        (1..=4).all(|k| of(&format!("station-{k}"), &names) >= 1)
+    });
+    learner.kill().unwrap();
+    learner.wait().unwrap();
+    let before_restart = inbox_files(&state);
+    // Station 4 labels its next episode with the learner gone; kill it with that one in its outbox.
+    let outbox4 = dir.path().join("station-4");
+    wait_until("an episode waiting in station 4's outbox", Duration::from_secs(300), || {
+        !outbox_files(&outbox4).is_empty()
+    });
+    killed_station.kill().unwrap();
+    killed_station.wait().unwrap();
+    let left_in_outbox = outbox_files(&outbox4);
+    assert!(!left_in_outbox.is_empty());
+    let mut learner = learner_process(&learner_file, &state, &session_file);
+    let mut restarted = station_process(&station4_file, &session_file, &codec, 41, &out4);
+
+    let reports: Vec<RlExperimentReport> = threads.into_iter().map(|t| t.join().unwrap()).collect();
+    assert!(restarted.wait().unwrap().success(), "the restarted station finishes its run");
+
+    let names = inbox_files(&state);
+    for file in &before_restart {
+        assert!(names.contains(file), "{file} stored before the learner's kill is still there");
+    }
+    // (station, seq) pairs are unique: nothing was applied twice.
+    let mut pairs: Vec<(String, String)> = names
+        .iter()
+        .map(|n| {
+            let parts: Vec<&str> = n.split('.').collect();
+            (parts[1].to_string(), parts[2].to_string())
+        })
+        .collect();
+    let total = pairs.len();
+    pairs.sort();
+    pairs.dedup();
+    assert_eq!(pairs.len(), total, "an episode reached the learner twice");
+    for file in &left_in_outbox {
+        let seq = file.trim_end_matches(".dxfe").trim_start_matches('0');
+        assert!(pairs.iter().any(|(s, q)| s == "station-4" && q == seq), "station 4's {file} was lost");
+    }
+    assert!(outbox_files(&dir.path().join("station-4")).is_empty());
+    for (k, report) in reports.iter().enumerate() {
+        let station = format!("station-{}", k + 1);
+        let episodes = report.runs[0].curve.last().unwrap().episodes;
+        assert_eq!(pairs.iter().filter(|(s, _)| *s == station).count(), episodes, "{station}: every episode once");
+        assert!(outbox_files(&dir.path().join(&station)).is_empty(), "{station}'s outbox is empty");
+    }
+
+    // The restarted learner resumed from its inbox (its second start) and kept learning.
+    let seen = fleet_status(&endpoint);
+    let learner_seen = seen.iter().find(|m| m["role"] == "learner" && m["id"] == "learner-a").expect("the learner");
+    assert_eq!(learner_seen["alive"], true);
+    let detail = &learner_seen["status"]["detail"];
+    assert_eq!((detail["generation"].as_u64(), detail["episodes"].as_u64()), (Some(2), Some(total as u64)), "{detail}");
+    learner.kill().unwrap();
+    learner.wait().unwrap();
+}
+
+/// `dexloop fleet status --json` against the running fleet.
+fn fleet_status(endpoint: &str) -> Vec<serde_json::Value> {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("status.toml");
+    write_fleet_file(&file, &FleetConfig::local("status", &[endpoint.to_string()]));
+    let out = dexloop().args(["fleet", "status", "--json", "--fleet"]).arg(&file).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
