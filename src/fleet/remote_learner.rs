@@ -626,3 +626,57 @@ impl SenderThread {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rl::nets::{ChunkActor, NetDims};
+
+    fn snapshot_bytes(learner: &str, generation: u64, version: u64, signer: Option<&Signer>) -> Vec<u8> {
+        let dims = NetDims { token: 4, state: 54, chunk: 2 * 32, hidden: 8, out: 2 * 32 };
+        let actor = ChunkActor::init(&dims, 1, &burn::tensor::Device::flex());
+        let body = ActorSnapshot::from_actor(&actor, version).unwrap().to_safetensors();
+        let header = SnapshotHeader {
+            learner: learner.into(),
+            kind: "actor".into(),
+            generation,
+            version,
+            sha256: wire::sha256_hex(&body),
+        };
+        wire::seal(&header, &body, signer)
+    }
+
+    fn shared() -> Shared {
+        Shared { actors: LatestSlot::default(), critics: LatestSlot::default(), state: Mutex::new(State::default()) }
+    }
+
+    #[test]
+    fn only_the_configured_learner_s_newer_signed_snapshots_are_taken() {
+        let dir = tempfile::tempdir().unwrap();
+        identity::keygen(dir.path(), "learner-a").unwrap();
+        identity::keygen(dir.path(), "learner-b").unwrap();
+        let a = Signer::load(&dir.path().join("learner-a.key")).unwrap();
+        let b = Signer::load(&dir.path().join("learner-b.key")).unwrap();
+        let trust = Trust::load(dir.path()).unwrap();
+        let s = shared();
+        let version = |s: &Shared| s.actors.get().map(|a| a.version);
+
+        take_snapshot(&s, &trust, "learner-a", "actor", &snapshot_bytes("learner-a", 1, 5, Some(&a)));
+        assert_eq!(version(&s), Some(5));
+        take_snapshot(&s, &trust, "learner-a", "actor", &snapshot_bytes("learner-b", 1, 9, Some(&b)));
+        assert!(s.state().problem.take().unwrap().contains("from \"learner-a\" only"));
+        take_snapshot(&s, &trust, "learner-a", "actor", &snapshot_bytes("learner-a", 1, 9, Some(&b)));
+        assert!(s.state().problem.take().unwrap().contains("forged"));
+        take_snapshot(&s, &trust, "learner-a", "actor", &snapshot_bytes("learner-a", 1, 9, None));
+        assert!(s.state().problem.take().unwrap().contains("unsigned"));
+        take_snapshot(&s, &trust, "learner-a", "actor", &snapshot_bytes("learner-a", 1, 3, Some(&a)));
+        assert_eq!(version(&s), Some(5), "an older snapshot is not taken");
+        take_snapshot(&s, &trust, "learner-a", "actor", &snapshot_bytes("learner-a", 2, 1, Some(&a)));
+        assert_eq!(version(&s), Some(1), "a restarted learner's first snapshot is newer");
+        let mut torn = snapshot_bytes("learner-a", 2, 7, Some(&a));
+        torn.truncate(torn.len() - 100);
+        take_snapshot(&s, &trust, "learner-a", "actor", &torn);
+        assert!(s.state().problem.take().is_some());
+        assert_eq!(version(&s), Some(1));
+    }
+}

@@ -9,7 +9,6 @@
 use super::identity::{SIGNATURE_LEN, Signer, Trust};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
-use sha2::{Digest, Sha256};
 
 const MAGIC: &[u8; 4] = b"DXF1";
 pub const MAX_HEADER_BYTES: usize = 64 * 1024;
@@ -35,10 +34,8 @@ pub enum WireError {
     Untrusted(String),
 }
 
-/// The SHA-256 of `bytes`, as hex.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
-}
+/// The SHA-256 of `bytes`, as hex (the recorder's, so hashes read the same everywhere).
+pub use crate::record::sha256_hex;
 
 /// `header` and `body` in an envelope, signed when there is a signer.
 pub fn seal<H: Serialize>(header: &H, body: &[u8], signer: Option<&Signer>) -> Vec<u8> {

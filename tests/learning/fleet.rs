@@ -249,3 +249,31 @@ fn fleet_status(endpoint: &str) -> Vec<serde_json::Value> {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     serde_json::from_slice(&out.stdout).unwrap()
 }
+
+#[test]
+fn a_learner_refuses_stations_it_does_not_know_and_the_station_says_so() {
+    let session = shortened_session(24, 10, 2);
+    let codec = sim_codec(&session);
+    let (_router, endpoint) = router();
+    let dir = tempfile::tempdir().unwrap();
+    let mut fleet = FleetConfig::local("learner-a", &[endpoint.clone()]);
+    fleet.stations = vec!["station-1".into()];
+    let learner = LearnerHost::start(LearnerHostOptions {
+        fleet,
+        session: session.clone(),
+        state: dir.path().join("learner"),
+        seed: 1,
+    })
+    .unwrap();
+    let stranger = station("station-9", &endpoint, dir.path());
+    let report = run_experiment(&rig(), &codec, &options(&session, 2, 16, Some(stranger)), &mut |_| {}).unwrap();
+    let alarms = &report.runs[0].alarms;
+    assert!(
+        alarms.iter().any(|a| a.contains("refused") && a.contains("not one of this learner's stations")),
+        "{alarms:?}"
+    );
+    assert!(inbox_files(&dir.path().join("learner")).is_empty(), "nothing of station-9 was stored");
+    let refused = dir.path().join("station-9").join("refused");
+    assert!(!outbox_files(&refused).is_empty(), "the refused episodes are kept aside at the station");
+    assert_eq!(learner.status().episodes, 0);
+}

@@ -14,6 +14,7 @@ mod dagger_properties;
 mod dagger_scenarios;
 mod determinism;
 mod devices_check;
+mod fleet_dataset;
 mod kill_recover;
 mod lerobot_export;
 mod live_estop;
