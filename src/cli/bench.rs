@@ -28,6 +28,25 @@ pub enum BenchCommand {
         #[cfg(feature = "codec")]
         #[arg(long)]
         learner: bool,
+        /// Keep this station's fleet traffic going meanwhile: a paper-length episode to a remote
+        /// learner (in this process, one update per episode) every this many seconds, and its
+        /// paper-size snapshot back after each.
+        #[cfg(feature = "fleet")]
+        #[arg(long)]
+        publish_every_s: Option<f64>,
+    },
+    /// The fleet's costs on loopback: an episode's round trip to the learner's inbox, a snapshot's
+    /// delivery, the learner host's throughput with 1, 4 and 8 stations (the session's `[rl]`).
+    #[cfg(feature = "fleet")]
+    Fleet {
+        /// Seconds of each throughput run.
+        #[arg(long, default_value_t = 30.0)]
+        seconds: f64,
+        /// Each bench station offers an episode this often (a station at the robot: about 20 s).
+        #[arg(long, default_value_t = 0.25)]
+        period_s: f64,
+        #[arg(long, value_delimiter = ',', default_value = "1,4,8")]
+        stations: Vec<usize>,
     },
     /// Teleop on the real clock with a recorder running and a policy fault every period: memory
     /// growth, lost frames, loop timing.
@@ -124,14 +143,25 @@ pub enum ExperimentCommand {
 pub(super) fn bench(what: &BenchCommand, rig: &Path, session: Option<&Path>) -> anyhow::Result<()> {
     match what {
         #[cfg(feature = "codec")]
-        BenchCommand::Jitter { seconds, load, record, rerun, learner } => {
+        BenchCommand::Jitter { seconds, load, record, rerun, learner, .. } => {
             let settings = load_session(session)?;
             let _learner = if *learner { Some(crate::rl::busy_learner::BusyLearner::start(&settings)?) } else { None };
+            #[cfg(feature = "fleet")]
+            let _publishing = match what {
+                BenchCommand::Jitter { publish_every_s: Some(every), .. } => {
+                    Some(crate::fleet::bench::PublishingStation::start(&settings, *every)?)
+                }
+                _ => None,
+            };
             jitter(rig, settings, *seconds, *load, *record, rerun.as_ref())
         }
         #[cfg(not(feature = "codec"))]
         BenchCommand::Jitter { seconds, load, record, rerun } => {
             jitter(rig, load_session(session)?, *seconds, *load, *record, rerun.as_ref())
+        }
+        #[cfg(feature = "fleet")]
+        BenchCommand::Fleet { seconds, period_s, stations } => {
+            print_json(&crate::fleet::bench::bench_fleet(&load_session(session)?, *seconds, *period_s, stations)?)
         }
         BenchCommand::Soak { seconds, period } => {
             let bench = crate::session::soak::SoakBench { seconds: *seconds, period_s: *period };

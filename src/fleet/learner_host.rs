@@ -71,6 +71,8 @@ pub struct StationAccount {
 pub struct LearnerHostStatus {
     pub generation: u64,
     pub episodes: u64,
+    /// Episodes the learner has learned from since this start.
+    pub learned: u64,
     pub transitions: u64,
     pub updates: u64,
     pub phase: Option<crate::rl::learner::Phase>,
@@ -152,6 +154,9 @@ struct Host {
     /// The origin of each episode handed to the learner, in order, until it has learned from it.
     learning: VecDeque<(String, u64)>,
     learned: u64,
+    /// A station's J arrived (before the first episode, or in an earlier start): kept in
+    /// `<state>/joint` so a restarted learner resumes in the joint phase.
+    joint: bool,
     accounts: BTreeMap<String, StationAccount>,
     latest: Arc<Mutex<BTreeMap<&'static str, Vec<u8>>>>,
     published: BTreeMap<&'static str, u64>,
@@ -205,6 +210,7 @@ impl Host {
         }
         let board = StatusBoard::declare(&session, &keys, Role::Learner, &id)?;
         let token = session.liveliness().declare_token(keys.alive(Role::Learner, &id)).wait().map_err(z)?;
+        let options_state = options.state.clone();
         let mut host = Host {
             options,
             keys,
@@ -218,6 +224,7 @@ impl Host {
             pending: VecDeque::new(),
             learning: VecDeque::new(),
             learned: 0,
+            joint: options_joint(&options_state),
             accounts: BTreeMap::new(),
             latest,
             published: BTreeMap::new(),
@@ -270,8 +277,11 @@ impl Host {
             self.options.seed,
             &device,
         );
-        let learner = Learner::spawn(td3, buffer, &session.rl, self.options.seed, LearnerFaultPlan::default())
+        let mut learner = Learner::spawn(td3, buffer, &session.rl, self.options.seed, LearnerFaultPlan::default())
             .context("starting the rl-learner thread")?;
+        if self.joint {
+            learner.start_joint().map_err(|e| anyhow::anyhow!("starting the joint phase: {e}"))?;
+        }
         Ok(Run { space, dims, learner })
     }
 
@@ -392,11 +402,16 @@ impl Host {
             Ok(h) if h.command == "start_joint" => {
                 // Queued behind the station's episodes already stored, as in one process.
                 self.feed_learner();
-                match self.run.as_mut().map(|r| r.learner.start_joint()) {
-                    Some(Ok(())) => Ok("joint phase started".to_string()),
-                    Some(Err(e)) => Err(e.to_string()),
-                    None => Err("no episode yet: the run starts with its first episode".into()),
-                }
+                let started = match self.run.as_mut() {
+                    Some(r) => r.learner.start_joint().map_err(|e| e.to_string()),
+                    None => Ok(()),
+                };
+                started.and_then(|()| {
+                    self.joint = true;
+                    crate::record::fsutil::write_atomic(&self.options.state.join(JOINT_FILE), b"joint\n")
+                        .map_err(|e| e.to_string())?;
+                    Ok("joint phase started".to_string())
+                })
             }
             Ok(h) => Err(format!("unknown command {:?}", h.command)),
             Err(e) => Err(e.to_string()),
@@ -459,6 +474,7 @@ impl Host {
         let status = LearnerHostStatus {
             generation: self.generation,
             episodes: self.inbox.len() as u64,
+            learned: self.learned,
             transitions: self.accounts.values().map(|a| a.transitions).sum(),
             updates: learner.as_ref().map_or(0, |s| s.updates),
             phase: learner.as_ref().map(|s| s.phase),
@@ -476,6 +492,13 @@ impl Host {
         self.board.set(&status);
         *self.status.lock().unwrap_or_else(|p| p.into_inner()) = status;
     }
+}
+
+/// Marks a learner whose stations started the joint phase.
+const JOINT_FILE: &str = "joint";
+
+fn options_joint(state: &std::path::Path) -> bool {
+    state.join(JOINT_FILE).exists()
 }
 
 /// Count this start in `<state>/generation` (snapshot versions restart with the nets).

@@ -7,8 +7,9 @@
 //! folder of atomically written messages: the learner's ledger and replay data), [`learner_host`]
 //! (`dexloop learner serve`), [`remote_learner`] (a station's end of it, a `LearnerLink`),
 //! [`dataset_host`] (`dexloop dataset serve`, and a station's publisher), [`presence`] (liveliness,
-//! status answers and `dexloop fleet status`). Design and sizing: docs/fleet.md.
+//! status answers and `dexloop fleet status`), [`bench`] (`dexloop bench fleet`). Design and sizing: docs/fleet.md.
 
+pub mod bench;
 pub mod dataset_host;
 pub mod identity;
 pub mod inbox;

@@ -412,6 +412,31 @@ fn take_snapshot(shared: &Shared, trust: &Trust, learner: &str, kind: &str, byte
     }
 }
 
+/// A labelled episode as the learner takes it: its header, the episode as a replay record, signed.
+pub(crate) fn episode_message(
+    station: &str,
+    seq: u64,
+    episode_id: String,
+    run: &RemoteRun,
+    episode: &Episode,
+    signer: Option<&Signer>,
+) -> Vec<u8> {
+    let body = encode_episode(episode);
+    let header = EpisodeHeader {
+        station: station.into(),
+        seq,
+        episode_id,
+        policy_id: run.policy_id.clone(),
+        codec_id: run.codec_id.clone(),
+        space: run.space.clone(),
+        dims: run.dims,
+        transitions: episode.steps.len(),
+        success: episode.success,
+        sha256: wire::sha256_hex(&body),
+    };
+    wire::seal(&header, &body, signer)
+}
+
 /// One queued item of the sender thread.
 enum Item {
     Episode { seq: u64, bytes: Vec<u8>, path: PathBuf },
@@ -475,21 +500,9 @@ impl SenderThread {
     /// Seal an episode and write it to the outbox (synced) before it is offered.
     fn enqueue(&mut self, episode: Episode) -> Result<(), String> {
         let seq = self.take_seq();
-        let body = encode_episode(&episode);
-        let header = EpisodeHeader {
-            station: self.fleet.id.clone(),
-            seq,
-            episode_id: format!("{}-{}-{:05}", self.fleet.id, self.started_unix_s, self.episodes),
-            policy_id: self.run.policy_id.clone(),
-            codec_id: self.run.codec_id.clone(),
-            space: self.run.space.clone(),
-            dims: self.run.dims,
-            transitions: episode.steps.len(),
-            success: episode.success,
-            sha256: wire::sha256_hex(&body),
-        };
+        let episode_id = format!("{}-{}-{:05}", self.fleet.id, self.started_unix_s, self.episodes);
         self.episodes += 1;
-        let bytes = wire::seal(&header, &body, self.signer.as_ref());
+        let bytes = episode_message(&self.fleet.id, seq, episode_id, &self.run, &episode, self.signer.as_ref());
         let path = self.outbox.join(format!("{seq:020}.{OUTBOX_EXTENSION}"));
         crate::record::fsutil::write_atomic(&path, &bytes).map_err(|e| format!("writing the outbox: {e}"))?;
         self.queue.push_back(Item::Episode { seq, bytes, path });

@@ -3,11 +3,11 @@
 //! whenever the learner is idle, so it runs its TD3 steps back to back.
 
 use super::learner::{Learner, LearnerFaultPlan};
-use super::replay::{Episode, ReplayBuffer, Step, StepDims};
+use super::replay::{Episode, ReplayBuffer, StepDims};
 use super::residual::ResidualSpace;
 use super::td3::{LearnerDims, Td3};
 use crate::config::{RlConfig, SessionConfig};
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -38,19 +38,10 @@ impl BusyLearner {
         let halt = stop.clone();
         let feeder = std::thread::Builder::new().name("learner-feed".into()).spawn(move || {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-            let mut random = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
             let mut episodes = 0usize;
             while !halt.load(Ordering::Relaxed) {
                 if learner.idle() {
-                    let steps = (0..8)
-                        .map(|_| Step {
-                            token: random(dims.token),
-                            state: random(dims.state),
-                            reference: random(h * w),
-                            residual: random(h * w),
-                        })
-                        .collect();
-                    if learner.submit(Episode { steps, success: episodes % 2 == 0 }).is_err() {
+                    if learner.submit(Episode::random(dims, 8, episodes % 2 == 0, &mut rng)).is_err() {
                         return;
                     }
                     episodes += 1;

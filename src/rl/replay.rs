@@ -66,6 +66,23 @@ pub struct Episode {
     pub success: bool,
 }
 
+impl Episode {
+    /// `steps` steps of uniform noise in [-1, 1] of widths `dims`, labelled by `success`: load for
+    /// the learner benches.
+    pub(crate) fn random(dims: StepDims, steps: usize, success: bool, rng: &mut impl rand::Rng) -> Episode {
+        let mut random = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
+        let steps = (0..steps)
+            .map(|_| Step {
+                token: random(dims.token),
+                state: random(dims.state),
+                reference: random(dims.horizon * dims.reference),
+                residual: random(dims.horizon * dims.residual),
+            })
+            .collect();
+        Episode { steps, success }
+    }
+}
+
 /// A sampled transition: indices into the buffer, its reward and whether it is terminal.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Sample {

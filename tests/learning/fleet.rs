@@ -147,8 +147,9 @@ fn wait_until(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
     }
 }
 
-/// Stations 1-3 run in this process, station 4 and the learner as processes; the learner and
-/// station 4 are killed (SIGKILL) mid-run and started again.
+/// Stations 1-3 run in this process, station 4 and the learner as processes. The learner is killed
+/// (SIGKILL) mid-run and started again; station 4, started while the learner is gone, is killed
+/// with an episode in its outbox and started again.
 #[test]
 fn four_stations_feed_one_learner_and_kills_lose_nothing() {
     let session = shortened_session(24, 10, 2);
@@ -166,7 +167,6 @@ fn four_stations_feed_one_learner_and_kills_lose_nothing() {
     let station4_file = dir.path().join("station-4.toml");
     write_fleet_file(&station4_file, &station4);
     let out4 = dir.path().join("out4");
-    let mut killed_station = station_process(&station4_file, &session_file, &codec, 40, &out4);
 
     let threads: Vec<_> = (1..=3)
         .map(|k| {
@@ -178,17 +178,19 @@ fn four_stations_feed_one_learner_and_kills_lose_nothing() {
         })
         .collect();
 
-    // Kill the learner once it holds episodes of every station; the stations wait for it.
+    // Kill the learner once it holds episodes of stations 1-3; they wait for it.
     let of = |station: &str, names: &[String]| names.iter().filter(|n| n.contains(&format!(".{station}."))).count();
     wait_until("episodes of every station at the learner", Duration::from_secs(300), || {
         let names = inbox_files(&state);
-        (1..=4).all(|k| of(&format!("station-{k}"), &names) >= 1)
+        (1..=3).all(|k| of(&format!("station-{k}"), &names) >= 1)
     });
     learner.kill().unwrap();
     learner.wait().unwrap();
     let before_restart = inbox_files(&state);
-    // Station 4 labels its next episode with the learner gone; kill it with that one in its outbox.
+    // Station 4 starts with the learner gone: its first labelled episode waits in its outbox,
+    // and it is killed with it there.
     let outbox4 = dir.path().join("station-4");
+    let mut killed_station = station_process(&station4_file, &session_file, &codec, 40, &out4);
     wait_until("an episode waiting in station 4's outbox", Duration::from_secs(300), || {
         !outbox_files(&outbox4).is_empty()
     });
@@ -200,6 +202,7 @@ fn four_stations_feed_one_learner_and_kills_lose_nothing() {
     let mut restarted = station_process(&station4_file, &session_file, &codec, 41, &out4);
 
     let reports: Vec<RlExperimentReport> = threads.into_iter().map(|t| t.join().unwrap()).collect();
+    wait_until("the restarted station's run", Duration::from_secs(300), || restarted.try_wait().unwrap().is_some());
     assert!(restarted.wait().unwrap().success(), "the restarted station finishes its run");
 
     let names = inbox_files(&state);
