@@ -119,15 +119,7 @@ pub fn bench_fleet(
 
     // Round trip of single episodes, nothing else running (warm-up excluded from the learner).
     let (_router, endpoint) = router()?;
-    let state = tempfile_dir("round-trip")?;
-    let mut learner_session = session.clone();
-    learner_session.rl.warmup_transitions = usize::MAX;
-    let host = LearnerHost::start(LearnerHostOptions {
-        fleet: FleetConfig::local("learner-a", &[endpoint.clone()]),
-        session: learner_session,
-        state: state.clone(),
-        seed: 1,
-    })?;
+    let (host, state) = bench_learner(session, &endpoint, "round-trip", |rl| rl.warmup_transitions = usize::MAX)?;
     let station = open(&FleetConfig::local("station-0", &[endpoint.clone()]), Mode::Member)?;
     let keys = Keys::of(&FleetConfig::local("station-0", &[]));
     let key = keys.learner_episodes("learner-a");
@@ -214,15 +206,7 @@ fn throughput(
     period_s: f64,
 ) -> anyhow::Result<Throughput> {
     let (_router, endpoint) = router()?;
-    let state = tempfile_dir(&format!("throughput-{n}"))?;
-    let mut learner_session = session.clone();
-    learner_session.rl.warmup_transitions = 0;
-    let host = LearnerHost::start(LearnerHostOptions {
-        fleet: FleetConfig::local("learner-a", &[endpoint.clone()]),
-        session: learner_session,
-        state: state.clone(),
-        seed: 1,
-    })?;
+    let (host, state) = bench_learner(session, &endpoint, &format!("throughput-{n}"), |rl| rl.warmup_transitions = 0)?;
     let stop = Arc::new(AtomicBool::new(false));
     let stored = Arc::new(AtomicU64::new(0));
     let acks: Arc<Mutex<Vec<f64>>> = Arc::default();
@@ -278,6 +262,26 @@ fn throughput(
     })
 }
 
+/// A learner host `learner-a` on `endpoint` with the session's `[rl]` changed by `edit`, its state
+/// in a fresh temporary folder (returned, for removal).
+fn bench_learner(
+    session: &SessionConfig,
+    endpoint: &str,
+    name: &str,
+    edit: impl FnOnce(&mut crate::config::RlConfig),
+) -> anyhow::Result<(LearnerHost, std::path::PathBuf)> {
+    let state = tempfile_dir(name)?;
+    let mut learner_session = session.clone();
+    edit(&mut learner_session.rl);
+    let host = LearnerHost::start(LearnerHostOptions {
+        fleet: FleetConfig::local("learner-a", &[endpoint.to_string()]),
+        session: learner_session,
+        state: state.join("learner"),
+        seed: 1,
+    })?;
+    Ok((host, state))
+}
+
 /// A throwaway signing key: the bench pays for signatures as a keyed fleet does.
 fn bench_signer() -> anyhow::Result<Signer> {
     let dir = tempfile_dir("keys")?;
@@ -310,15 +314,9 @@ impl PublishingStation {
     pub fn start(session: &SessionConfig, period_s: f64) -> anyhow::Result<PublishingStation> {
         use crate::rl::learner_link::LearnerLink;
         let (router, endpoint) = router()?;
-        let dir = tempfile_dir("publish")?;
-        let mut learner_session = session.clone();
-        learner_session.rl.warmup_transitions = 0;
-        learner_session.rl.updates_per_episode = 1;
-        let host = LearnerHost::start(LearnerHostOptions {
-            fleet: FleetConfig::local("learner-a", &[endpoint.clone()]),
-            session: learner_session,
-            state: dir.join("learner"),
-            seed: 1,
+        let (host, dir) = bench_learner(session, &endpoint, "publish", |rl| {
+            rl.warmup_transitions = 0;
+            rl.updates_per_episode = 1;
         })?;
         let mut fleet = FleetConfig::local("station-1", &[endpoint]);
         fleet.learner = Some("learner-a".into());

@@ -66,20 +66,25 @@ pub struct Episode {
     pub success: bool,
 }
 
+impl Step {
+    /// A step whose fields, in file order (token, state, reference, residual), come from `next`
+    /// called with each field's length.
+    fn filled(dims: StepDims, next: &mut impl FnMut(usize) -> Vec<f32>) -> Step {
+        Step {
+            token: next(dims.token),
+            state: next(dims.state),
+            reference: next(dims.horizon * dims.reference),
+            residual: next(dims.horizon * dims.residual),
+        }
+    }
+}
+
 impl Episode {
     /// `steps` steps of uniform noise in [-1, 1] of widths `dims`, labelled by `success`: load for
     /// the learner benches.
     pub(crate) fn random(dims: StepDims, steps: usize, success: bool, rng: &mut impl rand::Rng) -> Episode {
         let mut random = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
-        let steps = (0..steps)
-            .map(|_| Step {
-                token: random(dims.token),
-                state: random(dims.state),
-                reference: random(dims.horizon * dims.reference),
-                residual: random(dims.horizon * dims.residual),
-            })
-            .collect();
-        Episode { steps, success }
+        Episode { steps: (0..steps).map(|_| Step::filled(dims, &mut random)).collect(), success }
     }
 }
 
@@ -465,14 +470,7 @@ fn decode_record(bytes: &[u8], at: usize, dims: StepDims) -> Result<(Episode, us
     };
     let mut floats = payload[5..].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
     let mut take = |n: usize| -> Vec<f32> { floats.by_ref().take(n).collect() };
-    let steps = (0..steps)
-        .map(|_| Step {
-            token: take(dims.token),
-            state: take(dims.state),
-            reference: take(dims.horizon * dims.reference),
-            residual: take(dims.horizon * dims.residual),
-        })
-        .collect();
+    let steps = (0..steps).map(|_| Step::filled(dims, &mut take)).collect();
     Ok((Episode { steps, success }, end))
 }
 
