@@ -149,7 +149,7 @@ pub(super) fn bench(what: &BenchCommand, rig: &Path, session: Option<&Path>) -> 
             #[cfg(feature = "fleet")]
             let _publishing = match what {
                 BenchCommand::Jitter { publish_every_s: Some(every), .. } => {
-                    Some(crate::fleet::bench::PublishingStation::start(&settings, *every)?)
+                    Some(crate::session::fleet_bench::PublishingStation::start(&settings, *every)?)
                 }
                 _ => None,
             };
@@ -160,9 +160,12 @@ pub(super) fn bench(what: &BenchCommand, rig: &Path, session: Option<&Path>) -> 
             jitter(rig, load_session(session)?, *seconds, *load, *record, rerun.as_ref())
         }
         #[cfg(feature = "fleet")]
-        BenchCommand::Fleet { seconds, period_s, stations } => {
-            print_json(&crate::fleet::bench::bench_fleet(&load_session(session)?, *seconds, *period_s, stations)?)
-        }
+        BenchCommand::Fleet { seconds, period_s, stations } => print_json(&crate::session::fleet_bench::bench_fleet(
+            &load_session(session)?,
+            *seconds,
+            *period_s,
+            stations,
+        )?),
         BenchCommand::Soak { seconds, period } => {
             let bench = crate::session::soak::SoakBench { seconds: *seconds, period_s: *period };
             print_json(&crate::session::soak::run_soak_bench(&LoadedRig::load(rig)?, load_session(session)?, bench)?)

@@ -10,14 +10,13 @@ use super::identity::{self, Signer, Trust};
 use super::keys::{Keys, Role};
 use super::messages::{Ack, Outcome, RecordingHeader};
 use super::presence::StatusBoard;
+use super::service::Service;
 use super::wire::{self, WireError};
 use crate::config::FleetConfig;
 use crate::record::index::{EpisodeEntry, FileState, SessionIndex};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
+use std::sync::atomic::Ordering;
 use std::time::Duration;
 use zenoh::Wait;
 use zenoh::query::Query;
@@ -48,8 +47,7 @@ pub struct DatasetHostStatus {
 
 /// A running dataset host; dropping it stops it.
 pub struct DatasetHost {
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<anyhow::Result<()>>>,
+    service: Service,
 }
 
 impl DatasetHost {
@@ -78,11 +76,9 @@ impl DatasetHost {
         let mut store = Store { fleet, root, keys, signer, trust, status: DatasetHostStatus::default() };
         store.count_existing()?;
         board.set(&store.status);
-        let stop = Arc::new(AtomicBool::new(false));
-        let thread_stop = Arc::clone(&stop);
-        let thread = std::thread::Builder::new().name("dataset-host".into()).spawn(move || {
+        let service = Service::spawn("dataset-host", move |stop| {
             let _keep = (queryables, token, session);
-            while !thread_stop.load(Ordering::Acquire) {
+            while !stop.load(Ordering::Acquire) {
                 match rx.recv_timeout(Duration::from_millis(20)) {
                     Ok(q) => {
                         store.answer(q)?;
@@ -94,26 +90,12 @@ impl DatasetHost {
             }
             Ok(())
         })?;
-        Ok(DatasetHost { stop, thread: Some(thread) })
+        Ok(DatasetHost { service })
     }
 
     /// Stop serving and return how the host ended.
-    pub fn shutdown(mut self) -> anyhow::Result<()> {
-        self.stop.store(true, Ordering::Release);
-        match self.thread.take().map(|t| t.join()) {
-            Some(Ok(result)) => result,
-            Some(Err(_)) => anyhow::bail!("the dataset host thread panicked"),
-            None => Ok(()),
-        }
-    }
-}
-
-impl Drop for DatasetHost {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Release);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+    pub fn shutdown(self) -> anyhow::Result<()> {
+        self.service.shutdown()
     }
 }
 

@@ -19,6 +19,7 @@ use super::inbox::{Inbox, Stored};
 use super::keys::{Keys, Role};
 use super::messages::{Ack, ControlHeader, EpisodeHeader, Outcome, SnapshotHeader};
 use super::presence::StatusBoard;
+use super::service::Service;
 use super::wire::{self, WireError};
 use crate::config::{FleetConfig, SessionConfig};
 use crate::rl::learner::{Learner, LearnerFaultPlan};
@@ -32,7 +33,6 @@ use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 use zenoh::query::Query;
@@ -87,20 +87,17 @@ pub struct LearnerHostStatus {
 
 /// A running learner host; dropping it stops it.
 pub struct LearnerHost {
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<anyhow::Result<()>>>,
+    service: Service,
     status: Arc<Mutex<LearnerHostStatus>>,
 }
 
 impl LearnerHost {
     /// Open the session and the inbox, load what the inbox holds, and serve in the background.
     pub fn start(options: LearnerHostOptions) -> anyhow::Result<LearnerHost> {
-        let stop = Arc::new(AtomicBool::new(false));
         let status = Arc::new(Mutex::new(LearnerHostStatus::default()));
         let mut host = Host::open(options, Arc::clone(&status))?;
-        let thread_stop = Arc::clone(&stop);
-        let thread = std::thread::Builder::new().name("learner-host".into()).spawn(move || host.run(&thread_stop))?;
-        Ok(LearnerHost { stop, thread: Some(thread), status })
+        let service = Service::spawn("learner-host", move |stop| host.run(stop))?;
+        Ok(LearnerHost { service, status })
     }
 
     pub fn status(&self) -> LearnerHostStatus {
@@ -109,26 +106,12 @@ impl LearnerHost {
 
     /// Whether the host thread ended (on a fault: [`Self::shutdown`] says which).
     pub fn finished(&self) -> bool {
-        self.thread.as_ref().is_none_or(|t| t.is_finished())
+        self.service.finished()
     }
 
     /// Stop serving and return how the host ended.
-    pub fn shutdown(mut self) -> anyhow::Result<()> {
-        self.stop.store(true, Ordering::Release);
-        match self.thread.take().map(|t| t.join()) {
-            Some(Ok(result)) => result,
-            Some(Err(_)) => anyhow::bail!("the learner host thread panicked"),
-            None => Ok(()),
-        }
-    }
-}
-
-impl Drop for LearnerHost {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Release);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+    pub fn shutdown(self) -> anyhow::Result<()> {
+        self.service.shutdown()
     }
 }
 

@@ -6,10 +6,9 @@
 //! one envelope: header, body, checksum, signature), [`messages`] (the headers), [`inbox`] (a
 //! folder of atomically written messages: the learner's ledger and replay data), [`learner_host`]
 //! (`dexloop learner serve`), [`remote_learner`] (a station's end of it, a `LearnerLink`),
-//! [`dataset_host`] (`dexloop dataset serve`, and a station's publisher), [`presence`] (liveliness,
-//! status answers and `dexloop fleet status`), [`bench`] (`dexloop bench fleet`). Design and sizing: docs/fleet.md.
+//! [`dataset_host`] (`dexloop dataset serve`, and a station's publisher), [`service`] (a host's background thread), [`presence`] (liveliness,
+//! status answers and `dexloop fleet status`). The fleet's benches are `session::fleet_bench`. Design and sizing: docs/fleet.md.
 
-pub mod bench;
 pub mod dataset_host;
 pub mod identity;
 pub mod inbox;
@@ -18,5 +17,6 @@ pub mod learner_host;
 pub mod messages;
 pub mod presence;
 pub(crate) mod remote_learner;
+pub mod service;
 pub mod session;
 pub mod wire;

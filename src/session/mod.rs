@@ -9,6 +9,8 @@ pub mod devices_check;
 pub mod episode_replay;
 pub mod episodes;
 pub(crate) mod export_bench;
+#[cfg(feature = "fleet")]
+pub mod fleet_bench;
 pub mod headless;
 pub mod jitter;
 pub mod live;

@@ -1,4 +1,4 @@
-//! `dexloop bench fleet`: what the fleet's messages cost, on loopback through a router in this
+//! `dexloop bench fleet` (feature `fleet`): what the fleet's messages cost, on loopback through a router in this
 //! process, at the session's `[rl]` sizes (the paper's unless the session scales them):
 //! - an episode's round trip from a station to the learner's inbox and back (synced write included);
 //! - an actor snapshot's delivery from the learner's put to a station holding the checked, decoded
@@ -8,14 +8,14 @@
 //!   the acknowledgement time, and what is left for learning (TD3 updates and episodes learned per
 //!   second) while the host takes them in.
 
-use super::identity::Signer;
-use super::keys::Keys;
-use super::learner_host::{LearnerHost, LearnerHostOptions};
-use super::messages::SnapshotHeader;
-use super::remote_learner::{RemoteRun, episode_message};
-use super::session::{Mode, open};
-use super::wire;
 use crate::config::{FleetConfig, SessionConfig};
+use crate::fleet::identity::Signer;
+use crate::fleet::keys::Keys;
+use crate::fleet::learner_host::{LearnerHost, LearnerHostOptions};
+use crate::fleet::messages::SnapshotHeader;
+use crate::fleet::remote_learner::{RemoteRun, episode_message};
+use crate::fleet::session::{Mode, open};
+use crate::fleet::wire;
 use crate::rl::replay::{Episode, StepDims};
 use crate::rl::residual::ResidualSpace;
 use crate::rl::snapshot::ActorSnapshot;
@@ -287,7 +287,7 @@ fn bench_signer() -> anyhow::Result<Signer> {
     let dir = tempfile_dir("keys")?;
     let id = format!("bench-{}", std::process::id());
     if !dir.join(format!("{id}.key")).exists() {
-        super::identity::keygen(&dir, &id)?;
+        crate::fleet::identity::keygen(&dir, &id)?;
     }
     Ok(Signer::load(&dir.join(format!("{id}.key")))?)
 }
@@ -322,7 +322,7 @@ impl PublishingStation {
         fleet.learner = Some("learner-a".into());
         fleet.outbox = Some(dir.join("outbox"));
         let (run, dims) = run_of(session);
-        let mut remote = super::remote_learner::RemoteLearner::start(&fleet, run)?;
+        let mut remote = crate::fleet::remote_learner::RemoteLearner::start(&fleet, run)?;
         remote.start_joint().map_err(|e| anyhow::anyhow!("{e}"))?;
         let stop = Arc::new(AtomicBool::new(false));
         let halt = Arc::clone(&stop);
