@@ -72,12 +72,11 @@ impl DatasetHost {
             session.declare_queryable(keys.dataset_export(&fleet.id)).callback(forward).wait().map_err(z)?,
         ];
         let board = StatusBoard::declare(&session, &keys, Role::Dataset, &fleet.id)?;
-        let token = session.liveliness().declare_token(keys.alive(Role::Dataset, &fleet.id)).wait().map_err(z)?;
         let mut store = Store { fleet, root, keys, signer, trust, status: DatasetHostStatus::default() };
         store.count_existing()?;
         board.set(&store.status);
         let service = Service::spawn("dataset-host", move |stop| {
-            let _keep = (queryables, token, session);
+            let _keep = (queryables, session);
             while !stop.load(Ordering::Acquire) {
                 match rx.recv_timeout(Duration::from_millis(20)) {
                     Ok(q) => {

@@ -149,7 +149,6 @@ struct Host {
     control: Receiver<Query>,
     started: Instant,
     _queryables: Vec<zenoh::query::Queryable<()>>,
-    _token: zenoh::liveliness::LivelinessToken,
 }
 
 fn forward(tx: Sender<Query>) -> impl Fn(Query) + Send + Sync + 'static {
@@ -192,7 +191,6 @@ impl Host {
             );
         }
         let board = StatusBoard::declare(&session, &keys, Role::Learner, &id)?;
-        let token = session.liveliness().declare_token(keys.alive(Role::Learner, &id)).wait().map_err(z)?;
         let options_state = options.state.clone();
         let mut host = Host {
             options,
@@ -217,7 +215,6 @@ impl Host {
             control,
             started: Instant::now(),
             _queryables: queryables,
-            _token: token,
         };
         host.resume(stored)?;
         host.publish_status();

@@ -22,10 +22,12 @@ pub struct MemberStatus {
     pub detail: serde_json::Value,
 }
 
-/// The status queryable of one member; [`StatusBoard::set`] replaces what it answers.
+/// One member's presence: its liveliness token and its status queryable, both held while it
+/// lives; [`StatusBoard::set`] replaces what it answers.
 pub struct StatusBoard {
     current: Arc<Mutex<MemberStatus>>,
     _queryable: zenoh::query::Queryable<()>,
+    _token: zenoh::liveliness::LivelinessToken,
 }
 
 impl StatusBoard {
@@ -40,15 +42,22 @@ impl StatusBoard {
             detail: serde_json::Value::Null,
         }));
         let answer = Arc::clone(&current);
+        // Each answers on its own key: answers on the asker's wildcard would be consolidated into one.
+        let own_key = keys.status(role, id);
         let queryable = session
-            .declare_queryable(keys.status(role, id))
+            .declare_queryable(own_key.clone())
             .callback(move |q| {
                 let text = serde_json::to_vec(&*answer.lock().unwrap_or_else(|p| p.into_inner())).unwrap_or_default();
-                let _ = q.reply(q.key_expr().clone(), text).wait();
+                let _ = q.reply(own_key.clone(), text).wait();
             })
             .wait()
             .map_err(|e| anyhow::anyhow!("declaring the status key: {e}"))?;
-        Ok(StatusBoard { current, _queryable: queryable })
+        let token = session
+            .liveliness()
+            .declare_token(keys.alive(role, id))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring the liveliness token: {e}"))?;
+        Ok(StatusBoard { current, _queryable: queryable, _token: token })
     }
 
     pub fn set(&self, detail: &impl Serialize) {
@@ -78,7 +87,12 @@ pub fn survey(session: &zenoh::Session, keys: &Keys, timeout: Duration) -> anyho
             seen.push(Seen { role, id, alive: true, status: None });
         }
     }
-    let statuses = session.get(keys.all_status()).timeout(timeout).wait().map_err(z)?;
+    let statuses = session
+        .get(keys.all_status())
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(timeout)
+        .wait()
+        .map_err(z)?;
     while let Ok(reply) = statuses.recv() {
         let Ok(sample) = reply.result() else { continue };
         let Ok(status) = serde_json::from_slice::<MemberStatus>(&sample.payload().to_bytes()) else { continue };
@@ -119,4 +133,43 @@ fn summary(detail: &serde_json::Value) -> String {
         })
         .collect::<Vec<_>>()
         .join(" ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::FleetConfig;
+    use crate::fleet::session::{Mode, open};
+
+    #[test]
+    fn a_member_is_listed_with_its_numbers_while_it_lives() {
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let mut router = FleetConfig::local("router", &[]);
+        router.listen = vec![endpoint.clone()];
+        let _router = open(&router, Mode::Router).unwrap();
+        let config = FleetConfig::local("station-1", &[endpoint.clone()]);
+        let keys = Keys::of(&config);
+        let member = open(&config, Mode::Member).unwrap();
+        let board = StatusBoard::declare(&member, &keys, Role::Station, "station-1").unwrap();
+        board.set(&serde_json::json!({ "learner": "learner-a", "episodes": 3 }));
+        // A second member, so that one answer cannot stand in for the other.
+        let other = StatusBoard::declare(&member, &keys, Role::Learner, "learner-a").unwrap();
+        other.set(&serde_json::json!({ "episodes": 7 }));
+        let observer = open(&FleetConfig::local("status", &[endpoint]), Mode::Member).unwrap();
+        let listed = |seen: &[Seen]| {
+            seen.iter()
+                .find(|s| s.role == Role::Station && s.id == "station-1")
+                .map(|s| (s.alive, s.status.as_ref().and_then(|st| st.detail["learner"].as_str().map(String::from))))
+        };
+        let seen = survey(&observer, &keys, Duration::from_secs(2)).unwrap();
+        assert_eq!(listed(&seen), Some((true, Some("learner-a".to_string()))), "{seen:?}");
+        let learner = seen.iter().find(|s| s.role == Role::Learner).and_then(|s| s.status.as_ref());
+        assert_eq!(learner.map(|st| st.detail["episodes"].as_u64()), Some(Some(7)), "{seen:?}");
+        assert!(table(&seen).contains("station  station-1        yes"), "{}", table(&seen));
+        drop(board);
+        std::thread::sleep(Duration::from_millis(200));
+        let seen = survey(&observer, &keys, Duration::from_secs(1)).unwrap();
+        assert_eq!(listed(&seen), None, "gone with its board: {seen:?}");
+    }
 }

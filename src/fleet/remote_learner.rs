@@ -8,6 +8,7 @@
 //! - Snapshots arrive on the learner's snapshot keys (and are fetched on start). Only the
 //!   configured learner's are taken, signed by its key when keys are configured, and only newer
 //!   ones than the station holds.
+//! - The station announces itself (liveliness, and its numbers on its status key).
 //! - The learner's liveliness token says whether it is there. Away for more than
 //!   `learner_away_s`, the station serves the frozen reference alone (zero residual) and raises an
 //!   alarm; it takes the learner's snapshots again as soon as the learner is back.
@@ -15,6 +16,7 @@
 use super::identity::{self, Signer, Trust};
 use super::keys::{Keys, Role};
 use super::messages::{Ack, ControlHeader, EpisodeHeader, Outcome, SnapshotHeader};
+use super::presence::StatusBoard;
 use super::wire;
 use crate::config::FleetConfig;
 use crate::devices::slot::LatestSlot;
@@ -177,6 +179,7 @@ impl RemoteLearner {
         );
         let (tx, rx) = crossbeam_channel::bounded(QUEUE_EPISODES);
         let stop = Arc::new(AtomicBool::new(false));
+        let board = StatusBoard::declare(&session, &keys, Role::Station, &fleet.id)?;
         let mut sender = SenderThread {
             fleet: fleet.clone(),
             learner: learner.clone(),
@@ -193,6 +196,8 @@ impl RemoteLearner {
             started_unix_s: std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_secs()),
+            board,
+            board_at: Instant::now(),
         };
         sender.reload_outbox()?;
         let thread_stop = Arc::clone(&stop);
@@ -457,6 +462,23 @@ struct SenderThread {
     next_seq: u64,
     episodes: u64,
     started_unix_s: u64,
+    /// The station's answer on its status key (`fleet status`), refreshed by this thread.
+    board: StatusBoard,
+    board_at: Instant,
+}
+
+/// What a station answers on its status key.
+#[derive(serde::Serialize)]
+struct StationStatus<'a> {
+    learner: &'a str,
+    learner_present: bool,
+    episodes_labelled: u64,
+    acknowledged: u64,
+    refused: u64,
+    waiting_in_outbox: usize,
+    actor_version: Option<u64>,
+    last_episode_seq: Option<u64>,
+    problem: Option<String>,
 }
 
 fn outbox_seq(path: &Path) -> Option<u64> {
@@ -513,6 +535,9 @@ impl SenderThread {
         let mut backoff = Duration::from_millis(50);
         let mut disconnected = false;
         while !stop.load(Ordering::Acquire) {
+            if self.board_at.elapsed() > Duration::from_millis(250) {
+                self.publish_status();
+            }
             loop {
                 match rx.try_recv() {
                     Ok(Outgoing::Episode(e)) => {
@@ -551,6 +576,24 @@ impl SenderThread {
                 backoff = (backoff * 2).min(Duration::from_secs(2));
             }
         }
+    }
+
+    fn publish_status(&mut self) {
+        let s = self.shared.state();
+        let status = StationStatus {
+            learner: &self.learner,
+            learner_present: s.present,
+            episodes_labelled: self.episodes,
+            acknowledged: s.acked,
+            refused: s.refused,
+            waiting_in_outbox: self.queue.iter().filter(|i| matches!(i, Item::Episode { .. })).count(),
+            actor_version: s.held.get("actor").map(|&(_, v)| v),
+            last_episode_seq: s.last_acked_seq,
+            problem: s.problem.clone(),
+        };
+        self.board.set(&status);
+        drop(s);
+        self.board_at = Instant::now();
     }
 
     /// Offer one episode; true once the learner answered for it (stored, duplicate or refused).

@@ -75,3 +75,27 @@ pub fn key_file(dir: &Path, name: &str, byte: u8) -> (PathBuf, dexloop::drivers:
     let key = dexloop::drivers::link_auth::LinkKey::load(&path).unwrap();
     (path, key)
 }
+
+/// A child process killed when the test lets go of it, however the test ends, so that a failing
+/// test never leaves one behind (holding the test's output open, and the run with it).
+pub struct Reaper(pub std::process::Child);
+
+impl Drop for Reaper {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl std::ops::Deref for Reaper {
+    type Target = std::process::Child;
+    fn deref(&self) -> &std::process::Child {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Reaper {
+    fn deref_mut(&mut self) -> &mut std::process::Child {
+        &mut self.0
+    }
+}

@@ -9,6 +9,7 @@
 
 use crate::common;
 
+use common::Reaper;
 use common::rl::{shortened_session, sim_codec};
 use dexloop::config::{FleetConfig, SessionConfig};
 use dexloop::experiment::residual_rl::{RlExperimentOptions, RlExperimentReport, run_experiment};
@@ -18,7 +19,7 @@ use dexloop::session::rl_stack::ResidualVariant;
 use dexloop::session::station::LoadedRig;
 use dexloop::sim::synergy_task::SynergyTaskKind;
 use std::path::Path;
-use std::process::{Child, Command};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 fn rig() -> LoadedRig {
@@ -112,31 +113,35 @@ fn dexloop() -> Command {
     c
 }
 
-fn learner_process(fleet_file: &Path, state: &Path, session_file: &Path) -> Child {
-    dexloop()
-        .args(["--session", session_file.to_str().unwrap(), "learner", "serve", "--paper-scale", "--seed", "5"])
-        .arg("--fleet")
-        .arg(fleet_file)
-        .arg("--state")
-        .arg(state)
-        .spawn()
-        .unwrap()
+fn learner_process(fleet_file: &Path, state: &Path, session_file: &Path) -> Reaper {
+    Reaper(
+        dexloop()
+            .args(["--session", session_file.to_str().unwrap(), "learner", "serve", "--paper-scale", "--seed", "5"])
+            .arg("--fleet")
+            .arg(fleet_file)
+            .arg("--state")
+            .arg(state)
+            .spawn()
+            .unwrap(),
+    )
 }
 
-fn station_process(fleet_file: &Path, session_file: &Path, codec: &Path, seed: u64, out: &Path) -> Child {
-    dexloop()
-        .args(["--session", session_file.to_str().unwrap(), "rl", "experiment", "--task", "rotate", "--variant"])
-        .args(["latent", "--seeds", "1", "--paper-scale", "--transitions", "96", "--joint-at", "32"])
-        .args(["--first-seed", &seed.to_string()])
-        .arg("--codec")
-        .arg(codec)
-        .arg("--out")
-        .arg(out)
-        .arg("--fleet")
-        .arg(fleet_file)
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap()
+fn station_process(fleet_file: &Path, session_file: &Path, codec: &Path, seed: u64, out: &Path) -> Reaper {
+    Reaper(
+        dexloop()
+            .args(["--session", session_file.to_str().unwrap(), "rl", "experiment", "--task", "rotate", "--variant"])
+            .args(["latent", "--seeds", "1", "--paper-scale", "--transitions", "96", "--joint-at", "32"])
+            .args(["--first-seed", &seed.to_string()])
+            .arg("--codec")
+            .arg(codec)
+            .arg("--out")
+            .arg(out)
+            .arg("--fleet")
+            .arg(fleet_file)
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
 }
 
 fn wait_until(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
@@ -184,6 +189,23 @@ fn four_stations_feed_one_learner_and_kills_lose_nothing() {
         let names = inbox_files(&state);
         (1..=3).all(|k| of(&format!("station-{k}"), &names) >= 1)
     });
+    // Every member announces itself, with its numbers (asked again while a loaded machine is slow
+    // to answer within `fleet status`'s 2 s).
+    let mut asked = 0;
+    wait_until("every station listed alive with its learner", Duration::from_secs(60), || {
+        asked += 1;
+        let seen = fleet_status(&endpoint);
+        (1..=3).all(|k| {
+            let id = format!("station-{k}");
+            seen.iter().any(|m| {
+                m["role"] == "station"
+                    && m["id"] == id.as_str()
+                    && m["alive"] == true
+                    && m["status"]["detail"]["learner"] == "learner-a"
+            })
+        })
+    });
+    eprintln!("fleet status asked {asked} times");
     learner.kill().unwrap();
     learner.wait().unwrap();
     let before_restart = inbox_files(&state);
@@ -239,6 +261,7 @@ fn four_stations_feed_one_learner_and_kills_lose_nothing() {
     assert_eq!(learner_seen["alive"], true);
     let detail = &learner_seen["status"]["detail"];
     assert_eq!((detail["generation"].as_u64(), detail["episodes"].as_u64()), (Some(2), Some(total as u64)), "{detail}");
+    assert!(seen.iter().all(|m| m["role"] != "station"), "stations leave the fleet when their runs end: {seen:?}");
     learner.kill().unwrap();
     learner.wait().unwrap();
 }

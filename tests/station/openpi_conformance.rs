@@ -6,6 +6,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use crate::common::Reaper;
 use dexloop::config::{ChunkConfig, PolicyEndpointConfig, PolicyTimingConfig};
 use dexloop::control::{ChunkReply, ChunkRequest, PolicyFault, PolicySource};
 use dexloop::devices::Image;
@@ -14,7 +15,7 @@ use dexloop::layout::JointVector;
 use dexloop::policy::{ActionSpace, ClientOptions, OpenpiClient, ScriptedSimPolicy, ServeOptions, serve};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -25,16 +26,6 @@ fn python(test: &str) -> Option<String> {
 
 fn script(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/conformance").join(name)
-}
-
-/// Kills the subprocess when the test ends, however it ends.
-struct Reaper(Child);
-
-impl Drop for Reaper {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 /// Wait for the child to exit, at most `bound`; its output once it has.
