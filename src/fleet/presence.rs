@@ -139,15 +139,11 @@ fn summary(detail: &serde_json::Value) -> String {
 mod tests {
     use super::*;
     use crate::config::FleetConfig;
-    use crate::fleet::session::{Mode, open};
+    use crate::fleet::session::{Mode, loopback_router, open};
 
     #[test]
     fn a_member_is_listed_with_its_numbers_while_it_lives() {
-        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-        let endpoint = format!("tcp/127.0.0.1:{port}");
-        let mut router = FleetConfig::local("router", &[]);
-        router.listen = vec![endpoint.clone()];
-        let _router = open(&router, Mode::Router).unwrap();
+        let (_router, endpoint) = loopback_router().unwrap();
         let config = FleetConfig::local("station-1", &[endpoint.clone()]);
         let keys = Keys::of(&config);
         let member = open(&config, Mode::Member).unwrap();

@@ -68,6 +68,15 @@ pub fn open(config: &FleetConfig, mode: Mode) -> Result<zenoh::Session, SessionE
     })
 }
 
+/// A router on a free loopback port, and its endpoint (the tests' and benches' fleet).
+pub fn loopback_router() -> anyhow::Result<(zenoh::Session, String)> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut config = FleetConfig::local("router", &[]);
+    config.listen = vec![endpoint.clone()];
+    Ok((open(&config, Mode::Router)?, endpoint))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

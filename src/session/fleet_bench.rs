@@ -14,7 +14,7 @@ use crate::fleet::keys::Keys;
 use crate::fleet::learner_host::{LearnerHost, LearnerHostOptions};
 use crate::fleet::messages::SnapshotHeader;
 use crate::fleet::remote_learner::{RemoteRun, episode_message};
-use crate::fleet::session::{Mode, open};
+use crate::fleet::session::{Mode, loopback_router, open};
 use crate::fleet::wire;
 use crate::rl::replay::{Episode, StepDims};
 use crate::rl::residual::ResidualSpace;
@@ -79,15 +79,6 @@ fn run_of(session: &SessionConfig) -> (RemoteRun, StepDims) {
     (RemoteRun { policy_id: "bench".into(), codec_id: "bench".into(), space, dims }, dims)
 }
 
-/// A router on a free loopback port, and its endpoint.
-fn router() -> anyhow::Result<(zenoh::Session, String)> {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut config = FleetConfig::local("router", &[]);
-    config.listen = vec![endpoint.clone()];
-    Ok((open(&config, Mode::Router)?, endpoint))
-}
-
 /// Offer one message and wait for the answer; the round trip in ms.
 fn offer(session: &zenoh::Session, key: &str, bytes: Vec<u8>) -> anyhow::Result<f64> {
     let t = Instant::now();
@@ -118,7 +109,7 @@ pub fn bench_fleet(
     let episode_bytes = episode_message("station-0", 1, "e".into(), &run, &episode, Some(&signer)).len();
 
     // Round trip of single episodes, nothing else running (warm-up excluded from the learner).
-    let (_router, endpoint) = router()?;
+    let (_router, endpoint) = loopback_router()?;
     let (host, state) = bench_learner(session, &endpoint, "round-trip", |rl| rl.warmup_transitions = usize::MAX)?;
     let station = open(&FleetConfig::local("station-0", &[endpoint.clone()]), Mode::Member)?;
     let keys = Keys::of(&FleetConfig::local("station-0", &[]));
@@ -205,7 +196,7 @@ fn throughput(
     seconds: f64,
     period_s: f64,
 ) -> anyhow::Result<Throughput> {
-    let (_router, endpoint) = router()?;
+    let (_router, endpoint) = loopback_router()?;
     let (host, state) = bench_learner(session, &endpoint, &format!("throughput-{n}"), |rl| rl.warmup_transitions = 0)?;
     let stop = Arc::new(AtomicBool::new(false));
     let stored = Arc::new(AtomicU64::new(0));
@@ -313,7 +304,7 @@ pub struct PublishingStation {
 impl PublishingStation {
     pub fn start(session: &SessionConfig, period_s: f64) -> anyhow::Result<PublishingStation> {
         use crate::rl::learner_link::LearnerLink;
-        let (router, endpoint) = router()?;
+        let (router, endpoint) = loopback_router()?;
         let (host, dir) = bench_learner(session, &endpoint, "publish", |rl| {
             rl.warmup_transitions = 0;
             rl.updates_per_episode = 1;

@@ -14,7 +14,7 @@ use common::rl::{shortened_session, sim_codec};
 use dexloop::config::{FleetConfig, SessionConfig};
 use dexloop::experiment::residual_rl::{RlExperimentOptions, RlExperimentReport, run_experiment};
 use dexloop::fleet::learner_host::{LearnerHost, LearnerHostOptions};
-use dexloop::fleet::session::{Mode, open};
+use dexloop::fleet::session::loopback_router;
 use dexloop::session::rl_stack::ResidualVariant;
 use dexloop::session::station::LoadedRig;
 use dexloop::sim::synergy_task::SynergyTaskKind;
@@ -24,15 +24,6 @@ use std::time::{Duration, Instant};
 
 fn rig() -> LoadedRig {
     LoadedRig::load(&common::root().join("devices/sim.toml")).unwrap()
-}
-
-/// A router on a free loopback port; its endpoint.
-fn router() -> (zenoh::Session, String) {
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut config = FleetConfig::local("router", &[]);
-    config.listen = vec![endpoint.clone()];
-    (open(&config, Mode::Router).unwrap(), endpoint)
 }
 
 fn station(id: &str, endpoint: &str, outbox: &Path) -> FleetConfig {
@@ -79,7 +70,7 @@ fn a_station_on_a_remote_learner_learns_what_it_learns_in_one_process() {
     let _ = tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).try_init();
     let session = shortened_session(24, 20, 4);
     let codec = sim_codec(&session);
-    let (_router, endpoint) = router();
+    let (_router, endpoint) = loopback_router().unwrap();
     let dir = tempfile::tempdir().unwrap();
     let learner = LearnerHost::start(LearnerHostOptions {
         fleet: FleetConfig::local("learner-a", &[endpoint.clone()]),
@@ -159,7 +150,7 @@ fn wait_until(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
 fn four_stations_feed_one_learner_and_kills_lose_nothing() {
     let session = shortened_session(24, 10, 2);
     let codec = sim_codec(&session);
-    let (_router, endpoint) = router();
+    let (_router, endpoint) = loopback_router().unwrap();
     let dir = tempfile::tempdir().unwrap();
     let session_file = dir.path().join("session.toml");
     std::fs::write(&session_file, toml::to_string(&session).unwrap()).unwrap();
@@ -280,7 +271,7 @@ fn fleet_status(endpoint: &str) -> Vec<serde_json::Value> {
 fn a_learner_refuses_stations_it_does_not_know_and_the_station_says_so() {
     let session = shortened_session(24, 10, 2);
     let codec = sim_codec(&session);
-    let (_router, endpoint) = router();
+    let (_router, endpoint) = loopback_router().unwrap();
     let dir = tempfile::tempdir().unwrap();
     let mut fleet = FleetConfig::local("learner-a", &[endpoint.clone()]);
     fleet.stations = vec!["station-1".into()];

@@ -8,7 +8,7 @@ use crate::common;
 use dexloop::config::FleetConfig;
 use dexloop::dataset::lerobot::{ExportOptions, ImageStorage, export_lerobot};
 use dexloop::fleet::dataset_host::{DatasetHost, publish_sessions, request_export};
-use dexloop::fleet::session::{Mode, open};
+use dexloop::fleet::session::loopback_router;
 use dexloop::record::{FileState, SessionIndex};
 use dexloop::session::headless::run_headless;
 use std::path::{Path, PathBuf};
@@ -29,11 +29,7 @@ fn closed_episodes(session: &Path) -> usize {
 
 #[test]
 fn each_episode_is_stored_once_an_offline_station_catches_up_and_the_export_merges_all() {
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut router = FleetConfig::local("router", &[]);
-    router.listen = vec![endpoint.clone()];
-    let _router = open(&router, Mode::Router).unwrap();
+    let (_router, endpoint) = loopback_router().unwrap();
 
     let dir = tempfile::tempdir().unwrap();
     let mut host_config = FleetConfig::local("dataset-a", &[endpoint.clone()]);
