@@ -1,7 +1,7 @@
 //! Every TOML file shipped in devices/ parses, validates and round-trips; bad fields are reported
 //! with the file, the field and the reason.
 
-use dexloop::config::{ConfigError, RigConfig, SessionConfig, parse_toml, to_toml};
+use dexloop::config::{ConfigError, FleetConfig, RigConfig, SessionConfig, parse_toml, to_toml};
 use dexloop::retarget::glove::GloveCalibration;
 use std::path::{Path, PathBuf};
 
@@ -44,6 +44,11 @@ fn every_shipped_toml_parses_and_round_trips() {
             let text = toml::to_string(&cal).unwrap();
             let back: GloveCalibration = toml::from_str(&text).unwrap();
             assert_eq!(cal, back);
+        } else if path.parent().unwrap().ends_with("fleet") {
+            // A fleet file (its paths are made absolute on load, so the round trip is of the load).
+            let fleet = FleetConfig::load(path).unwrap_or_else(|e| panic!("{e}"));
+            let again: FleetConfig = toml::from_str(&toml::to_string(&fleet).unwrap()).unwrap();
+            assert_eq!(fleet, again, "{} does not round-trip", path.display());
         } else if name.starts_with("session") {
             round_trip::<SessionConfig>(path);
         } else {
