@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Four stations on one remote learner against the same four seeds in one process (issue 29):
 # residual RL on the sim Rotate task, latent variant, one shared sim codec.
-#   bench/fleet/compare.sh [transitions per seed, default 1000] [out dir, default bench/fleet/compare]
-# Writes <out>/single/rotate_latent.json and <out>/fleet/station-<k>/rotate_latent.json.
+#   bench/fleet/compare.sh [transitions per seed, default 1000] [out dir, default /tmp/dexloop-fleet-compare]
+# Writes <out>/summary.json, <out>/single/rotate_latent.json and <out>/fleet/station-<k>/rotate_latent.json
+# (bench/fleet/compare/ keeps those of the run in bench/fleet/README.md).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 transitions=${1:-1000}
-out=${2:-bench/fleet/compare}
+out=${2:-/tmp/dexloop-fleet-compare}
 bin=${DEXLOOP:-${CARGO_TARGET_DIR:-target}/release/dexloop}
 rm -rf "$out" && mkdir -p "$out/fleet"
 # Evaluate every 500 transitions (20 trials), so both runs give a curve.
