@@ -5,7 +5,7 @@
 //! file; a router in-process), [`identity`] (Ed25519 signing and the trusted keys), [`wire`] (the
 //! one envelope: header, body, checksum, signature), [`messages`] (the headers), [`inbox`] (a
 //! folder of atomically written messages: the learner's ledger and replay data), [`learner_host`]
-//! (`dexloop learner serve`), [`remote_learner`] (a station's end of it, a `LearnerLink`),
+//! (`dexloop learner serve`), [`remote_learner`] (a station's end of it, a `LearnerLink`, with its sender thread),
 //! [`dataset_host`] (`dexloop dataset serve`, and a station's publisher), [`service`] (a host's background thread), [`presence`] (liveliness,
 //! status answers and `dexloop fleet status`). The fleet's benches are `session::fleet_bench`. Design and sizing: docs/fleet.md.
 
