@@ -1,25 +1,43 @@
 #!/usr/bin/env bash
-# Four stations on one remote learner against the same four seeds in one process (issue 29):
-# residual RL on the sim Rotate task, latent variant, one shared sim codec.
-#   bench/fleet/compare.sh [transitions per seed, default 1000] [out dir, default /tmp/dexloop-fleet-compare]
-# Writes <out>/summary.json, <out>/single/rotate_latent.json and <out>/fleet/station-<k>/rotate_latent.json
-# (bench/fleet/compare/ keeps those of the run in bench/fleet/README.md).
+# Four stations on one remote learner against the same four stations taking turns on one learner
+# in one process (issue 29): residual RL on the sim Rotate task, latent variant, one sim codec.
+#   bench/fleet/compare.sh [transitions per station, default 1000] [out dir, default
+#   /tmp/dexloop-fleet-compare] [the fleet stations' clock: real (default) or virtual]
+# Writes <out>/summary.json, <out>/shared/rotate_latent.json and <out>/fleet/station-<k>/rotate_latent.json
+# (bench/fleet/compare/ keeps those of the runs in bench/fleet/README.md). SEPARATE=1 also runs each
+# seed on its own learner (<out>/separate), the single-station method; REUSE_SHARED=1 keeps an
+# earlier <out>/shared (the one-process run replays from its seeds). The fleet stations record
+# their training episodes and publish them to a dataset host as they go (dataset publish --every-s).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 transitions=${1:-1000}
 out=${2:-/tmp/dexloop-fleet-compare}
+clock=${3:-real}
 bin=${DEXLOOP:-${CARGO_TARGET_DIR:-target}/release/dexloop}
-rm -rf "$out" && mkdir -p "$out/fleet"
+if [[ ${REUSE_SHARED:-0} == 1 && -f $out/shared/rotate_latent.json ]]; then
+    rm -rf "$out/fleet" "$out/separate" && mkdir -p "$out/fleet"
+else
+    rm -rf "$out" && mkdir -p "$out/fleet"
+fi
 # Evaluate every 500 transitions (20 trials), so both runs give a curve.
 printf '[rl]\neval_every_transitions = 500\n' > "$out/session.toml"
 session=(--session "$out/session.toml")
 joint_at=$((transitions * 3 / 4))
 
-echo "single process: seeds 0..3, one learner per seed"
-SECONDS=0
-"$bin" "${session[@]}" rl experiment --task rotate --variant latent --seeds 4 --transitions "$transitions" \
-    --joint-at "$joint_at" --out "$out/single" > "$out/single.log" 2>&1
-echo "  ${SECONDS} s"
+if [[ ! -f $out/shared/rotate_latent.json ]]; then
+    echo "one process: stations 0..3 taking turns on one learner (virtual clock)"
+    SECONDS=0
+    "$bin" "${session[@]}" rl experiment --task rotate --variant latent --seeds 4 --shared-learner \
+        --transitions "$transitions" --joint-at "$joint_at" --out "$out/shared" > "$out/shared.log" 2>&1
+    echo "  ${SECONDS} s"
+fi
+if [[ ${SEPARATE:-0} == 1 ]]; then
+    echo "one process: seeds 0..3, each on its own learner"
+    SECONDS=0
+    "$bin" "${session[@]}" rl experiment --task rotate --variant latent --seeds 4 --transitions "$transitions" \
+        --joint-at "$joint_at" --codec "$out/shared/codec" --out "$out/separate" > "$out/separate.log" 2>&1
+    echo "  ${SECONDS} s"
+fi
 
 port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
 endpoint="tcp/127.0.0.1:$port"
@@ -29,14 +47,18 @@ id = "learner-a"
 connect = ["$endpoint"]
 stations = ["station-0", "station-1", "station-2", "station-3"]
 TOML
+sed 's/^id = .*/id = "dataset-a"/' "$out/fleet/learner.toml" > "$out/fleet/dataset.toml"
 "$bin" fleet router --listen "$endpoint" > "$out/fleet/router.log" 2>&1 &
 router=$!
 sleep 1
 "$bin" "${session[@]}" learner serve --fleet "$out/fleet/learner.toml" --state "$out/fleet/learner" --seed 0 \
     > "$out/fleet/learner.log" 2>&1 &
 learner=$!
-trap 'kill $learner $router 2> /dev/null || true' EXIT
-echo "fleet: four stations (seeds 0..3) on one learner"
+"$bin" dataset serve --fleet "$out/fleet/dataset.toml" --root "$out/fleet/dataset" > "$out/fleet/dataset.log" 2>&1 &
+dataset=$!
+publishers=()
+trap 'kill $learner $dataset $router "${publishers[@]}" 2> /dev/null || true' EXIT
+echo "fleet: four stations (seeds 0..3, $clock clock) on one learner"
 SECONDS=0
 pids=()
 for k in 0 1 2 3; do
@@ -45,15 +67,26 @@ name = "compare"
 id = "station-$k"
 connect = ["$endpoint"]
 learner = "learner-a"
+dataset = "dataset-a"
 outbox = "outbox/station-$k"
 TOML
     "$bin" "${session[@]}" rl experiment --task rotate --variant latent --seeds 1 --first-seed "$k" \
-        --transitions "$transitions" --joint-at "$joint_at" --codec "$out/single/codec" \
-        --out "$out/fleet/station-$k" --fleet "$out/fleet/station-$k.toml" > "$out/fleet/station-$k.log" 2>&1 &
+        --transitions "$transitions" --joint-at "$joint_at" --codec "$out/shared/codec" --clock "$clock" \
+        --record "$out/fleet/record-$k" --out "$out/fleet/station-$k" --fleet "$out/fleet/station-$k.toml" \
+        > "$out/fleet/station-$k.log" 2>&1 &
     pids+=($!)
+    mkdir -p "$out/fleet/record-$k/rotate-seed$k"
+    "$bin" dataset publish --fleet "$out/fleet/station-$k.toml" --session-dir "$out/fleet/record-$k/rotate-seed$k" \
+        --every-s 30 > "$out/fleet/publish-$k.log" 2>&1 &
+    publishers+=($!)
 done
 for p in "${pids[@]}"; do wait "$p"; done
 echo "  ${SECONDS} s"
+kill "${publishers[@]}" 2> /dev/null || true
+for k in 0 1 2 3; do # what the last periodic publish missed
+    "$bin" dataset publish --fleet "$out/fleet/station-$k.toml" --session-dir "$out/fleet/record-$k/rotate-seed$k" \
+        >> "$out/fleet/publish-$k.log" 2>&1
+done
 "$bin" fleet status --fleet "$out/fleet/learner.toml" --json > "$out/fleet/status.json" || true
 
 python3 - "$out" <<'PY'
@@ -61,17 +94,29 @@ import json, sys, pathlib
 out = pathlib.Path(sys.argv[1])
 def curves(report):
     return {r["seed"]: [(p["transitions"], p["success_rate"]) for p in r["curve"]] for r in report["runs"]}
-single = curves(json.load(open(out / "single/rotate_latent.json")))
-fleet = {}
+runs = {"shared": curves(json.load(open(out / "shared/rotate_latent.json")))}
+if (out / "separate/rotate_latent.json").exists():
+    runs["separate"] = curves(json.load(open(out / "separate/rotate_latent.json")))
+runs["fleet"] = {}
 for k in range(4):
-    fleet.update(curves(json.load(open(out / f"fleet/station-{k}/rotate_latent.json"))))
-rows = []
-for seed in sorted(single):
-    rows.append(f"seed {seed}: single {single[seed]}  fleet {fleet.get(seed)}")
-points = sorted({t for c in single.values() for t, _ in c})
+    runs["fleet"].update(curves(json.load(open(out / f"fleet/station-{k}/rotate_latent.json"))))
+for seed in sorted(runs["shared"]):
+    print(f"seed {seed}: " + "  ".join(f"{name} {c.get(seed)}" for name, c in runs.items()))
+points = sorted({t for c in runs["shared"].values() for t, _ in c})
 mean = lambda cs, t: sum(dict(c).get(t, float('nan')) for c in cs.values()) / len(cs)
-summary = {str(t): {"single": mean(single, t), "fleet": mean(fleet, t)} for t in points}
-print("\n".join(rows))
+summary = {str(t): {name: mean(c, t) for name, c in runs.items()} for t in points}
 print(json.dumps(summary, indent=1))
-json.dump({"single": single, "fleet": fleet, "mean_success": summary}, open(out / "summary.json", "w"), indent=1)
+# Every training episode of every station at the dataset host, once.
+dataset = {}
+for k in range(4):
+    report = json.load(open(out / f"fleet/station-{k}/rotate_latent.json"))
+    ran = report["runs"][0]["curve"][-1]["episodes"]
+    index = json.load(open(out / f"fleet/record-{k}/rotate-seed{k}/session.json"))
+    stored = sorted((out / f"fleet/dataset/station-{k}").rglob("*.mcap"))
+    dataset[f"station-{k}"] = {"episodes_run": ran, "recorded": len(index["episodes"]), "stored": len(stored)}
+status = json.load(open(out / "fleet/status.json")) if (out / "fleet/status.json").stat().st_size else []
+host = next((m for m in status if m.get("role") == "dataset"), {})
+dataset["host_status"] = host.get("status", {}).get("detail")
+print(json.dumps(dataset, indent=1))
+json.dump({**runs, "mean_success": summary, "dataset": dataset}, open(out / "summary.json", "w"), indent=1)
 PY

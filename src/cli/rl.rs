@@ -1,7 +1,9 @@
 //! `dexloop rl ...`: the residual-RL experiment on the sim tasks, its premises, merging and plots.
 
 use crate::config::paths;
-use crate::experiment::residual_rl::{RlExperimentOptions, RlExperimentReport, run_experiment, write_report};
+use crate::experiment::residual_rl::{
+    RlExperimentOptions, RlExperimentReport, SeedsLearner, run_experiment, write_report,
+};
 use crate::session::headless::load_session;
 use crate::session::station::LoadedRig;
 use clap::Subcommand;
@@ -49,8 +51,20 @@ pub enum RlCommand {
         device: super::DeviceArg,
         /// Learn on the fleet's learner (`dexloop learner serve`) named in this station's fleet
         /// file, instead of in this process.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "shared_learner")]
         fleet: Option<PathBuf>,
+        /// The seeds are stations taking turns, an episode each, on one in-process learner (seeded
+        /// with the first seed): the single-process reference of a fleet of stations on one learner.
+        #[arg(long)]
+        shared_learner: bool,
+        /// The stations' clock: `virtual` (deterministic, as fast as the CPU allows) or `real`
+        /// (the control loop at its real rate).
+        #[arg(long, value_enum, default_value = "virtual")]
+        clock: crate::session::station::ClockKind,
+        /// Record every training episode (MCAP and index entry, labelled with the judge's verdict)
+        /// into the session `<record>/<task>-seed<N>`, for `dataset publish`.
+        #[arg(long)]
+        record: Option<PathBuf>,
     },
     /// Check a sim task's premises through the codec: the bound can make up the reference's
     /// deficit, latent residuals keep the grasp even, matched per-joint noise does not.
@@ -108,6 +122,9 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
             json,
             device,
             fleet,
+            shared_learner,
+            clock,
+            record,
         } => {
             let mut session = load_session(session)?;
             device.apply(&mut session);
@@ -128,7 +145,13 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
                 ablations: ablate.clone(),
                 session,
                 replay_dir: Some(out.join("replay")),
-                remote: fleet.as_deref().map(crate::config::FleetConfig::load).transpose()?,
+                learner: match fleet {
+                    Some(file) => SeedsLearner::Remote(crate::config::FleetConfig::load(file)?),
+                    None if *shared_learner => SeedsLearner::Shared,
+                    None => SeedsLearner::EachOwn,
+                },
+                clock: *clock,
+                record: record.clone(),
             };
             let report = run_experiment(&LoadedRig::load(rig)?, &codec_dir, &options, &mut |p| {
                 eprintln!(

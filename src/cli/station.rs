@@ -99,7 +99,7 @@ pub(super) fn run_console(rig: &Path, session: Option<&Path>, args: &ConsoleArgs
             variant: crate::session::rl_stack::ResidualVariant::Latent,
             codec,
             replay: None,
-            remote: None,
+            learner: Default::default(),
         });
     }
     let close_after = args.close_after_s.map(std::time::Duration::from_secs_f64);

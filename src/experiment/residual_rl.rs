@@ -9,22 +9,17 @@
 //! `joint_at_transitions`, and every `rl.eval_every_transitions` the residual is evaluated without
 //! noise on `rl.eval_trials` fixed scenes.
 
-use crate::clock::secs_to_ns;
 use crate::codec::ActionCodec;
 use crate::config::SessionConfig;
-use crate::control::ControlRequest;
-use crate::devices::slot::LatestSlot;
 use crate::rl::learner::{LearnerFaultPlan, LossPoint};
-use crate::rl::serving::ServingStats;
-use crate::session::control_loop::LoopCommand;
-use crate::session::observer::{TickObserver, TickReport};
-use crate::session::rl_stack::{ResidualRun, ResidualStack, ResidualVariant, SharedSource};
-use crate::session::station::{ClockKind, LoadedRig, Station, StationOptions};
-use crate::sim::synergy_task::{EPISODE_FRAMES, GraspJudge, GraspMiss, SynergyScene, SynergyTaskKind};
+use crate::rl::learner_link::LearnerLink;
+use crate::session::rl_stack::{LearnerPlace, ResidualRun, ResidualStack, ResidualVariant};
+use crate::session::station::{ClockKind, LoadedRig};
+use crate::sim::synergy_task::{EPISODE_FRAMES, GraspMiss, SynergyScene, SynergyTaskKind};
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// The experiment's settings beyond `[rl]`.
@@ -43,8 +38,26 @@ pub struct RlExperimentOptions {
     /// Each seed's replay buffer is written here (`<task>-<variant>-seed<N>.dxrb`), started
     /// afresh: a run's result must not depend on an earlier run's data. `None`: memory only.
     pub replay_dir: Option<PathBuf>,
-    /// Learn on the fleet's remote learner instead of in this process.
-    pub remote: Option<crate::config::FleetConfig>,
+    /// Which learner the seeds learn on.
+    pub learner: SeedsLearner,
+    /// Record every training episode (MCAP and index entry, labelled with the judge's verdict)
+    /// into the session `<record>/<task>-seed<N>`, as a station records for the fleet dataset.
+    pub record: Option<PathBuf>,
+    /// The stations' clock: virtual (deterministic, as fast as the CPU allows) or real (the
+    /// control loop at its real rate, as on the robot).
+    pub clock: ClockKind,
+}
+
+/// Which learner the seeds of an experiment learn on.
+#[derive(Clone, Debug)]
+pub enum SeedsLearner {
+    /// Each seed its own in-process learner, one seed after the other.
+    EachOwn,
+    /// The seeds are stations taking turns, an episode each, on one in-process learner seeded with
+    /// the first seed: the single-process reference of a fleet on one learner.
+    Shared,
+    /// The fleet's remote learner named in this station's fleet file.
+    Remote(crate::config::FleetConfig),
 }
 
 /// One evaluation of one seed.
@@ -124,6 +137,9 @@ pub struct RlExperimentReport {
     pub wall_s: f64,
 }
 
+mod rollouts;
+use rollouts::{Evaluation, SeedRig};
+
 /// Eval scenes come from their own stream, the same for every evaluation, seed and variant.
 const EVAL_SEED: u64 = 0xE7A1;
 /// Seeds of the training scenes are offset so no training scene is an evaluation scene.
@@ -145,8 +161,35 @@ pub fn run_experiment(
     config.cameras.clear();
     let rig = &LoadedRig { config, dir: rig.dir.clone(), path: rig.path.clone() };
     let mut runs = Vec::new();
-    for &seed in &options.seeds {
-        runs.push(run_seed(rig, codec_dir, &codec, options, seed, progress)?);
+    match &options.learner {
+        SeedsLearner::EachOwn | SeedsLearner::Remote(_) => {
+            for &seed in &options.seeds {
+                let place = match &options.learner {
+                    SeedsLearner::Remote(fleet) => LearnerPlace::Remote(fleet.clone()),
+                    _ => LearnerPlace::InProcess,
+                };
+                let mut driver = SeedDriver::start(rig, codec_dir, &codec, options, place, seed)?;
+                while !driver.finished() {
+                    driver.step(progress)?;
+                }
+                runs.push(driver.finish());
+            }
+        }
+        SeedsLearner::Shared => {
+            // The seeds are stations taking turns, an episode each, on one learner.
+            let shared = crate::rl::learner_link::SharedLearner::default();
+            let mut drivers = Vec::new();
+            for &seed in &options.seeds {
+                let place = LearnerPlace::Shared(shared.clone());
+                drivers.push(SeedDriver::start(rig, codec_dir, &codec, options, place, seed)?);
+            }
+            while drivers.iter().any(|d| !d.finished()) {
+                for driver in drivers.iter_mut().filter(|d| !d.finished()) {
+                    driver.step(progress)?;
+                }
+            }
+            runs.extend(drivers.into_iter().map(SeedDriver::finish));
+        }
     }
     let rl = &options.session.rl;
     let report = RlExperimentReport {
@@ -230,232 +273,200 @@ impl RlExperimentReport {
     }
 }
 
-/// Feeds the judge the measured state of every frame executed from the first chunk on.
-struct JudgeObserver {
-    judge: Arc<Mutex<GraspJudge>>,
-    running: bool,
-    frames: usize,
+/// One seed's run, an episode (and the evaluation due before it) at a time: warm-up, joint phase,
+/// evaluations.
+struct SeedDriver<'a> {
+    seed: u64,
+    options: RlExperimentOptions,
+    rig: SeedRig<'a>,
+    learner: Box<dyn LearnerLink>,
+    server: crate::policy::ServerHandle,
+    matched: Option<crate::rl::matching::RawMatch>,
+    started: Instant,
+    transitions: usize,
+    episodes: usize,
+    joint: bool,
+    window: TrainWindow,
+    curve: Vec<EvalPoint>,
+    next_eval: usize,
 }
 
-impl TickObserver for JudgeObserver {
-    fn observe(&mut self, report: &TickReport) {
-        self.running |= report.policy_reply.is_some();
-        let Some(measured) = report.output.frame.as_ref().and_then(|f| f.measured.as_ref()) else { return };
-        if self.running && self.frames < EPISODE_FRAMES {
-            self.frames += 1;
-            self.judge.lock().unwrap_or_else(|p| p.into_inner()).observe(&measured.value);
-        }
-    }
+/// The training episodes since the previous evaluation.
+#[derive(Default)]
+struct TrainWindow {
+    episodes: usize,
+    successes: usize,
+    uneven: usize,
+    size: [usize; 3],
 }
 
-/// Everything one seed's episodes share.
-struct SeedRig<'a> {
-    rig: &'a LoadedRig,
-    session: SessionConfig,
-    task: SynergyTaskKind,
-    scenes: LatestSlot<SynergyScene>,
-    source: SharedSource,
-    alarms: Vec<String>,
-}
-
-impl SeedRig<'_> {
-    /// One episode on `scene`; returns its judge.
-    fn episode(&mut self, scene: SynergyScene, station_seed: u64) -> anyhow::Result<GraspJudge> {
-        self.scenes.put(scene);
-        let options = StationOptions {
-            session: self.session.clone(),
-            seed: station_seed,
-            clock: ClockKind::Virtual,
-            prompt: format!("{} the object", self.task.name()),
-            scripted_latency_s: 0.0,
-        };
-        let mut station = Station::build(self.rig, options, Some(Box::new(self.source.clone())))?;
-        let judge = Arc::new(Mutex::new(GraspJudge::new(scene)));
-        station.control_loop.add_observer(Box::new(JudgeObserver { judge: judge.clone(), running: false, frames: 0 }));
-        station.control_loop.schedule(0, LoopCommand::Control(ControlRequest::StartPolicy));
-        // The episode's frames, plus one tick of waiting per chunk and a margin.
-        let chunks = EPISODE_FRAMES.div_ceil(self.session.chunk.executed);
-        let ticks = (EPISODE_FRAMES + chunks + 3) as f64;
-        station.control_loop.run_for(Some(secs_to_ns(ticks / self.session.control.rate_hz)));
-        if let Some(alarm) = self.source.with(|s| s.take_alarm())
-            && !self.alarms.iter().any(|a| a == &alarm)
-        {
-            self.alarms.push(alarm);
-        }
-        Ok(judge.lock().unwrap_or_else(|p| p.into_inner()).clone())
-    }
-
-    /// Verdicts on the fixed evaluation scenes, without exploration noise.
-    fn evaluate(&mut self, trials: usize) -> anyhow::Result<Evaluation> {
-        self.source.with(|s| {
-            s.serving().set_evaluating(true);
-            s.serving().take_stats()
+impl<'a> SeedDriver<'a> {
+    fn start(
+        rig: &'a LoadedRig,
+        codec_dir: &Path,
+        codec: &Arc<ActionCodec>,
+        options: &RlExperimentOptions,
+        learner: LearnerPlace,
+        seed: u64,
+    ) -> anyhow::Result<Self> {
+        let mut session = options.session.clone();
+        session.rl.scope = options.task.scope();
+        let options = RlExperimentOptions { session: session.clone(), ..options.clone() };
+        let replay = options.replay_dir.as_ref().filter(|_| matches!(learner, LearnerPlace::InProcess)).map(|dir| {
+            let variant = match options.variant {
+                ResidualVariant::Latent => "latent",
+                ResidualVariant::Raw => "raw",
+            };
+            dir.join(format!("{}-{variant}-seed{seed}.dxrb", options.task.name()))
         });
-        let (mut verdicts, mut peaks, mut remaining, mut elsewhere) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        for k in 0..trials as u64 {
-            let judge = self.episode(SynergyScene::draw(self.task, EVAL_SEED, k), EVAL_SEED + k)?;
-            verdicts.push(judge.verdict());
-            peaks.push(judge.peak_uneven_rad.into_iter().fold(0.0, f64::max));
-            match judge.remaining_deficit() {
-                Some(deficit) => remaining.push(deficit),
-                None => elsewhere.push(judge.peak_error_by_axis()),
+        if let Some(path) = &replay {
+            match std::fs::remove_file(path) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(anyhow::anyhow!("removing the earlier replay file {}: {e}", path.display()));
+                }
+                _ => {}
             }
         }
-        peaks.sort_by(f64::total_cmp);
-        let n = |len: usize| len.max(1) as f64;
-        let error_elsewhere =
-            std::array::from_fn(|a| elsewhere.iter().map(|e: &[f64; 3]| e[a]).sum::<f64>() / n(elsewhere.len()));
-        let stats = self.source.with(|s| {
-            s.serving().set_evaluating(false);
-            // Evaluation chunks are not training data; there is nothing to label.
-            let _ = s.serving().finish_episode(None);
-            s.serving().take_stats()
-        });
-        Ok(Evaluation {
-            verdicts,
-            stats,
-            median_peak_uneven_rad: peaks.get(peaks.len() / 2).copied().unwrap_or(0.0),
-            remaining_deficit: remaining.iter().sum::<f64>() / n(remaining.len()),
-            error_elsewhere,
+        let run = ResidualRun {
+            task: options.task,
+            variant: options.variant,
+            codec: codec_dir.to_path_buf(),
+            replay,
+            learner,
+        };
+        let stack = ResidualStack::start_with(rig, &run, codec.clone(), &session, seed, LearnerFaultPlan::default())?;
+        let ResidualStack { scenes, source, learner, server, matched, .. } = stack;
+        let rig = SeedRig {
+            rig,
+            session,
+            task: options.task,
+            clock: options.clock,
+            record: options.record.clone().map(|root| (root, format!("{}-seed{seed}", options.task.name()))),
+            codec_id: codec.card.codec_id(),
+            scenes,
+            source,
+            alarms: Vec::new(),
+        };
+        Ok(SeedDriver {
+            seed,
+            options,
+            rig,
+            learner,
+            server,
+            matched,
+            started: Instant::now(),
+            transitions: 0,
+            episodes: 0,
+            joint: false,
+            window: TrainWindow::default(),
+            curve: Vec::new(),
+            next_eval: 0,
         })
     }
-}
 
-/// One evaluation's verdicts and what the serving loop executed in it.
-struct Evaluation {
-    verdicts: Vec<Result<(), GraspMiss>>,
-    stats: ServingStats,
-    median_peak_uneven_rad: f64,
-    remaining_deficit: f64,
-    error_elsewhere: [f64; 3],
-}
-
-/// Run one seed: warm-up, joint phase, evaluations.
-fn run_seed(
-    rig: &LoadedRig,
-    codec_dir: &Path,
-    codec: &Arc<ActionCodec>,
-    options: &RlExperimentOptions,
-    seed: u64,
-    progress: &mut dyn FnMut(&EvalPoint),
-) -> anyhow::Result<SeedRun> {
-    let started = Instant::now();
-    let mut session = options.session.clone();
-    session.rl.scope = options.task.scope();
-    let options = &RlExperimentOptions { session: session.clone(), ..options.clone() };
-    let rl = &session.rl;
-    let replay = options.replay_dir.as_ref().map(|dir| {
-        let variant = match options.variant {
-            ResidualVariant::Latent => "latent",
-            ResidualVariant::Raw => "raw",
-        };
-        dir.join(format!("{}-{variant}-seed{seed}.dxrb", options.task.name()))
-    });
-    if let Some(path) = &replay {
-        match std::fs::remove_file(path) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-                return Err(anyhow::anyhow!("removing the earlier replay file {}: {e}", path.display()));
-            }
-            _ => {}
-        }
+    fn finished(&self) -> bool {
+        self.transitions >= self.options.transitions
+            && self.curve.last().is_some_and(|p: &EvalPoint| p.transitions >= self.transitions)
     }
-    let run = ResidualRun {
-        task: options.task,
-        variant: options.variant,
-        codec: codec_dir.to_path_buf(),
-        replay,
-        remote: options.remote.clone(),
-    };
-    let stack = ResidualStack::start_with(rig, &run, codec.clone(), &session, seed, LearnerFaultPlan::default())?;
-    let ResidualStack { scenes, source, mut learner, server, matched, .. } = stack;
-    let mut seed_rig =
-        SeedRig { rig, session: session.clone(), task: options.task, scenes, source, alarms: Vec::new() };
 
-    let chunks_per_episode = EPISODE_FRAMES / session.chunk.executed;
-    let (mut transitions, mut episodes, mut joint) = (0usize, 0usize, false);
-    let (mut window_episodes, mut window_successes, mut window_uneven) = (0usize, 0usize, 0usize);
-    let mut window_size = [0usize; 3];
-    let mut curve = Vec::new();
-    let mut next_eval = 0usize;
-    loop {
-        let finished = transitions >= options.transitions;
-        if transitions >= next_eval
-            || (finished && curve.last().is_none_or(|p: &EvalPoint| p.transitions < transitions))
+    /// The evaluation now due, if one is, then one training episode unless the budget is spent.
+    fn step(&mut self, progress: &mut dyn FnMut(&EvalPoint)) -> anyhow::Result<()> {
+        let spent = self.transitions >= self.options.transitions;
+        if self.transitions >= self.next_eval
+            || (spent && self.curve.last().is_none_or(|p: &EvalPoint| p.transitions < self.transitions))
         {
-            let Evaluation { verdicts, stats, median_peak_uneven_rad, remaining_deficit, error_elsewhere } =
-                seed_rig.evaluate(rl.eval_trials)?;
-            let point = EvalPoint {
-                seed,
-                transitions,
-                episodes,
-                success_rate: verdicts.iter().filter(|v| v.is_ok()).count() as f64 / verdicts.len().max(1) as f64,
-                size_misses: verdicts.iter().filter(|v| matches!(v, Err(GraspMiss::Size { .. }))).count(),
-                uneven_misses: verdicts.iter().filter(|v| matches!(v, Err(GraspMiss::Uneven { .. }))).count(),
-                eval_residual_rms: stats.residual_rms(),
-                eval_peak_uneven_rad: median_peak_uneven_rad,
-                eval_remaining_deficit: remaining_deficit,
-                eval_error_elsewhere: error_elsewhere,
-                eval_actor_share: stats.actor_chunks as f64 / stats.chunks.max(1) as f64,
-                train_success_rate: window_successes as f64 / window_episodes.max(1) as f64,
-                train_uneven_misses: window_uneven,
-                train_size_misses: window_size,
-                losses: learner.status().and_then(|s| s.losses.last().copied()),
-                wall_s: started.elapsed().as_secs_f64(),
-            };
+            let point = self.evaluate()?;
             progress(&point);
-            curve.push(point);
-            (window_episodes, window_successes, window_uneven, window_size) = (0, 0, 0, [0; 3]);
-            next_eval += rl.eval_every_transitions.max(1);
+            self.curve.push(point);
+            self.window = TrainWindow::default();
+            self.next_eval += self.options.session.rl.eval_every_transitions.max(1);
         }
-        if finished {
-            break;
+        if spent {
+            return Ok(());
         }
+        self.train_episode()
+    }
+
+    fn evaluate(&mut self) -> anyhow::Result<EvalPoint> {
+        let Evaluation { verdicts, stats, median_peak_uneven_rad, remaining_deficit, error_elsewhere } =
+            self.rig.evaluate(self.options.session.rl.eval_trials)?;
+        let window = &self.window;
+        Ok(EvalPoint {
+            seed: self.seed,
+            transitions: self.transitions,
+            episodes: self.episodes,
+            success_rate: verdicts.iter().filter(|v| v.is_ok()).count() as f64 / verdicts.len().max(1) as f64,
+            size_misses: verdicts.iter().filter(|v| matches!(v, Err(GraspMiss::Size { .. }))).count(),
+            uneven_misses: verdicts.iter().filter(|v| matches!(v, Err(GraspMiss::Uneven { .. }))).count(),
+            eval_residual_rms: stats.residual_rms(),
+            eval_peak_uneven_rad: median_peak_uneven_rad,
+            eval_remaining_deficit: remaining_deficit,
+            eval_error_elsewhere: error_elsewhere,
+            eval_actor_share: stats.actor_chunks as f64 / stats.chunks.max(1) as f64,
+            train_success_rate: window.successes as f64 / window.episodes.max(1) as f64,
+            train_uneven_misses: window.uneven,
+            train_size_misses: window.size,
+            losses: self.learner.status().and_then(|s| s.losses.last().copied()),
+            wall_s: self.started.elapsed().as_secs_f64(),
+        })
+    }
+
+    fn train_episode(&mut self) -> anyhow::Result<()> {
+        let seed = self.seed;
         let scene_seed = seed + TRAIN_SEED_OFFSET;
-        let verdict = seed_rig
+        let verdict = self
+            .rig
             .episode(
-                SynergyScene::draw(options.task, scene_seed, episodes as u64),
-                scene_seed * 1_000_000 + episodes as u64,
+                SynergyScene::draw(self.options.task, scene_seed, self.episodes as u64),
+                scene_seed * 1_000_000 + self.episodes as u64,
+                true,
             )?
             .verdict();
         let success = verdict.is_ok();
         match verdict {
-            Err(GraspMiss::Uneven { .. }) => window_uneven += 1,
-            Err(GraspMiss::Size { axis, .. }) => window_size[axis] += 1,
+            Err(GraspMiss::Uneven { .. }) => self.window.uneven += 1,
+            Err(GraspMiss::Size { axis, .. }) => self.window.size[axis] += 1,
             _ => {}
         }
         let mut episode =
-            seed_rig.source.with(|s| s.serving().finish_episode(Some(success))).map_err(|e| anyhow::anyhow!("{e}"))?;
+            self.rig.source.with(|s| s.serving().finish_episode(Some(success))).map_err(|e| anyhow::anyhow!("{e}"))?;
         // A chunk requested as the episode ended was never executed: the label is the last chunk's.
-        episode.steps.truncate(chunks_per_episode);
-        transitions += episode.steps.len();
-        episodes += 1;
-        window_episodes += 1;
-        window_successes += usize::from(success);
-        learner.submit(episode).map_err(|e| anyhow::anyhow!("{e}"))?;
-        if !joint && transitions >= options.joint_at_transitions {
-            learner.start_joint().map_err(|e| anyhow::anyhow!("{e}"))?;
-            seed_rig.source.with(|s| s.serving().set_phase(crate::rl::learner::Phase::Joint));
-            joint = true;
+        episode.steps.truncate(EPISODE_FRAMES / self.options.session.chunk.executed);
+        self.transitions += episode.steps.len();
+        self.episodes += 1;
+        self.window.episodes += 1;
+        self.window.successes += usize::from(success);
+        self.learner.submit(episode).map_err(|e| anyhow::anyhow!("{e}"))?;
+        if !self.joint && self.transitions >= self.options.joint_at_transitions {
+            self.learner.start_joint().map_err(|e| anyhow::anyhow!("{e}"))?;
+            self.rig.source.with(|s| s.serving().set_phase(crate::rl::learner::Phase::Joint));
+            self.joint = true;
         }
-        // Simulated time waits for the learner, so the run does not depend on the machine's speed.
-        learner.wait_idle(Duration::from_secs(3600));
-        if let Some(alarm) = learner.alarm()
-            && !seed_rig.alarms.contains(&alarm)
+        // The next episode waits for the learner, so the run does not depend on the machine's speed.
+        self.learner.wait_idle(Duration::from_secs(3600));
+        if let Some(alarm) = self.learner.alarm()
+            && !self.rig.alarms.contains(&alarm)
         {
-            seed_rig.alarms.push(alarm);
+            self.rig.alarms.push(alarm);
         }
-        if let Some(reason) = learner.stopped() {
+        if let Some(reason) = self.learner.stopped() {
             anyhow::bail!("seed {seed}: the learner stopped: {reason}");
         }
+        Ok(())
     }
-    server.shutdown();
-    Ok(SeedRun {
-        seed,
-        curve,
-        alarms: seed_rig.alarms,
-        raw_match: matched.map(|m| MatchReport { sigma_hand_rad: m.sigma_hand_rad, bound_hand_rad: m.bound_hand_rad }),
-        wall_s: started.elapsed().as_secs_f64(),
-    })
+
+    fn finish(self) -> SeedRun {
+        self.server.shutdown();
+        SeedRun {
+            seed: self.seed,
+            curve: self.curve,
+            alarms: self.rig.alarms,
+            raw_match: self
+                .matched
+                .map(|m| MatchReport { sigma_hand_rad: m.sigma_hand_rad, bound_hand_rad: m.bound_hand_rad }),
+            wall_s: self.started.elapsed().as_secs_f64(),
+        }
+    }
 }
 
 /// The CSV of a report: one row per seed and evaluation.

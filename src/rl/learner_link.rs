@@ -53,3 +53,57 @@ impl LearnerLink for Learner {
         Learner::wait_idle(self, timeout)
     }
 }
+
+/// One in-process learner several runs take turns on (`rl experiment --shared-learner`): the
+/// single-process reference of a fleet of stations on one learner. The first run's stack starts
+/// it; every clone is a link to it.
+#[derive(Clone, Default)]
+pub struct SharedLearner(std::sync::Arc<std::sync::Mutex<Option<Learner>>>);
+
+impl std::fmt::Debug for SharedLearner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("SharedLearner")
+    }
+}
+
+impl SharedLearner {
+    /// A link to the learner, started by `start` if no run has started it yet.
+    pub(crate) fn link(&self, start: impl FnOnce() -> anyhow::Result<Learner>) -> anyhow::Result<Box<dyn LearnerLink>> {
+        let mut learner = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        if learner.is_none() {
+            *learner = Some(start()?);
+        }
+        Ok(Box::new(self.clone()))
+    }
+
+    fn with<R>(&self, f: impl FnOnce(&mut Learner) -> R) -> R {
+        let mut learner = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        f(learner.as_mut().expect("a link exists only once the learner has started"))
+    }
+}
+
+impl LearnerLink for SharedLearner {
+    fn submit(&mut self, episode: Episode) -> Result<(), LearnerFault> {
+        self.with(|l| l.submit(episode))
+    }
+    /// Every run asks for the joint phase at its own J; the first one starts it.
+    fn start_joint(&mut self) -> Result<(), LearnerFault> {
+        self.with(|l| l.start_joint())
+    }
+    fn actors(&self) -> SnapshotFeed {
+        self.with(|l| LearnerLink::actors(l))
+    }
+    fn critics(&self) -> SnapshotFeed {
+        self.with(|l| LearnerLink::critics(l))
+    }
+    fn status(&self) -> Option<LearnerStatus> {
+        self.with(|l| l.status())
+    }
+    fn stopped(&self) -> Option<String> {
+        self.with(|l| l.stopped())
+    }
+    /// Waits for every run's episodes, as a station waits on a learner other stations feed.
+    fn wait_idle(&self, timeout: Duration) -> bool {
+        self.with(|l| l.wait_idle(timeout))
+    }
+}

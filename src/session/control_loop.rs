@@ -156,8 +156,19 @@ impl ControlLoop {
 
     /// Record episodes through this recorder.
     pub(crate) fn with_episodes(mut self, episodes: EpisodeRecorder) -> Self {
-        self.episodes = Some(episodes);
+        self.record_episodes(episodes);
         self
+    }
+
+    pub(crate) fn record_episodes(&mut self, episodes: EpisodeRecorder) {
+        self.episodes = Some(episodes);
+    }
+
+    /// Carry out an episode action now, between runs of the loop: a headless driver's stop with
+    /// the label its judge gave once the episode's frames were in.
+    pub(crate) fn episode_action(&mut self, action: EpisodeAction) {
+        let now = self.clock.now_ns();
+        self.apply(LoopCommand::Episode(action), now, &mut Vec::new());
     }
 
     pub(crate) fn add_observer(&mut self, observer: Box<dyn TickObserver>) {

@@ -13,7 +13,7 @@ use crate::policy::observation::Observation;
 use crate::policy::synergy_task_policy::SynergyTaskPolicy;
 use crate::policy::{ClientOptions, OpenpiClient, ServeOptions, ServerHandle, SimPolicy, serve};
 use crate::rl::learner::{Learner, LearnerFaultPlan};
-use crate::rl::learner_link::LearnerLink;
+use crate::rl::learner_link::{LearnerLink, SharedLearner};
 use crate::rl::matching::{RawMatch, match_raw_to_latent};
 use crate::rl::noise::ExplorationNoise;
 use crate::rl::policy_source::{ResidualPolicySource, ServingView};
@@ -53,9 +53,22 @@ pub struct ResidualRun {
     /// The learner's replay file: loaded when it exists (a resumed run), appended to after every
     /// labelled episode. `None` keeps the buffer in memory only.
     pub replay: Option<PathBuf>,
-    /// Learn on the fleet's remote learner (`dexloop learner serve`) instead of in this process;
-    /// the learner host keeps the replay data then, and `replay` is not used.
-    pub remote: Option<crate::config::FleetConfig>,
+    /// Where the learner runs.
+    pub learner: LearnerPlace,
+}
+
+/// Where a run's residual learner runs.
+#[derive(Clone, Debug, Default)]
+pub enum LearnerPlace {
+    /// Its own `rl-learner` thread in this process (the single-station default).
+    #[default]
+    InProcess,
+    /// One in-process learner that several runs take turns on: the single-process reference of a
+    /// fleet of stations on one learner. Its replay buffer stays in memory; `replay` is not used.
+    Shared(SharedLearner),
+    /// The fleet's remote learner (`dexloop learner serve`); the learner host keeps the replay
+    /// data then, and `replay` is not used.
+    Remote(crate::config::FleetConfig),
 }
 
 /// The residual source shared by the loop of each episode's station and its driver.
@@ -131,19 +144,26 @@ impl ResidualStack {
             horizon: session.chunk.horizon,
             residual: width,
         };
-        let (learner, resumed): (Box<dyn LearnerLink>, LoadReport) = match &run.remote {
-            Some(fleet) => (remote_learner(fleet, run, &codec, space, dims)?, LoadReport::default()),
-            None => {
-                let device = crate::compute::open(session.compute.device)?;
-                let td3 = Td3::new(space, LearnerDims { token: rl.rl_token_dim, state: JOINT_DIM }, rl, seed, &device);
+        let spawn = |buffer: ReplayBuffer| {
+            let device = crate::compute::open(session.compute.device)?;
+            let td3 =
+                Td3::new(space.clone(), LearnerDims { token: rl.rl_token_dim, state: JOINT_DIM }, rl, seed, &device);
+            Learner::spawn(td3, buffer, rl, seed, faults).context("starting the rl-learner thread")
+        };
+        let (learner, resumed): (Box<dyn LearnerLink>, LoadReport) = match &run.learner {
+            LearnerPlace::Remote(fleet) => {
+                (remote_learner(fleet, run, &codec, space.clone(), dims)?, LoadReport::default())
+            }
+            LearnerPlace::Shared(shared) => {
+                (shared.link(|| spawn(ReplayBuffer::new(dims, rl)))?, LoadReport::default())
+            }
+            LearnerPlace::InProcess => {
                 let (buffer, resumed) = match &run.replay {
                     Some(path) => ReplayBuffer::open(path, dims, rl)
                         .with_context(|| format!("opening the replay file {}", path.display()))?,
                     None => (ReplayBuffer::new(dims, rl), LoadReport::default()),
                 };
-                let learner =
-                    Learner::spawn(td3, buffer, rl, seed, faults).context("starting the rl-learner thread")?;
-                (Box::new(learner), resumed)
+                (Box::new(spawn(buffer)?), resumed)
             }
         };
         let source = ResidualPolicySource::new(client, serving, Box::new(codec), learner.actors())

@@ -207,6 +207,11 @@ pub(crate) struct GraspJudge {
 }
 
 impl GraspJudge {
+    /// Frames observed so far.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
     pub fn new(scene: SynergyScene) -> Self {
         GraspJudge {
             scene,

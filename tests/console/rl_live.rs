@@ -42,7 +42,7 @@ fn open(dir: &Path) -> LiveSession {
             variant: ResidualVariant::Latent,
             codec,
             replay: None,
-            remote: None,
+            learner: Default::default(),
         }),
     })
     .unwrap()

@@ -1,8 +1,9 @@
 //! The fleet (feature `fleet`): stations learning on a remote learner over Zenoh, through a router
 //! started here (Zenoh's own router, in this process), on loopback.
 //! - One station on a remote learner learns exactly what it learns in one process.
-//! - Four stations feed one learner; the learner process is killed (SIGKILL) and restarted, and
-//!   so is one station: every labelled episode reaches the learner once, none twice.
+//! - Four stations feed one learner and record to one dataset host; the learner process is killed
+//!   (SIGKILL) and restarted, and so is one station: every labelled episode reaches the learner
+//!   once, none twice, and every recorded episode the dataset host once.
 //! - Snapshots from another learner, or not signed by the configured one, are refused.
 #![cfg(feature = "fleet")]
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -12,11 +13,12 @@ use crate::common;
 use common::Reaper;
 use common::rl::{shortened_session, sim_codec};
 use dexloop::config::{FleetConfig, SessionConfig};
-use dexloop::experiment::residual_rl::{RlExperimentOptions, RlExperimentReport, run_experiment};
+use dexloop::experiment::residual_rl::{RlExperimentOptions, RlExperimentReport, SeedsLearner, run_experiment};
+use dexloop::fleet::dataset_host::{DatasetHost, publish_sessions};
 use dexloop::fleet::learner_host::{LearnerHost, LearnerHostOptions};
 use dexloop::fleet::session::loopback_router;
 use dexloop::session::rl_stack::ResidualVariant;
-use dexloop::session::station::LoadedRig;
+use dexloop::session::station::{ClockKind, LoadedRig};
 use dexloop::sim::synergy_task::SynergyTaskKind;
 use std::path::Path;
 use std::process::Command;
@@ -29,11 +31,13 @@ fn rig() -> LoadedRig {
 fn station(id: &str, endpoint: &str, outbox: &Path) -> FleetConfig {
     let mut config = FleetConfig::local(id, &[endpoint.to_string()]);
     config.learner = Some("learner-a".into());
+    config.dataset = Some("dataset-a".into());
     config.outbox = Some(outbox.join(id));
     config
 }
 
 fn options(session: &SessionConfig, seed: u64, transitions: usize, remote: Option<FleetConfig>) -> RlExperimentOptions {
+    let learner = remote.map_or(SeedsLearner::EachOwn, SeedsLearner::Remote);
     RlExperimentOptions {
         task: SynergyTaskKind::Rotate,
         variant: ResidualVariant::Latent,
@@ -43,7 +47,9 @@ fn options(session: &SessionConfig, seed: u64, transitions: usize, remote: Optio
         ablations: Vec::new(),
         session: session.clone(),
         replay_dir: None,
-        remote,
+        learner,
+        clock: ClockKind::Virtual,
+        record: None,
     }
 }
 
@@ -117,6 +123,7 @@ fn learner_process(fleet_file: &Path, state: &Path, session_file: &Path) -> Reap
     )
 }
 
+/// A station process that records its training episodes under `<out>/recordings`.
 fn station_process(fleet_file: &Path, session_file: &Path, codec: &Path, seed: u64, out: &Path) -> Reaper {
     Reaper(
         dexloop()
@@ -127,6 +134,8 @@ fn station_process(fleet_file: &Path, session_file: &Path, codec: &Path, seed: u
             .arg(codec)
             .arg("--out")
             .arg(out)
+            .arg("--record")
+            .arg(out.join("recordings"))
             .arg("--fleet")
             .arg(fleet_file)
             .stdout(std::process::Stdio::null())
@@ -143,9 +152,10 @@ fn wait_until(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
     }
 }
 
-/// Stations 1-3 run in this process, station 4 and the learner as processes. The learner is killed
-/// (SIGKILL) mid-run and started again; station 4, started while the learner is gone, is killed
-/// with an episode in its outbox and started again.
+/// Stations 1-3 run in this process, station 4 and the learner as processes, the dataset host in
+/// this process. The learner is killed (SIGKILL) mid-run and started again; station 4, started
+/// while the learner is gone, is killed with an episode in its outbox and started again. Every
+/// station records its training episodes and publishes them when its run ends.
 #[test]
 fn four_stations_feed_one_learner_and_kills_lose_nothing() {
     let session = shortened_session(24, 10, 2);
@@ -158,6 +168,9 @@ fn four_stations_feed_one_learner_and_kills_lose_nothing() {
     write_fleet_file(&learner_file, &FleetConfig::local("learner-a", &[endpoint.clone()]));
     let state = dir.path().join("learner");
     let mut learner = learner_process(&learner_file, &state, &session_file);
+    let mut dataset_fleet = FleetConfig::local("dataset-a", &[endpoint.clone()]);
+    dataset_fleet.stations = (1..=4).map(|k| format!("station-{k}")).collect();
+    let dataset = DatasetHost::start(dataset_fleet, dir.path().join("dataset")).unwrap();
 
     let station4 = station("station-4", &endpoint, dir.path());
     let station4_file = dir.path().join("station-4.toml");
@@ -168,8 +181,10 @@ fn four_stations_feed_one_learner_and_kills_lose_nothing() {
         .map(|k| {
             let (session, codec) = (session.clone(), codec.clone());
             let fleet = station(&format!("station-{k}"), &endpoint, dir.path());
+            let record = Some(dir.path().join(format!("out{k}/recordings")));
             std::thread::spawn(move || {
-                run_experiment(&rig(), &codec, &options(&session, 10 * k, 96, Some(fleet)), &mut |_| {}).unwrap()
+                let options = RlExperimentOptions { record, ..options(&session, 10 * k, 96, Some(fleet)) };
+                run_experiment(&rig(), &codec, &options, &mut |_| {}).unwrap()
             })
         })
         .collect();
@@ -245,6 +260,39 @@ fn four_stations_feed_one_learner_and_kills_lose_nothing() {
         assert_eq!(pairs.iter().filter(|(s, _)| *s == station).count(), episodes, "{station}: every episode once");
         assert!(outbox_files(&dir.path().join(&station)).is_empty(), "{station}'s outbox is empty");
     }
+
+    // Every station publishes its recordings; each closed episode reaches the dataset host once,
+    // the killed station's too, and a second publish stores nothing.
+    let sessions = |k: u64| -> Vec<std::path::PathBuf> {
+        let root = dir.path().join(format!("out{k}/recordings"));
+        std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().path()).collect()
+    };
+    let recorded = |k: u64| -> usize {
+        sessions(k)
+            .iter()
+            .map(|s| {
+                let index = dexloop::record::SessionIndex::load(s).unwrap().unwrap();
+                index.episodes.iter().filter(|e| e.state == dexloop::record::FileState::Complete).count()
+            })
+            .sum()
+    };
+    for k in 1..=4u64 {
+        let fleet = station(&format!("station-{k}"), &endpoint, dir.path());
+        let first = publish_sessions(&fleet, &sessions(k)).unwrap();
+        assert_eq!((first.stored, first.refused.len()), (recorded(k), 0), "station-{k}: {first:?}");
+        let again = publish_sessions(&fleet, &sessions(k)).unwrap();
+        assert_eq!((again.stored, again.already_held), (0, recorded(k)), "station-{k}: {again:?}");
+    }
+    for (k, report) in reports.iter().enumerate() {
+        assert_eq!(recorded(k as u64 + 1), report.runs[0].curve.last().unwrap().episodes, "station-{}", k + 1);
+    }
+    assert!(recorded(4) >= left_in_outbox.len(), "station 4's labelled episodes were recorded before the kill");
+    let seen = fleet_status(&endpoint);
+    let host = seen.iter().find(|m| m["role"] == "dataset").expect("the dataset host");
+    let detail = &host["status"]["detail"];
+    let total_recorded: usize = (1..=4).map(recorded).sum();
+    assert_eq!((detail["episodes"].as_u64(), detail["duplicates"].as_u64()), (Some(total_recorded as u64), Some(0)));
+    dataset.shutdown().unwrap();
 
     // The restarted learner resumed from its inbox (its second start) and kept learning.
     let seen = fleet_status(&endpoint);

@@ -9,10 +9,10 @@ use crate::common;
 
 use common::rl::{shortened_session, sim_codec};
 use dexloop::config::SessionConfig;
-use dexloop::experiment::residual_rl::{RlExperimentOptions, run_experiment};
+use dexloop::experiment::residual_rl::{RlExperimentOptions, SeedsLearner, run_experiment};
 use dexloop::experiment::task_reach::measure_reach;
 use dexloop::session::rl_stack::ResidualVariant;
-use dexloop::session::station::LoadedRig;
+use dexloop::session::station::{ClockKind, LoadedRig};
 use dexloop::sim::synergy_task::SynergyTaskKind;
 use std::time::Instant;
 
@@ -33,7 +33,8 @@ fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
     let codec_dir = sim_codec(&session);
     // Each run writes its replay file; the second run of a seed must start afresh, not resume.
     let replay = tempfile::tempdir().unwrap();
-    let run = |variant| {
+    let recordings = tempfile::tempdir().unwrap();
+    let run = |variant, record: Option<&std::path::Path>| {
         let options = RlExperimentOptions {
             task: SynergyTaskKind::Rotate,
             variant,
@@ -42,12 +43,15 @@ fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
             joint_at_transitions: 32,
             ablations: Vec::new(),
             session: session.clone(),
-            remote: None,
+            learner: SeedsLearner::EachOwn,
+            clock: ClockKind::Virtual,
+            record: None,
             replay_dir: Some(replay.path().to_path_buf()),
         };
+        let options = RlExperimentOptions { record: record.map(|p| p.to_path_buf()), ..options };
         run_experiment(&rig(), &codec_dir, &options, &mut |_| {}).unwrap()
     };
-    let latent = run(ResidualVariant::Latent);
+    let latent = run(ResidualVariant::Latent, Some(recordings.path()));
     let curve = &latent.runs[0].curve;
     assert!(latent.runs[0].alarms.is_empty(), "{:?}", latent.runs[0].alarms);
     assert_eq!(curve.first().map(|p| p.transitions), Some(0), "evaluated before training");
@@ -57,18 +61,74 @@ fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
     assert!(losses.updates > 0 && losses.actor.is_some(), "joint phase reached: {losses:?}");
     assert!(losses.critic.is_finite() && losses.mean_q.is_finite(), "{losses:?}");
 
-    let again = run(ResidualVariant::Latent);
+    let again = run(ResidualVariant::Latent, None);
     let strip = |r: &dexloop::experiment::residual_rl::RlExperimentReport| {
         r.runs[0].curve.iter().map(|p| (p.transitions, p.success_rate, p.losses)).collect::<Vec<_>>()
     };
-    assert_eq!(strip(&latent), strip(&again), "the same seed replays to the same curve and losses");
+    assert_eq!(strip(&latent), strip(&again), "the same seed replays to the same curve and losses, recorded or not");
+    // Every training episode recorded, labelled with the judge's verdict, as the fleet dataset takes it.
+    let session_dir = recordings.path().join("rotate-seed3");
+    let index = dexloop::record::SessionIndex::load(&session_dir).unwrap().expect("the session's index");
+    let episodes = curve.last().unwrap().episodes;
+    assert_eq!(index.episodes.len(), episodes, "{:?}", index.episodes);
+    let successes: usize = curve
+        .windows(2)
+        .map(|w| (w[1].train_success_rate * (w[1].episodes - w[0].episodes) as f64).round() as usize)
+        .sum();
+    let labelled = |o| index.episodes.iter().filter(|e| e.outcome == o).count();
+    assert_eq!(labelled(dexloop::record::Outcome::Success), successes);
+    assert_eq!(labelled(dexloop::record::Outcome::Failure), episodes - successes);
+    for entry in &index.episodes {
+        assert_eq!(entry.kind, dexloop::record::EpisodeKind::Rl);
+        let frames = dexloop::record::read_frames(&session_dir.join(&entry.file)).unwrap();
+        assert!(frames.len() >= 200 && frames.len() as u64 == entry.frames, "{}: {} frames", entry.file, frames.len());
+    }
     let file = std::fs::read(replay.path().join("rotate-latent-seed3.dxrb")).expect("the seed's replay file");
     assert!(file.starts_with(b"DXRB") && file.len() > 1000, "{} bytes", file.len());
 
-    let raw = run(ResidualVariant::Raw);
+    let raw = run(ResidualVariant::Raw, None);
     let matched = raw.runs[0].raw_match.expect("the raw baseline reports its matched scales");
     assert!(matched.sigma_hand_rad > 0.0 && matched.bound_hand_rad > 0.0, "{matched:?}");
     assert!(raw.runs[0].alarms.is_empty(), "{:?}", raw.runs[0].alarms);
+}
+
+/// `--shared-learner`: the seeds are stations taking turns on one learner, the single-process
+/// reference of a fleet. The learner learns from every station's episodes (its warm-up counts them
+/// all), a shared run replays from its seeds, and it is not the run of separate learners.
+#[test]
+fn seeds_on_a_shared_learner_take_turns_on_one_learner() {
+    let session = shortened_session(24, 10, 2);
+    let codec_dir = sim_codec(&session);
+    let run = |learner: SeedsLearner| {
+        let options = RlExperimentOptions {
+            task: SynergyTaskKind::Rotate,
+            variant: ResidualVariant::Latent,
+            seeds: vec![0, 1],
+            transitions: 24,
+            joint_at_transitions: 16,
+            ablations: Vec::new(),
+            session: session.clone(),
+            learner,
+            clock: ClockKind::Virtual,
+            record: None,
+            replay_dir: None,
+        };
+        run_experiment(&rig(), &codec_dir, &options, &mut |_| {}).unwrap()
+    };
+    let updates = |r: &dexloop::experiment::residual_rl::RlExperimentReport| {
+        r.runs.iter().map(|run| run.curve.last().unwrap().losses.map_or(0, |l| l.updates)).collect::<Vec<_>>()
+    };
+    let shared = run(SeedsLearner::Shared);
+    let own = run(SeedsLearner::EachOwn);
+    // Three episodes of 8 transitions per station: alone, the 24-transition warm-up ends with a
+    // station's last episode (10 updates); shared, with the second station's second episode, and
+    // four episodes of 10 updates follow before the last evaluations.
+    assert_eq!(updates(&own), vec![10, 10], "each seed on its own learner");
+    assert_eq!(updates(&shared), vec![40, 40], "both stations' episodes on one learner");
+    let strip = |r: &dexloop::experiment::residual_rl::RlExperimentReport| {
+        r.runs.iter().flat_map(|run| run.curve.iter().map(|p| (p.seed, p.success_rate, p.losses))).collect::<Vec<_>>()
+    };
+    assert_eq!(strip(&shared), strip(&run(SeedsLearner::Shared)), "a shared run replays from its seeds");
 }
 
 /// Both tasks are fair tests of the method through the codec the experiment uses: the bound makes
@@ -106,7 +166,9 @@ fn the_latent_residual_improves_on_the_frozen_reference() {
         joint_at_transitions: transitions * 3 / 4,
         ablations: Vec::new(),
         session,
-        remote: None,
+        learner: SeedsLearner::EachOwn,
+        clock: ClockKind::Virtual,
+        record: None,
         replay_dir: None,
     };
     let report = run_experiment(&rig(), &codec_dir, &options, &mut |p| {
