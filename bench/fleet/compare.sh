@@ -102,10 +102,17 @@ for k in range(4):
     runs["fleet"].update(curves(json.load(open(out / f"fleet/station-{k}/rotate_latent.json"))))
 for seed in sorted(runs["shared"]):
     print(f"seed {seed}: " + "  ".join(f"{name} {c.get(seed)}" for name, c in runs.items()))
-points = sorted({t for c in runs["shared"].values() for t, _ in c})
-mean = lambda cs, t: sum(dict(c).get(t, float('nan')) for c in cs.values()) / len(cs)
-summary = {str(t): {name: mean(c, t) for name, c in runs.items()} for t in points}
-print(json.dumps(summary, indent=1))
+# The k-th evaluation of every station, at its transitions then (a real-clock episode that stalls
+# on the policy runs fewer chunks, so a station can pass 500 a few transitions late).
+points = min(len(c) for r in runs.values() for c in r.values())
+summary = {}
+for i in range(points):
+    at = runs["shared"][min(runs["shared"])][i][0]
+    summary[str(at)] = {
+        name: {"mean": sum(c[i][1] for c in r.values()) / len(r), "stations": [r[s][i] for s in sorted(r)]}
+        for name, r in runs.items()
+    }
+print(json.dumps(summary))
 # Every training episode of every station at the dataset host, once.
 dataset = {}
 for k in range(4):
