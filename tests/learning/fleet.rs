@@ -342,3 +342,134 @@ fn a_learner_refuses_stations_it_does_not_know_and_the_station_says_so() {
     assert!(!outbox_files(&refused).is_empty(), "the refused episodes are kept aside at the station");
     assert_eq!(learner.status().episodes, 0);
 }
+
+/// A test CA and the certificates it issues (PEM files in `dir`: `ca.pem`, `<id>.cert.pem`,
+/// `<id>.key.pem`), each valid for 127.0.0.1, for server and client use.
+struct TestCa {
+    dir: std::path::PathBuf,
+    key: rcgen::KeyPair,
+    cert: rcgen::Certificate,
+}
+
+impl TestCa {
+    fn new(dir: &Path) -> TestCa {
+        let key = rcgen::KeyPair::generate().unwrap();
+        let mut params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
+        params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+        params.distinguished_name.push(rcgen::DnType::CommonName, "dexloop test CA");
+        params.key_usages = vec![rcgen::KeyUsagePurpose::KeyCertSign, rcgen::KeyUsagePurpose::DigitalSignature];
+        let cert = params.self_signed(&key).unwrap();
+        std::fs::create_dir_all(dir).unwrap();
+        std::fs::write(dir.join("ca.pem"), cert.pem()).unwrap();
+        TestCa { dir: dir.to_path_buf(), key, cert }
+    }
+
+    fn issue(&self, id: &str) {
+        let key = rcgen::KeyPair::generate().unwrap();
+        let mut params = rcgen::CertificateParams::new(vec!["127.0.0.1".to_string()]).unwrap();
+        params.distinguished_name.push(rcgen::DnType::CommonName, id);
+        params.extended_key_usages =
+            vec![rcgen::ExtendedKeyUsagePurpose::ServerAuth, rcgen::ExtendedKeyUsagePurpose::ClientAuth];
+        let cert = params.signed_by(&key, &self.cert, &self.key).unwrap();
+        std::fs::write(self.dir.join(format!("{id}.cert.pem")), cert.pem()).unwrap();
+        std::fs::write(self.dir.join(format!("{id}.key.pem")), key.serialize_pem()).unwrap();
+    }
+}
+
+/// One of the Zenoh files in `devices/fleet/`, with this test's certificates for member `id` (the
+/// examples name station-1's files and the router's under /etc/dexloop/fleet).
+fn example_zenoh_file(name: &str, pki: &Path, id: &str) -> std::path::PathBuf {
+    let text = std::fs::read_to_string(common::root().join("devices/fleet").join(name)).unwrap();
+    let text = text.replace("/etc/dexloop/fleet/station-1.", &format!("/etc/dexloop/fleet/{id}."));
+    let text = text.replace("/etc/dexloop/fleet/", &format!("{}/", pki.display()));
+    let path = pki.join(format!("{id}-{name}"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// The shipped TLS and access-control files in use: the router (`router-acl.json5`) takes members
+/// over mutual TLS only and lets each subject touch its own keys; a station, its learner and the
+/// dataset host (`zenoh-tls.json5`) run RL and publish through it. A certificate of the same CA
+/// whose name the router's ACL does not list sees nobody, and a member without a certificate
+/// cannot connect.
+#[test]
+fn over_mutual_tls_the_routers_access_control_lets_only_its_members_in() {
+    let session = shortened_session(24, 10, 2);
+    let codec = sim_codec(&session);
+    let dir = tempfile::tempdir().unwrap();
+    let pki = dir.path().join("pki");
+    let ca = TestCa::new(&pki);
+    for id in ["router", "learner-a", "dataset-a", "station-1", "station-9"] {
+        ca.issue(id);
+    }
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let endpoint = format!("tls/127.0.0.1:{port}");
+    let mut router = FleetConfig::local("router", &[]);
+    router.listen = vec![endpoint.clone()];
+    router.zenoh_config = Some(example_zenoh_file("router-acl.json5", &pki, "router"));
+    let _router = dexloop::fleet::session::open(&router, dexloop::fleet::session::Mode::Router).unwrap();
+    let member = |id: &str| {
+        let mut config = station(id, &endpoint, dir.path());
+        config.zenoh_config = Some(example_zenoh_file("zenoh-tls.json5", &pki, id));
+        config
+    };
+
+    let mut learner_fleet = member("learner-a");
+    learner_fleet.stations = vec!["station-1".into()];
+    let learner = LearnerHost::start(LearnerHostOptions {
+        fleet: learner_fleet,
+        session: session.clone(),
+        state: dir.path().join("learner"),
+        seed: 1,
+    })
+    .unwrap();
+    let mut dataset_fleet = member("dataset-a");
+    dataset_fleet.stations = vec!["station-1".into(), "station-9".into()];
+    let dataset = DatasetHost::start(dataset_fleet, dir.path().join("dataset")).unwrap();
+
+    let recordings = dir.path().join("recordings");
+    let options =
+        RlExperimentOptions { record: Some(recordings.clone()), ..options(&session, 1, 32, Some(member("station-1"))) };
+    let report = run_experiment(&rig(), &codec, &options, &mut |_| {}).unwrap();
+    assert!(report.runs[0].alarms.is_empty(), "{:?}", report.runs[0].alarms);
+    let episodes = report.runs[0].curve.last().unwrap().episodes;
+    let status = learner.status();
+    assert_eq!(status.stations["station-1"].accepted as usize, episodes, "{status:?}");
+    assert!(status.updates > 0 && status.critic_version.is_some(), "learned over TLS: {status:?}");
+    let published = publish_sessions(&member("station-1"), &[recordings.join("rotate-seed1")]).unwrap();
+    assert_eq!((published.stored, published.refused.len()), (episodes, 0), "{published:?}");
+
+    // Listed by its own learner and dataset host, but not by the router's ACL: it reaches no one.
+    let survey = |id: &str| {
+        let file = dir.path().join(format!("{id}-status.toml"));
+        write_fleet_file(&file, &member(id));
+        let out = dexloop().args(["fleet", "status", "--json", "--fleet"]).arg(&file).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let seen: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+        seen.iter()
+            .map(|m| format!("{}/{}", m["role"].as_str().unwrap(), m["id"].as_str().unwrap()))
+            .collect::<Vec<_>>()
+    };
+    let seen = survey("station-1");
+    assert!(
+        seen.contains(&"learner/learner-a".to_string()) && seen.contains(&"dataset/dataset-a".to_string()),
+        "{seen:?}"
+    );
+    assert_eq!(survey("station-9"), Vec::<String>::new(), "a name outside the ACL sees no member");
+
+    // Without a client certificate the router does not take the member at all.
+    let mut bare = member("station-1");
+    let text = std::fs::read_to_string(bare.zenoh_config.as_ref().unwrap()).unwrap();
+    let without: String = text
+        .lines()
+        .filter(|l| !l.contains("connect_private_key") && !l.contains("connect_certificate"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let bare_file = pki.join("bare.json5");
+    std::fs::write(&bare_file, without).unwrap();
+    bare.zenoh_config = Some(bare_file);
+    let refused = dexloop::fleet::session::open(&bare, dexloop::fleet::session::Mode::Member);
+    assert!(refused.is_err(), "a member without a certificate connected");
+    dataset.shutdown().unwrap();
+    learner.shutdown().unwrap();
+}
