@@ -53,10 +53,13 @@ pub enum RlCommand {
         /// file, instead of in this process.
         #[arg(long, conflicts_with = "shared_learner")]
         fleet: Option<PathBuf>,
-        /// The seeds are stations taking turns, an episode each, on one in-process learner (seeded
-        /// with the first seed): the single-process reference of a fleet of stations on one learner.
+        /// The seeds are stations taking turns, an episode each, on one in-process learner: the
+        /// single-process reference of a fleet of stations on one learner.
         #[arg(long)]
         shared_learner: bool,
+        /// The shared learner's seed (default: the first seed), as `learner serve --seed`.
+        #[arg(long, requires = "shared_learner")]
+        learner_seed: Option<u64>,
         /// The stations' clock: `virtual` (deterministic, as fast as the CPU allows) or `real`
         /// (the control loop at its real rate).
         #[arg(long, value_enum, default_value = "virtual")]
@@ -123,6 +126,7 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
             device,
             fleet,
             shared_learner,
+            learner_seed,
             clock,
             record,
         } => {
@@ -147,7 +151,9 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
                 replay_dir: Some(out.join("replay")),
                 learner: match fleet {
                     Some(file) => SeedsLearner::Remote(crate::config::FleetConfig::load(file)?),
-                    None if *shared_learner => SeedsLearner::Shared,
+                    None if *shared_learner => {
+                        SeedsLearner::Shared { learner_seed: learner_seed.unwrap_or(*first_seed) }
+                    }
                     None => SeedsLearner::EachOwn,
                 },
                 clock: *clock,

@@ -53,9 +53,9 @@ pub struct RlExperimentOptions {
 pub enum SeedsLearner {
     /// Each seed its own in-process learner, one seed after the other.
     EachOwn,
-    /// The seeds are stations taking turns, an episode each, on one in-process learner seeded with
-    /// the first seed: the single-process reference of a fleet on one learner.
-    Shared,
+    /// The seeds are stations taking turns, an episode each, on one in-process learner: the
+    /// single-process reference of a fleet on one learner (`learner serve --seed`).
+    Shared { learner_seed: u64 },
     /// The fleet's remote learner named in this station's fleet file.
     Remote(crate::config::FleetConfig),
 }
@@ -175,9 +175,9 @@ pub fn run_experiment(
                 runs.push(driver.finish());
             }
         }
-        SeedsLearner::Shared => {
+        SeedsLearner::Shared { learner_seed } => {
             // The seeds are stations taking turns, an episode each, on one learner.
-            let shared = crate::rl::learner_link::SharedLearner::default();
+            let shared = crate::rl::learner_link::SharedLearner::new(*learner_seed);
             let mut drivers = Vec::new();
             for &seed in &options.seeds {
                 let place = LearnerPlace::Shared(shared.clone());

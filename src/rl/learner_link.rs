@@ -56,9 +56,12 @@ impl LearnerLink for Learner {
 
 /// One in-process learner several runs take turns on (`rl experiment --shared-learner`): the
 /// single-process reference of a fleet of stations on one learner. The first run's stack starts
-/// it; every clone is a link to it.
-#[derive(Clone, Default)]
-pub struct SharedLearner(std::sync::Arc<std::sync::Mutex<Option<Learner>>>);
+/// it, seeded with `seed`; every clone is a link to it.
+#[derive(Clone)]
+pub struct SharedLearner {
+    learner: std::sync::Arc<std::sync::Mutex<Option<Learner>>>,
+    seed: u64,
+}
 
 impl std::fmt::Debug for SharedLearner {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -67,9 +70,18 @@ impl std::fmt::Debug for SharedLearner {
 }
 
 impl SharedLearner {
+    pub fn new(seed: u64) -> Self {
+        SharedLearner { learner: Default::default(), seed }
+    }
+
+    /// The learner's seed (its nets' initialisation and minibatches).
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
     /// A link to the learner, started by `start` if no run has started it yet.
     pub(crate) fn link(&self, start: impl FnOnce() -> anyhow::Result<Learner>) -> anyhow::Result<Box<dyn LearnerLink>> {
-        let mut learner = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        let mut learner = self.learner.lock().unwrap_or_else(|p| p.into_inner());
         if learner.is_none() {
             *learner = Some(start()?);
         }
@@ -77,7 +89,7 @@ impl SharedLearner {
     }
 
     fn with<R>(&self, f: impl FnOnce(&mut Learner) -> R) -> R {
-        let mut learner = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        let mut learner = self.learner.lock().unwrap_or_else(|p| p.into_inner());
         f(learner.as_mut().expect("a link exists only once the learner has started"))
     }
 }

@@ -144,7 +144,7 @@ impl ResidualStack {
             horizon: session.chunk.horizon,
             residual: width,
         };
-        let spawn = |buffer: ReplayBuffer| {
+        let spawn = |buffer: ReplayBuffer, seed: u64| {
             let device = crate::compute::open(session.compute.device)?;
             let td3 =
                 Td3::new(space.clone(), LearnerDims { token: rl.rl_token_dim, state: JOINT_DIM }, rl, seed, &device);
@@ -155,7 +155,7 @@ impl ResidualStack {
                 (remote_learner(fleet, run, &codec, space.clone(), dims)?, LoadReport::default())
             }
             LearnerPlace::Shared(shared) => {
-                (shared.link(|| spawn(ReplayBuffer::new(dims, rl)))?, LoadReport::default())
+                (shared.link(|| spawn(ReplayBuffer::new(dims, rl), shared.seed()))?, LoadReport::default())
             }
             LearnerPlace::InProcess => {
                 let (buffer, resumed) = match &run.replay {
@@ -163,7 +163,7 @@ impl ResidualStack {
                         .with_context(|| format!("opening the replay file {}", path.display()))?,
                     None => (ReplayBuffer::new(dims, rl), LoadReport::default()),
                 };
-                (Box::new(spawn(buffer)?), resumed)
+                (Box::new(spawn(buffer, seed)?), resumed)
             }
         };
         let source = ResidualPolicySource::new(client, serving, Box::new(codec), learner.actors())

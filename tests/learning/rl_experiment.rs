@@ -118,7 +118,7 @@ fn seeds_on_a_shared_learner_take_turns_on_one_learner() {
     let updates = |r: &dexloop::experiment::residual_rl::RlExperimentReport| {
         r.runs.iter().map(|run| run.curve.last().unwrap().losses.map_or(0, |l| l.updates)).collect::<Vec<_>>()
     };
-    let shared = run(SeedsLearner::Shared);
+    let shared = run(SeedsLearner::Shared { learner_seed: 0 });
     let own = run(SeedsLearner::EachOwn);
     // Three episodes of 8 transitions per station: alone, the 24-transition warm-up ends with a
     // station's last episode (10 updates); shared, with the second station's second episode, and
@@ -128,7 +128,11 @@ fn seeds_on_a_shared_learner_take_turns_on_one_learner() {
     let strip = |r: &dexloop::experiment::residual_rl::RlExperimentReport| {
         r.runs.iter().flat_map(|run| run.curve.iter().map(|p| (p.seed, p.success_rate, p.losses))).collect::<Vec<_>>()
     };
-    assert_eq!(strip(&shared), strip(&run(SeedsLearner::Shared)), "a shared run replays from its seeds");
+    assert_eq!(
+        strip(&shared),
+        strip(&run(SeedsLearner::Shared { learner_seed: 0 })),
+        "a shared run replays from its seeds"
+    );
 }
 
 /// Both tasks are fair tests of the method through the codec the experiment uses: the bound makes

@@ -65,7 +65,7 @@ impl SeedRig<'_> {
             session: self.session.clone(),
             seed: station_seed,
             clock: self.clock,
-            prompt: format!("{} the object", self.task.name()),
+            prompt: self.prompt(),
             scripted_latency_s: 0.0,
         };
         let mut station = Station::build(self.rig, options, Some(Box::new(self.source.clone())))?;
@@ -102,6 +102,10 @@ impl SeedRig<'_> {
         Ok(judge.lock().unwrap_or_else(|p| p.into_inner()).clone())
     }
 
+    fn prompt(&self) -> String {
+        format!("{} the object", self.task.name())
+    }
+
     /// Record the station's episode from its first tick (an RL rollout of the task).
     fn start_recording(&self, station: &mut Station, root: &Path, name: &str) -> anyhow::Result<EpisodeLog> {
         let options =
@@ -109,20 +113,15 @@ impl SeedRig<'_> {
         let recorder = Recorder::start(root, name, options)
             .with_context(|| format!("opening session {name} under {}", root.display()))?;
         let rate_hz = self.session.control.rate_hz;
-        // The frozen reference with the residual being learned; the learner's snapshot versions
-        // are in the serving log, not here.
+        // The frozen reference with the residual being learned (which actor snapshot served a
+        // chunk is not recorded).
         let policy = ("sim-synergy-reference+residual".to_string(), env!("CARGO_PKG_VERSION").to_string());
         let rig = (&self.rig.config, self.rig.path.as_path(), self.rig.dir.as_path());
         let defaults = EpisodeDefaults::for_station(rig, rate_hz, policy, self.codec_id.clone());
         let (episodes, log) = EpisodeRecorder::new(recorder, defaults, self.clock == ClockKind::Real)?;
         station.control_loop.record_episodes(episodes);
         let task = self.task.name().to_string();
-        let start = EpisodeAction::Start {
-            kind: EpisodeKind::Rl,
-            task,
-            prompt: format!("{} the object", self.task.name()),
-            dagger_round: 0,
-        };
+        let start = EpisodeAction::Start { kind: EpisodeKind::Rl, task, prompt: self.prompt(), dagger_round: 0 };
         station.control_loop.schedule(0, LoopCommand::Episode(start));
         Ok(log)
     }
