@@ -56,16 +56,16 @@ impl LearnerLink for Learner {
 
 /// One in-process learner several runs take turns on (`rl experiment --shared-learner`): the
 /// single-process reference of a fleet of stations on one learner. The first run's stack starts
-/// it, seeded with `seed`; every clone is a link to it.
+/// it, seeded with `seed`; every run gets a link to it.
 #[derive(Clone)]
 pub struct SharedLearner {
-    learner: std::sync::Arc<std::sync::Mutex<Option<Learner>>>,
+    learner: std::sync::Arc<std::sync::Mutex<Option<SharedLink>>>,
     seed: u64,
 }
 
 impl std::fmt::Debug for SharedLearner {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("SharedLearner")
+        write!(f, "SharedLearner(seed {})", self.seed)
     }
 }
 
@@ -82,19 +82,25 @@ impl SharedLearner {
     /// A link to the learner, started by `start` if no run has started it yet.
     pub(crate) fn link(&self, start: impl FnOnce() -> anyhow::Result<Learner>) -> anyhow::Result<Box<dyn LearnerLink>> {
         let mut learner = self.learner.lock().unwrap_or_else(|p| p.into_inner());
-        if learner.is_none() {
-            *learner = Some(start()?);
-        }
-        Ok(Box::new(self.clone()))
-    }
-
-    fn with<R>(&self, f: impl FnOnce(&mut Learner) -> R) -> R {
-        let mut learner = self.learner.lock().unwrap_or_else(|p| p.into_inner());
-        f(learner.as_mut().expect("a link exists only once the learner has started"))
+        let link = match learner.as_ref() {
+            Some(link) => link.clone(),
+            None => learner.insert(SharedLink(std::sync::Arc::new(std::sync::Mutex::new(start()?)))).clone(),
+        };
+        Ok(Box::new(link))
     }
 }
 
-impl LearnerLink for SharedLearner {
+/// One run's link to a [`SharedLearner`].
+#[derive(Clone)]
+struct SharedLink(std::sync::Arc<std::sync::Mutex<Learner>>);
+
+impl SharedLink {
+    fn with<R>(&self, f: impl FnOnce(&mut Learner) -> R) -> R {
+        f(&mut self.0.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+}
+
+impl LearnerLink for SharedLink {
     fn submit(&mut self, episode: Episode) -> Result<(), LearnerFault> {
         self.with(|l| l.submit(episode))
     }
