@@ -6,7 +6,8 @@
 # Writes <out>/summary.json, <out>/shared/rotate_latent.json and <out>/fleet/station-<k>/rotate_latent.json
 # (bench/fleet/compare/ keeps those of the runs in bench/fleet/README.md). SEPARATE=1 also runs each
 # seed on its own learner (<out>/separate), the single-station method; REUSE_SHARED=1 keeps an
-# earlier <out>/shared (the one-process run replays from its seeds). The fleet stations record
+# earlier <out>/shared (the one-process run replays from its seeds); LEARNER_SEED=N seeds both runs'
+# learner with N instead of 0 (CODEC=DIR: the sim codec of an earlier run). The fleet stations record
 # their training episodes and publish them to a dataset host as they go (dataset publish --every-s).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -23,19 +24,24 @@ fi
 printf '[rl]\neval_every_transitions = 500\n' > "$out/session.toml"
 session=(--session "$out/session.toml")
 joint_at=$((transitions * 3 / 4))
+learner_seed=${LEARNER_SEED:-0}
+codec=()
+[[ -n ${CODEC:-} ]] && codec=(--codec "$CODEC")
+station_codec=${CODEC:-$out/shared/codec}
 
 if [[ ! -f $out/shared/rotate_latent.json ]]; then
-    echo "one process: stations 0..3 taking turns on one learner (virtual clock)"
+    echo "one process: stations 0..3 taking turns on one learner seeded $learner_seed (virtual clock)"
     SECONDS=0
     "$bin" "${session[@]}" rl experiment --task rotate --variant latent --seeds 4 --shared-learner \
-        --transitions "$transitions" --joint-at "$joint_at" --out "$out/shared" > "$out/shared.log" 2>&1
+        --learner-seed "$learner_seed" --transitions "$transitions" --joint-at "$joint_at" "${codec[@]}" \
+        --out "$out/shared" > "$out/shared.log" 2>&1
     echo "  ${SECONDS} s"
 fi
 if [[ ${SEPARATE:-0} == 1 ]]; then
     echo "one process: seeds 0..3, each on its own learner"
     SECONDS=0
     "$bin" "${session[@]}" rl experiment --task rotate --variant latent --seeds 4 --transitions "$transitions" \
-        --joint-at "$joint_at" --codec "$out/shared/codec" --out "$out/separate" > "$out/separate.log" 2>&1
+        --joint-at "$joint_at" --codec "$station_codec" --out "$out/separate" > "$out/separate.log" 2>&1
     echo "  ${SECONDS} s"
 fi
 
@@ -51,7 +57,8 @@ sed 's/^id = .*/id = "dataset-a"/' "$out/fleet/learner.toml" > "$out/fleet/datas
 "$bin" fleet router --listen "$endpoint" > "$out/fleet/router.log" 2>&1 &
 router=$!
 sleep 1
-"$bin" "${session[@]}" learner serve --fleet "$out/fleet/learner.toml" --state "$out/fleet/learner" --seed 0 \
+"$bin" "${session[@]}" learner serve --fleet "$out/fleet/learner.toml" --state "$out/fleet/learner" \
+    --seed "$learner_seed" \
     > "$out/fleet/learner.log" 2>&1 &
 learner=$!
 "$bin" dataset serve --fleet "$out/fleet/dataset.toml" --root "$out/fleet/dataset" > "$out/fleet/dataset.log" 2>&1 &
@@ -71,7 +78,7 @@ dataset = "dataset-a"
 outbox = "outbox/station-$k"
 TOML
     "$bin" "${session[@]}" rl experiment --task rotate --variant latent --seeds 1 --first-seed "$k" \
-        --transitions "$transitions" --joint-at "$joint_at" --codec "$out/shared/codec" --clock "$clock" \
+        --transitions "$transitions" --joint-at "$joint_at" --codec "$station_codec" --clock "$clock" \
         --record "$out/fleet/record-$k" --out "$out/fleet/station-$k" --fleet "$out/fleet/station-$k.toml" \
         > "$out/fleet/station-$k.log" 2>&1 &
     pids+=($!)

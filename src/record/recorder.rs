@@ -338,6 +338,17 @@ impl Recorder {
         self.begin_episode(meta)
     }
 
+    /// Count a message of the open episode that never reached the queue: its sender had to
+    /// refuse it (the episode worker's hold was over the byte budget).
+    pub(crate) fn count_refused(&self, topic: &str) {
+        self.shared.count_drop(topic);
+    }
+
+    /// Most bytes that may wait in the queue.
+    pub(crate) fn queue_budget_bytes(&self) -> usize {
+        self.shared.budget_bytes
+    }
+
     /// A snapshot of counters and the open file.
     pub fn stats(&self) -> RecorderStats {
         let mut stats = self.shared.stats.lock().unwrap_or_else(|p| p.into_inner()).clone();

@@ -4,7 +4,9 @@
 //! Every tick it hands frames, events, device samples, camera frames and policy chunks to the
 //! recorder, which never blocks. Episode actions that touch the disk (opening, finishing, fsync)
 //! run inline on the virtual clock, where simulated time simply waits, and on a named worker thread
-//! on the real clock, so the control loop never waits on the disk.
+//! on the real clock, so the control loop never waits on the disk. While that worker is still
+//! opening an episode's file, the tick's messages travel to the recorder through the worker, behind
+//! the opening, so an episode keeps its first frames however slow the disk is.
 
 use super::observer::{TickObserver, TickReport};
 use crate::control::{AlarmSource, ChunkReply, EventKind};
@@ -16,7 +18,7 @@ use crate::record::{
 use crossbeam_channel::{Receiver, Sender};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// An operator action on episodes (a key in the GUI, an event in a headless scenario).
@@ -100,11 +102,37 @@ struct Shared {
     book: Mutex<Book>,
     /// The open episode saw a DAgger takeover (a policy episode then becomes a correction).
     takeover: AtomicBool,
+    /// Start and re-record actions the worker has carried out (real clock).
+    begins_done: AtomicU64,
+    /// Messages the worker has handed on to the recorder (or counted as refused).
+    forwarded_done: AtomicU64,
+    /// Bytes of the messages waiting in the worker's queue.
+    forwarded_bytes: AtomicUsize,
+    /// The recorder is refusing data: the operator has been told once, until it takes data again.
+    refusing: AtomicBool,
 }
 
 impl Shared {
     fn book(&self) -> std::sync::MutexGuard<'_, Book> {
         self.book.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Raise the recorder alarm on the first refusal of a run of them, clear it on the next success.
+    fn note_delivery(&self, result: Result<(), Backpressure>) {
+        match result {
+            Ok(()) => {
+                if self.refusing.swap(false, Ordering::SeqCst) {
+                    self.book().alarms.push((AlarmSource::Recorder, None));
+                }
+            }
+            Err(Backpressure::NotRecording { .. }) => {}
+            // Counted by the recorder; the operator is told once per run of refusals.
+            Err(e) => {
+                if !self.refusing.swap(true, Ordering::SeqCst) {
+                    self.book().alarms.push((AlarmSource::Recorder, Some(format!("recorder refused data: {e:?}"))));
+                }
+            }
+        }
     }
 
     fn fail(&self, what: &str, e: impl std::fmt::Display) {
@@ -164,8 +192,24 @@ impl Shared {
 
     fn run(&self, job: Job) {
         match job {
-            Job::Action(action, now_ns) => self.execute(action, now_ns),
+            Job::Action(action, now_ns) => {
+                let begins = matches!(action, EpisodeAction::Start { .. } | EpisodeAction::Rerecord);
+                self.execute(action, now_ns);
+                if begins {
+                    self.begins_done.fetch_add(1, Ordering::Release);
+                }
+            }
             Job::Takeover(now_ns) => self.mark_takeover(now_ns),
+            Job::Message(msg) => {
+                let bytes = msg.queued_bytes();
+                self.note_delivery(self.recorder.send(msg));
+                self.forwarded_bytes.fetch_sub(bytes, Ordering::AcqRel);
+                self.forwarded_done.fetch_add(1, Ordering::Release);
+            }
+            Job::Refused(topic) => {
+                self.recorder.count_refused(&topic);
+                self.forwarded_done.fetch_add(1, Ordering::Release);
+            }
         }
     }
 
@@ -211,6 +255,10 @@ impl Shared {
 enum Job {
     Action(EpisodeAction, u64),
     Takeover(u64),
+    /// A tick's message sent while an episode was being opened: handed on after the opening.
+    Message(RecordMessage),
+    /// A message refused for the worker's byte budget: counted after the opening.
+    Refused(String),
 }
 
 /// Records the open episode and carries out episode actions.
@@ -219,7 +267,11 @@ pub(crate) struct EpisodeRecorder {
     worker: Option<Sender<Job>>,
     /// Chunk-start states of outstanding policy requests, to record with their chunks.
     request_q0: BTreeMap<u64, JointVector>,
-    refusing: bool,
+    /// Start and re-record actions handed to the worker; more than it has done: a file is opening.
+    begins_sent: u64,
+    /// Messages handed to the worker; the tick's messages go the same way until it has passed
+    /// them all on, so they reach the recorder in order.
+    forwarded_sent: u64,
     /// Virtual clock: wait for queue room instead of refusing (see [`Recorder::wait_for_room`]).
     wait_for_room: bool,
 }
@@ -265,6 +317,10 @@ impl EpisodeRecorder {
             defaults,
             book: Mutex::new(Book::default()),
             takeover: AtomicBool::new(false),
+            begins_done: AtomicU64::new(0),
+            forwarded_done: AtomicU64::new(0),
+            forwarded_bytes: AtomicUsize::new(0),
+            refusing: AtomicBool::new(false),
         });
         let worker = if threaded {
             let (tx, rx): (Sender<Job>, Receiver<Job>) = crossbeam_channel::unbounded();
@@ -279,13 +335,22 @@ impl EpisodeRecorder {
             None
         };
         let log = EpisodeLog(shared.clone());
-        let recorder =
-            EpisodeRecorder { shared, worker, request_q0: BTreeMap::new(), refusing: false, wait_for_room: !threaded };
+        let recorder = EpisodeRecorder {
+            shared,
+            worker,
+            request_q0: BTreeMap::new(),
+            begins_sent: 0,
+            forwarded_sent: 0,
+            wait_for_room: !threaded,
+        };
         Ok((recorder, log))
     }
 
     /// Carry out an episode action (queued to the worker on the real clock).
     pub(crate) fn apply(&mut self, action: EpisodeAction, now_ns: u64) {
+        if self.worker.is_some() && matches!(action, EpisodeAction::Start { .. } | EpisodeAction::Rerecord) {
+            self.begins_sent += 1;
+        }
         self.dispatch(Job::Action(action, now_ns));
     }
 
@@ -306,28 +371,40 @@ impl EpisodeRecorder {
     }
 
     fn send(&mut self, msg: RecordMessage) {
+        if self.opening() {
+            return self.forward(msg);
+        }
         if self.wait_for_room {
             self.shared.recorder.wait_for_room(msg.queued_bytes(), ROOM_WAIT);
         }
-        match self.shared.recorder.send(msg) {
-            Ok(()) => {
-                if self.refusing {
-                    self.refusing = false;
-                    self.shared.book().alarms.push((AlarmSource::Recorder, None));
-                }
-            }
-            Err(Backpressure::NotRecording { .. }) => {}
-            Err(e) => {
-                // Counted by the recorder; the operator is told once per run of refusals.
-                if !self.refusing {
-                    self.refusing = true;
-                    self.shared
-                        .book()
-                        .alarms
-                        .push((AlarmSource::Recorder, Some(format!("recorder refused data: {e:?}"))));
-                }
-            }
-        }
+        self.shared.note_delivery(self.shared.recorder.send(msg));
+    }
+
+    /// The worker is opening an episode, or still passing on messages sent while it did.
+    fn opening(&self) -> bool {
+        self.shared.begins_done.load(Ordering::Acquire) < self.begins_sent
+            || self.shared.forwarded_done.load(Ordering::Acquire) < self.forwarded_sent
+    }
+
+    /// Send a message through the worker, within the recorder's byte budget (never blocks).
+    fn forward(&mut self, msg: RecordMessage) {
+        let bytes = msg.queued_bytes();
+        let waiting = self.shared.forwarded_bytes.load(Ordering::Acquire);
+        let job = if waiting + bytes > self.shared.recorder.queue_budget_bytes() {
+            let topic = msg.topic();
+            self.shared.note_delivery(Err(Backpressure::QueueFull {
+                topic: topic.clone(),
+                message_bytes: bytes,
+                queued_bytes: waiting,
+                budget_bytes: self.shared.recorder.queue_budget_bytes(),
+            }));
+            Job::Refused(topic)
+        } else {
+            self.shared.forwarded_bytes.fetch_add(bytes, Ordering::AcqRel);
+            Job::Message(msg)
+        };
+        self.forwarded_sent += 1;
+        self.dispatch(job);
     }
 }
 
@@ -377,3 +454,6 @@ impl TickObserver for EpisodeRecorder {
         }
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -399,7 +399,7 @@ fn over_mutual_tls_the_routers_access_control_lets_only_its_members_in() {
     let dir = tempfile::tempdir().unwrap();
     let pki = dir.path().join("pki");
     let ca = TestCa::new(&pki);
-    for id in ["router", "learner-a", "dataset-a", "station-1", "station-9"] {
+    for id in ["router", "learner-a", "dataset-a", "station-1", "station-2", "station-9"] {
         ca.issue(id);
     }
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
@@ -447,15 +447,36 @@ fn over_mutual_tls_the_routers_access_control_lets_only_its_members_in() {
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let seen: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
         seen.iter()
-            .map(|m| format!("{}/{}", m["role"].as_str().unwrap(), m["id"].as_str().unwrap()))
+            .map(|m| {
+                let silent = if m["status"].is_null() { " (no status answer)" } else { "" };
+                format!("{}/{}{silent}", m["role"].as_str().unwrap(), m["id"].as_str().unwrap())
+            })
             .collect::<Vec<_>>()
     };
-    let seen = survey("station-1");
-    assert!(
-        seen.contains(&"learner/learner-a".to_string()) && seen.contains(&"dataset/dataset-a".to_string()),
-        "{seen:?}"
-    );
+    // A running station's presence and status answer, as `rl experiment --fleet` declares them.
+    let running = dexloop::fleet::session::open(&member("station-2"), dexloop::fleet::session::Mode::Member).unwrap();
+    let keys = dexloop::fleet::keys::Keys::of(&member("station-2"));
+    let board = dexloop::fleet::presence::StatusBoard::declare(
+        &running,
+        &keys,
+        dexloop::fleet::keys::Role::Station,
+        "station-2",
+    )
+    .unwrap();
+    board.set(&serde_json::json!({ "episodes": 3 }));
+    let everyone = ["dataset/dataset-a", "learner/learner-a", "station/station-2"].map(String::from).to_vec();
+    // A survey is a snapshot: the token may take a moment to reach the router.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let seen = loop {
+        let seen = survey("station-1");
+        if seen == everyone || Instant::now() > deadline {
+            break seen;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert_eq!(seen, everyone, "every member seen with its status answer");
     assert_eq!(survey("station-9"), Vec::<String>::new(), "a name outside the ACL sees no member");
+    drop(board);
 
     // Without a client certificate the router does not take the member at all.
     let mut bare = member("station-1");
