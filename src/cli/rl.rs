@@ -60,6 +60,10 @@ pub enum RlCommand {
         /// The shared learner's seed (default: the first seed), as `learner serve --seed`.
         #[arg(long, requires = "shared_learner")]
         learner_seed: Option<u64>,
+        /// On the shared learner, the stations play in rounds: an episode each on the actor of
+        /// the round's start, learned after the round, as a fleet's stations running at once.
+        #[arg(long, requires = "shared_learner")]
+        in_rounds: bool,
         /// The stations' clock: `virtual` (deterministic, as fast as the CPU allows) or `real`
         /// (the control loop at its real rate).
         #[arg(long, value_enum, default_value = "virtual")]
@@ -127,6 +131,7 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
             fleet,
             shared_learner,
             learner_seed,
+            in_rounds,
             clock,
             record,
         } => {
@@ -152,7 +157,7 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
                 learner: match fleet {
                     Some(file) => SeedsLearner::Remote(crate::config::FleetConfig::load(file)?),
                     None if *shared_learner => {
-                        SeedsLearner::Shared { learner_seed: learner_seed.unwrap_or(*first_seed) }
+                        SeedsLearner::Shared { learner_seed: learner_seed.unwrap_or(*first_seed), rounds: *in_rounds }
                     }
                     None => SeedsLearner::EachOwn,
                 },

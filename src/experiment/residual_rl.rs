@@ -53,8 +53,9 @@ pub enum SeedsLearner {
     /// Each seed its own in-process learner, one seed after the other.
     EachOwn,
     /// The seeds are stations taking turns, an episode each, on one in-process learner: the
-    /// single-process reference of a fleet on one learner (`learner serve --seed`).
-    Shared { learner_seed: u64 },
+    /// single-process reference of a fleet on one learner (`learner serve --seed`). `rounds`:
+    /// each round's episodes all play on the actor of the round's start, as a fleet's do.
+    Shared { learner_seed: u64, rounds: bool },
     /// The fleet's remote learner named in this station's fleet file.
     Remote(crate::config::FleetConfig),
 }
@@ -171,9 +172,9 @@ pub fn run_experiment(
                 runs.push(SeedDriver::start(rig, codec_dir, &codec, options, place, seed)?.run_to_end(progress)?);
             }
         }
-        SeedsLearner::Shared { learner_seed } => {
+        SeedsLearner::Shared { learner_seed, rounds } => {
             // The seeds are stations taking turns, an episode each, on one learner.
-            let shared = crate::rl::learner_link::SharedLearner::new(*learner_seed);
+            let shared = crate::rl::learner_link::SharedLearner::new(*learner_seed, *rounds);
             let mut drivers = Vec::new();
             for &seed in &options.seeds {
                 let place = LearnerPlace::Shared(shared.clone());
@@ -183,6 +184,7 @@ pub fn run_experiment(
                 for driver in drivers.iter_mut().filter(|d| !d.finished()) {
                     driver.step(progress)?;
                 }
+                shared.end_round(std::time::Duration::from_secs(3600)).map_err(|e| anyhow::anyhow!("{e}"))?;
             }
             runs.extend(drivers.into_iter().map(SeedDriver::finish));
         }

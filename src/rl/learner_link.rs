@@ -56,22 +56,25 @@ impl LearnerLink for Learner {
 
 /// One in-process learner several runs take turns on (`rl experiment --shared-learner`): the
 /// single-process reference of a fleet of stations on one learner. The first run's stack starts
-/// it, seeded with `seed`; every run gets a link to it.
+/// it, seeded with `seed`; every run gets a link to it. In rounds (`--in-rounds`), every run
+/// plays an episode on the same actor and the learner takes the round's episodes after it, as a
+/// fleet's stations, running at once, each play on the actor of their episode's start.
 #[derive(Clone)]
 pub struct SharedLearner {
     learner: std::sync::Arc<std::sync::Mutex<Option<SharedLink>>>,
     seed: u64,
+    rounds: bool,
 }
 
 impl std::fmt::Debug for SharedLearner {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "SharedLearner(seed {})", self.seed)
+        write!(f, "SharedLearner(seed {}, rounds {})", self.seed, self.rounds)
     }
 }
 
 impl SharedLearner {
-    pub fn new(seed: u64) -> Self {
-        SharedLearner { learner: Default::default(), seed }
+    pub fn new(seed: u64, rounds: bool) -> Self {
+        SharedLearner { learner: Default::default(), seed, rounds }
     }
 
     /// The learner's seed (its nets' initialisation and minibatches).
@@ -84,44 +87,88 @@ impl SharedLearner {
         let mut learner = self.learner.lock().unwrap_or_else(|p| p.into_inner());
         let link = match learner.as_ref() {
             Some(link) => link.clone(),
-            None => learner.insert(SharedLink(std::sync::Arc::new(std::sync::Mutex::new(start()?)))).clone(),
+            None => {
+                let round = self.rounds.then(Vec::new);
+                let state = SharedState { learner: start()?, round };
+                learner.insert(SharedLink(std::sync::Arc::new(std::sync::Mutex::new(state)))).clone()
+            }
         };
         Ok(Box::new(link))
+    }
+
+    /// In rounds, the end of one: the learner takes the round's episodes and joint-phase
+    /// requests in the order they came, and this waits (up to `timeout`) until it has learned.
+    pub(crate) fn end_round(&self, timeout: Duration) -> Result<(), LearnerFault> {
+        let Some(link) = self.learner.lock().unwrap_or_else(|p| p.into_inner()).clone() else { return Ok(()) };
+        link.with(|state| {
+            for held in state.round.as_mut().map(std::mem::take).unwrap_or_default() {
+                match held {
+                    Held::Episode(episode) => state.learner.submit(episode)?,
+                    Held::Joint => state.learner.start_joint()?,
+                }
+            }
+            state.learner.wait_idle(timeout);
+            Ok(())
+        })
     }
 }
 
 /// One run's link to a [`SharedLearner`].
 #[derive(Clone)]
-struct SharedLink(std::sync::Arc<std::sync::Mutex<Learner>>);
+struct SharedLink(std::sync::Arc<std::sync::Mutex<SharedState>>);
+
+struct SharedState {
+    learner: Learner,
+    /// In rounds: what the runs handed over this round, for its end.
+    round: Option<Vec<Held>>,
+}
+
+enum Held {
+    Episode(Episode),
+    Joint,
+}
 
 impl SharedLink {
-    fn with<R>(&self, f: impl FnOnce(&mut Learner) -> R) -> R {
+    fn with<R>(&self, f: impl FnOnce(&mut SharedState) -> R) -> R {
         f(&mut self.0.lock().unwrap_or_else(|p| p.into_inner()))
     }
 }
 
 impl LearnerLink for SharedLink {
     fn submit(&mut self, episode: Episode) -> Result<(), LearnerFault> {
-        self.with(|l| l.submit(episode))
+        self.with(|s| match s.round.as_mut() {
+            Some(round) => {
+                round.push(Held::Episode(episode));
+                Ok(())
+            }
+            None => s.learner.submit(episode),
+        })
     }
     /// Every run asks for the joint phase at its own J; the first one starts it.
     fn start_joint(&mut self) -> Result<(), LearnerFault> {
-        self.with(|l| l.start_joint())
+        self.with(|s| match s.round.as_mut() {
+            Some(round) => {
+                round.push(Held::Joint);
+                Ok(())
+            }
+            None => s.learner.start_joint(),
+        })
     }
     fn actors(&self) -> SnapshotFeed {
-        self.with(|l| LearnerLink::actors(l))
+        self.with(|s| LearnerLink::actors(&s.learner))
     }
     fn critics(&self) -> SnapshotFeed {
-        self.with(|l| LearnerLink::critics(l))
+        self.with(|s| LearnerLink::critics(&s.learner))
     }
     fn status(&self) -> Option<LearnerStatus> {
-        self.with(|l| l.status())
+        self.with(|s| s.learner.status())
     }
     fn stopped(&self) -> Option<String> {
-        self.with(|l| l.stopped())
+        self.with(|s| s.learner.stopped())
     }
-    /// Waits for every run's episodes, as a station waits on a learner other stations feed.
+    /// Waits for every run's episodes, as a station waits on a learner other stations feed; in
+    /// rounds the round's end waits instead.
     fn wait_idle(&self, timeout: Duration) -> bool {
-        self.with(|l| l.wait_idle(timeout))
+        self.with(|s| s.round.is_some() || s.learner.wait_idle(timeout))
     }
 }

@@ -93,7 +93,7 @@ fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
 }
 
 /// `--shared-learner`: the seeds are stations taking turns on one learner, the single-process
-/// reference of a fleet. The learner learns from every station's episodes (its warm-up counts them
+/// reference of a fleet (`--in-rounds`: an episode each on the actor of the round's start). The learner learns from every station's episodes (its warm-up counts them
 /// all), a shared run replays from its seeds, and it is not the run of separate learners.
 #[test]
 fn seeds_on_a_shared_learner_take_turns_on_one_learner() {
@@ -118,7 +118,7 @@ fn seeds_on_a_shared_learner_take_turns_on_one_learner() {
     let updates = |r: &dexloop::experiment::residual_rl::RlExperimentReport| {
         r.runs.iter().map(|run| run.curve.last().unwrap().losses.map_or(0, |l| l.updates)).collect::<Vec<_>>()
     };
-    let shared = run(SeedsLearner::Shared { learner_seed: 0 });
+    let shared = run(SeedsLearner::Shared { learner_seed: 0, rounds: false });
     let own = run(SeedsLearner::EachOwn);
     // Three episodes of 8 transitions per station: alone, the 24-transition warm-up ends with a
     // station's last episode (10 updates); shared, with the second station's second episode, and
@@ -130,8 +130,18 @@ fn seeds_on_a_shared_learner_take_turns_on_one_learner() {
     };
     assert_eq!(
         strip(&shared),
-        strip(&run(SeedsLearner::Shared { learner_seed: 0 })),
+        strip(&run(SeedsLearner::Shared { learner_seed: 0, rounds: false })),
         "a shared run replays from its seeds"
+    );
+    // In rounds (`--in-rounds`) the learner takes the same episodes, but a round's second station
+    // plays on the actor of the round's start, not on the one after the first station's episode.
+    let rounds = run(SeedsLearner::Shared { learner_seed: 0, rounds: true });
+    assert_eq!(updates(&rounds), vec![40, 40], "the same episodes on one learner");
+    assert_ne!(strip(&rounds), strip(&shared), "the second station plays on an older actor");
+    assert_eq!(
+        strip(&rounds),
+        strip(&run(SeedsLearner::Shared { learner_seed: 0, rounds: true })),
+        "a run in rounds replays from its seeds"
     );
 }
 
