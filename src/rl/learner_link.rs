@@ -101,7 +101,9 @@ impl SharedLearner {
     pub(crate) fn end_round(&self, timeout: Duration) -> Result<(), LearnerFault> {
         let Some(link) = self.learner.lock().unwrap_or_else(|p| p.into_inner()).clone() else { return Ok(()) };
         link.with(|state| {
-            for held in state.round.as_mut().map(std::mem::take).unwrap_or_default() {
+            // Taking turns, every run has already waited for its own episode.
+            let Some(round) = state.round.as_mut().map(std::mem::take) else { return Ok(()) };
+            for held in round {
                 match held {
                     Held::Episode(episode) => state.learner.submit(episode)?,
                     Held::Joint => state.learner.start_joint()?,

@@ -44,6 +44,13 @@ pub enum EpisodeAction {
     },
 }
 
+impl EpisodeAction {
+    /// Whether the action opens an episode file (a start, or the new file of a re-record).
+    fn begins(&self) -> bool {
+        matches!(self, EpisodeAction::Start { .. } | EpisodeAction::Rerecord)
+    }
+}
+
 /// What every episode's metadata starts from: the station's provenance (rig, calibration,
 /// policy, codec, control rate). An episode fills in its own kind, task, prompt, round and start.
 #[derive(Clone, Debug)]
@@ -193,7 +200,7 @@ impl Shared {
     fn run(&self, job: Job) {
         match job {
             Job::Action(action, now_ns) => {
-                let begins = matches!(action, EpisodeAction::Start { .. } | EpisodeAction::Rerecord);
+                let begins = action.begins();
                 self.execute(action, now_ns);
                 if begins {
                     self.begins_done.fetch_add(1, Ordering::Release);
@@ -348,7 +355,7 @@ impl EpisodeRecorder {
 
     /// Carry out an episode action (queued to the worker on the real clock).
     pub(crate) fn apply(&mut self, action: EpisodeAction, now_ns: u64) {
-        if self.worker.is_some() && matches!(action, EpisodeAction::Start { .. } | EpisodeAction::Rerecord) {
+        if self.worker.is_some() && action.begins() {
             self.begins_sent += 1;
         }
         self.dispatch(Job::Action(action, now_ns));
@@ -390,13 +397,14 @@ impl EpisodeRecorder {
     fn forward(&mut self, msg: RecordMessage) {
         let bytes = msg.queued_bytes();
         let waiting = self.shared.forwarded_bytes.load(Ordering::Acquire);
-        let job = if waiting + bytes > self.shared.recorder.queue_budget_bytes() {
+        let budget_bytes = self.shared.recorder.queue_budget_bytes();
+        let job = if waiting + bytes > budget_bytes {
             let topic = msg.topic();
             self.shared.note_delivery(Err(Backpressure::QueueFull {
                 topic: topic.clone(),
                 message_bytes: bytes,
                 queued_bytes: waiting,
-                budget_bytes: self.shared.recorder.queue_budget_bytes(),
+                budget_bytes,
             }));
             Job::Refused(topic)
         } else {
