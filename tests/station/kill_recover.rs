@@ -84,7 +84,9 @@ fn sigkill_during_a_dagger_correction_keeps_it_a_correction() {
     use dexloop::record::{EpisodeKind, SessionIndex};
     let dir = tempfile::tempdir().unwrap();
     let mut child = recording_child("kill_correction", dir.path());
-    // The takeover is at 2 s; kill 3 s into the correction.
+    // The takeover is at 2 s; kill 3.5 s into the correction. The takeover's durable write starts
+    // the file's once-a-second flushes at tick 60, in step with the progress lines, so the kill
+    // waits half a second past the line: else it races the flush of that very tick.
     let stderr = BufReader::new(child.stderr.take().unwrap());
     let started = Instant::now();
     for line in stderr.lines().map_while(Result::ok) {
@@ -97,6 +99,7 @@ fn sigkill_during_a_dagger_correction_keeps_it_a_correction() {
         }
         assert!(started.elapsed() < Duration::from_secs(120), "child made no progress");
     }
+    std::thread::sleep(Duration::from_millis(500));
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
 
@@ -124,6 +127,8 @@ fn sigkill_during_a_dagger_correction_keeps_it_a_correction() {
     let manifest = build_manifest(&[session.clone()], 1, 0.5).unwrap();
     let episode = &manifest.episodes[0];
     assert_eq!(episode.kind, EpisodeKind::Correction);
+    // 90 frames from the takeover to the last flush before the kill (tick 150); a second more
+    // may be lost on a loaded machine.
     assert!(episode.supervised_frames > 60, "supervised {} frames", episode.supervised_frames);
     assert_eq!(manifest.new_correction_frames, episode.supervised_frames);
 }
