@@ -2,7 +2,7 @@
 
 use crate::config::paths;
 use crate::experiment::residual_rl::{
-    RlExperimentOptions, RlExperimentReport, SeedsLearner, run_experiment, write_report,
+    RlExperimentOptions, RlExperimentReport, SeedsLearner, SharedPlay, run_experiment, write_report,
 };
 use crate::session::headless::load_session;
 use crate::session::station::LoadedRig;
@@ -60,10 +60,11 @@ pub enum RlCommand {
         /// The shared learner's seed (default: the first seed), as `learner serve --seed`.
         #[arg(long, requires = "shared_learner")]
         learner_seed: Option<u64>,
-        /// On the shared learner, the stations play in rounds: an episode each on the actor of
-        /// the round's start, learned after the round, as a fleet's stations running at once.
-        #[arg(long, requires = "shared_learner")]
-        in_rounds: bool,
+        /// How the stations on the shared learner play: taking turns, in rounds (an episode each
+        /// on the actor of the round's start, learned after the round), or at once (a thread
+        /// each, as a fleet's stations; not deterministic).
+        #[arg(long, value_enum, default_value = "turns", requires = "shared_learner")]
+        play: SharedPlay,
         /// The stations' clock: `virtual` (deterministic, as fast as the CPU allows) or `real`
         /// (the control loop at its real rate).
         #[arg(long, value_enum, default_value = "virtual")]
@@ -131,7 +132,7 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
             fleet,
             shared_learner,
             learner_seed,
-            in_rounds,
+            play,
             clock,
             record,
         } => {
@@ -157,7 +158,7 @@ pub(super) fn rl_command(what: &RlCommand, rig: &Path, session: Option<&Path>) -
                 learner: match fleet {
                     Some(file) => SeedsLearner::Remote(crate::config::FleetConfig::load(file)?),
                     None if *shared_learner => {
-                        SeedsLearner::Shared { learner_seed: learner_seed.unwrap_or(*first_seed), rounds: *in_rounds }
+                        SeedsLearner::Shared { learner_seed: learner_seed.unwrap_or(*first_seed), play: *play }
                     }
                     None => SeedsLearner::EachOwn,
                 },

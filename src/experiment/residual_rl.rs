@@ -52,12 +52,26 @@ pub struct RlExperimentOptions {
 pub enum SeedsLearner {
     /// Each seed its own in-process learner, one seed after the other.
     EachOwn,
-    /// The seeds are stations taking turns, an episode each, on one in-process learner: the
-    /// single-process reference of a fleet on one learner (`learner serve --seed`). `rounds`:
-    /// each round's episodes all play on the actor of the round's start, as a fleet's do.
-    Shared { learner_seed: u64, rounds: bool },
+    /// The seeds are stations on one in-process learner: the single-process reference of a
+    /// fleet on one learner (`learner serve --seed`), played as `play` says.
+    Shared { learner_seed: u64, play: SharedPlay },
     /// The fleet's remote learner named in this station's fleet file.
     Remote(crate::config::FleetConfig),
+}
+
+/// How the seeds on a shared learner play.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SharedPlay {
+    /// Taking turns, an episode each, each on the actor that learned every episode before it
+    /// (deterministic).
+    Turns,
+    /// In rounds: each round's episodes all play on the actor of the round's start, learned after
+    /// the round (deterministic).
+    Rounds,
+    /// At once, a thread each, as a fleet's stations: an episode plays on whatever actor the
+    /// learner has published by each chunk, while it learns the others' episodes. Not
+    /// deterministic: the threads' timing decides which actor a chunk gets.
+    AtOnce,
 }
 
 /// One evaluation of one seed.
@@ -172,21 +186,24 @@ pub fn run_experiment(
                 runs.push(SeedDriver::start(rig, codec_dir, &codec, options, place, seed)?.run_to_end(progress)?);
             }
         }
-        SeedsLearner::Shared { learner_seed, rounds } => {
-            // The seeds are stations taking turns, an episode each, on one learner.
-            let shared = crate::rl::learner_link::SharedLearner::new(*learner_seed, *rounds);
+        SeedsLearner::Shared { learner_seed, play } => {
+            let shared = crate::rl::learner_link::SharedLearner::new(*learner_seed, *play == SharedPlay::Rounds);
             let mut drivers = Vec::new();
             for &seed in &options.seeds {
                 let place = LearnerPlace::Shared(shared.clone());
                 drivers.push(SeedDriver::start(rig, codec_dir, &codec, options, place, seed)?);
             }
-            while drivers.iter().any(|d| !d.finished()) {
-                for driver in drivers.iter_mut().filter(|d| !d.finished()) {
-                    driver.step(progress)?;
+            if *play == SharedPlay::AtOnce {
+                runs.extend(run_at_once(drivers, progress)?);
+            } else {
+                while drivers.iter().any(|d| !d.finished()) {
+                    for driver in drivers.iter_mut().filter(|d| !d.finished()) {
+                        driver.step(progress)?;
+                    }
+                    shared.end_round(std::time::Duration::from_secs(3600)).map_err(|e| anyhow::anyhow!("{e}"))?;
                 }
-                shared.end_round(std::time::Duration::from_secs(3600)).map_err(|e| anyhow::anyhow!("{e}"))?;
+                runs.extend(drivers.into_iter().map(SeedDriver::finish));
             }
-            runs.extend(drivers.into_iter().map(SeedDriver::finish));
         }
     }
     let rl = &options.session.rl;
@@ -207,6 +224,33 @@ pub fn run_experiment(
         wall_s: started.elapsed().as_secs_f64(),
     };
     Ok(report.summarised())
+}
+
+/// Every driver to its end on a thread of its own; their evaluations reach `progress` here, as
+/// they come.
+fn run_at_once(drivers: Vec<SeedDriver<'_>>, progress: &mut dyn FnMut(&EvalPoint)) -> anyhow::Result<Vec<SeedRun>> {
+    let (tx, rx) = crossbeam_channel::unbounded::<EvalPoint>();
+    std::thread::scope(|scope| {
+        let threads: Vec<_> = drivers
+            .into_iter()
+            .map(|driver| {
+                let tx = tx.clone();
+                std::thread::Builder::new().name("rl-station".into()).spawn_scoped(scope, move || {
+                    driver.run_to_end(&mut |p| {
+                        let _ = tx.send(*p);
+                    })
+                })
+            })
+            .collect::<std::io::Result<_>>()?;
+        drop(tx);
+        for point in rx {
+            progress(&point);
+        }
+        threads
+            .into_iter()
+            .map(|t| t.join().map_err(|p| anyhow::anyhow!("{}", crate::thread_panic::panic_message(p.as_ref())))?)
+            .collect()
+    })
 }
 
 impl RlExperimentReport {

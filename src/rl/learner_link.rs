@@ -56,7 +56,7 @@ impl LearnerLink for Learner {
 
 /// One in-process learner several runs take turns on (`rl experiment --shared-learner`): the
 /// single-process reference of a fleet of stations on one learner. The first run's stack starts
-/// it, seeded with `seed`; every run gets a link to it. In rounds (`--in-rounds`), every run
+/// it, seeded with `seed`; every run gets a link to it. In rounds (`--play rounds`), every run
 /// plays an episode on the same actor and the learner takes the round's episodes after it, as a
 /// fleet's stations, running at once, each play on the actor of their episode's start.
 #[derive(Clone)]
@@ -169,8 +169,16 @@ impl LearnerLink for SharedLink {
         self.with(|s| s.learner.stopped())
     }
     /// Waits for every run's episodes, as a station waits on a learner other stations feed; in
-    /// rounds the round's end waits instead.
+    /// rounds the round's end waits instead. The lock is let go between looks, so runs on other
+    /// threads go on handing over their episodes.
     fn wait_idle(&self, timeout: Duration) -> bool {
-        self.with(|s| s.round.is_some() || s.learner.wait_idle(timeout))
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            let (done, stopped) = self.with(|s| (s.round.is_some() || s.learner.idle(), s.learner.stopped().is_some()));
+            if done || stopped || std::time::Instant::now() >= deadline {
+                return done;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
 }

@@ -9,7 +9,7 @@ use crate::common;
 
 use common::rl::{shortened_session, sim_codec};
 use dexloop::config::SessionConfig;
-use dexloop::experiment::residual_rl::{RlExperimentOptions, SeedsLearner, run_experiment};
+use dexloop::experiment::residual_rl::{RlExperimentOptions, SeedsLearner, SharedPlay, run_experiment};
 use dexloop::experiment::task_reach::measure_reach;
 use dexloop::session::rl_stack::ResidualVariant;
 use dexloop::session::station::{ClockKind, LoadedRig};
@@ -93,8 +93,10 @@ fn the_experiment_runs_end_to_end_and_replays_from_its_seed() {
 }
 
 /// `--shared-learner`: the seeds are stations taking turns on one learner, the single-process
-/// reference of a fleet (`--in-rounds`: an episode each on the actor of the round's start). The learner learns from every station's episodes (its warm-up counts them
-/// all), a shared run replays from its seeds, and it is not the run of separate learners.
+/// reference of a fleet (`--play rounds`: an episode each on the actor of the round's start;
+/// `--play at-once`: a thread each). The learner learns from every station's episodes (its
+/// warm-up counts them all), a shared run replays from its seeds, and it is not the run of
+/// separate learners.
 #[test]
 fn seeds_on_a_shared_learner_take_turns_on_one_learner() {
     let session = shortened_session(24, 10, 2);
@@ -118,7 +120,7 @@ fn seeds_on_a_shared_learner_take_turns_on_one_learner() {
     let updates = |r: &dexloop::experiment::residual_rl::RlExperimentReport| {
         r.runs.iter().map(|run| run.curve.last().unwrap().losses.map_or(0, |l| l.updates)).collect::<Vec<_>>()
     };
-    let shared = run(SeedsLearner::Shared { learner_seed: 0, rounds: false });
+    let shared = run(SeedsLearner::Shared { learner_seed: 0, play: SharedPlay::Turns });
     let own = run(SeedsLearner::EachOwn);
     // Three episodes of 8 transitions per station: alone, the 24-transition warm-up ends with a
     // station's last episode (10 updates); shared, with the second station's second episode, and
@@ -130,19 +132,24 @@ fn seeds_on_a_shared_learner_take_turns_on_one_learner() {
     };
     assert_eq!(
         strip(&shared),
-        strip(&run(SeedsLearner::Shared { learner_seed: 0, rounds: false })),
+        strip(&run(SeedsLearner::Shared { learner_seed: 0, play: SharedPlay::Turns })),
         "a shared run replays from its seeds"
     );
-    // In rounds (`--in-rounds`) the learner takes the same episodes, but a round's second station
+    // In rounds (`--play rounds`) the learner takes the same episodes, but a round's second station
     // plays on the actor of the round's start, not on the one after the first station's episode.
-    let rounds = run(SeedsLearner::Shared { learner_seed: 0, rounds: true });
+    let rounds = run(SeedsLearner::Shared { learner_seed: 0, play: SharedPlay::Rounds });
     assert_eq!(updates(&rounds), vec![40, 40], "the same episodes on one learner");
     assert_ne!(strip(&rounds), strip(&shared), "the second station plays on an older actor");
     assert_eq!(
         strip(&rounds),
-        strip(&run(SeedsLearner::Shared { learner_seed: 0, rounds: true })),
+        strip(&run(SeedsLearner::Shared { learner_seed: 0, play: SharedPlay::Rounds })),
         "a run in rounds replays from its seeds"
     );
+    // At once, the stations' threads feed the same learner: the last evaluation comes after
+    // every station's episodes are learned.
+    let at_once = run(SeedsLearner::Shared { learner_seed: 0, play: SharedPlay::AtOnce });
+    assert_eq!(updates(&at_once).into_iter().max(), Some(40), "every station's episodes on one learner");
+    assert!(at_once.runs.iter().all(|r| r.curve.last().unwrap().transitions == 24), "{:?}", at_once.runs);
 }
 
 /// Both tasks are fair tests of the method through the codec the experiment uses: the bound makes
