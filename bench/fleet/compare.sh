@@ -7,7 +7,8 @@
 # (bench/fleet/compare/ keeps those of the runs in bench/fleet/README.md). SEPARATE=1 also runs each
 # seed on its own learner (<out>/separate), the single-station method; REUSE_SHARED=1 keeps an
 # earlier <out>/shared (the one-process run replays from its seeds); LEARNER_SEED=N seeds both runs'
-# learner with N instead of 0 (CODEC=DIR: the sim codec of an earlier run). The fleet stations record
+# learner with N instead of 0 (CODEC=DIR: the sim codec of an earlier run); PLAY=rounds|at-once: how
+# the one-process stations play (default turns, see `rl experiment --play`). The fleet stations record
 # their training episodes and publish them to a dataset host as they go (dataset publish --every-s).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -30,9 +31,9 @@ codec=()
 station_codec=${CODEC:-$out/shared/codec}
 
 if [[ ! -f $out/shared/rotate_latent.json ]]; then
-    echo "one process: stations 0..3 taking turns on one learner seeded $learner_seed (virtual clock)"
+    echo "one process: stations 0..3 on one learner seeded $learner_seed, playing ${PLAY:-turns} (virtual clock)"
     SECONDS=0
-    "$bin" "${session[@]}" rl experiment --task rotate --variant latent --seeds 4 --shared-learner \
+    "$bin" "${session[@]}" rl experiment --task rotate --variant latent --seeds 4 --shared-learner --play "${PLAY:-turns}" \
         --learner-seed "$learner_seed" --transitions "$transitions" --joint-at "$joint_at" "${codec[@]}" \
         --out "$out/shared" > "$out/shared.log" 2>&1
     echo "  ${SECONDS} s"
