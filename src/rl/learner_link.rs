@@ -54,7 +54,7 @@ impl LearnerLink for Learner {
     }
 }
 
-/// One in-process learner several runs take turns on (`rl experiment --shared-learner`): the
+/// One in-process learner several runs share (`rl experiment --shared-learner`): the
 /// single-process reference of a fleet of stations on one learner. The first run's stack starts
 /// it, seeded with `seed`; every run gets a link to it. In rounds (`--play rounds`), every run
 /// plays an episode on the same actor and the learner takes the round's episodes after it, as a
