@@ -208,14 +208,20 @@ impl Learner {
     /// Wait up to `timeout` of real time until [`Learner::idle`] or stopped. Only headless runs on
     /// the virtual clock call this (simulated time waits for the learner); the robot never does.
     pub(crate) fn wait_idle(&self, timeout: Duration) -> bool {
-        let deadline = std::time::Instant::now() + timeout;
-        while !self.idle() && self.stopped().is_none() {
-            if std::time::Instant::now() >= deadline {
-                return false;
-            }
-            std::thread::sleep(Duration::from_millis(1));
+        wait_until_idle(timeout, || (self.idle(), self.stopped().is_some()))
+    }
+}
+
+/// Look every millisecond, up to `timeout`, until `look` says (idle, stopped) is idle or stopped;
+/// whether it ended idle.
+pub(crate) fn wait_until_idle(timeout: Duration, mut look: impl FnMut() -> (bool, bool)) -> bool {
+    let deadline = std::time::Instant::now() + timeout;
+    loop {
+        let (idle, stopped) = look();
+        if idle || stopped || std::time::Instant::now() >= deadline {
+            return idle;
         }
-        self.idle()
+        std::thread::sleep(Duration::from_millis(1));
     }
 }
 

@@ -172,13 +172,8 @@ impl LearnerLink for SharedLink {
     /// rounds the round's end waits instead. The lock is let go between looks, so runs on other
     /// threads go on handing over their episodes.
     fn wait_idle(&self, timeout: Duration) -> bool {
-        let deadline = std::time::Instant::now() + timeout;
-        loop {
-            let (done, stopped) = self.with(|s| (s.round.is_some() || s.learner.idle(), s.learner.stopped().is_some()));
-            if done || stopped || std::time::Instant::now() >= deadline {
-                return done;
-            }
-            std::thread::sleep(Duration::from_millis(1));
-        }
+        super::learner::wait_until_idle(timeout, || {
+            self.with(|s| (s.round.is_some() || s.learner.idle(), s.learner.stopped().is_some()))
+        })
     }
 }
