@@ -51,11 +51,18 @@ fn default_state_rate_hz() -> f64 {
 pub struct SolverConfig {
     pub timestep_s: f64,
     pub iterations: u32,
+    /// Ratio of frictional to normal constraint impedance (MuJoCo's `impratio`): above 1 it makes
+    /// friction stiffer, so a held object creeps less in a grasp.
+    pub impratio: f64,
+    /// Iterations of MuJoCo's post-pass that removes the soft-contact model's slip (0 = off).
+    /// Without it a pinched marker creeps out of a still grip, which a silicone fingertip does
+    /// not do: most Transfer failures were the marker sliding out of the receiving pinch.
+    pub noslip_iterations: u32,
 }
 
 impl Default for SolverConfig {
     fn default() -> Self {
-        SolverConfig { timestep_s: 0.002, iterations: 20 }
+        SolverConfig { timestep_s: 0.002, iterations: 20, impratio: 5.0, noslip_iterations: 5 }
     }
 }
 
@@ -113,6 +120,9 @@ pub struct MarkerConfig {
     /// Sliding friction of the polypropylene barrel (against a silicone fingertip MuJoCo takes the
     /// larger of the two coefficients, the fingertip's 1.0).
     pub friction: f64,
+    /// Torsional friction of the marker's contacts (m, MuJoCo's second friction coefficient):
+    /// about the radius of a fingertip's contact patch times the sliding friction.
+    pub torsional_friction_m: f64,
     /// Where the marker lies on the table (its centre, x and y in the world) before randomisation.
     pub rest_xy_m: [f64; 2],
     /// Seeded scene randomisation: the marker's centre moves up to this far in x and y (m), and
@@ -131,6 +141,7 @@ impl Default for MarkerConfig {
             barrel_mass_kg: 0.012,
             cap_mass_kg: 0.004,
             friction: 0.5,
+            torsional_friction_m: 0.005,
             rest_xy_m: [0.45, -0.25],
             spread_xy_m: 0.03,
             spread_yaw_rad: 0.35,
@@ -151,6 +162,8 @@ impl PhysicsRobotConfig {
         let s = &self.solver;
         ensure(within(s.timestep_s, 1e-4, 0.01), file, "robot.solver.timestep_s", "must be in [0.0001, 0.01]")?;
         ensure((1..=200).contains(&s.iterations), file, "robot.solver.iterations", "must be in 1..=200")?;
+        ensure(within(s.impratio, 1.0, 1000.0), file, "robot.solver.impratio", "must be in [1, 1000]")?;
+        ensure(s.noslip_iterations <= 100, file, "robot.solver.noslip_iterations", "must be at most 100")?;
         let a = &self.arm;
         ensure(
             up_to(a.link_mass_kg_per_m, 100.0),
@@ -179,6 +192,8 @@ impl PhysicsRobotConfig {
         }
         ensure(m.cap_radius_m > m.barrel_radius_m, file, "robot.marker.cap_radius_m", "must exceed the barrel radius")?;
         ensure(within(m.friction, 0.0, 5.0), file, "robot.marker.friction", "must be in [0, 5]")?;
+        let torsion_ok = within(m.torsional_friction_m, 0.0, 0.05);
+        ensure(torsion_ok, file, "robot.marker.torsional_friction_m", "must be in [0, 0.05]")?;
         ensure(within(m.spread_xy_m, 0.0, 0.2), file, "robot.marker.spread_xy_m", "must be in [0, 0.2]")?;
         ensure(within(m.spread_yaw_rad, 0.0, 3.2), file, "robot.marker.spread_yaw_rad", "must be in [0, 3.2]")?;
         let on_table = (0..2).all(|i| (m.rest_xy_m[i] - t.centre_xy_m[i]).abs() < t.half_size_xy_m[i]);

@@ -358,7 +358,9 @@ pub struct GraspSkillConfig {
     pub receive_closure: f64,
     /// Nose-down pitch of the robot's flange at the pinch (rad; 0 = level).
     pub pitch_rad: f64,
-    /// 1 = the operator's usual steadiness; errors scale with (1.5 - skill).
+    /// 1 = the operator's usual steadiness; errors scale with (1.5 - skill). At skill 1 the
+    /// defaults below come to a teleoperator's usual misses through a headset's view: 1 cm of aim,
+    /// 4 degrees of heading, 0.05 of closing.
     pub skill: f64,
     /// Aim error at skill 1 (m, standard deviation per axis in the table plane; half that in height).
     pub aim_error_m: f64,
@@ -386,9 +388,9 @@ impl Default for GraspSkillConfig {
             receive_closure: 0.6,
             pitch_rad: 0.2,
             skill: 1.0,
-            aim_error_m: 0.004,
-            heading_error_rad: 0.06,
-            closure_error: 0.03,
+            aim_error_m: 0.02,
+            heading_error_rad: 0.15,
+            closure_error: 0.1,
             handover_point_m: [0.45, -0.02, -0.07],
             attempts: 1,
         }

@@ -119,9 +119,11 @@ pub(crate) fn scene_mjcf(inputs: &SceneInputs<'_>) -> Result<String, SceneError>
     line!(x, r#"  <compiler angle="radian" autolimits="true"/>"#);
     line!(
         x,
-        r#"  <option timestep="{}" integrator="implicitfast" solver="Newton" iterations="{}" ls_iterations="10" cone="elliptic" impratio="5"/>"#,
+        r#"  <option timestep="{}" integrator="implicitfast" solver="Newton" iterations="{}" ls_iterations="10" cone="elliptic" impratio="{}" noslip_iterations="{}"/>"#,
         s.timestep_s,
-        s.iterations
+        s.iterations,
+        s.impratio,
+        s.noslip_iterations
     );
     // The official models' joint defaults.
     line!(x, r#"  <default><joint armature="0.0002" damping="0.0"/></default>"#);
@@ -183,9 +185,10 @@ fn marker_body(x: &mut String, c: &PhysicsRobotConfig) {
     let m = &c.marker;
     let z = c.table.top_z_m + m.cap_radius_m;
     let contact = format!(
-        r#"contype="{MARKER_CONTYPE}" conaffinity="{}" condim="6" friction="{} 0.005 0.001""#,
+        r#"contype="{MARKER_CONTYPE}" conaffinity="{}" condim="6" friction="{} {} 0.001""#,
         HAND_CONTYPE | SUPPORT_CONTYPE,
-        m.friction
+        m.friction,
+        m.torsional_friction_m
     );
     // Body frame: the cylinder axis is the body's z, turned onto the world's y.
     line!(

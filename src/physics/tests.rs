@@ -172,14 +172,19 @@ fn scripted_grasp(seed: u64, pinch: &Pinch) -> crate::physics::MarkerOutcome {
 
 #[test]
 fn a_hand_that_closes_five_centimetres_beside_the_marker_never_lifts_it() {
-    // Beside = across the marker's axis (in front of it or behind it); along the axis the marker
-    // is 14.5 cm long and would still be in the hand.
+    // Beside = outside the hand: the pinch point 5 cm short of the marker across its axis (the
+    // fingertips close in front of it), or 5 cm past either end along it (the marker is 14.5 cm
+    // long). 5 cm the other way across puts the marker under the finger roots, and closing the
+    // hand there scoops it up on 5 of seeds 1-12: a real grasp, not a miss.
+    let marker = crate::config::MarkerConfig::default();
+    let half_length = 0.5 * (marker.barrel_length_m + marker.cap_length_m);
     for seed in 1..=4 {
-        for dx in [0.05, -0.05] {
+        for (dx, dy) in [(0.05, 0.0), (0.0, half_length + 0.05), (0.0, -half_length - 0.05)] {
             let mut pinch = Pinch::default();
             pinch.grasp_point_in_flange_m[0] += dx;
+            pinch.grasp_point_in_flange_m[1] += dy;
             let out = scripted_grasp(seed, &pinch);
-            assert!(!out.success && out.longest_hold_s < 0.5, "seed {seed}, {dx} m beside: {out:?}");
+            assert!(!out.success && out.longest_hold_s < 0.5, "seed {seed}, ({dx}, {dy}) m beside: {out:?}");
         }
     }
 }

@@ -149,12 +149,12 @@ mod tests {
 
     #[test]
     fn the_operator_tries_again_when_the_marker_stays_on_the_table() {
-        // Seed 8's first pinch leaves the marker on the table; a later try, aimed at where it
+        // Seed 9's first pinch leaves the marker on the table; a later try, aimed at where it
         // now lies, lifts it.
         let root = crate::config::paths::project_root();
         let (rig, scenario) =
             (root.join(crate::config::paths::PHYSICS_RIG), root.join(crate::config::paths::PHYSICS_GRASP_SCENARIO));
-        let plan = |attempts| DemonstrationPlan { seeds: 8..=8, skill: None, attempts: Some(attempts), record: None };
+        let plan = |attempts| DemonstrationPlan { seeds: 9..=9, skill: None, attempts: Some(attempts), record: None };
         let once = demonstrations(&rig, &scenario, &plan(1)).unwrap();
         assert_eq!((once.successes, once.attempts), (0, 1), "{once:?}");
         let thrice = demonstrations(&rig, &scenario, &plan(3)).unwrap();

@@ -126,8 +126,8 @@ const TURN_DONE_RAD: f64 = 0.1;
 pub(crate) const TURN_CORRECTIONS: u32 = 2;
 
 /// How far from the marker's centre the receiving hand pinches it, along its axis (m; found on
-/// seeds 1-16 of the Transfer scenario).
-const RECEIVE_ALONG_AXIS_M: f64 = 0.055;
+/// seeds 101-150 of the Transfer scenario: 2.5 to 4.5 cm all do about as well, 5.5 cm worse).
+const RECEIVE_ALONG_AXIS_M: f64 = 0.035;
 
 impl GraspPlan {
     pub(crate) fn new(

@@ -30,7 +30,9 @@ fn rollback_align_blend_beats_direct_switching() {
 #[test]
 fn on_physics_the_blend_keeps_the_marker_that_direct_switching_drops() {
     let rig = LoadedRig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("devices/sim_physics.toml")).unwrap();
-    let report = run_experiment(&rig, 3).unwrap();
+    // Seeds 0-4: direct switching keeps the marker on 2 of them, the paper's way on 3 (over
+    // seeds 0-49, 14 of 47 against 32 of 47; README).
+    let report = run_experiment(&rig, 5).unwrap();
     assert_eq!(report.task, "physics-hold-marker");
     let (d, b) = (&report.direct, &report.rollback_align_blend);
     assert!(d.runs >= 2 && d.runs == b.runs, "{report:?}");
