@@ -4,7 +4,11 @@
 //! run this with `RAYON_NUM_THREADS=2`).
 //!
 //! `cargo bench --bench codec` (criterion for latencies; training steps are timed by hand since
-//! one batch-4096 step takes seconds). `CODEC_BENCH_TRAIN=0` skips the training part.
+//! one batch-4096 step takes seconds). `CODEC_BENCH_TRAIN=0` skips the training part;
+//! `CODEC_BENCH_ENGINE=cpu|burn|cpu,burn` picks the training path (the CPU path's hand-written
+//! gradients, or burn's autodiff on the same CPU); `CODEC_BENCH_LATENCY=0` skips the latencies.
+//! `bench/codec_train_vs_pytorch.sh` runs each configuration in its own process, so each peak
+//! memory is its own.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use burn::tensor::Device;
@@ -63,30 +67,39 @@ fn train_steps() {
         .ok()
         .map(|v| v.split(',').filter_map(|b| b.parse().ok()).collect())
         .unwrap_or_else(|| vec![256, 4096]);
-    for b in batches {
-        let iters = if b >= 1024 { 3 } else { 10 };
-        let mut trainer = Trainer::new(&a, &config, 0, &Device::flex());
-        let mut rng = Init::new(b as u64);
-        let x = rng.normal(b * h * HAND_DOF);
-        let q = rng.normal(b * HAND_DOF);
-        let mut times = Vec::new();
-        for i in 0..=iters {
-            let eps = rng.normal(b * h * l);
-            let t0 = Instant::now();
-            let (recon, _) = trainer.step(&x, &q, eps, b, 3e-4, 0.0).unwrap();
-            // Force the lazy loss so the whole step is inside the timing.
-            let _ = black_box(recon.into_data());
-            if i > 0 {
-                times.push(t0.elapsed().as_secs_f64() * 1e3);
+    let engines = std::env::var("CODEC_BENCH_ENGINE").unwrap_or_else(|_| "cpu,burn".into());
+    for engine in engines.split(',') {
+        for &b in &batches {
+            let iters = if b >= 1024 { 3 } else { 10 };
+            let device = Device::flex();
+            let (mut trainer, label) = match engine {
+                "burn" => {
+                    (Trainer::on_burn(&a, &config, 0, &device), format!("burn autodiff, passes of {micro_batch}"))
+                }
+                _ => (Trainer::new(&a, &config, 0, &device), "cpu path (hand-written gradients)".to_string()),
+            };
+            let mut rng = Init::new(b as u64);
+            let x = rng.normal(b * h * HAND_DOF);
+            let q = rng.normal(b * HAND_DOF);
+            let mut times = Vec::new();
+            for i in 0..=iters {
+                let eps = rng.normal(b * h * l);
+                let t0 = Instant::now();
+                let (recon, _) = trainer.step(&x, &q, eps, b, 3e-4, 0.0).unwrap();
+                // Force the lazy loss so the whole step is inside the timing.
+                let _ = black_box(recon.into_data());
+                if i > 0 {
+                    times.push(t0.elapsed().as_secs_f64() * 1e3);
+                }
             }
+            times.sort_by(f64::total_cmp);
+            println!(
+                "train step b{b} ({label}): median {:.1} ms, min {:.1} ms over {iters} steps ({:.0} windows/s)",
+                times[times.len() / 2],
+                times[0],
+                b as f64 / (times[times.len() / 2] / 1e3)
+            );
         }
-        times.sort_by(f64::total_cmp);
-        println!(
-            "train step b{b} (passes of {micro_batch}): median {:.1} ms, min {:.1} ms over {iters} steps ({:.0} windows/s)",
-            times[times.len() / 2],
-            times[0],
-            b as f64 / (times[times.len() / 2] / 1e3)
-        );
     }
 }
 
@@ -100,9 +113,11 @@ fn peak_rss_mib() -> Option<f64> {
 fn main() {
     dexloop::codec::train::keep_freed_memory();
     let codec = ActionCodec::untrained(arch(), 0).unwrap();
-    let mut c = Criterion::default().configure_from_args().warm_up_time(std::time::Duration::from_millis(500));
-    latency(&mut c, &codec);
-    c.final_summary();
+    if std::env::var("CODEC_BENCH_LATENCY").map_or(true, |v| v != "0") {
+        let mut c = Criterion::default().configure_from_args().warm_up_time(std::time::Duration::from_millis(500));
+        latency(&mut c, &codec);
+        c.final_summary();
+    }
     if std::env::var("CODEC_BENCH_TRAIN").map_or(true, |v| v != "0") {
         train_steps();
     }

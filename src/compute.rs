@@ -40,6 +40,11 @@ pub fn describe(device: &Device) -> String {
 }
 
 fn cpu_description() -> String {
+    format!("burn 0.22.1 flex on {}", cpu_features())
+}
+
+/// The CPU's architecture and the vector features its kernels dispatch on.
+pub(crate) fn cpu_features() -> String {
     #[allow(unused_mut)]
     let mut features: Vec<&str> = Vec::new();
     #[cfg(target_arch = "x86_64")]
@@ -52,7 +57,7 @@ fn cpu_description() -> String {
             features.push(name);
         }
     }
-    format!("burn 0.22.1 flex on {} [{}]", std::env::consts::ARCH, features.join(" "))
+    format!("{} [{}]", std::env::consts::ARCH, features.join(" "))
 }
 
 /// The process's GPU and its description (or why there is none), from the first `open`.

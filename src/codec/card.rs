@@ -64,19 +64,22 @@ pub struct Reproducibility {
     pub split_seed: u64,
     /// The backend and the CPU features its kernels dispatch on, or the GPU adapter and driver.
     pub backend: String,
-    /// `[codec] micro_batch`: a batch above it sums its passes' gradients in this grouping
-    /// (absent on cards written before it existed, which trained in one pass).
+    /// The grouping a batch's gradients are summed in: the CPU path's shard size, or on a GPU
+    /// `[codec] micro_batch` (absent on cards written before it existed, which trained in one pass).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub micro_batch: Option<usize>,
 }
 
 impl Reproducibility {
     pub(crate) fn of(config: &crate::config::CodecConfig, device: &burn::tensor::Device) -> Self {
+        // The CPU trains through `codec::backprop` in shards of a fixed size; a GPU through burn
+        // in passes of `micro_batch`.
+        let cpu = *device == burn::tensor::Device::flex();
         Reproducibility {
             train_seed: config.train_seed,
             split_seed: config.split_seed,
-            backend: crate::compute::describe(device),
-            micro_batch: Some(config.micro_batch),
+            backend: if cpu { super::backprop::describe() } else { crate::compute::describe(device) },
+            micro_batch: Some(if cpu { super::backprop::SHARD_WINDOWS } else { config.micro_batch }),
         }
     }
 }

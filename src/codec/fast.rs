@@ -148,10 +148,17 @@ pub(crate) fn exp_f32(x: f32) -> f32 {
 /// erf with |error| < 2e-7 (Abramowitz & Stegun 7.1.26), enough for f32 GELU.
 #[inline(always)]
 fn erf(x: f32) -> f32 {
+    erf_and_gauss(x).0
+}
+
+/// erf(x) and the factor e^(-x^2) it is computed from (GELU's slope reuses it).
+#[inline(always)]
+pub(crate) fn erf_and_gauss(x: f32) -> (f32, f32) {
     let a = x.abs();
     let t = 1.0 / (1.0 + 0.327_591_1 * a);
     let poly = t * (0.254_829_6 + t * (-0.284_496_72 + t * (1.421_413_8 + t * (-1.453_152 + t * 1.061_405_4))));
-    (1.0 - poly * exp_f32(-a * a)).copysign(x)
+    let gauss = exp_f32(-a * a);
+    ((1.0 - poly * gauss).copysign(x), gauss)
 }
 
 fn gelu(x: &mut [f32]) {

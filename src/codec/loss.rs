@@ -1,6 +1,7 @@
 //! The codec loss (paper eqs. codec-loss, weighted-huber, huber): weighted Huber on the 0th, 1st
 //! and 2nd temporal differences of the standardized relative actions, plus a weighted KL term.
 
+use super::vae::{HandVae, LOGVAR_RANGE};
 use crate::config::CodecConfig;
 use crate::layout::{HAND_DOF, finger_of};
 use burn::tensor::{Device, Tensor};
@@ -65,6 +66,21 @@ pub fn kl_divergence(mu: Tensor<3>, logvar: Tensor<3>) -> Tensor<1> {
     let [_, _, latent] = mu.dims();
     let per = (mu.square() + logvar.clone().exp() - logvar).sub_scalar(1.0);
     per.mean().mul_scalar(0.5 * latent as f64).reshape([1])
+}
+
+/// The batch-mean reconstruction loss and KL of one pass (`x`: `m x H x 20`) through burn.
+pub(crate) fn vae_losses(
+    model: &HandVae,
+    loss_fn: &CodecLoss,
+    x: Tensor<3>,
+    q: Tensor<2>,
+    eps: Tensor<3>,
+) -> (Tensor<1>, Tensor<1>) {
+    let (mu, logvar) = model.encode(x.clone(), q.clone());
+    let logvar = logvar.clamp(LOGVAR_RANGE.0, LOGVAR_RANGE.1);
+    let z = mu.clone() + logvar.clone().mul_scalar(0.5).exp() * eps;
+    let recon = loss_fn.reconstruction(model.decode(z, q), x);
+    (recon, kl_divergence(mu, logvar))
 }
 
 #[cfg(test)]

@@ -4,12 +4,13 @@
 //!
 //! Map: [`model`] (the nets), [`vae`] (one hand's encoder + decoder, architecture), [`loss`],
 //! [`data`] (windows, split, standardization), [`episodes`] (episode files, recordings, sim data),
-//! [`train`] (one hand), [`pca`] (the Frame PCA baseline), [`metrics`], [`weights`] (safetensors
+//! [`train`] (one hand; on the CPU through `backprop`, hand-written gradients), [`pca`] (the Frame PCA baseline), [`metrics`], [`weights`] (safetensors
 //! layout), [`card`] (model card and hash), [`hand`] (one hand at inference), [`action_codec`]
 //! (E, D and the policy's `LatentDecoder`), [`pipeline`] (train/eval/sweep workflows),
 //! [`export`] (latent targets), [`encode_job`] (encoding a session in the background), [`plot`].
 
 pub mod action_codec;
+mod backprop;
 pub mod card;
 pub mod compare;
 pub mod data;

@@ -4,12 +4,13 @@
 //! backend of burn.
 
 use super::CodecError;
+use super::backprop::CpuTrainer;
 use super::data::{HandWindows, Standardizer};
 use super::hand::HandCodec;
 use super::init::Init;
-use super::loss::{CodecLoss, kl_divergence};
+use super::loss::{CodecLoss, vae_losses};
 use super::metrics::{mae_per_joint_deg, pooled};
-use super::model::{tensor2, tensor3};
+use super::model::{tensor1, tensor2, tensor3};
 use super::vae::{Architecture, HandVae};
 use crate::config::CodecConfig;
 use crate::layout::{HAND_DOF, Side};
@@ -22,8 +23,6 @@ use std::time::Instant;
 pub(crate) const CHECKPOINT_VAL_WINDOWS: usize = 2048;
 /// Windows encoded to measure the latent envelope.
 const ENVELOPE_WINDOWS: usize = 4096;
-/// Bounds of log sigma^2 inside the reparameterisation (keeps exp finite while KL is off).
-const LOGVAR_RANGE: (f64, f64) = (-12.0, 6.0);
 
 /// Keep freed memory in the process instead of returning it to the OS. burn's CPU backend
 /// allocates a fresh buffer for every op of every step; with glibc's defaults the large ones are
@@ -107,39 +106,68 @@ pub(crate) fn abs_percentile(values: &[f32], width: usize, p: f64, min: f32) -> 
 }
 
 /// One hand's model, optimizer and loss: a single [`Trainer::step`] is one optimizer update.
+/// On the CPU it runs the hand-written gradients of [`super::backprop`]; on a GPU, burn's autodiff.
 pub struct Trainer {
+    engine: Engine,
+    device: Device,
+}
+
+enum Engine {
+    Cpu(Box<CpuTrainer>),
+    Burn(BurnTrainer),
+}
+
+/// The burn autodiff path (any device).
+struct BurnTrainer {
     /// Always `Some` between calls; taken by value for the optimizer step.
     model: Option<HandVae>,
     optim: burn::optim::ModuleOptimizer,
     loss_fn: CodecLoss,
-    arch: Architecture,
     micro_batch: usize,
+    arch: Architecture,
+    /// The autodiff device.
     device: Device,
 }
 
 impl Trainer {
-    /// Fresh weights from `seed` on `device` (autodiff is added here).
+    /// Fresh weights from `seed` on `device`: the CPU path on burn's CPU device, burn's autodiff
+    /// on any other.
     pub fn new(arch: &Architecture, config: &CodecConfig, seed: u64, device: &Device) -> Self {
+        if *device == Device::flex()
+            && let Ok(cpu) = CpuTrainer::new(&HandVae::init(arch, seed, device), arch, config)
+        {
+            return Trainer { engine: Engine::Cpu(Box::new(cpu)), device: device.clone() };
+        }
+        Trainer::on_burn(arch, config, seed, device)
+    }
+
+    /// Fresh weights from `seed`, trained through burn's autodiff even on the CPU (the reference
+    /// the CPU path is checked and timed against).
+    pub fn on_burn(arch: &Architecture, config: &CodecConfig, seed: u64, device: &Device) -> Self {
         let device = device.clone().autodiff();
-        Trainer {
+        let burn = BurnTrainer {
             model: Some(HandVae::init(arch, seed, &device)),
             optim: AdamWConfig::new().with_weight_decay(config.weight_decay as f32).with_epsilon(1e-8).init(),
             loss_fn: CodecLoss::new(config, &device),
-            arch: *arch,
             micro_batch: config.micro_batch.max(1),
-            device,
+            arch: *arch,
+            device: device.clone(),
+        };
+        Trainer { engine: Engine::Burn(burn), device }
+    }
+
+    /// The current weights, for inference.
+    pub fn snapshot(&self) -> Result<HandVae, CodecError> {
+        match &self.engine {
+            Engine::Cpu(cpu) => Ok(cpu.snapshot(&self.device)),
+            Engine::Burn(burn) => {
+                Ok(burn.model.as_ref().ok_or_else(|| CodecError::Backend("trainer lost its model".into()))?.valid())
+            }
         }
     }
 
-    /// The current weights (on the autodiff device).
-    pub fn model(&self) -> Result<&HandVae, CodecError> {
-        self.model.as_ref().ok_or_else(|| CodecError::Backend("trainer lost its model".into()))
-    }
-
     /// One update on a batch of `b` standardized windows (`x`: `b x H x 20`, `q0`: `b x 20`) with
-    /// posterior noise `eps` (`b x H x L`). Returns the (lazy) reconstruction loss and KL. A batch
-    /// larger than `codec.micro_batch` runs as several passes whose gradients, each weighted by
-    /// its share of the batch (the losses are batch means), add up before the one update.
+    /// posterior noise `eps` (`b x H x L`). Returns the (lazy) reconstruction loss and KL.
     pub fn step(
         &mut self,
         x: &[f32],
@@ -149,7 +177,30 @@ impl Trainer {
         lr: f64,
         kl_beta: f64,
     ) -> Result<(Tensor<1>, Tensor<1>), CodecError> {
-        let (h, l) = (self.arch.horizon, self.arch.latent_dim);
+        match &mut self.engine {
+            Engine::Cpu(cpu) => {
+                let (recon, kl) = cpu.step(x, q0, &eps, b, lr, kl_beta)?;
+                Ok((tensor1(vec![recon as f32], &self.device), tensor1(vec![kl as f32], &self.device)))
+            }
+            Engine::Burn(burn) => burn.step(x, q0, eps, b, lr, kl_beta),
+        }
+    }
+}
+
+impl BurnTrainer {
+    /// A batch larger than `codec.micro_batch` runs as several passes whose gradients, each
+    /// weighted by its share of the batch (the losses are batch means), add up before the one
+    /// update.
+    fn step(
+        &mut self,
+        x: &[f32],
+        q0: &[f32],
+        eps: Vec<f32>,
+        b: usize,
+        lr: f64,
+        kl_beta: f64,
+    ) -> Result<(Tensor<1>, Tensor<1>), CodecError> {
+        let (h, l, device) = (self.arch.horizon, self.arch.latent_dim, &self.device.clone());
         let model = self.model.take().ok_or_else(|| CodecError::Backend("trainer lost its model".into()))?;
         let micro = self.micro_batch.clamp(1, b.max(1));
         let mut accumulated = GradientsAccumulator::new();
@@ -158,10 +209,10 @@ impl Trainer {
             let m = micro.min(b - start);
             let part = |v: &[f32], width: usize| v.get(start * width..(start + m) * width).map(<[f32]>::to_vec);
             let missing = || CodecError::Data(format!("a batch of {b} needs {b} windows, noise and q0"));
-            let xs = tensor3(part(x, h * HAND_DOF).ok_or_else(missing)?, [m, h, HAND_DOF], &self.device);
-            let qs = tensor2(part(q0, HAND_DOF).ok_or_else(missing)?, [m, HAND_DOF], &self.device);
-            let es = tensor3(part(&eps, h * l).ok_or_else(missing)?, [m, h, l], &self.device);
-            let (recon, kl) = self.losses(&model, xs, qs, es);
+            let xs = tensor3(part(x, h * HAND_DOF).ok_or_else(missing)?, [m, h, HAND_DOF], device);
+            let qs = tensor2(part(q0, HAND_DOF).ok_or_else(missing)?, [m, HAND_DOF], device);
+            let es = tensor3(part(&eps, h * l).ok_or_else(missing)?, [m, h, l], device);
+            let (recon, kl) = vae_losses(&model, &self.loss_fn, xs, qs, es);
             let mut loss = recon.clone() + kl.clone().mul_scalar(kl_beta);
             let (mut recon, mut kl) = (recon.detach(), kl.detach());
             if m < b {
@@ -179,15 +230,6 @@ impl Trainer {
         let (recon, kl) = totals.ok_or_else(|| CodecError::Data("a training step needs at least one window".into()))?;
         self.model = Some(self.optim.step(lr, model, accumulated.grads()));
         Ok((recon, kl))
-    }
-
-    /// The batch-mean reconstruction loss and KL of one pass (`x`: `m x H x 20`).
-    fn losses(&self, model: &HandVae, x: Tensor<3>, q: Tensor<2>, eps: Tensor<3>) -> (Tensor<1>, Tensor<1>) {
-        let (mu, logvar) = model.encode(x.clone(), q.clone());
-        let logvar = logvar.clamp(LOGVAR_RANGE.0, LOGVAR_RANGE.1);
-        let z = mu.clone() + logvar.clone().mul_scalar(0.5).exp() * eps;
-        let recon = self.loss_fn.reconstruction(model.decode(z, q), x);
-        (recon, kl_divergence(mu, logvar))
     }
 }
 
@@ -247,7 +289,7 @@ pub fn train_hand(
         }
         let mut val_mae = None;
         if decide {
-            let snapshot = trainer.model()?.valid();
+            let snapshot = trainer.snapshot()?;
             let codec = HandCodec::new(run.side, arch, snapshot, stats.clone(), vec![f32::MAX; l])?;
             let mae = pooled(&mae_per_joint_deg(&codec.reconstruct(&val_pick)?, &val_pick.actions));
             history.push((done, mae));
@@ -296,11 +338,11 @@ mod tests {
         let q = rng.normal(b * HAND_DOF);
         let eps = rng.normal(b * horizon * arch.latent_dim);
         let trained_mu = |micro_batch: usize| {
-            let mut trainer = Trainer::new(&arch, &CodecConfig { micro_batch, ..config.clone() }, 1, &device);
+            let mut trainer = Trainer::on_burn(&arch, &CodecConfig { micro_batch, ..config.clone() }, 1, &device);
             for _ in 0..3 {
                 trainer.step(&x, &q, eps.clone(), b, 1e-2, 1e-3).unwrap();
             }
-            let model = trainer.model().unwrap().valid();
+            let model = trainer.snapshot().unwrap();
             let xs = tensor3(x.clone(), [b, horizon, HAND_DOF], &device);
             let (mu, _) = model.encode(xs, tensor2(q.clone(), [b, HAND_DOF], &device));
             mu.into_data().try_to_vec::<f32>().unwrap()

@@ -73,6 +73,9 @@ impl Architecture {
     }
 }
 
+/// Bounds of log sigma^2 inside the reparameterisation (keeps exp finite while KL is off).
+pub(crate) const LOGVAR_RANGE: (f64, f64) = (-12.0, 6.0);
+
 /// Initial log sigma^2 of the posterior.
 const INIT_LOGVAR: f32 = -5.0;
 

@@ -226,13 +226,13 @@ pub struct CodecConfig {
     pub learning_rate: f64,
     /// AdamW decoupled weight decay.
     pub weight_decay: f64,
-    /// Chunks per training step (paper: 4096). A smaller batch is `--batch-size` or this field
-    /// (256 keeps a CPU step near 1.5 s at paper size).
+    /// Chunks per training step (paper: 4096; a paper-size CPU step takes about 4 s on 2 cores).
+    /// A smaller batch is `--batch-size` or this field.
     pub batch_size: usize,
-    /// Chunks per forward and backward pass: a larger batch is accumulated over passes before its
-    /// one optimizer update (the same gradient, up to summation order). At 4096 in passes of 512
-    /// a paper-size step needs 1.2 GB instead of 8.2 GB and runs 3x faster on this CPU (smaller
-    /// working sets; bench/README.md). Training stays bit-stable: the passes run in a fixed order.
+    /// On a GPU (burn's autodiff), chunks per forward and backward pass: a larger batch is
+    /// accumulated over passes before its one optimizer update (the same gradient, up to
+    /// summation order), in a fixed order so training stays bit-stable. The CPU path runs fixed
+    /// shards of 64 instead (bench/README.md).
     pub micro_batch: usize,
     /// Optimizer steps (paper: 30 k).
     pub steps: usize,
