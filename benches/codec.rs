@@ -13,6 +13,7 @@
 
 use burn::tensor::Device;
 use criterion::Criterion;
+use dexloop::codec::data::StepBatch;
 use dexloop::codec::init::Init;
 use dexloop::codec::train::Trainer;
 use dexloop::codec::{ActionCodec, Architecture};
@@ -85,7 +86,7 @@ fn train_steps() {
             for i in 0..=iters {
                 let eps = rng.normal(b * h * l);
                 let t0 = Instant::now();
-                let (recon, _) = trainer.step(&x, &q, eps, b, 3e-4, 0.0).unwrap();
+                let (recon, _) = trainer.step(StepBatch { x: &x, q0: &q, eps: &eps, windows: b }, 3e-4, 0.0).unwrap();
                 // Force the lazy loss so the whole step is inside the timing.
                 let _ = black_box(recon.into_data());
                 if i > 0 {

@@ -98,6 +98,17 @@ impl HandWindows {
     }
 }
 
+/// One optimizer step's inputs: `windows` standardized windows (`x`: `windows x H x 20`), their
+/// standardized chunk-start states (`q0`: `windows x 20`) and the posterior noise (`eps`:
+/// `windows x H x L`).
+#[derive(Clone, Copy, Debug)]
+pub struct StepBatch<'a> {
+    pub x: &'a [f32],
+    pub q0: &'a [f32],
+    pub eps: &'a [f32],
+    pub windows: usize,
+}
+
 /// Per-joint standardization of relative actions and of q0, from the train split only.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Standardizer {

@@ -5,7 +5,7 @@
 
 use super::CodecError;
 use super::backprop::CpuTrainer;
-use super::data::{HandWindows, Standardizer};
+use super::data::{HandWindows, Standardizer, StepBatch};
 use super::hand::HandCodec;
 use super::init::Init;
 use super::loss::{CodecLoss, vae_losses};
@@ -166,23 +166,14 @@ impl Trainer {
         }
     }
 
-    /// One update on a batch of `b` standardized windows (`x`: `b x H x 20`, `q0`: `b x 20`) with
-    /// posterior noise `eps` (`b x H x L`). Returns the (lazy) reconstruction loss and KL.
-    pub fn step(
-        &mut self,
-        x: &[f32],
-        q0: &[f32],
-        eps: Vec<f32>,
-        b: usize,
-        lr: f64,
-        kl_beta: f64,
-    ) -> Result<(Tensor<1>, Tensor<1>), CodecError> {
+    /// One update on `batch`. Returns the (lazy) batch-mean reconstruction loss and KL.
+    pub fn step(&mut self, batch: StepBatch, lr: f64, kl_beta: f64) -> Result<(Tensor<1>, Tensor<1>), CodecError> {
         match &mut self.engine {
             Engine::Cpu(cpu) => {
-                let (recon, kl) = cpu.step(x, q0, &eps, b, lr, kl_beta)?;
+                let (recon, kl) = cpu.step(batch, lr, kl_beta)?;
                 Ok((tensor1(vec![recon as f32], &self.device), tensor1(vec![kl as f32], &self.device)))
             }
-            Engine::Burn(burn) => burn.step(x, q0, eps, b, lr, kl_beta),
+            Engine::Burn(burn) => burn.step(batch, lr, kl_beta),
         }
     }
 }
@@ -191,15 +182,8 @@ impl BurnTrainer {
     /// A batch larger than `codec.micro_batch` runs as several passes whose gradients, each
     /// weighted by its share of the batch (the losses are batch means), add up before the one
     /// update.
-    fn step(
-        &mut self,
-        x: &[f32],
-        q0: &[f32],
-        eps: Vec<f32>,
-        b: usize,
-        lr: f64,
-        kl_beta: f64,
-    ) -> Result<(Tensor<1>, Tensor<1>), CodecError> {
+    fn step(&mut self, batch: StepBatch, lr: f64, kl_beta: f64) -> Result<(Tensor<1>, Tensor<1>), CodecError> {
+        let StepBatch { x, q0, eps, windows: b } = batch;
         let (h, l, device) = (self.arch.horizon, self.arch.latent_dim, &self.device.clone());
         let model = self.model.take().ok_or_else(|| CodecError::Backend("trainer lost its model".into()))?;
         let micro = self.micro_batch.clamp(1, b.max(1));
@@ -211,7 +195,7 @@ impl BurnTrainer {
             let missing = || CodecError::Data(format!("a batch of {b} needs {b} windows, noise and q0"));
             let xs = tensor3(part(x, h * HAND_DOF).ok_or_else(missing)?, [m, h, HAND_DOF], device);
             let qs = tensor2(part(q0, HAND_DOF).ok_or_else(missing)?, [m, HAND_DOF], device);
-            let es = tensor3(part(&eps, h * l).ok_or_else(missing)?, [m, h, l], device);
+            let es = tensor3(part(eps, h * l).ok_or_else(missing)?, [m, h, l], device);
             let (recon, kl) = vae_losses(&model, &self.loss_fn, xs, qs, es);
             let mut loss = recon.clone() + kl.clone().mul_scalar(kl_beta);
             let (mut recon, mut kl) = (recon.detach(), kl.detach());
@@ -276,7 +260,7 @@ pub fn train_hand(
         let eps = rng.normal(b * h * l);
         let beta = config.kl_beta(step);
         let lr = config.learning_rate_at(step, run.steps);
-        let (recon, kl) = trainer.step(&bx, &bq, eps, b, lr, beta)?;
+        let (recon, kl) = trainer.step(StepBatch { x: &bx, q0: &bq, eps: &eps, windows: b }, lr, beta)?;
         let done = step + 1;
         let decide = done % config.eval_every == 0 || done == run.steps;
         let report = decide || done % 10 == 0 || done == 1;
@@ -340,7 +324,7 @@ mod tests {
         let trained_mu = |micro_batch: usize| {
             let mut trainer = Trainer::on_burn(&arch, &CodecConfig { micro_batch, ..config.clone() }, 1, &device);
             for _ in 0..3 {
-                trainer.step(&x, &q, eps.clone(), b, 1e-2, 1e-3).unwrap();
+                trainer.step(StepBatch { x: &x, q0: &q, eps: &eps, windows: b }, 1e-2, 1e-3).unwrap();
             }
             let model = trainer.snapshot().unwrap();
             let xs = tensor3(x.clone(), [b, horizon, HAND_DOF], &device);

@@ -7,6 +7,7 @@
 use super::common::skipped;
 use burn::tensor::Device;
 use dexloop::codec::Architecture;
+use dexloop::codec::data::StepBatch;
 use dexloop::codec::init::Init;
 use dexloop::codec::train::Trainer;
 use dexloop::compute::{describe, open};
@@ -62,7 +63,7 @@ fn codec_trains_alike(gpu: &Device) {
         let mut trainer = Trainer::new(&arch, &config, 9, device);
         let mut out = Vec::new();
         for (x, q0, eps) in &batches {
-            let (recon, kl) = trainer.step(x, q0, eps.clone(), b, 1e-3, 1e-3).unwrap();
+            let (recon, kl) = trainer.step(StepBatch { x, q0, eps, windows: b }, 1e-3, 1e-3).unwrap();
             out.extend([recon, kl].map(|t| f64::from(t.into_data().try_to_vec::<f32>().unwrap()[0])));
         }
         out

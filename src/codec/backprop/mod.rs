@@ -15,6 +15,7 @@ mod objective;
 mod ops;
 
 use super::CodecError;
+use super::data::StepBatch;
 use super::vae::{Architecture, HandVae, LOGVAR_RANGE};
 use crate::config::CodecConfig;
 use crate::layout::HAND_DOF;
@@ -81,24 +82,16 @@ impl CpuTrainer {
         HandVae { encoder: self.encoder.to_burn(device), decoder: self.decoder.to_burn(device) }
     }
 
-    /// One AdamW update on `b` standardized windows; returns the batch-mean reconstruction loss
-    /// and KL. Shapes as [`super::train::Trainer::step`].
-    pub(crate) fn step(
-        &mut self,
-        x: &[f32],
-        q0: &[f32],
-        eps: &[f32],
-        b: usize,
-        lr: f64,
-        kl_beta: f64,
-    ) -> Result<(f64, f64), CodecError> {
-        let mut grads = self.gradients(x, q0, eps, b, kl_beta)?;
+    /// One AdamW update on `batch`; returns the batch-mean reconstruction loss and KL.
+    pub(crate) fn step(&mut self, batch: StepBatch, lr: f64, kl_beta: f64) -> Result<(f64, f64), CodecError> {
+        let mut grads = self.gradients(batch, kl_beta)?;
         self.adamw(&mut grads, lr);
         Ok((grads.recon, grads.kl))
     }
 
     /// The batch loss's gradients and loss sums, shard by shard, added in shard order.
-    fn gradients(&self, x: &[f32], q0: &[f32], eps: &[f32], b: usize, kl_beta: f64) -> Result<ShardResult, CodecError> {
+    fn gradients(&self, batch: StepBatch, kl_beta: f64) -> Result<ShardResult, CodecError> {
+        let StepBatch { x, q0, eps, windows: b } = batch;
         let (h, l) = (self.arch.horizon, self.arch.latent_dim);
         if x.len() < b * h * HAND_DOF || q0.len() < b * HAND_DOF || eps.len() < b * h * l {
             return Err(CodecError::Data(format!("a batch of {b} needs {b} windows, noise and q0")));

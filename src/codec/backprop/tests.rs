@@ -43,7 +43,7 @@ fn the_hand_written_gradients_are_burn_autodiff_s() {
     let beta = 0.3;
     let device = Device::flex();
     let cpu = CpuTrainer::new(&HandVae::init(&arch, 3, &device), &arch, &config).unwrap();
-    let mut ours = cpu.gradients(&x, &q, &eps, b, beta).unwrap();
+    let mut ours = cpu.gradients(StepBatch { x: &x, q0: &q, eps: &eps, windows: b }, beta).unwrap();
 
     let auto = device.clone().autodiff();
     let vae = HandVae::init(&arch, 3, &auto);
@@ -79,7 +79,7 @@ fn steps_repeat_bit_for_bit_at_one_and_two_threads() {
         pool.install(|| {
             let mut cpu = CpuTrainer::new(&HandVae::init(&arch, 3, &Device::flex()), &arch, &config).unwrap();
             for _ in 0..3 {
-                cpu.step(&x, &q, &eps, b, 1e-2, 1e-3).unwrap();
+                cpu.step(StepBatch { x: &x, q0: &q, eps: &eps, windows: b }, 1e-2, 1e-3).unwrap();
             }
             [flat(&mut cpu.encoder), flat(&mut cpu.decoder)].concat()
         })
@@ -98,7 +98,7 @@ fn a_snapshot_is_the_trained_weights_in_burn() {
     let (arch, config, b, x, q, eps) = setup();
     let device = Device::flex();
     let mut cpu = CpuTrainer::new(&HandVae::init(&arch, 3, &device), &arch, &config).unwrap();
-    cpu.step(&x, &q, &eps, b, 1e-2, 0.0).unwrap();
+    cpu.step(StepBatch { x: &x, q0: &q, eps: &eps, windows: b }, 1e-2, 0.0).unwrap();
     let mut copied = Net::from_burn(&cpu.snapshot(&device).decoder).unwrap();
     assert_eq!(flat(&mut copied), flat(&mut cpu.decoder));
 }
