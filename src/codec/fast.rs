@@ -7,7 +7,8 @@
 use super::CodecError;
 use super::model::{Dense, HandNet, NORM_EPS, Norm};
 
-fn values<const D: usize>(t: burn::tensor::Tensor<D>) -> Result<Vec<f32>, CodecError> {
+/// A tensor's values, copied out.
+pub(crate) fn values<const D: usize>(t: burn::tensor::Tensor<D>) -> Result<Vec<f32>, CodecError> {
     t.into_data().try_to_vec::<f32>().map_err(|e| CodecError::Backend(format!("{e:?}")))
 }
 

@@ -6,21 +6,18 @@
 //! a wrong or damaged file fails here with its name and reason, never later at decode time.
 
 use super::CodecError;
+use super::fast::values;
 use super::model::{Block, Dense, HandNet, NetShape, Norm, tensor1, tensor2};
 use super::vae::{Architecture, HandVae};
 use crate::layout::Side;
 use burn::module::Param;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Device;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 /// A named tensor: shape and row-major values.
 pub(crate) type NamedTensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
-
-fn values<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, CodecError> {
-    t.into_data().try_to_vec::<f32>().map_err(|e| CodecError::Backend(format!("{e:?}")))
-}
 
 /// `[rows, cols]` row-major -> `[cols, rows]` row-major.
 fn transpose(v: &[f32], rows: usize, cols: usize) -> Vec<f32> {

@@ -61,20 +61,19 @@ struct ShardResult {
 impl CpuTrainer {
     /// Start from `vae`'s weights.
     pub(crate) fn new(vae: &HandVae, arch: &Architecture, config: &CodecConfig) -> Result<Self, CodecError> {
-        let (encoder, decoder) = (Net::from_burn(&vae.encoder)?, Net::from_burn(&vae.decoder)?);
-        let mut moments = Vec::new();
-        for net in [encoder.clone(), decoder.clone()].iter_mut() {
-            moments.extend(net.tensors_mut().iter().map(|t| (vec![0.0; t.len()], vec![0.0; t.len()])));
-        }
-        Ok(CpuTrainer {
-            encoder,
-            decoder,
-            moments,
+        let mut trainer = CpuTrainer {
+            encoder: Net::from_burn(&vae.encoder)?,
+            decoder: Net::from_burn(&vae.decoder)?,
+            moments: Vec::new(),
             steps: 0,
             weight_decay: config.weight_decay,
             objective: Objective::new(config),
             arch: *arch,
-        })
+        };
+        let sizes: Vec<usize> =
+            trainer.encoder.tensors_mut().into_iter().chain(trainer.decoder.tensors_mut()).map(|t| t.len()).collect();
+        trainer.moments = sizes.into_iter().map(|n| (vec![0.0; n], vec![0.0; n])).collect();
+        Ok(trainer)
     }
 
     /// The current weights as a burn model on `device`.

@@ -4,13 +4,10 @@
 use super::attention::Heads;
 use super::ops::{Normed, add_into, dense, dense_input_grad, dense_weight_grads, gelu, layer_norm, mul_into};
 use crate::codec::CodecError;
+use crate::codec::fast::values;
 use crate::codec::model::{self, HandNet, tensor1, tensor2};
 use burn::module::Param;
-use burn::tensor::{Device, Tensor};
-
-fn values<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, CodecError> {
-    t.into_data().try_to_vec::<f32>().map_err(|e| CodecError::Backend(format!("{e:?}")))
-}
+use burn::tensor::Device;
 
 #[derive(Clone)]
 pub(super) struct Dense {
