@@ -147,7 +147,10 @@ impl Trainer {
         let device = device.clone().autodiff();
         let burn = BurnTrainer {
             model: Some(HandVae::init(arch, seed, &device)),
-            optim: AdamWConfig::new().with_weight_decay(config.weight_decay as f32).with_epsilon(1e-8).init(),
+            optim: AdamWConfig::new()
+                .with_weight_decay(config.weight_decay as f32)
+                .with_epsilon(super::backprop::ADAM_EPSILON)
+                .init(),
             loss_fn: CodecLoss::new(config, &device),
             micro_batch: config.micro_batch.max(1),
             arch: *arch,

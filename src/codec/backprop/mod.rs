@@ -27,10 +27,11 @@ use rayon::prelude::*;
 /// Windows per shard: large enough that the matrix products run near the kernels' speed, small
 /// enough that the two cores get several shards of a batch of 256.
 pub(crate) const SHARD_WINDOWS: usize = 64;
-/// burn's `AdamWConfig` defaults, which the codec has always trained with.
+/// burn's `AdamWConfig` default betas, which the codec has always trained with, and its epsilon
+/// (the burn path sets the same).
 const BETA_1: f32 = 0.9;
 const BETA_2: f32 = 0.999;
-const EPSILON: f32 = 1e-8;
+pub(crate) const ADAM_EPSILON: f32 = 1e-8;
 
 /// What the weights of a CPU run depend on besides data, settings and seeds (the model card's
 /// `backend`): this path, the gemm kernels and the CPU features they dispatch on.
@@ -128,12 +129,12 @@ impl CpuTrainer {
         let (h, l) = (self.arch.horizon, self.arch.latent_dim);
         let (posterior, encoder_tape) = self.encoder.forward(x, q0, s);
         let rows = s * h;
-        let mut z = vec![0.0f32; rows * l];
+        let (mut z, mut sigma) = (vec![0.0f32; rows * l], vec![0.0f32; rows * l]);
         for r in 0..rows {
             let (mu, raw) = posterior[r * 2 * l..(r + 1) * 2 * l].split_at(l);
             for i in 0..l {
-                let sigma = (0.5 * raw[i].clamp(LOGVAR_RANGE.0 as f32, LOGVAR_RANGE.1 as f32)).exp();
-                z[r * l + i] = mu[i] + sigma * eps[r * l + i];
+                sigma[r * l + i] = (0.5 * raw[i].clamp(LOGVAR_RANGE.0 as f32, LOGVAR_RANGE.1 as f32)).exp();
+                z[r * l + i] = mu[i] + sigma[r * l + i] * eps[r * l + i];
             }
         }
         let (pred, decoder_tape) = self.decoder.forward(&z, q0, s);
@@ -151,14 +152,13 @@ impl CpuTrainer {
             let (dmu, draw) = dposterior[r * 2 * l..(r + 1) * 2 * l].split_at_mut(l);
             for i in 0..l {
                 let logvar = raw[i].clamp(LOGVAR_RANGE.0 as f32, LOGVAR_RANGE.1 as f32);
-                let var = logvar.exp();
-                let sigma = (0.5 * logvar).exp();
+                let (sd, var) = (sigma[r * l + i], logvar.exp());
                 kl += f64::from(0.5 * (mu[i] * mu[i] + var - logvar - 1.0) * per_frame);
                 let g = dz.get(r * l + i).copied().unwrap_or(0.0);
                 dmu[i] = g + beta * mu[i] * per_frame;
                 let inside = (LOGVAR_RANGE.0 as f32..=LOGVAR_RANGE.1 as f32).contains(&raw[i]);
                 draw[i] =
-                    if inside { g * eps[r * l + i] * 0.5 * sigma + beta * 0.5 * (var - 1.0) * per_frame } else { 0.0 };
+                    if inside { g * eps[r * l + i] * 0.5 * sd + beta * 0.5 * (var - 1.0) * per_frame } else { 0.0 };
             }
         }
         grads.kl = kl;
@@ -184,7 +184,7 @@ impl CpuTrainer {
                 } else {
                     (*m * BETA_1 + g * (1.0 - BETA_1), *v * BETA_2 + g * g * (1.0 - BETA_2))
                 };
-                let delta = (*m / c1) / ((*v / c2).sqrt() + EPSILON);
+                let delta = (*m / c1) / ((*v / c2).sqrt() + ADAM_EPSILON);
                 *w = *w * keep - delta * lr;
             }
         }
